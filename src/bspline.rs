@@ -1,0 +1,465 @@
+//! Univariate B-spline bases in the paper's convention (EFFECTS.md, "Conventions").
+//!
+//! * **Order** `k` = degree + 1 (order 2 = linear, order 3 = quadratic).
+//! * A basis on `[a, b]` is given by its *inner* break-points `a < τ1 < … < τm < b`;
+//!   the clamped knot vector is `a` (k times), `τ1 … τm`, `b` (k times), and there are
+//!   `n = k + m` basis functions.
+//!
+//! Coordinates are millimetres along one axis of an effect's definition cuboid.
+//!
+//! The evaluation is the triangular scheme of Piegl & Tiller (*The NURBS Book*, A2.2),
+//! written once over a small [`Scalar`] trait so that the same code gives, exactly,
+//!
+//! * the values (`f64`),
+//! * the derivatives with respect to `x` (a [`Dual`] with `x' = 1`), and
+//! * the derivatives with respect to the break-point positions (a [`Dual`] whose knots carry
+//!   `dt/dθ`), which the fit of `d`, `b`, `d1`, … needs.
+
+use std::ops::{Add, Div, Mul, Sub};
+
+use crate::error::ModelError;
+
+/// The largest order the fixed-size scratch buffers hold. The paper uses orders 2 and 3.
+pub const MAX_ORDER: usize = 6;
+
+/// A number the basis recursion can run on: `f64`, or a [`Dual`] for exact derivatives.
+pub trait Scalar:
+    Copy + Add<Output = Self> + Sub<Output = Self> + Mul<Output = Self> + Div<Output = Self>
+{
+    fn constant(v: f64) -> Self;
+}
+
+impl Scalar for f64 {
+    #[inline(always)]
+    fn constant(v: f64) -> Self {
+        v
+    }
+}
+
+/// A forward-mode dual number `re + eps·ε` with `ε² = 0`: `eps` carries one derivative.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Dual {
+    pub re: f64,
+    pub eps: f64,
+}
+
+impl Dual {
+    pub fn new(re: f64, eps: f64) -> Self {
+        Dual { re, eps }
+    }
+}
+
+impl Add for Dual {
+    type Output = Dual;
+    #[inline(always)]
+    fn add(self, o: Dual) -> Dual {
+        Dual::new(self.re + o.re, self.eps + o.eps)
+    }
+}
+impl Sub for Dual {
+    type Output = Dual;
+    #[inline(always)]
+    fn sub(self, o: Dual) -> Dual {
+        Dual::new(self.re - o.re, self.eps - o.eps)
+    }
+}
+impl Mul for Dual {
+    type Output = Dual;
+    #[inline(always)]
+    fn mul(self, o: Dual) -> Dual {
+        Dual::new(self.re * o.re, self.re * o.eps + self.eps * o.re)
+    }
+}
+impl Div for Dual {
+    type Output = Dual;
+    #[inline(always)]
+    fn div(self, o: Dual) -> Dual {
+        let inv = 1.0 / o.re;
+        Dual::new(
+            self.re * inv,
+            (self.eps * o.re - self.re * o.eps) * inv * inv,
+        )
+    }
+}
+impl Scalar for Dual {
+    #[inline(always)]
+    fn constant(v: f64) -> Self {
+        Dual::new(v, 0.0)
+    }
+}
+
+/// The non-zero basis functions at one abscissa: `values[r]` is `N_{first + r}(x)`,
+/// for `r < order`.
+#[derive(Clone, Copy, Debug)]
+pub struct NonZero<T> {
+    pub first: usize,
+    pub values: [T; MAX_ORDER],
+}
+
+/// A clamped B-spline basis on `[a, b]`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BSplineBasis {
+    order: usize,
+    knots: Vec<f64>,
+}
+
+impl BSplineBasis {
+    /// A basis of `order` on `[a, b]` with the given inner break-points (strictly increasing,
+    /// strictly inside `(a, b)`).
+    pub fn new(order: usize, a: f64, b: f64, inner: &[f64]) -> Result<Self, ModelError> {
+        if !(2..=MAX_ORDER).contains(&order) {
+            return Err(ModelError::Basis(format!(
+                "order {order} is outside 2..={MAX_ORDER}"
+            )));
+        }
+        if !(a.is_finite() && b.is_finite() && a < b) {
+            return Err(ModelError::Basis(format!(
+                "interval [{a}, {b}] is empty or not finite"
+            )));
+        }
+        let mut prev = a;
+        for (i, &t) in inner.iter().enumerate() {
+            if !(t.is_finite() && t > prev && t < b) {
+                return Err(ModelError::Basis(format!(
+                    "inner break-point {i} = {t} is not strictly between {prev} and {b}"
+                )));
+            }
+            prev = t;
+        }
+        let mut knots = Vec::with_capacity(2 * order + inner.len());
+        knots.extend(std::iter::repeat_n(a, order));
+        knots.extend_from_slice(inner);
+        knots.extend(std::iter::repeat_n(b, order));
+        Ok(BSplineBasis { order, knots })
+    }
+
+    pub fn order(&self) -> usize {
+        self.order
+    }
+    /// Number of basis functions, `n = k + m`.
+    pub fn len(&self) -> usize {
+        self.knots.len() - self.order
+    }
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    pub fn knots(&self) -> &[f64] {
+        &self.knots
+    }
+    pub fn start(&self) -> f64 {
+        self.knots[0]
+    }
+    pub fn end(&self) -> f64 {
+        self.knots[self.knots.len() - 1]
+    }
+
+    /// Greville abscissae `ξ_i = (t_{i+1} + … + t_{i+k−1}) / (k−1)`: the control-point
+    /// positions of the identity map, `Σ ξ_i N_i(x) = x`.
+    pub fn greville(&self) -> Vec<f64> {
+        let k = self.order;
+        (0..self.len())
+            .map(|i| self.knots[i + 1..i + k].iter().sum::<f64>() / (k - 1) as f64)
+            .collect()
+    }
+
+    /// Clamps `x` into `[a, b]` (EFFECTS.md: outside the cuboid the field is that of the
+    /// nearest point of the cuboid).
+    #[inline(always)]
+    pub fn clamp(&self, x: f64) -> f64 {
+        x.clamp(self.start(), self.end())
+    }
+
+    /// Knot span `s` with `t_s ≤ x < t_{s+1}` (the last non-empty span for `x = b`); `x` must
+    /// already be clamped.
+    #[inline(always)]
+    pub fn span(&self, x: f64) -> usize {
+        let k = self.order;
+        let n = self.len();
+        if x >= self.knots[n] {
+            return n - 1;
+        }
+        // Few knots: a linear scan beats a binary search for the paper's bases.
+        let mut s = k - 1;
+        while s + 1 < n && x >= self.knots[s + 1] {
+            s += 1;
+        }
+        s
+    }
+
+    /// The `order` non-zero basis values at `x` (clamped into `[a, b]`).
+    #[inline(always)]
+    pub fn eval(&self, x: f64) -> NonZero<f64> {
+        let x = self.clamp(x);
+        let s = self.span(x);
+        let values = basis_funs(self.order, s, x, |i| self.knots[i]);
+        NonZero {
+            first: s + 1 - self.order,
+            values,
+        }
+    }
+
+    /// Values and first derivatives `dN/dx` at `x`. Outside `[a, b]` the derivative is 0,
+    /// because the field is constant along the clamped direction there.
+    pub fn eval_with_derivative(&self, x: f64) -> (NonZero<f64>, [f64; MAX_ORDER]) {
+        let inside = x >= self.start() && x <= self.end();
+        let xc = self.clamp(x);
+        let s = self.span(xc);
+        let vals = basis_funs(self.order, s, Dual::new(xc, 1.0), |i| {
+            Dual::constant(self.knots[i])
+        });
+        let mut values = [0.0; MAX_ORDER];
+        let mut ders = [0.0; MAX_ORDER];
+        for r in 0..self.order {
+            values[r] = vals[r].re;
+            ders[r] = if inside { vals[r].eps } else { 0.0 };
+        }
+        (
+            NonZero {
+                first: s + 1 - self.order,
+                values,
+            },
+            ders,
+        )
+    }
+
+    /// Values and derivatives with respect to one parameter θ on which the knots depend:
+    /// `knot_rates[i] = dt_i/dθ` (length = number of knots). The span is that of the current
+    /// knots; the derivative is the one-sided derivative of the basis within it.
+    pub fn eval_knot_derivative(
+        &self,
+        x: f64,
+        knot_rates: &[f64],
+    ) -> (NonZero<f64>, [f64; MAX_ORDER]) {
+        debug_assert_eq!(knot_rates.len(), self.knots.len());
+        let xc = self.clamp(x);
+        let s = self.span(xc);
+        let vals = basis_funs(self.order, s, Dual::constant(xc), |i| {
+            Dual::new(self.knots[i], knot_rates[i])
+        });
+        let mut values = [0.0; MAX_ORDER];
+        let mut ders = [0.0; MAX_ORDER];
+        for r in 0..self.order {
+            values[r] = vals[r].re;
+            ders[r] = vals[r].eps;
+        }
+        (
+            NonZero {
+                first: s + 1 - self.order,
+                values,
+            },
+            ders,
+        )
+    }
+
+    /// All `n` basis values at `x` by the plain Cox–de Boor recursion. Slow; the oracle for
+    /// [`BSplineBasis::eval`] in tests and the naive baseline in benchmarks.
+    pub fn eval_all_naive(&self, x: f64) -> Vec<f64> {
+        let x = self.clamp(x);
+        let t = &self.knots;
+        let n = self.len();
+        let k = self.order;
+        // order-1 (piecewise constant) functions over all knot intervals
+        let m = t.len() - 1;
+        let last = n - 1; // the span that holds x = b
+        let mut b: Vec<f64> = (0..m)
+            .map(|i| {
+                let inside = if x >= t[n] {
+                    i == last
+                } else {
+                    t[i] <= x && x < t[i + 1]
+                };
+                if inside {
+                    1.0
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        for ord in 2..=k {
+            let mut next = vec![0.0; m + 1 - ord];
+            for (i, v) in next.iter_mut().enumerate() {
+                let mut acc = 0.0;
+                let d1 = t[i + ord - 1] - t[i];
+                if d1 > 0.0 {
+                    acc += (x - t[i]) / d1 * b[i];
+                }
+                let d2 = t[i + ord] - t[i + 1];
+                if d2 > 0.0 {
+                    acc += (t[i + ord] - x) / d2 * b[i + 1];
+                }
+                *v = acc;
+            }
+            b = next;
+        }
+        b.truncate(n);
+        b
+    }
+}
+
+/// The triangular scheme (NURBS Book A2.2) for the `order` non-zero functions on span `s`.
+#[inline(always)]
+fn basis_funs<T: Scalar>(
+    order: usize,
+    s: usize,
+    x: T,
+    knot: impl Fn(usize) -> T,
+) -> [T; MAX_ORDER] {
+    let zero = T::constant(0.0);
+    let mut n = [zero; MAX_ORDER];
+    let mut left = [zero; MAX_ORDER];
+    let mut right = [zero; MAX_ORDER];
+    n[0] = T::constant(1.0);
+    for j in 1..order {
+        left[j] = x - knot(s + 1 - j);
+        right[j] = knot(s + j) - x;
+        let mut saved = zero;
+        for r in 0..j {
+            let temp = n[r] / (right[r + 1] + left[j - r]);
+            n[r] = saved + right[r + 1] * temp;
+            saved = left[j - r] * temp;
+        }
+        n[j] = saved;
+    }
+    n
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    fn bases() -> Vec<BSplineBasis> {
+        vec![
+            BSplineBasis::new(2, 0.0, 10.0, &[]).unwrap(),
+            BSplineBasis::new(3, 0.0, 95.0, &[27.5, 67.5]).unwrap(),
+            BSplineBasis::new(3, -3.0, 8.0, &[-1.0, 0.5, 2.0, 2.5, 4.0, 6.0, 7.0, 7.5]).unwrap(),
+            BSplineBasis::new(4, 0.0, 1.0, &[0.3, 0.31]).unwrap(),
+            BSplineBasis::new(2, 0.0, 100.0, &[6.5, 93.5]).unwrap(),
+        ]
+    }
+
+    #[test]
+    fn counts_follow_order_plus_inner_breakpoints() {
+        let b = BSplineBasis::new(3, 0.0, 60.0, &[1., 2., 3., 4., 56., 57., 58., 59.]).unwrap();
+        assert_eq!(b.len(), 11);
+        assert_eq!(BSplineBasis::new(2, 0.0, 1.0, &[]).unwrap().len(), 2);
+    }
+
+    #[test]
+    fn triangular_scheme_matches_cox_de_boor_and_sums_to_one() {
+        let seed = 11;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        for basis in bases() {
+            for _ in 0..500 {
+                let x = rng.random_range(basis.start()..=basis.end());
+                let nz = basis.eval(x);
+                let all = basis.eval_all_naive(x);
+                let mut dense = vec![0.0; basis.len()];
+                for r in 0..basis.order() {
+                    dense[nz.first + r] = nz.values[r];
+                }
+                for (i, (a, b)) in dense.iter().zip(&all).enumerate() {
+                    assert!((a - b).abs() < 1e-13, "seed {seed} x={x} i={i}: {a} vs {b}");
+                }
+                let sum: f64 = all.iter().sum();
+                assert!(
+                    (sum - 1.0).abs() < 1e-13,
+                    "seed {seed}: partition of unity {sum}"
+                );
+            }
+            // the end point belongs to the last span
+            let all = basis.eval_all_naive(basis.end());
+            assert!((all[basis.len() - 1] - 1.0).abs() < 1e-15);
+        }
+    }
+
+    #[test]
+    fn greville_abscissae_reproduce_the_identity() {
+        for basis in bases() {
+            let g = basis.greville();
+            for i in 0..=200 {
+                let x = basis.start() + (basis.end() - basis.start()) * i as f64 / 200.0;
+                let nz = basis.eval(x);
+                let y: f64 = (0..basis.order())
+                    .map(|r| g[nz.first + r] * nz.values[r])
+                    .sum();
+                assert!((y - x).abs() < 1e-12, "{x} -> {y}");
+            }
+        }
+    }
+
+    #[test]
+    fn x_derivative_matches_finite_differences() {
+        let seed = 12;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        for basis in bases() {
+            for _ in 0..300 {
+                let x = rng.random_range(basis.start() + 1e-3..basis.end() - 1e-3);
+                let (nz, d) = basis.eval_with_derivative(x);
+                let h = 1e-6;
+                let ap = basis.eval_all_naive(x + h);
+                let am = basis.eval_all_naive(x - h);
+                for r in 0..basis.order() {
+                    let i = nz.first + r;
+                    let fd = (ap[i] - am[i]) / (2.0 * h);
+                    // the first derivative of an order-2 basis jumps at knots: skip those
+                    if basis.knots().iter().any(|t| (t - x).abs() < 2.0 * h) {
+                        continue;
+                    }
+                    assert!(
+                        (fd - d[r]).abs() < 1e-6 * (1.0 + fd.abs()),
+                        "seed {seed} x={x}: {fd} vs {}",
+                        d[r]
+                    );
+                }
+            }
+        }
+        // outside the interval the (clamped) basis is constant
+        let b = &bases()[1];
+        let (_, d) = b.eval_with_derivative(-1.0);
+        assert!(d.iter().all(|v| *v == 0.0));
+    }
+
+    #[test]
+    fn knot_derivative_matches_finite_differences() {
+        let seed = 13;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        // curling-like basis: inner break-points d and L − d, θ = d
+        let l = 95.0;
+        let make = |d: f64| BSplineBasis::new(3, 0.0, l, &[d, l - d]).unwrap();
+        for _ in 0..300 {
+            let d = rng.random_range(5.0..40.0);
+            let x = rng.random_range(0.0..l);
+            let basis = make(d);
+            let mut rates = vec![0.0; basis.knots().len()];
+            rates[3] = 1.0;
+            rates[4] = -1.0;
+            let (nz, der) = basis.eval_knot_derivative(x, &rates);
+            let h = 1e-6;
+            let ap = make(d + h).eval_all_naive(x);
+            let am = make(d - h).eval_all_naive(x);
+            for r in 0..3 {
+                let i = nz.first + r;
+                let fd = (ap[i] - am[i]) / (2.0 * h);
+                if (x - d).abs() < 1e-4 || (x - (l - d)).abs() < 1e-4 {
+                    continue;
+                }
+                assert!(
+                    (fd - der[r]).abs() < 1e-6,
+                    "seed {seed} d={d} x={x} i={i}: {fd} vs {}",
+                    der[r]
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn invalid_breakpoints_are_rejected() {
+        assert!(BSplineBasis::new(3, 0.0, 10.0, &[5.0, 5.0]).is_err());
+        assert!(BSplineBasis::new(3, 0.0, 10.0, &[0.0]).is_err());
+        assert!(BSplineBasis::new(3, 0.0, 10.0, &[f64::NAN]).is_err());
+        assert!(BSplineBasis::new(1, 0.0, 10.0, &[]).is_err());
+        assert!(BSplineBasis::new(2, 1.0, 1.0, &[]).is_err());
+    }
+}

@@ -1,0 +1,535 @@
+//! The five warpage effect models of `EFFECTS.md` (paper, sections 3 and 5), behind one
+//! trait.
+//!
+//! An [`Effect`] is a *model*: its parameters (names, units, meanings, valid ranges), the
+//! orders and break-points of its FFD and the control-point displacements `ΔP(θ)`. An
+//! [`EffectInstance`] is a model placed on a definition cuboid (CAD frame, mm) with values
+//! for its parameters: it evaluates the displacement field `u(x) = Σ ΔP_ijk N_i N_j N_k`
+//! and its exact derivatives with respect to every parameter — through `∂ΔP/∂θ` for the
+//! heights and depths, and through the knot derivatives of the bases for the break-point
+//! parameters (`d`, `b`, `d1`, …).
+//!
+//! Adding an effect is adding one file that implements [`Effect`] and one line in
+//! [`catalogue`].
+
+mod blocked_shrinkage;
+mod curling;
+mod pincushion;
+mod shrinkage;
+mod trapezoid;
+
+pub use blocked_shrinkage::BlockedShrinkage;
+pub use curling::Curling;
+pub use pincushion::Pincushion;
+pub use shrinkage::Shrinkage;
+pub use trapezoid::Trapezoid;
+
+use serde::{Deserialize, Serialize};
+
+use crate::bspline::{BSplineBasis, MAX_ORDER};
+use crate::error::ModelError;
+use crate::ffd::{DisplacementField, Ffd};
+use crate::geometry::{Cuboid, Matrix3, Point3, Vector3};
+
+/// Default margin (mm) around a definition cuboid within which an instance applies.
+pub const DEFAULT_MARGIN: f64 = 2.0;
+
+/// What kind of quantity a parameter is; the fit treats them differently (heights enter
+/// the field linearly, break-point parameters move knots).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ParamKind {
+    /// A height, depth or width of the deviation itself: the field is linear in it.
+    Amplitude,
+    /// Moves break-points: the field depends on it through the bases.
+    Breakpoint,
+    /// A dimensionless fraction that moves break-points (λ).
+    BreakpointRatio,
+    /// A dimensionless strain (uniform shrinkage): the field is linear in it.
+    Strain,
+}
+
+/// One parameter of an effect.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct ParamSpec {
+    pub name: &'static str,
+    pub unit: &'static str,
+    pub meaning: &'static str,
+    pub kind: ParamKind,
+}
+
+/// An open interval `(lo, hi)` of valid values (infinite ends allowed), stated for a cuboid.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct ValidRange {
+    pub lo: f64,
+    pub hi: f64,
+}
+
+impl ValidRange {
+    pub const ANY: ValidRange = ValidRange {
+        lo: f64::NEG_INFINITY,
+        hi: f64::INFINITY,
+    };
+    pub fn contains(&self, v: f64) -> bool {
+        v.is_finite() && v > self.lo && v < self.hi
+    }
+    pub fn describe(&self) -> String {
+        match (self.lo.is_finite(), self.hi.is_finite()) {
+            (false, false) => "(any finite value)".into(),
+            (true, false) => format!("({}, ∞)", fmt_num(self.lo)),
+            (false, true) => format!("(−∞, {})", fmt_num(self.hi)),
+            (true, true) => format!("({}, {})", fmt_num(self.lo), fmt_num(self.hi)),
+        }
+    }
+}
+
+fn fmt_num(v: f64) -> String {
+    let s = format!("{v:.6}");
+    let s = s.trim_end_matches('0').trim_end_matches('.');
+    s.to_string()
+}
+
+/// Where an effect's cause lies (paper, section 3): position-dependent effects follow the
+/// printer's axes, part effects the part's own geometry.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EffectClass {
+    PositionDependent,
+    Part,
+    Uniform,
+}
+
+/// An effect model of EFFECTS.md. `theta` is always in the order of [`Effect::params`];
+/// `c` is the definition cuboid in the effect's own frame.
+pub trait Effect: Send + Sync + std::fmt::Debug {
+    fn name(&self) -> &'static str;
+    fn class(&self) -> EffectClass;
+    fn description(&self) -> &'static str;
+    fn params(&self) -> &'static [ParamSpec];
+    /// Orders (degree + 1) along X, Y, Z.
+    fn orders(&self) -> [usize; 3];
+    /// The valid open interval of each parameter, for this cuboid.
+    fn ranges(&self, c: &Cuboid) -> Vec<ValidRange>;
+    /// Conditions that couple parameters (e.g. `b < h`), beyond [`Effect::ranges`].
+    fn check_coupled(&self, _c: &Cuboid, _theta: &[f64]) -> Result<(), ModelError> {
+        Ok(())
+    }
+    /// Inner break-points on each axis.
+    fn inner_breakpoints(&self, c: &Cuboid, theta: &[f64]) -> [Vec<f64>; 3];
+    /// `d τ / d θ_m` of every inner break-point, per axis.
+    fn breakpoint_rates(&self, c: &Cuboid, theta: &[f64], m: usize) -> [Vec<f64>; 3];
+    /// Control-point displacements `ΔP(θ)`, indexed `i + n_x (j + n_y k)`; `identity` holds
+    /// the identity control points in the same order.
+    fn control_displacements(
+        &self,
+        c: &Cuboid,
+        theta: &[f64],
+        counts: [usize; 3],
+        identity: &[Point3],
+    ) -> Vec<Vector3>;
+    /// A human description of the break-points, for `warpfit effects`.
+    fn breakpoint_text(&self) -> [&'static str; 3];
+    /// The typical control-point count of EFFECTS.md.
+    fn control_point_count(&self) -> usize;
+    /// Parameters for a plausible, valid instance on `c` (used by the catalogue, tests and
+    /// as a fit's first guess).
+    fn example(&self, c: &Cuboid) -> Vec<f64>;
+}
+
+/// The effect catalogue, in the order of EFFECTS.md.
+pub fn catalogue() -> [&'static dyn Effect; 5] {
+    [
+        &Curling,
+        &Trapezoid,
+        &BlockedShrinkage,
+        &Pincushion,
+        &Shrinkage,
+    ]
+}
+
+/// The effect of that name (`--effects` names of INTERFACE.md).
+pub fn effect_by_name(name: &str) -> Result<&'static dyn Effect, ModelError> {
+    catalogue()
+        .into_iter()
+        .find(|e| e.name() == name)
+        .ok_or_else(|| ModelError::UnknownEffect(name.to_string()))
+}
+
+/// The frame of an instance relative to the CAD frame. Trapezoid deformation of the faces
+/// perpendicular to Y is a second trapezoid instance turned 90° about Z (EFFECTS.md §2).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Frame {
+    #[default]
+    Cad,
+    /// Turned +90° about Z: local `x = y_cad`, local `y = −x_cad`.
+    TurnedZ90,
+}
+
+impl Frame {
+    #[inline(always)]
+    fn to_local(self, p: &Point3) -> Point3 {
+        match self {
+            Frame::Cad => *p,
+            Frame::TurnedZ90 => Point3::new(p.y, -p.x, p.z),
+        }
+    }
+    #[inline(always)]
+    fn to_cad(self, v: &Vector3) -> Vector3 {
+        match self {
+            Frame::Cad => *v,
+            Frame::TurnedZ90 => Vector3::new(-v.y, v.x, v.z),
+        }
+    }
+    fn rotation(self) -> Matrix3 {
+        match self {
+            Frame::Cad => Matrix3::identity(),
+            Frame::TurnedZ90 => Matrix3::new(0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0),
+        }
+    }
+    fn local_cuboid(self, c: &Cuboid) -> Cuboid {
+        match self {
+            Frame::Cad => *c,
+            Frame::TurnedZ90 => Cuboid {
+                min: [c.min[1], -c.max[0], c.min[2]],
+                max: [c.max[1], -c.min[0], c.max[2]],
+            },
+        }
+    }
+}
+
+/// Per-parameter data for the parameter derivatives, computed once per instance.
+#[derive(Clone, Debug)]
+struct ParamRates {
+    /// `dt/dθ` of every knot of each axis (None where the axis does not depend on θ).
+    knot_rates: [Option<Vec<f64>>; 3],
+    /// `∂ΔP/∂θ` (None where ΔP does not depend on θ).
+    control_rates: Option<Vec<Vector3>>,
+}
+
+/// An effect on a definition cuboid with parameter values: a displacement field in the CAD
+/// frame (mm) that applies within the cuboid grown by `margin`.
+#[derive(Clone, Debug)]
+pub struct EffectInstance {
+    effect: &'static dyn Effect,
+    region: Cuboid,
+    frame: Frame,
+    margin: f64,
+    params: Vec<f64>,
+    ffd: Ffd,
+    rates: Vec<ParamRates>,
+    applies: Cuboid,
+}
+
+impl EffectInstance {
+    /// Validates the parameters against EFFECTS.md and builds the FFD.
+    pub fn new(
+        effect: &'static dyn Effect,
+        region: Cuboid,
+        params: Vec<f64>,
+    ) -> Result<Self, ModelError> {
+        Self::with_frame(effect, region, Frame::Cad, DEFAULT_MARGIN, params)
+    }
+
+    pub fn with_frame(
+        effect: &'static dyn Effect,
+        region: Cuboid,
+        frame: Frame,
+        margin: f64,
+        params: Vec<f64>,
+    ) -> Result<Self, ModelError> {
+        region.validate()?;
+        if !(margin.is_finite() && margin >= 0.0) {
+            return Err(ModelError::Cuboid(format!(
+                "margin {margin} must be a finite, non-negative length"
+            )));
+        }
+        let local = frame.local_cuboid(&region);
+        validate_params(effect, &local, &params)?;
+        let ffd = build_ffd(effect, &local, &params)?;
+        let rates = (0..params.len())
+            .map(|m| param_rates(effect, &local, &params, &ffd, m))
+            .collect();
+        Ok(EffectInstance {
+            effect,
+            region,
+            frame,
+            margin,
+            params,
+            ffd,
+            rates,
+            applies: region.grown(margin),
+        })
+    }
+
+    /// The same instance with other parameter values.
+    pub fn with_params(&self, params: Vec<f64>) -> Result<Self, ModelError> {
+        Self::with_frame(self.effect, self.region, self.frame, self.margin, params)
+    }
+
+    pub fn effect(&self) -> &'static dyn Effect {
+        self.effect
+    }
+    pub fn region(&self) -> &Cuboid {
+        &self.region
+    }
+    pub fn frame(&self) -> Frame {
+        self.frame
+    }
+    pub fn margin(&self) -> f64 {
+        self.margin
+    }
+    pub fn params(&self) -> &[f64] {
+        &self.params
+    }
+    /// The FFD in the instance's local frame.
+    pub fn ffd(&self) -> &Ffd {
+        &self.ffd
+    }
+
+    /// Whether `p` (CAD frame) lies where the instance applies.
+    #[inline(always)]
+    pub fn applies_at(&self, p: &Point3) -> bool {
+        self.applies.contains(p)
+    }
+
+    /// `u(p)` and `∂u/∂θ_m(p)` for every parameter, written into `rates`
+    /// (length = number of parameters). CAD frame, mm (per unit of θ_m).
+    pub fn displacement_and_rates(&self, p: &Point3, rates: &mut [Vector3]) -> Vector3 {
+        debug_assert_eq!(rates.len(), self.params.len());
+        if !self.applies_at(p) {
+            rates.iter_mut().for_each(|r| *r = Vector3::zeros());
+            return Vector3::zeros();
+        }
+        let q = self.frame.to_local(p);
+        let bases = self.ffd.bases();
+        let nz = [bases[0].eval(q.x), bases[1].eval(q.y), bases[2].eval(q.z)];
+        let first = [nz[0].first, nz[1].first, nz[2].first];
+        let orders = [bases[0].order(), bases[1].order(), bases[2].order()];
+        let counts = self.ffd.counts();
+        let disp = self.ffd.displacements();
+        let contract = |w: [&[f64; MAX_ORDER]; 3], cp: &[Vector3]| -> Vector3 {
+            let mut u = Vector3::zeros();
+            for c in 0..orders[2] {
+                for b in 0..orders[1] {
+                    let wyz = w[1][b] * w[2][c];
+                    let row = counts[0] * (first[1] + b + counts[1] * (first[2] + c)) + first[0];
+                    for a in 0..orders[0] {
+                        u += cp[row + a] * (w[0][a] * wyz);
+                    }
+                }
+            }
+            u
+        };
+        let vals = [&nz[0].values, &nz[1].values, &nz[2].values];
+        let u = contract(vals, disp);
+        let coords = [q.x, q.y, q.z];
+        for (r, pr) in rates.iter_mut().zip(&self.rates) {
+            let mut d = Vector3::zeros();
+            if let Some(cr) = &pr.control_rates {
+                d += contract(vals, cr);
+            }
+            for a in 0..3 {
+                if let Some(kr) = &pr.knot_rates[a] {
+                    let (nzk, dk) = bases[a].eval_knot_derivative(coords[a], kr);
+                    debug_assert_eq!(nzk.first, first[a]);
+                    let mut w = vals;
+                    w[a] = &dk;
+                    d += contract(w, disp);
+                }
+            }
+            *r = self.frame.to_cad(&d);
+        }
+        self.frame.to_cad(&u)
+    }
+
+    /// `u(p)` from the closed form of EFFECTS.md, where the effect has one (tests only use it
+    /// as an oracle).
+    pub fn closed_form(&self, p: &Point3) -> Option<Vector3> {
+        if !self.applies_at(p) {
+            return Some(Vector3::zeros());
+        }
+        let local = self.frame.local_cuboid(&self.region);
+        let q = self.frame.to_local(p);
+        let clamped = Point3::new(
+            q.x.clamp(local.min[0], local.max[0]),
+            q.y.clamp(local.min[1], local.max[1]),
+            q.z.clamp(local.min[2], local.max[2]),
+        );
+        closed_forms::field(self.effect.name(), &local, &self.params, &clamped)
+            .map(|u| self.frame.to_cad(&u))
+    }
+}
+
+impl DisplacementField for EffectInstance {
+    #[inline]
+    fn displacement(&self, p: &Point3) -> Vector3 {
+        if !self.applies_at(p) {
+            return Vector3::zeros();
+        }
+        let q = self.frame.to_local(p);
+        self.frame.to_cad(&self.ffd.displacement(&q))
+    }
+
+    fn displacement_jacobian(&self, p: &Point3) -> Matrix3 {
+        if !self.applies_at(p) {
+            return Matrix3::zeros();
+        }
+        let q = self.frame.to_local(p);
+        let r = self.frame.rotation();
+        r * self.ffd.displacement_jacobian(&q) * r.transpose()
+    }
+}
+
+/// Validates `params` for `effect` on the local cuboid: count, ranges, coupled conditions.
+pub fn validate_params(effect: &dyn Effect, c: &Cuboid, params: &[f64]) -> Result<(), ModelError> {
+    let specs = effect.params();
+    if params.len() != specs.len() {
+        return Err(ModelError::ParamCount {
+            effect: effect.name().into(),
+            expected: specs.len(),
+            got: params.len(),
+        });
+    }
+    for ((spec, range), v) in specs.iter().zip(effect.ranges(c)).zip(params) {
+        if !range.contains(*v) {
+            return Err(ModelError::ParamRange {
+                effect: effect.name().into(),
+                param: spec.name.into(),
+                value: *v,
+                range: range.describe(),
+            });
+        }
+    }
+    effect.check_coupled(c, params)
+}
+
+fn build_ffd(effect: &dyn Effect, c: &Cuboid, params: &[f64]) -> Result<Ffd, ModelError> {
+    let inner = effect.inner_breakpoints(c, params);
+    let orders = effect.orders();
+    let bases = [
+        BSplineBasis::new(orders[0], c.min[0], c.max[0], &inner[0])?,
+        BSplineBasis::new(orders[1], c.min[1], c.max[1], &inner[1])?,
+        BSplineBasis::new(orders[2], c.min[2], c.max[2], &inner[2])?,
+    ];
+    let id = Ffd::identity(*c, bases.clone())?;
+    let identity = id.identity_control_points();
+    let d = effect.control_displacements(c, params, id.counts(), &identity);
+    Ffd::new(*c, bases, d)
+}
+
+fn param_rates(effect: &dyn Effect, c: &Cuboid, params: &[f64], ffd: &Ffd, m: usize) -> ParamRates {
+    let inner_rates = effect.breakpoint_rates(c, params, m);
+    let orders = effect.orders();
+    let knot_rates = std::array::from_fn(|a| {
+        let r = &inner_rates[a];
+        if r.iter().all(|v| *v == 0.0) {
+            None
+        } else {
+            // clamped ends do not move: k zeros, the inner rates, k zeros
+            let mut kr = vec![0.0; orders[a]];
+            kr.extend_from_slice(r);
+            kr.extend(std::iter::repeat_n(0.0, orders[a]));
+            Some(kr)
+        }
+    });
+    // ΔP is affine in every parameter (EFFECTS.md defines each as a parameter times a fixed
+    // pattern), so the symmetric difference with a unit step is its exact derivative.
+    let identity = ffd.identity_control_points();
+    let mut plus = params.to_vec();
+    let mut minus = params.to_vec();
+    plus[m] += 0.5;
+    minus[m] -= 0.5;
+    let dp = effect.control_displacements(c, &plus, ffd.counts(), &identity);
+    let dm = effect.control_displacements(c, &minus, ffd.counts(), &identity);
+    let cr: Vec<Vector3> = dp.iter().zip(&dm).map(|(a, b)| a - b).collect();
+    let control_rates = if cr.iter().all(|v| *v == Vector3::zeros()) {
+        None
+    } else {
+        Some(cr)
+    };
+    ParamRates {
+        knot_rates,
+        control_rates,
+    }
+}
+
+/// Closed forms of EFFECTS.md, written independently of the B-spline code, as oracles.
+pub mod closed_forms {
+    use super::*;
+
+    fn q(s: f64, w: f64) -> f64 {
+        if s < w {
+            (1.0 - s / w).powi(2)
+        } else {
+            0.0
+        }
+    }
+
+    /// `u(p)` for a point inside the local cuboid `c`.
+    pub fn field(name: &str, c: &Cuboid, t: &[f64], p: &Point3) -> Option<Vector3> {
+        let [x0, y0, z0] = c.min;
+        let [x1, y1, z1] = c.max;
+        let (w, h) = (y1 - y0, z1 - z0);
+        match name {
+            "curling" => {
+                let (d, h1, h2) = (t[0], t[1], t[2]);
+                let s = (p.x - x0).min(x1 - p.x);
+                let zeta = (p.z - z0) / h;
+                Some(Vector3::new(
+                    0.0,
+                    0.0,
+                    (h1 * (1.0 - zeta) + h2 * zeta) * q(s, d),
+                ))
+            }
+            "trapezoid" => {
+                let (b, hh) = (t[0], t[1]);
+                let lin = |s: f64| if s < hh { 1.0 - s / hh } else { 0.0 };
+                let sx = lin(p.x - x0) - lin(x1 - p.x);
+                Some(Vector3::new(b * sx * q(p.z - z0, hh), 0.0, 0.0))
+            }
+            "blocked_shrinkage" => {
+                let (hh, d1, d2, lambda) = (t[0], t[1], t[2], t[3]);
+                let s = (p.x - x0).min(x1 - p.x) - d1;
+                let g = if s <= 0.0 {
+                    0.0
+                } else if s <= lambda * d2 {
+                    s * s / (lambda * d2 * d2)
+                } else if s < d2 {
+                    1.0 - (d2 - s).powi(2) / ((1.0 - lambda) * d2 * d2)
+                } else {
+                    1.0
+                };
+                let eta = (p.y - y0) / w;
+                Some(Vector3::new(0.0, hh * (2.0 * eta - 1.0) * g, 0.0))
+            }
+            "pincushion" => {
+                let b = t[0];
+                let lo = [x0, y0, z0];
+                let hi = [x1, y1, z1];
+                let pc = [p.x, p.y, p.z];
+                let mid = |a: usize| 1.0 - q(pc[a] - lo[a], b) - q(hi[a] - pc[a], b);
+                let mut u = Vector3::zeros();
+                for a in 0..3 {
+                    let (o1, o2) = ((a + 1) % 3, (a + 2) % 3);
+                    let across = mid(o1) * mid(o2);
+                    let (tneg, tpos) = (t[1 + 2 * a], t[2 + 2 * a]);
+                    u[a] = across * (tneg * q(pc[a] - lo[a], b) - tpos * q(hi[a] - pc[a], b));
+                }
+                Some(u)
+            }
+            "shrinkage" => {
+                let cc = c.center();
+                Some(Vector3::new(
+                    -t[0] * (p.x - cc.x),
+                    -t[1] * (p.y - cc.y),
+                    -t[2] * (p.z - cc.z),
+                ))
+            }
+            _ => None,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests;

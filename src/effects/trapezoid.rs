@@ -1,0 +1,115 @@
+//! Trapezoid deformation — `trapezoid(b, h)`, position dependent (EFFECTS.md §2, paper
+//! §3.2, Fig. 5).
+//!
+//! X: order 2, inner `x0+h`, `x1−h` (4); Y: order 2 (2); Z: order 3, inner `z0+h/2`,
+//! `z0+h` (5): 40 control points. `ΔP_ijk = (s_i b v_k, 0, 0)`, `s = (+1, 0, 0, −1)`,
+//! `v = (1, 1/2, 0, 0, 0)`. The end faces perpendicular to X move inward by `b` at the down
+//! skin; evaluated, the shift is `b (1 − (z−z0)/h)²` below `z0+h` (a single parabola: the
+//! control values 1, ½, 0 at those knots reproduce it), fading linearly over `h` into the
+//! part. The faces perpendicular to Y take a second instance turned 90° about Z.
+
+use super::{Effect, EffectClass, ParamKind, ParamSpec, ValidRange};
+use crate::error::ModelError;
+use crate::geometry::{Cuboid, Point3, Vector3};
+
+#[derive(Debug, Clone, Copy)]
+pub struct Trapezoid;
+
+const PARAMS: &[ParamSpec] = &[
+    ParamSpec {
+        name: "b",
+        unit: "mm",
+        meaning: "inward shift of the end faces at the down skin",
+        kind: ParamKind::Amplitude,
+    },
+    ParamSpec {
+        name: "h",
+        unit: "mm",
+        meaning:
+            "height above the down skin at which the shift vanishes (also its depth into the part)",
+        kind: ParamKind::Breakpoint,
+    },
+];
+
+impl Effect for Trapezoid {
+    fn name(&self) -> &'static str {
+        "trapezoid"
+    }
+    fn class(&self) -> EffectClass {
+        EffectClass::PositionDependent
+    }
+    fn description(&self) -> &'static str {
+        "side faces perpendicular to X lean inward towards the down skin, with a rounded lower edge"
+    }
+    fn params(&self) -> &'static [ParamSpec] {
+        PARAMS
+    }
+    fn orders(&self) -> [usize; 3] {
+        [2, 2, 3]
+    }
+    fn ranges(&self, c: &Cuboid) -> Vec<ValidRange> {
+        let [l, _, h] = c.extent();
+        vec![
+            ValidRange { lo: 0.0, hi: h },
+            ValidRange {
+                lo: 0.0,
+                hi: h.min(l / 2.0),
+            },
+        ]
+    }
+    fn check_coupled(&self, _c: &Cuboid, t: &[f64]) -> Result<(), ModelError> {
+        if t[0] >= t[1] {
+            return Err(ModelError::ParamRange {
+                effect: "trapezoid".into(),
+                param: "b".into(),
+                value: t[0],
+                range: format!("(0, h = {}) (b < h is required)", t[1]),
+            });
+        }
+        Ok(())
+    }
+    fn inner_breakpoints(&self, c: &Cuboid, t: &[f64]) -> [Vec<f64>; 3] {
+        let h = t[1];
+        [
+            vec![c.min[0] + h, c.max[0] - h],
+            vec![],
+            vec![c.min[2] + h / 2.0, c.min[2] + h],
+        ]
+    }
+    fn breakpoint_rates(&self, _c: &Cuboid, _t: &[f64], m: usize) -> [Vec<f64>; 3] {
+        if m == 1 {
+            [vec![1.0, -1.0], vec![], vec![0.5, 1.0]]
+        } else {
+            [vec![0.0, 0.0], vec![], vec![0.0, 0.0]]
+        }
+    }
+    fn control_displacements(
+        &self,
+        _c: &Cuboid,
+        t: &[f64],
+        n: [usize; 3],
+        _id: &[Point3],
+    ) -> Vec<Vector3> {
+        let s = [1.0, 0.0, 0.0, -1.0];
+        let v = [1.0, 0.5, 0.0, 0.0, 0.0];
+        let mut out = Vec::with_capacity(n[0] * n[1] * n[2]);
+        for vk in v {
+            for _j in 0..n[1] {
+                for si in s {
+                    out.push(Vector3::new(si * t[0] * vk, 0.0, 0.0));
+                }
+            }
+        }
+        out
+    }
+    fn breakpoint_text(&self) -> [&'static str; 3] {
+        ["x0+h, x1-h", "none", "z0+h/2, z0+h"]
+    }
+    fn control_point_count(&self) -> usize {
+        40
+    }
+    fn example(&self, c: &Cuboid) -> Vec<f64> {
+        let h = 0.65 * c.extent()[2].min(c.extent()[0] / 2.0);
+        vec![0.066 * h, h]
+    }
+}
