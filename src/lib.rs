@@ -18,4 +18,8 @@ pub mod bspline;
 pub mod effects;
 pub mod error;
 pub mod ffd;
+pub mod fitfile;
 pub mod geometry;
+pub mod io;
+pub mod mesh;
+pub mod recipe;

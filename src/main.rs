@@ -1,1 +1,77 @@
-fn main() {}
+//! `warpfit` — the command-line layer. It parses arguments, calls the library and reports;
+//! all logic lives in the `warpfit` library (see `src/lib.rs`).
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+mod cli;
+
+#[derive(Parser)]
+#[command(
+    name = "warpfit",
+    version,
+    about = "Fit, explain and compensate the warpage of 3D-printed parts (mm)"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Read an STL or a scan and print what it holds.
+    Info(cli::info::Args),
+    /// The effect catalogue: parameters, orders, break-points, control points.
+    Effects(cli::effects::Args),
+    /// Write a reference part as STL.
+    Part(cli::part::Args),
+    /// Synthetic laser-line scan of a part warped by a recipe.
+    Simulate(cli::simulate::Args),
+    /// Register a scan to the CAD and fit the listed effects.
+    Fit(cli::fit::Args),
+    /// Write the pre-deformed (compensated) STL of a fit.
+    Compensate(cli::compensate::Args),
+    /// Compensation factors from prints made with and without pre-compensation.
+    Calibrate(cli::calibrate::Args),
+    /// Regress effect parameters against process factors of a study.
+    Regress(cli::regress::Args),
+    /// Predict parameters (with 90 % intervals) on a grid of process settings.
+    Table(cli::table::Args),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Info(a) => cli::info::run(a),
+        Command::Effects(a) => cli::effects::run(a),
+        Command::Part(a) => cli::part::run(a),
+        Command::Simulate(a) => cli::simulate::run(a),
+        Command::Fit(a) => cli::fit::run(a),
+        Command::Compensate(a) => cli::compensate::run(a),
+        Command::Calibrate(a) => cli::calibrate::run(a),
+        Command::Regress(a) => cli::regress::run(a),
+        Command::Table(a) => cli::table::run(a),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            // one line: the error chain, outermost first (no backtrace even with RUST_BACKTRACE)
+            let chain: Vec<String> = e.chain().map(|c| c.to_string()).collect();
+            let mut line = String::from("warpfit: error: ");
+            let mut last = String::new();
+            for (i, c) in chain.iter().enumerate() {
+                if i > 0 && last.contains(c.as_str()) {
+                    continue;
+                }
+                if i > 0 {
+                    line.push_str(": ");
+                }
+                line.push_str(c);
+                last = c.clone();
+            }
+            eprintln!("{}", line.replace('\n', " "));
+            ExitCode::from(1)
+        }
+    }
+}

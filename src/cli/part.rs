@@ -1,0 +1,8 @@
+//! `warpfit part` (INTERFACE.md). Being written.
+
+#[derive(clap::Args)]
+pub struct Args {}
+
+pub fn run(_args: Args) -> anyhow::Result<()> {
+    anyhow::bail!("'part' is not available in this build yet")
+}

@@ -1,0 +1,8 @@
+//! `warpfit simulate` (INTERFACE.md). Being written.
+
+#[derive(clap::Args)]
+pub struct Args {}
+
+pub fn run(_args: Args) -> anyhow::Result<()> {
+    anyhow::bail!("'simulate' is not available in this build yet")
+}

@@ -1,0 +1,8 @@
+//! `warpfit table` (INTERFACE.md). Being written.
+
+#[derive(clap::Args)]
+pub struct Args {}
+
+pub fn run(_args: Args) -> anyhow::Result<()> {
+    anyhow::bail!("'table' is not available in this build yet")
+}

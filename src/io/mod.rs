@@ -1,0 +1,37 @@
+//! Reading and writing files: meshes (STL), scans (PLY, XYZ, E57), and the atomic write
+//! that every output goes through. Every reader validates; errors name the file and where.
+
+use std::io::Write;
+use std::path::Path;
+
+use crate::error::IoError;
+
+/// Writes `bytes` to `path` through a temporary file in the same folder and a rename, so
+/// that a failure never leaves a half-written file behind.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), IoError> {
+    write_atomic_with(path, |w| w.write_all(bytes))
+}
+
+/// Like [`write_atomic`], with a writer callback (for large outputs).
+pub fn write_atomic_with(
+    path: &Path,
+    write: impl FnOnce(&mut std::io::BufWriter<&mut std::fs::File>) -> std::io::Result<()>,
+) -> Result<(), IoError> {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    let mut tmp = tempfile::Builder::new()
+        .prefix(".warpfit-")
+        .suffix(".tmp")
+        .tempfile_in(dir)
+        .map_err(|e| IoError::io(path, e))?;
+    {
+        let mut w = std::io::BufWriter::new(tmp.as_file_mut());
+        write(&mut w).map_err(|e| IoError::io(path, e))?;
+        w.flush().map_err(|e| IoError::io(path, e))?;
+    }
+    tmp.as_file().sync_all().map_err(|e| IoError::io(path, e))?;
+    tmp.persist(path).map_err(|e| IoError::io(path, e.error))?;
+    Ok(())
+}
