@@ -35,3 +35,23 @@ pub fn write_atomic_with(
     tmp.persist(path).map_err(|e| IoError::io(path, e.error))?;
     Ok(())
 }
+
+pub mod e57;
+pub mod ply;
+pub mod scan;
+pub mod stl;
+pub mod xyz;
+
+pub use ply::write_ply;
+pub use scan::{read_scan, scan_format, ScanFormat};
+pub use stl::{write_stl, MeshRead};
+
+/// Reads the nominal CAD: an STL, binary or ASCII, validated (see [`stl`]).
+pub fn read_mesh(path: &Path) -> Result<MeshRead, IoError> {
+    stl::read_stl(path)
+}
+
+/// Whether `path` names a mesh (an `.stl`, any case) rather than a scan.
+pub fn is_mesh_path(path: &Path) -> bool {
+    scan::extension(path).as_deref() == Some("stl")
+}
