@@ -15,6 +15,7 @@
 //!    [`recipe`] — several effect instances superposed.
 //! 4. [`parts`], [`simulate`] — reference parts and a laser-line scanner simulator.
 pub mod bspline;
+pub mod compensation;
 pub mod distance;
 pub mod effects;
 pub mod error;

@@ -1,0 +1,143 @@
+//! PNG plot of the predicted surface deviation along X (mm), before and after compensation
+//! ([`super::predict`]): the largest |deviation| in each slab of the part, on one scale, and
+//! the compensated print alone on its own scale below.
+
+use std::path::Path;
+
+use plotters::prelude::*;
+
+use super::predict::Prediction;
+use crate::error::IoError;
+
+/// Registers the embedded DejaVu font as `sans-serif` (plotters' `ab_glyph` backend draws
+/// no text without it).
+fn register_font() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        // the embedded font is valid; a failure would only leave the plot without text
+        let _ = plotters::style::register_font(
+            "sans-serif",
+            FontStyle::Normal,
+            dejavu::sans::regular(),
+        );
+    });
+}
+
+/// Writes the profile of `pred` to `path` (PNG), atomically. `title` heads the plot.
+pub fn plot_profile(path: &Path, pred: &Prediction, title: &str) -> Result<(), IoError> {
+    register_font();
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    let tmp = tempfile::Builder::new()
+        .prefix(".warpfit-")
+        .suffix(".png")
+        .tempfile_in(dir)
+        .map_err(|e| IoError::io(path, e))?;
+    draw(tmp.path(), pred, title).map_err(|e| IoError::format(path, format!("plot: {e}")))?;
+    tmp.persist(path).map_err(|e| IoError::io(path, e.error))?;
+    Ok(())
+}
+
+fn draw(
+    file: &Path,
+    pred: &Prediction,
+    title: &str,
+) -> Result<(), Box<dyn std::error::Error + 'static>> {
+    let root = BitMapBackend::new(file, (1000, 760)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let root = root.titled(title, ("sans-serif", 22))?;
+    let (top, bottom) = root.split_vertically(400);
+    let bins: Vec<_> = pred.profile.iter().filter(|b| b.samples > 0).collect();
+    let (x0, x1) = match (pred.profile.first(), pred.profile.last()) {
+        (Some(a), Some(b)) if b.x_max > a.x_min => (a.x_min, b.x_max),
+        _ => (0.0, 1.0),
+    };
+    let mid = |b: &crate::compensation::ProfileBin| 0.5 * (b.x_min + b.x_max);
+    let nice_max = |m: f64| if m > 0.0 { m * 1.1 } else { 1e-3 };
+
+    let before_max = bins.iter().map(|b| b.before_max).fold(0.0, f64::max);
+    let after_max = bins.iter().map(|b| b.after_max).fold(0.0, f64::max);
+    let y_top = nice_max(before_max.max(after_max));
+    let mut chart = ChartBuilder::on(&top)
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(70)
+        .caption(
+            format!(
+                "predicted |deviation| from the nominal (max per slab): RMS {:.4} → {:.4} mm, max {:.4} → {:.4} mm",
+                pred.before.surface.rms,
+                pred.after.surface.rms,
+                pred.before.surface.max,
+                pred.after.surface.max
+            ),
+            ("sans-serif", 15),
+        )
+        .build_cartesian_2d(x0..x1, 0.0..y_top)?;
+    chart
+        .configure_mesh()
+        .x_desc("X (mm, CAD frame)")
+        .y_desc("deviation (mm)")
+        .draw()?;
+    let red = RGBColor(200, 40, 40);
+    let blue = RGBColor(30, 90, 200);
+    chart
+        .draw_series(LineSeries::new(
+            bins.iter().map(|b| (mid(b), b.before_max)),
+            red.stroke_width(2),
+        ))?
+        .label("uncompensated print")
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], red.stroke_width(2)));
+    chart
+        .draw_series(LineSeries::new(
+            bins.iter().map(|b| (mid(b), b.after_max)),
+            blue.stroke_width(2),
+        ))?
+        .label("compensated print")
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], blue.stroke_width(2)));
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::UpperMiddle)
+        .draw()?;
+
+    let mut chart = ChartBuilder::on(&bottom)
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(70)
+        .caption(
+            "compensated print alone (max and RMS per slab)",
+            ("sans-serif", 15),
+        )
+        .build_cartesian_2d(x0..x1, 0.0..nice_max(after_max))?;
+    chart
+        .configure_mesh()
+        .x_desc("X (mm, CAD frame)")
+        .y_desc("deviation (mm)")
+        .draw()?;
+    chart
+        .draw_series(LineSeries::new(
+            bins.iter().map(|b| (mid(b), b.after_max)),
+            blue.stroke_width(2),
+        ))?
+        .label("max")
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], blue.stroke_width(2)));
+    let light = RGBColor(120, 170, 240);
+    chart
+        .draw_series(LineSeries::new(
+            bins.iter().map(|b| (mid(b), b.after_rms)),
+            light.stroke_width(1),
+        ))?
+        .label("RMS")
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], light.stroke_width(1)));
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::UpperMiddle)
+        .draw()?;
+    root.present()?;
+    Ok(())
+}

@@ -1,0 +1,516 @@
+//! Adaptive, crack-free refinement of a triangle mesh under a point map `M` (EFFECTS.md §6:
+//! "a curved field cannot be carried by large flat triangles").
+//!
+//! Every vertex carries its nominal position `x` (on the input surface, mm) and its mapped
+//! position `M(x)`. The output surface is the flat triangle through the mapped corners; the
+//! *mapped surface* is `M` applied to the nominal triangle. The chordal error of a triangle is
+//! estimated at sample points with barycentric weights `w`:
+//!
+//! `e(w) = | n̂ · (M(Σ wᵢ xᵢ) − Σ wᵢ M(xᵢ)) |`,
+//!
+//! with `n̂` the unit normal of the mapped triangle: the distance of the mapped surface point
+//! from the plane of the output triangle. Tangential differences are left out on purpose —
+//! they slide the surface within itself and change no geometry (a field that varies along a
+//! face, like shrinkage on the top face, needs no refinement).
+//!
+//! Samples: a barycentric grid of `n` steps per edge (`n` even, at least 2, so that the edge
+//! midpoint is on the grid; `n ≈ longest edge / sample_spacing`, capped at [`MAX_STEPS`]),
+//! plus the centroid when `n = 2`. The spacing comes from the field's finest feature (the
+//! shortest knot span of the effects), so that a bump narrower than a big CAD triangle is
+//! not missed between samples.
+//!
+//! Refinement splits *edges*, never triangles alone, so neighbours always agree (no
+//! T-junctions, no cracks). Per pass:
+//! 1. every new triangle is evaluated; an edge whose samples exceed the tolerance is marked,
+//!    and if only the interior does, the triangle's longest edge is marked;
+//! 2. closure (Rivara's longest-edge rule): a triangle with any marked edge gets its longest
+//!    edge marked too, propagated to neighbours until nothing changes — this keeps the angles
+//!    bounded under repeated splitting;
+//! 3. every marked edge gets one midpoint vertex `(x_a + x_b)/2`, mapped once (shared by both
+//!    sides); each triangle is split by one of the four longest-edge bisection patterns
+//!    (1, 2, 3 or 4 children, orientation kept).
+//!
+//! A triangle whose longest nominal edge is shorter than `min_edge` is not split on its own
+//! account (it may still be split for a neighbour): this bounds the work where the field is
+//! discontinuous (an effect's margin boundary), and such triangles are counted as
+//! *unresolved*. Untouched triangles are never re-evaluated: a flat region keeps its big
+//! triangles.
+//!
+//! Evaluations run in parallel per edge and per triangle; results are collected in index
+//! order and every decision is made sequentially, so the output does not depend on the number
+//! of threads.
+
+use rayon::prelude::*;
+
+use super::CompensationError;
+use crate::error::ModelError;
+use crate::geometry::{Point3, Vector3};
+use crate::mesh::TriMesh;
+
+/// Largest number of grid steps per edge of one triangle's error samples.
+pub const MAX_STEPS: usize = 64;
+
+/// A point map `x ↦ M(x)` (mm → mm), e.g. the compensation map.
+pub trait PointMap: Sync {
+    fn map_point(&self, x: &Point3) -> Result<Point3, ModelError>;
+}
+
+impl<F: Fn(&Point3) -> Result<Point3, ModelError> + Sync> PointMap for F {
+    fn map_point(&self, x: &Point3) -> Result<Point3, ModelError> {
+        self(x)
+    }
+}
+
+/// Stopping rules and sampling of [`refine`].
+#[derive(Clone, Copy, Debug)]
+pub struct RefineOptions {
+    /// Largest chordal error (mm) of an output triangle against the mapped surface.
+    pub tolerance: f64,
+    /// Triangles with a longest nominal edge below this (mm) are not split on their own.
+    pub min_edge: f64,
+    /// The refinement fails rather than produce more triangles than this.
+    pub max_triangles: usize,
+    /// Target distance (mm) between error samples on a big triangle.
+    pub sample_spacing: f64,
+}
+
+/// What the refinement did.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct RefineStats {
+    pub input_triangles: usize,
+    pub output_triangles: usize,
+    pub output_vertices: usize,
+    /// Splitting passes made.
+    pub passes: usize,
+    /// Largest estimated chordal error (mm) of an output triangle.
+    pub max_chordal_error: f64,
+    /// Output triangles still above the tolerance (below `min_edge`, not split further).
+    pub unresolved_triangles: usize,
+    /// Point-map evaluations spent (vertices, midpoints and samples).
+    pub map_evaluations: usize,
+}
+
+/// The refined mesh: nominal and mapped positions of every vertex, one topology.
+#[derive(Clone, Debug)]
+pub struct Refined {
+    pub nominal: Vec<Point3>,
+    pub mapped: Vec<Point3>,
+    pub triangles: Vec<[u32; 3]>,
+    pub stats: RefineStats,
+}
+
+/// Maps every vertex of `mesh` and refines until every output triangle's chordal error is at
+/// most `opts.tolerance` (or its edges are below `opts.min_edge`). The topology of `mesh` is
+/// kept: a closed, consistently oriented input gives a closed, consistently oriented output.
+pub fn refine(
+    mesh: &TriMesh,
+    map: &impl PointMap,
+    opts: &RefineOptions,
+) -> Result<Refined, CompensationError> {
+    if !(opts.tolerance.is_finite() && opts.tolerance > 0.0) {
+        return Err(CompensationError::Tolerance(opts.tolerance));
+    }
+    let spacing = if opts.sample_spacing.is_finite() && opts.sample_spacing > 0.0 {
+        opts.sample_spacing
+    } else {
+        f64::INFINITY
+    };
+    let mut nominal = mesh.vertices().to_vec();
+    let mut mapped: Vec<Point3> = map_all(map, &nominal)
+        .map_err(|(vertex, source)| CompensationError::Vertex { vertex, source })?;
+    let mut evaluations = nominal.len();
+    let mut triangles = mesh.triangles().to_vec();
+    let mut fresh = vec![true; triangles.len()];
+    let mut error = vec![0.0f64; triangles.len()];
+    let mut passes = 0;
+    loop {
+        let edges = EdgeTable::build(&triangles);
+        // Midpoints of the edges of new triangles: samples now, vertices if the edge splits.
+        let wanted: Vec<u32> = (0..edges.len() as u32)
+            .filter(|&e| edges.half_edges(e).iter().any(|&h| fresh[(h / 3) as usize]))
+            .collect();
+        let wanted_points: Vec<Point3> = wanted
+            .iter()
+            .map(|&e| edges.midpoint(e, &nominal))
+            .collect();
+        let wanted_mapped =
+            map_all(map, &wanted_points).map_err(|(i, source)| CompensationError::Sample {
+                triangle: edges.first_triangle(wanted[i]),
+                source,
+            })?;
+        evaluations += wanted.len();
+        let mut edge_mid: Vec<Option<Point3>> = vec![None; edges.len()];
+        for (e, m) in wanted.iter().zip(wanted_mapped) {
+            edge_mid[*e as usize] = Some(m);
+        }
+
+        let todo: Vec<usize> = (0..triangles.len()).filter(|&t| fresh[t]).collect();
+        let evals: Vec<Result<TriangleEval, CompensationError>> = todo
+            .par_iter()
+            .map(|&t| {
+                let tri = triangles[t];
+                let mids = std::array::from_fn(|i| {
+                    let e = edges.edge_of(3 * t + i);
+                    edge_mid[e as usize].map(|m| (edges.midpoint(e, &nominal), m))
+                });
+                evaluate(&tri, &nominal, &mapped, &mids, map, opts, spacing).map_err(|source| {
+                    CompensationError::Sample {
+                        triangle: t,
+                        source,
+                    }
+                })
+            })
+            .collect();
+        let mut edge_marked = vec![false; edges.len()];
+        let mut any = false;
+        for (&t, ev) in todo.iter().zip(evals) {
+            let ev = ev?;
+            evaluations += ev.evaluations;
+            error[t] = ev.error;
+            fresh[t] = false;
+            for (i, marked) in ev.marks.iter().enumerate() {
+                if *marked {
+                    edge_marked[edges.edge_of(3 * t + i) as usize] = true;
+                    any = true;
+                }
+            }
+        }
+        if !any {
+            break;
+        }
+        passes += 1;
+        close_longest_edge(&triangles, &nominal, &edges, &mut edge_marked);
+
+        // The new triangle count, checked before anything is allocated.
+        let extra: usize = (0..triangles.len())
+            .map(|t| {
+                (0..3)
+                    .filter(|&i| edge_marked[edges.edge_of(3 * t + i) as usize])
+                    .count()
+            })
+            .sum();
+        if triangles.len() + extra > opts.max_triangles {
+            return Err(CompensationError::TooManyTriangles {
+                limit: opts.max_triangles,
+                tolerance: opts.tolerance,
+            });
+        }
+
+        // One midpoint vertex per marked edge, in edge order (deterministic ids).
+        let missing: Vec<u32> = (0..edges.len() as u32)
+            .filter(|&e| edge_marked[e as usize] && edge_mid[e as usize].is_none())
+            .collect();
+        let missing_points: Vec<Point3> = missing
+            .iter()
+            .map(|&e| edges.midpoint(e, &nominal))
+            .collect();
+        let missing_mapped =
+            map_all(map, &missing_points).map_err(|(i, source)| CompensationError::Sample {
+                triangle: edges.first_triangle(missing[i]),
+                source,
+            })?;
+        evaluations += missing.len();
+        for (e, m) in missing.iter().zip(missing_mapped) {
+            edge_mid[*e as usize] = Some(m);
+        }
+        let mut mid_vertex = vec![u32::MAX; edges.len()];
+        for e in 0..edges.len() {
+            if edge_marked[e] {
+                if let Some(m) = edge_mid[e] {
+                    mid_vertex[e] = nominal.len() as u32;
+                    nominal.push(edges.midpoint(e as u32, &nominal));
+                    mapped.push(m);
+                }
+            }
+        }
+
+        let mut next = Vec::with_capacity(triangles.len() + extra);
+        let mut next_fresh = Vec::with_capacity(triangles.len() + extra);
+        let mut next_error = Vec::with_capacity(triangles.len() + extra);
+        for (t, tri) in triangles.iter().enumerate() {
+            let mids: [u32; 3] =
+                std::array::from_fn(|i| mid_vertex[edges.edge_of(3 * t + i) as usize]);
+            if mids.iter().all(|&m| m == u32::MAX) {
+                next.push(*tri);
+                next_fresh.push(false);
+                next_error.push(error[t]);
+                continue;
+            }
+            let l = longest_edge(tri, &nominal);
+            for child in split(tri, &mids, l) {
+                next.push(child);
+                next_fresh.push(true);
+                next_error.push(0.0);
+            }
+        }
+        triangles = next;
+        fresh = next_fresh;
+        error = next_error;
+    }
+    let max_chordal_error = error.iter().copied().fold(0.0, f64::max);
+    let unresolved_triangles = error.iter().filter(|e| **e > opts.tolerance).count();
+    Ok(Refined {
+        stats: RefineStats {
+            input_triangles: mesh.triangles().len(),
+            output_triangles: triangles.len(),
+            output_vertices: nominal.len(),
+            passes,
+            max_chordal_error,
+            unresolved_triangles,
+            map_evaluations: evaluations,
+        },
+        nominal,
+        mapped,
+        triangles,
+    })
+}
+
+/// Maps `points` in parallel; the first failure in index order is returned with its index.
+fn map_all(map: &impl PointMap, points: &[Point3]) -> Result<Vec<Point3>, (usize, ModelError)> {
+    let results: Vec<Result<Point3, ModelError>> =
+        points.par_iter().map(|p| map.map_point(p)).collect();
+    let mut out = Vec::with_capacity(points.len());
+    for (i, r) in results.into_iter().enumerate() {
+        out.push(r.map_err(|e| (i, e))?);
+    }
+    Ok(out)
+}
+
+/// The undirected edges of a triangle list: half-edge `3t + i` runs from corner `i` to
+/// corner `i + 1` of triangle `t`. Edge ids follow the sorted vertex pair `(lo, hi)`.
+struct EdgeTable {
+    /// Edge id of every half-edge.
+    edge_of: Vec<u32>,
+    /// Vertex pair `(lo, hi)` of every edge.
+    ends: Vec<[u32; 2]>,
+    /// Half-edges grouped by edge: those of edge `e` are `grouped[start[e]..start[e+1]]`.
+    grouped: Vec<u32>,
+    start: Vec<u32>,
+}
+
+impl EdgeTable {
+    fn build(triangles: &[[u32; 3]]) -> EdgeTable {
+        let mut keys: Vec<(u64, u32)> = triangles
+            .par_iter()
+            .enumerate()
+            .flat_map_iter(|(t, tri)| {
+                (0..3).map(move |i| {
+                    let (a, b) = (tri[i], tri[(i + 1) % 3]);
+                    let (lo, hi) = if a < b { (a, b) } else { (b, a) };
+                    (((lo as u64) << 32) | hi as u64, (3 * t + i) as u32)
+                })
+            })
+            .collect();
+        // keys are unique (the half-edge index), so the unstable sort is deterministic
+        keys.par_sort_unstable();
+        let mut edge_of = vec![0u32; keys.len()];
+        let mut ends = Vec::with_capacity(keys.len() / 2 + 1);
+        let mut grouped = Vec::with_capacity(keys.len());
+        let mut start = Vec::with_capacity(keys.len() / 2 + 2);
+        let mut last = u64::MAX;
+        for (key, h) in keys {
+            if key != last {
+                start.push(grouped.len() as u32);
+                ends.push([(key >> 32) as u32, (key & 0xffff_ffff) as u32]);
+                last = key;
+            }
+            edge_of[h as usize] = (ends.len() - 1) as u32;
+            grouped.push(h);
+        }
+        start.push(grouped.len() as u32);
+        EdgeTable {
+            edge_of,
+            ends,
+            grouped,
+            start,
+        }
+    }
+    fn len(&self) -> usize {
+        self.ends.len()
+    }
+    #[inline]
+    fn edge_of(&self, half_edge: usize) -> u32 {
+        self.edge_of[half_edge]
+    }
+    /// The first triangle (in index order) that has edge `e`.
+    fn first_triangle(&self, e: u32) -> usize {
+        self.half_edges(e)
+            .iter()
+            .map(|&h| (h / 3) as usize)
+            .min()
+            .unwrap_or(0)
+    }
+    fn half_edges(&self, e: u32) -> &[u32] {
+        let e = e as usize;
+        &self.grouped[self.start[e] as usize..self.start[e + 1] as usize]
+    }
+    /// Nominal midpoint, computed from the ordered pair so both sides get the same bits.
+    fn midpoint(&self, e: u32, nominal: &[Point3]) -> Point3 {
+        let [lo, hi] = self.ends[e as usize];
+        nominal[lo as usize] + (nominal[hi as usize] - nominal[lo as usize]) * 0.5
+    }
+}
+
+/// Local index `i` of the longest edge (corner `i` → `i + 1`) in nominal coordinates; ties
+/// go to the lowest index.
+fn longest_edge(tri: &[u32; 3], nominal: &[Point3]) -> usize {
+    let len_sq =
+        |i: usize| (nominal[tri[(i + 1) % 3] as usize] - nominal[tri[i] as usize]).norm_squared();
+    let (l0, l1, l2) = (len_sq(0), len_sq(1), len_sq(2));
+    if l0 >= l1 && l0 >= l2 {
+        0
+    } else if l1 >= l2 {
+        1
+    } else {
+        2
+    }
+}
+
+/// Rivara's closure: a triangle with a marked edge has its longest edge marked, propagated
+/// across neighbours until stable.
+fn close_longest_edge(
+    triangles: &[[u32; 3]],
+    nominal: &[Point3],
+    edges: &EdgeTable,
+    marked: &mut [bool],
+) {
+    let has_mark =
+        |t: usize, marked: &[bool]| (0..3).any(|i| marked[edges.edge_of(3 * t + i) as usize]);
+    let mut stack: Vec<usize> = (0..triangles.len())
+        .filter(|&t| has_mark(t, marked))
+        .rev()
+        .collect();
+    while let Some(t) = stack.pop() {
+        let l = longest_edge(&triangles[t], nominal);
+        let e = edges.edge_of(3 * t + l) as usize;
+        if marked[e] || !has_mark(t, marked) {
+            continue;
+        }
+        marked[e] = true;
+        for &h in edges.half_edges(e as u32) {
+            stack.push((h / 3) as usize);
+        }
+    }
+}
+
+/// The children of `tri` whose edges have midpoint vertices `mids[i]` (`u32::MAX`: not
+/// split); the longest edge `l` is split whenever any is. Longest-edge bisection patterns,
+/// with the triangle rotated to `(a, b, c)` so that `ab` is the longest edge, `m` its
+/// midpoint, `n` that of `bc` and `k` that of `ca`. Orientation is kept.
+fn split(tri: &[u32; 3], mids: &[u32; 3], l: usize) -> Vec<[u32; 3]> {
+    let a = tri[l];
+    let b = tri[(l + 1) % 3];
+    let c = tri[(l + 2) % 3];
+    let m = mids[l];
+    let n = mids[(l + 1) % 3];
+    let k = mids[(l + 2) % 3];
+    debug_assert_ne!(m, u32::MAX, "closure marks the longest edge");
+    match (n != u32::MAX, k != u32::MAX) {
+        (false, false) => vec![[a, m, c], [m, b, c]],
+        (true, false) => vec![[a, m, c], [m, b, n], [m, n, c]],
+        (false, true) => vec![[a, m, k], [k, m, c], [m, b, c]],
+        (true, true) => vec![[a, m, k], [k, m, c], [m, b, n], [m, n, c]],
+    }
+}
+
+/// The error estimate of one triangle and the edges it wants split.
+struct TriangleEval {
+    marks: [bool; 3],
+    error: f64,
+    evaluations: usize,
+}
+
+/// Estimates the chordal error of `tri` (see the module doc). `mids[i]` is the nominal and
+/// mapped midpoint of edge `i` where already known.
+fn evaluate(
+    tri: &[u32; 3],
+    nominal: &[Point3],
+    mapped: &[Point3],
+    mids: &[Option<(Point3, Point3)>; 3],
+    map: &impl PointMap,
+    opts: &RefineOptions,
+    spacing: f64,
+) -> Result<TriangleEval, ModelError> {
+    let x: [Point3; 3] = std::array::from_fn(|i| nominal[tri[i] as usize]);
+    let y: [Point3; 3] = std::array::from_fn(|i| mapped[tri[i] as usize]);
+    let normal = (y[1] - y[0]).cross(&(y[2] - y[0]));
+    let longest = (0..3)
+        .map(|i| (x[(i + 1) % 3] - x[i]).norm())
+        .fold(0.0, f64::max);
+    let splittable = longest >= opts.min_edge;
+    let nn = normal.norm();
+    if !(nn > 0.0 && nn.is_finite()) {
+        // the map collapsed this triangle: split it if it can be, else the mesh check reports it
+        return Ok(TriangleEval {
+            marks: [splittable; 3],
+            error: f64::INFINITY,
+            evaluations: 0,
+        });
+    }
+    let n_hat: Vector3 = normal / nn;
+    let steps = if longest / spacing > MAX_STEPS as f64 {
+        MAX_STEPS
+    } else {
+        (2 * ((longest / (2.0 * spacing)).ceil() as usize)).clamp(2, MAX_STEPS)
+    };
+    let mut evaluations = 0;
+    let mut err_at = |w: [f64; 3]| -> Result<f64, ModelError> {
+        let p = Point3::from(x[0].coords * w[0] + x[1].coords * w[1] + x[2].coords * w[2]);
+        let lin = y[0].coords * w[0] + y[1].coords * w[1] + y[2].coords * w[2];
+        evaluations += 1;
+        Ok(n_hat.dot(&(map.map_point(&p)?.coords - lin)).abs())
+    };
+    let mut edge_err = [0.0f64; 3];
+    for (i, e_err) in edge_err.iter_mut().enumerate() {
+        let (ia, ib) = (i, (i + 1) % 3);
+        for s in 1..steps {
+            let err = if 2 * s == steps {
+                match mids[i] {
+                    Some((_, m)) => {
+                        let lin = (y[ia].coords + y[ib].coords) * 0.5;
+                        n_hat.dot(&(m.coords - lin)).abs()
+                    }
+                    None => err_at(edge_weights(ia, ib, 0.5))?,
+                }
+            } else {
+                err_at(edge_weights(ia, ib, s as f64 / steps as f64))?
+            };
+            *e_err = e_err.max(err);
+        }
+    }
+    let mut interior = 0.0f64;
+    if steps == 2 {
+        interior = err_at([1.0 / 3.0; 3])?;
+    } else {
+        let inv = 1.0 / steps as f64;
+        for i in 1..steps {
+            for j in 1..(steps - i) {
+                let (w1, w2) = (j as f64 * inv, i as f64 * inv);
+                interior = interior.max(err_at([1.0 - w1 - w2, w1, w2])?);
+            }
+        }
+    }
+    let error = interior.max(edge_err[0]).max(edge_err[1]).max(edge_err[2]);
+    let mut marks = [false; 3];
+    if splittable && error > opts.tolerance {
+        for i in 0..3 {
+            marks[i] = edge_err[i] > opts.tolerance;
+        }
+        if !marks.iter().any(|m| *m) {
+            marks[longest_edge(&[0, 1, 2], &x)] = true;
+        }
+    }
+    Ok(TriangleEval {
+        marks,
+        error,
+        evaluations,
+    })
+}
+
+/// Barycentric weights of the point `t` of the way from corner `a` to corner `b`.
+fn edge_weights(a: usize, b: usize, t: f64) -> [f64; 3] {
+    let mut w = [0.0; 3];
+    w[a] = 1.0 - t;
+    w[b] = t;
+    w
+}
