@@ -24,4 +24,5 @@ pub mod fitfile;
 pub mod geometry;
 pub mod io;
 pub mod mesh;
+pub mod parts;
 pub mod recipe;

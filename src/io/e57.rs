@@ -82,10 +82,13 @@ mod tests {
     use super::*;
     use ::e57::{E57Writer, Quaternion, Record, RecordValue, Transform, Translation};
 
+    /// One cloud to write: points (m), their invalid states, the pose.
+    type Cloud = (Vec<[f64; 3]>, Vec<i64>, Option<Transform>);
+
     /// Writes clouds of (x, y, z, invalid-state) in metres, each with an optional pose.
     /// (e57 0.11 cannot read back a cloud of fewer than 4 points with an invalid-state
     /// record: its 2-bit values then fill less than a byte. Real scans are larger.)
-    fn write_e57(path: &Path, clouds: &[(Vec<[f64; 3]>, Vec<i64>, Option<Transform>)]) {
+    fn write_e57(path: &Path, clouds: &[Cloud]) {
         let mut w = E57Writer::from_file(path, "warpfit-test-file").unwrap();
         for (k, (pts, invalid, pose)) in clouds.iter().enumerate() {
             let proto = vec![

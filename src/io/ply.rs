@@ -112,7 +112,12 @@ fn read_ply_from(source: impl BufRead, size: u64) -> Result<Vec<Point3>, String>
     let mut reader = Reader::new(source);
     let header = Parser::<PlyVertex>::new()
         .read_header(&mut reader)
-        .map_err(|e| format!("PLY header: {}", one_line(&e.to_string())))?;
+        .map_err(|e| {
+            // drop the grammar's list of expected tokens, keep the line and its text
+            let text = e.to_string();
+            let gist = text.split("\n\tError:").next().unwrap_or(&text);
+            format!("PLY header: {}", one_line(gist))
+        })?;
     let vertex_def = header
         .elements
         .get("vertex")
@@ -264,7 +269,7 @@ fn read_vertices<R: BufRead>(
                 return Err(format!(
                     "vertex {i}{}: {}",
                     line_note(header, line),
-                    element_error_text(header, &text, &e.to_string())
+                    element_error_text(header, def, &text, &e.to_string())
                 ))
             }
         };
@@ -282,8 +287,24 @@ fn read_vertices<R: BufRead>(
 
 /// ply-rs-bw's element errors quote the grammar over several lines: for an ASCII line,
 /// name the first token that is not a finite number instead (its grammar refuses `nan`).
-fn element_error_text(header: &Header, line: &str, crate_message: &str) -> String {
+fn element_error_text(
+    header: &Header,
+    def: &ElementDef,
+    line: &str,
+    crate_message: &str,
+) -> String {
     if header.encoding == Encoding::Ascii {
+        let scalars_only = def
+            .properties
+            .values()
+            .all(|p| matches!(p.data_type, PropertyType::Scalar(_)));
+        let found = line.split_ascii_whitespace().count();
+        if scalars_only && found < def.properties.len() {
+            return format!(
+                "{found} values, but the header declares {} properties",
+                def.properties.len()
+            );
+        }
         for token in line.split_ascii_whitespace() {
             match token.parse::<f64>() {
                 Ok(v) if v.is_finite() => {}
@@ -325,12 +346,7 @@ pub fn write_ply(path: &Path, points: &[Point3], binary: bool) -> Result<(), IoE
             .collect(),
     );
     let writer = Writer::<PlyVertex>::new();
-    super::write_atomic_with(path, |w| {
-        writer
-            .write_ply(w, &mut ply)
-            .map(|_| ())
-            .map_err(std::io::Error::from)
-    })
+    super::write_atomic_with(path, |w| writer.write_ply(w, &mut ply).map(|_| ()))
 }
 
 #[cfg(test)]
@@ -428,7 +444,19 @@ mod tests {
         assert!(e.contains("no property 'z'") && e.contains("x, y"), "{e}");
         let s = header("ascii", props, 2) + "1 2 3\n4 five 6\n";
         let e = read(s.as_bytes()).unwrap_err();
-        assert!(e.contains("vertex 1 (line 10)") && !e.contains('\n'), "{e}");
+        assert_eq!(e, "vertex 1 (line 10): 'five' is not a number");
+        let s = header("ascii", props, 2) + "1 2 3\n4 5\n";
+        let e = read(s.as_bytes()).unwrap_err();
+        assert_eq!(
+            e,
+            "vertex 1 (line 10): 2 values, but the header declares 3 properties"
+        );
+        let s = "ply\nformat ascii 1.0\nelement vertex 1\nproperty floot x\nend_header\n";
+        let e = read(s.as_bytes()).unwrap_err();
+        assert!(
+            e.contains("Line 4") && e.contains("floot") && e.len() < 100,
+            "{e}"
+        );
         let e = read(b"ply\nformat ascii 1.0\nend_header\n").unwrap_err();
         assert!(e.contains("no 'vertex' element"), "{e}");
         let e = read(b"not a ply\n").unwrap_err();

@@ -161,6 +161,9 @@ fn mesh_from_soup(soup: &[[Point3; 3]]) -> Result<MeshRead, String> {
             mesh,
             dropped_degenerate,
         }),
+        Err(MeshError::Empty) if soup.len() == 1 => {
+            Err("the only triangle of the STL is degenerate (zero area)".into())
+        }
         Err(MeshError::Empty) => Err(format!(
             "all {} triangles of the STL are degenerate (zero area)",
             soup.len()
