@@ -15,6 +15,7 @@
 //!    [`recipe`] — several effect instances superposed.
 //! 4. [`parts`], [`simulate`] — reference parts and a laser-line scanner simulator.
 pub mod bspline;
+pub mod calibrate;
 pub mod compensation;
 pub mod distance;
 pub mod effects;
@@ -24,5 +25,7 @@ pub mod fitfile;
 pub mod geometry;
 pub mod io;
 pub mod mesh;
+pub mod plot;
 pub mod parts;
 pub mod recipe;
+pub mod regression;

@@ -1,0 +1,122 @@
+//! Plots: PNG through plotters' bitmap backend, text through `ab_glyph` with the embedded
+//! DejaVu Sans (no system fonts needed). Every plot is written atomically: drawn into a
+//! temporary file next to the target, then renamed.
+
+pub mod regression;
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use plotters::prelude::*;
+use plotters::style::FontStyle;
+
+use crate::error::IoError;
+
+/// Errors of plotting.
+#[derive(Debug, thiserror::Error)]
+pub enum PlotError {
+    #[error("the embedded DejaVu font could not be registered with plotters")]
+    Font,
+    #[error("{path}: drawing failed: {message}")]
+    Draw { path: PathBuf, message: String },
+    #[error(transparent)]
+    Io(#[from] IoError),
+}
+
+/// The font family name every plot uses.
+pub const FONT: &str = "sans-serif";
+
+static REGISTERED: OnceLock<bool> = OnceLock::new();
+
+/// Registers DejaVu Sans (normal, bold, oblique, italic) as [`FONT`] with plotters'
+/// `ab_glyph` backend. `ab_glyph` draws no text without it (and a PNG comes out blank), so
+/// call this before any drawing; it may be called any number of times, from any thread.
+pub fn register_font() -> Result<(), PlotError> {
+    let ok = *REGISTERED.get_or_init(|| {
+        [
+            (FontStyle::Normal, dejavu::sans::regular()),
+            (FontStyle::Bold, dejavu::sans::bold()),
+            (FontStyle::Oblique, dejavu::sans::oblique()),
+            (FontStyle::Italic, dejavu::sans::oblique()),
+        ]
+        .into_iter()
+        .all(|(style, bytes)| plotters::style::register_font(FONT, style, bytes).is_ok())
+    });
+    if ok {
+        Ok(())
+    } else {
+        Err(PlotError::Font)
+    }
+}
+
+/// Draws a `size` (pixels) PNG with `draw` and writes it to `path` atomically.
+pub fn write_png_atomic(
+    path: &Path,
+    size: (u32, u32),
+    draw: impl FnOnce(&DrawingArea<BitMapBackend, plotters::coord::Shift>) -> Result<(), String>,
+) -> Result<(), PlotError> {
+    register_font()?;
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    // the encoder picks the format from the extension: keep ".png"
+    let tmp = tempfile::Builder::new()
+        .prefix(".warpfit-")
+        .suffix(".png")
+        .tempfile_in(dir)
+        .map_err(|e| IoError::io(path, e))?;
+    let drawn = {
+        let root = BitMapBackend::new(tmp.path(), size).into_drawing_area();
+        let r = root
+            .fill(&WHITE)
+            .map_err(|e| e.to_string())
+            .and_then(|_| draw(&root))
+            .and_then(|_| root.present().map_err(|e| e.to_string()));
+        r
+    };
+    drawn.map_err(|message| PlotError::Draw {
+        path: path.to_path_buf(),
+        message,
+    })?;
+    tmp.persist(path).map_err(|e| IoError::io(path, e.error))?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn font_registers_repeatedly_and_text_is_drawn() {
+        for _ in 0..3 {
+            register_font().unwrap();
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let blank = dir.path().join("blank.png");
+        write_png_atomic(&blank, (200, 80), |_| Ok(())).unwrap();
+        let text = dir.path().join("text.png");
+        write_png_atomic(&text, (200, 80), |root| {
+            root.draw_text(
+                "warpfit 123",
+                &(FONT, 30).into_font().color(&BLACK),
+                (10, 20),
+            )
+            .map_err(|e| e.to_string())
+        })
+        .unwrap();
+        let blank = std::fs::read(&blank).unwrap();
+        let text = std::fs::read(&text).unwrap();
+        assert_eq!(&text[1..4], b"PNG");
+        // glyphs add pixels that do not compress away: without a font the two would match
+        assert!(
+            text.len() > blank.len() + 300,
+            "text PNG {} bytes, blank {} bytes: no text drawn?",
+            text.len(),
+            blank.len()
+        );
+        // no temporary file is left behind
+        let left: Vec<_> = std::fs::read_dir(dir.path()).unwrap().collect();
+        assert_eq!(left.len(), 2);
+    }
+}
