@@ -29,3 +29,4 @@ pub mod plot;
 pub mod parts;
 pub mod recipe;
 pub mod regression;
+pub mod simulate;

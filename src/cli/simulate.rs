@@ -1,8 +1,198 @@
-//! `warpfit simulate` (INTERFACE.md). Being written.
+//! `warpfit simulate --cad CAD.stl --recipe R.json -o SCAN.ply [--noise MM]
+//! [--outliers FRACTION] [--seed N] …` (INTERFACE.md): a synthetic laser-line scan of the
+//! part warped by the recipe (see `warpfit::simulate`). Points in the CAD frame, or in the
+//! scanner's frame when a pose on the table is given.
+
+use std::path::PathBuf;
+
+use indicatif::{ProgressBar, ProgressStyle};
+use serde_json::json;
+use warpfit::fitfile::{EffectRecord, FitFile, Registration, ViewRecord};
+use warpfit::geometry::Vector3;
+use warpfit::recipe::Recipe;
+use warpfit::simulate::{simulate_scan_with_progress, ScanOptions, SensorModel, TablePose};
 
 #[derive(clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// Nominal CAD (STL, mm).
+    #[arg(long)]
+    cad: PathBuf,
+    /// Recipe or fit file whose effects warp the part (a truth file of the sample scans works).
+    #[arg(long)]
+    recipe: PathBuf,
+    /// Output scan (binary little-endian PLY, float x y z).
+    #[arg(short, long)]
+    output: PathBuf,
+    /// σ of the Gaussian noise along the laser ray, mm.
+    #[arg(long, default_value_t = 0.015, allow_negative_numbers = true)]
+    noise: f64,
+    /// Fraction of the output points that are outliers.
+    #[arg(long, default_value_t = 0.005, allow_negative_numbers = true)]
+    outliers: f64,
+    /// Seed of the noise and outliers: the same seed gives the same file.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Profile spacing along the scanner's axis of motion (X), mm.
+    #[arg(long, default_value_t = 0.1, allow_negative_numbers = true)]
+    spacing: f64,
+    /// Longest edge of the refined mesh that carries the warp, mm.
+    #[arg(long, default_value_t = 0.5, allow_negative_numbers = true)]
+    max_edge: f64,
+    /// Pitch of the sensor about Y for the two sweeps, degrees (0: one vertical sweep, which
+    /// leaves the end faces unseen).
+    #[arg(long, default_value_t = 20.0, allow_negative_numbers = true)]
+    pitch_deg: f64,
+    /// Pose: turn of the part about the scanner's Z axis, degrees.
+    #[arg(long, allow_negative_numbers = true)]
+    turn_deg: Option<f64>,
+    /// Pose: tilt about the scanner's X axis, or X,Y, degrees.
+    #[arg(long, value_delimiter = ',', num_args = 1, allow_hyphen_values = true)]
+    tilt_deg: Option<Vec<f64>>,
+    /// Pose: shift X,Y,Z in the scanner frame after laying the part down, mm.
+    #[arg(long, value_delimiter = ',', num_args = 1, allow_hyphen_values = true)]
+    offset: Option<Vec<f64>>,
+    /// Pose: the part turned over 180° about X (the view of the down skin).
+    #[arg(long)]
+    upside_down: bool,
+    /// Also write the truth: the recipe and the true registration (`p_cad = R·p_scan + t`).
+    #[arg(long)]
+    truth: Option<PathBuf>,
+}
 
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("'simulate' is not available in this build yet")
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let cad = warpfit::io::read_mesh(&args.cad)?.mesh;
+    let fit = FitFile::read(&args.recipe)?;
+    let recipe = Recipe::from_fit(&fit, &args.recipe)?;
+    let pose_given = args.turn_deg.is_some()
+        || args.tilt_deg.is_some()
+        || args.offset.is_some()
+        || args.upside_down;
+    let tilt = args.tilt_deg.clone().unwrap_or_default();
+    if tilt.len() > 2 {
+        anyhow::bail!(
+            "--tilt-deg takes X or X,Y (degrees), not {} values",
+            tilt.len()
+        );
+    }
+    let offset = args.offset.clone().unwrap_or_else(|| vec![0.0; 3]);
+    if offset.len() != 3 {
+        anyhow::bail!("--offset takes X,Y,Z (mm), not {} values", offset.len());
+    }
+    let pose = pose_given.then(|| TablePose {
+        turn_deg: args.turn_deg.unwrap_or(0.0),
+        tilt_deg: [
+            tilt.first().copied().unwrap_or(0.0),
+            tilt.get(1).copied().unwrap_or(0.0),
+        ],
+        offset: Vector3::new(
+            offset.first().copied().unwrap_or(0.0),
+            offset.get(1).copied().unwrap_or(0.0),
+            offset.get(2).copied().unwrap_or(0.0),
+        ),
+        upside_down: args.upside_down,
+    });
+    let opts = ScanOptions {
+        noise_sigma: args.noise,
+        outlier_fraction: args.outliers,
+        seed: args.seed,
+        spacing: args.spacing,
+        max_edge: args.max_edge,
+        pose: pose.clone(),
+        sensor: SensorModel {
+            pitch_deg: args.pitch_deg,
+            ..SensorModel::default()
+        },
+        ..ScanOptions::default()
+    };
+
+    let progress = ProgressBar::new(0);
+    if let Ok(style) =
+        ProgressStyle::with_template("simulate {bar:40} {pos}/{len} profiles, {eta} left")
+    {
+        progress.set_style(style);
+    }
+    let scan = simulate_scan_with_progress(&cad, &recipe, &opts, &progress)?;
+    progress.finish_and_clear();
+
+    warpfit::io::write_ply(&args.output, &scan.points, true)?;
+    let registration = Registration::from_isometry(&scan.scan_to_cad);
+    if let Some(path) = &args.truth {
+        let mut effects = Vec::new();
+        for item in &recipe.items {
+            let mut rec = EffectRecord::from_instance(&item.instance);
+            rec.factor = (item.factor != 1.0).then_some(item.factor);
+            effects.push(rec);
+        }
+        let mut truth = FitFile::new(effects);
+        truth.registration = registration;
+        let scan_name = args
+            .output
+            .file_name()
+            .map(|n| n.to_string_lossy().to_string())
+            .unwrap_or_default();
+        truth.views = vec![ViewRecord {
+            scan: scan_name.clone(),
+            registration,
+            n_points: Some(scan.points.len()),
+            n_inliers: None,
+            rms: None,
+        }];
+        let view = if args.upside_down { "bottom" } else { "top" };
+        let extra = [
+            ("cad", json!(args.cad.display().to_string())),
+            ("scan", json!(scan_name)),
+            ("view", json!(view)),
+            ("points", json!(scan.points.len())),
+            ("surface_points", json!(scan.stats.surface_points)),
+            ("outliers", json!(scan.stats.outliers)),
+            ("noise_sigma", json!(args.noise)),
+            ("noise_model", json!("gaussian along the laser ray")),
+            ("outlier_fraction", json!(args.outliers)),
+            ("seed", json!(args.seed)),
+            ("spacing", json!(args.spacing)),
+            ("pitch_deg", json!(args.pitch_deg)),
+            (
+                "pose",
+                match &pose {
+                    Some(p) => json!({
+                        "turn_deg": p.turn_deg,
+                        "tilt_deg": p.tilt_deg,
+                        "offset": [p.offset.x, p.offset.y, p.offset.z],
+                        "upside_down": p.upside_down,
+                    }),
+                    None => json!(null),
+                },
+            ),
+        ];
+        for (k, v) in extra {
+            truth.extra.insert(k.to_string(), v);
+        }
+        truth.write(path)?;
+    }
+
+    let s = &scan.stats;
+    println!(
+        "{}: {} points ({} on the part, {} outliers) from {} profiles in {} passes; {} of {} rays hit the part ({} out of range, {} too oblique, {} hidden from the camera)",
+        args.output.display(),
+        scan.points.len(),
+        s.surface_points,
+        s.outliers,
+        s.profiles,
+        scan.passes.len(),
+        s.hits,
+        s.rays,
+        s.out_of_range,
+        s.too_oblique,
+        s.camera_blocked
+    );
+    if pose.is_some() {
+        let t = registration.translation;
+        println!(
+            "scanner frame; scan_to_cad translation [{:.3}, {:.3}, {:.3}] mm",
+            t[0], t[1], t[2]
+        );
+    } else {
+        println!("CAD frame (no pose given)");
+    }
+    Ok(())
 }
