@@ -1,0 +1,150 @@
+//! Sharp edges of the nominal mesh, for telling edge points apart (CAD frame, mm).
+//!
+//! A scan point within the noise of a sharp edge has two candidate faces, and the closest
+//! one is a coin toss: a point of the end face just above the down skin may be matched to the
+//! down skin, which the scanner never saw. Such points would inform parameters that the scan
+//! cannot determine (the down-skin curl `h1`, shrinkage in Z) with nothing but noise, so the
+//! fit leaves out points whose foot lies within a margin of a sharp edge. The edges (dihedral
+//! angle above 20°, and open boundaries) are sampled densely into a k-d tree (kiddo).
+
+use std::collections::HashMap;
+
+use kiddo::{ImmutableKdTree, SquaredEuclidean};
+
+use crate::geometry::Point3;
+use crate::mesh::TriMesh;
+
+/// Samples along the sharp edges of a mesh.
+pub struct SharpEdges {
+    tree: Option<ImmutableKdTree<f64, 3>>,
+    /// Spacing of the samples (mm): distances are exact to half of it.
+    pub spacing: f64,
+}
+
+/// Dihedral angle above which an edge is sharp.
+const SHARP_COS: f64 = 0.94; // cos 20°
+const MAX_SAMPLES: f64 = 4.0e6;
+
+impl SharpEdges {
+    pub fn new(mesh: &TriMesh) -> SharpEdges {
+        let mut edges: HashMap<(u32, u32), Vec<usize>> = HashMap::new();
+        for (t, tri) in mesh.triangles().iter().enumerate() {
+            for e in 0..3 {
+                let (a, b) = (tri[e], tri[(e + 1) % 3]);
+                edges.entry((a.min(b), a.max(b))).or_default().push(t);
+            }
+        }
+        let mut sharp: Vec<(Point3, Point3)> = edges
+            .iter()
+            .filter(|(_, ts)| {
+                ts.len() != 2 || mesh.normal(ts[0]).dot(&mesh.normal(ts[1])) < SHARP_COS
+            })
+            .map(|((a, b), _)| (mesh.vertices()[*a as usize], mesh.vertices()[*b as usize]))
+            .collect();
+        sharp.sort_by(|x, y| {
+            let kx = [x.0.x, x.0.y, x.0.z, x.1.x, x.1.y, x.1.z];
+            let ky = [y.0.x, y.0.y, y.0.z, y.1.x, y.1.y, y.1.z];
+            kx.partial_cmp(&ky).unwrap_or(std::cmp::Ordering::Equal)
+        });
+        let total: f64 = sharp.iter().map(|(a, b)| (b - a).norm()).sum();
+        let spacing = (total / MAX_SAMPLES).max(0.01);
+        let mut samples: Vec<[f64; 3]> = Vec::new();
+        for (a, b) in &sharp {
+            let n = ((b - a).norm() / spacing).ceil().max(1.0) as usize;
+            for i in 0..=n {
+                let p = a + (b - a) * (i as f64 / n as f64);
+                samples.push([p.x, p.y, p.z]);
+            }
+        }
+        let tree = if samples.is_empty() {
+            None
+        } else {
+            ImmutableKdTree::new_from_slice(&samples).ok()
+        };
+        SharpEdges { tree, spacing }
+    }
+
+    /// Distance (mm) from `p` to the nearest sharp edge (∞ when there is none).
+    pub fn distance(&self, p: &Point3) -> f64 {
+        match &self.tree {
+            Some(t) => t
+                .query(&[p.x, p.y, p.z])
+                .nearest_one::<SquaredEuclidean<f64>>()
+                .execute()
+                .distance
+                .sqrt(),
+            None => f64::INFINITY,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::Cuboid;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    fn box_mesh() -> TriMesh {
+        let v = Cuboid::new([0.0; 3], [10.0, 4.0, 2.0])
+            .unwrap()
+            .corners()
+            .to_vec();
+        let t = vec![
+            [0, 2, 1],
+            [1, 2, 3],
+            [4, 5, 6],
+            [5, 7, 6],
+            [0, 1, 4],
+            [1, 5, 4],
+            [2, 6, 3],
+            [3, 6, 7],
+            [0, 4, 2],
+            [2, 4, 6],
+            [1, 3, 5],
+            [3, 7, 5],
+        ];
+        TriMesh::new(v, t).unwrap()
+    }
+
+    #[test]
+    fn distance_to_the_box_edges_matches_brute_force() {
+        let m = box_mesh();
+        let e = SharpEdges::new(&m);
+        let seed = 31;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let c = Cuboid::new([0.0; 3], [10.0, 4.0, 2.0]).unwrap();
+        let corners = c.corners();
+        // the 12 box edges; face diagonals are not sharp
+        let mut edges = vec![];
+        for i in 0..8usize {
+            for j in (i + 1)..8usize {
+                if (i ^ j).count_ones() == 1 {
+                    edges.push((corners[i], corners[j]));
+                }
+            }
+        }
+        for _ in 0..500 {
+            let p = Point3::new(
+                rng.random_range(-1.0..11.0),
+                rng.random_range(-1.0..5.0),
+                rng.random_range(-1.0..3.0),
+            );
+            let brute = edges
+                .iter()
+                .map(|(a, b)| {
+                    let d = b - a;
+                    let t = ((p - a).dot(&d) / d.norm_squared()).clamp(0.0, 1.0);
+                    (p - (a + d * t)).norm()
+                })
+                .fold(f64::INFINITY, f64::min);
+            let got = e.distance(&p);
+            assert!(
+                (got - brute).abs() <= 0.5 * e.spacing + 1e-12,
+                "seed {seed} {p}: {got} vs {brute}"
+            );
+        }
+        // a point in the middle of a face diagonal is far from every sharp edge
+        assert!(e.distance(&Point3::new(5.0, 2.0, 2.0)) > 1.9);
+    }
+}
