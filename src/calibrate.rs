@@ -121,7 +121,7 @@ pub fn calibrate(rows: &[ReprintRow]) -> Result<Calibration, CalibrateError> {
             message: m,
         };
         let spp: f64 = rs.iter().map(|r| r.precompensation_mm.powi(2)).sum();
-        if !(spp > 0.0) {
+        if spp <= 0.0 {
             return Err(err(format!(
                 "every row has zero pre-compensation ({}), so the gain is undetermined",
                 rs.iter()
@@ -135,7 +135,7 @@ pub fn calibrate(rows: &[ReprintRow]) -> Result<Calibration, CalibrateError> {
             .map(|r| r.precompensation_mm * (r.uncompensated_mm - r.compensated_mm))
             .sum();
         let gain = spd / spp;
-        if !(gain > 0.0) {
+        if gain.is_nan() || gain <= 0.0 {
             return Err(err(format!(
                 "gain G = {gain:.4} ≤ 0: the pre-deformation did not reduce the deviation, so no factor F = 1/G exists"
             )));

@@ -11,7 +11,12 @@ use warpfit::regression::{regress, summary_lines, Study};
 pub struct Args {
     /// Study CSV in long format (columns material, binder_entry_pct, orientation_deg, scale,
     /// effect, param, value, std_error; others ignored).
-    #[arg(long, required_unless_present = "fits", conflicts_with = "fits")]
+    #[arg(
+        long,
+        value_name = "S.csv",
+        required_unless_present = "fits",
+        conflicts_with = "fits"
+    )]
     pub study: Option<PathBuf>,
     /// Instead of --study: a folder of fit files (*.json) that carry their `factors`.
     #[arg(long, value_name = "DIR")]

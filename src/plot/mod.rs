@@ -68,12 +68,10 @@ pub fn write_png_atomic(
         .map_err(|e| IoError::io(path, e))?;
     let drawn = {
         let root = BitMapBackend::new(tmp.path(), size).into_drawing_area();
-        let r = root
-            .fill(&WHITE)
+        root.fill(&WHITE)
             .map_err(|e| e.to_string())
             .and_then(|_| draw(&root))
-            .and_then(|_| root.present().map_err(|e| e.to_string()));
-        r
+            .and_then(|_| root.present().map_err(|e| e.to_string()))
     };
     drawn.map_err(|message| PlotError::Draw {
         path: path.to_path_buf(),

@@ -127,7 +127,7 @@ fn draw_panel(
 ) -> Result<(), String> {
     let (lo, hi, series) = panel_series(pm, study, base, f);
     let caption = format!("{}.{} vs {}", pm.effect, pm.param, FACTOR_NAMES[f]);
-    if !(hi > lo) {
+    if hi <= lo {
         let mut chart = ChartBuilder::on(area)
             .margin(10)
             .caption(&caption, (FONT, 15))

@@ -31,10 +31,12 @@
 //!
 //! ## Weights and the variance model
 //!
-//! A row `y_i` has variance `v_i = se_i² + κ² μ_i²`: the fit's standard error plus a relative
-//! print-to-print scatter `κ` (which also absorbs lack of fit), estimated so that the Pearson
-//! χ² equals its degrees of freedom, `Σ (y_i − μ̂_i)²/v_i = n − p_eff` (Paule–Mandel), and 0
-//! when the reported errors already explain the scatter. Without `κ` the weights would trust
+//! A row `y_i` has variance `v_i = se_i² + κ² (μ_i² + (φ A_m)²)`: the fit's standard error
+//! plus a relative print-to-print scatter `κ` (which also absorbs lack of fit), floored at
+//! `φ = 10 %` of the material's base value — near a zero crossing the scatter of a print does
+//! not vanish with the value, and neither does the model's lack of fit. `κ` is estimated so
+//! that the Pearson χ² equals its degrees of freedom, `Σ (y_i − μ̂_i)²/v_i = n − p_eff`
+//! (Paule–Mandel), and is 0 when the reported errors already explain the scatter. Without `κ` the weights would trust
 //! the fits' (optimistic) standard errors and the intervals would be too narrow. Fitting
 //! alternates weighted least squares and the `κ` update until `κ` settles.
 //!
@@ -59,8 +61,8 @@
 //!
 //! ## Prediction
 //!
-//! `μ̂ ± t₀.₉₅,ν √(gᵀ C g + κ² μ̂²)`: `g = ∂μ/∂θ`, `C = H⁻¹` the coefficient covariance,
-//! `κ² μ̂²` the scatter of a new print, `ν = n − p_eff` (Student t). This is a 90 % interval
+//! `μ̂ ± t₀.₉₅,ν √(gᵀ C g + κ² (μ̂² + (φ A_m)²))`: `g = ∂μ/∂θ`, `C = H⁻¹` the coefficient
+//! covariance, the second term the scatter of a new print, `ν = n − p_eff` (Student t). This is a 90 % interval
 //! for the parameter of a new print at that setting (the measurement error of a future scan
 //! fit is not included). An unknown material is an error; a factor outside the range studied
 //! for that material is predicted but flagged, never silently.
@@ -102,7 +104,7 @@ pub enum RegressionError {
         path: PathBuf,
         line: u64,
         #[source]
-        source: UnknownMaterial,
+        source: Box<UnknownMaterial>,
     },
     #[error("{path}: line {line}: {message}")]
     Extrapolation {
@@ -143,9 +145,9 @@ pub struct ModelFile {
 
 const METHOD: &str = "Per (effect, param): value = A[material] · F_b(binder) · F_o(orientation) · F_s(scale); \
 F_b, F_o piecewise linear through knots at studied levels, 1 at the base; F_s = exp(Σ α_d ln^d(scale/base)). \
-Weighted least squares (Levenberg–Marquardt) with row variance std_error² + κ²·value², κ by Paule–Mandel. \
+Weighted least squares (Levenberg–Marquardt) with row variance std_error² + κ²·(value² + (0.1·A)²), κ by Paule–Mandel. \
 Knots, size degree and per-material curves chosen by leave-one-setting-out cross-validation. \
-90 % prediction interval: value ± t(0.95, n − p_eff) · sqrt(gᵀCg + κ²·value²).";
+90 % prediction interval: value ± t(0.95, n − p_eff) · sqrt(gᵀCg + κ²·(value² + (0.1·A)²)).";
 
 impl ModelFile {
     /// Reads and checks a model file; errors name the file and the model.

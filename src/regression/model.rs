@@ -319,7 +319,7 @@ impl ParamData {
     }
 }
 
-/// Setting means and weights `W_s = Σ 1/v_i`, `v_i = se_i² + κ² μ_s²` (module doc of
+/// Setting means and weights `W_s = Σ 1/v_i`, `v_i = se_i² + κ² q_s²` (module doc of
 /// [`super`]); `ȳ_s` is the weighted mean of the replicates.
 #[derive(Clone, Debug)]
 struct Weighted {
@@ -779,7 +779,8 @@ impl ParamModel {
             })
     }
 
-    /// The prediction at a setting: `μ̂ ± t₀.₉₅ √(gᵀCg + κ²μ̂²)` (module doc of [`super`]),
+    /// The prediction at a setting: `μ̂ ± t₀.₉₅ √(gᵀCg + κ²(μ̂² + (φA_m)²))` (module doc of
+    /// [`super`]),
     /// with every factor outside the material's studied range listed.
     pub fn predict(&self, s: &Setting) -> Result<Prediction, UnknownMaterial> {
         let m = self.material_index(&s.material)?;
@@ -829,7 +830,7 @@ impl ParamModel {
         for c in [&st.binder, &st.orientation].into_iter().flatten() {
             KnotCurve::new(c.knots.clone(), c.base)?;
         }
-        if !(st.size_base > 0.0) || st.size_degree > MAX_SIZE_DEGREE {
+        if !st.size_base.is_finite() || st.size_base <= 0.0 || st.size_degree > MAX_SIZE_DEGREE {
             return Err("bad size law".into());
         }
         let p = st.n_params();
@@ -848,6 +849,9 @@ impl ParamModel {
             .all(|v| v.is_finite())
         {
             return Err("non-finite coefficient".into());
+        }
+        if let Some(m) = st.materials.iter().find(|m| !self.ranges.contains_key(*m)) {
+            return Err(format!("no studied ranges for material '{m}'"));
         }
         if !(self.kappa >= 0.0 && self.kappa.is_finite() && self.t90 > 0.0 && self.t90.is_finite())
         {
@@ -1016,15 +1020,15 @@ pub(crate) fn fit_param(
         }
         if n_mat >= 2 {
             let flips = [
-                (max_k(0) >= 2).then(|| Complexity {
+                (max_k(0) >= 2).then_some(Complexity {
                     per_material_binder: !cur.per_material_binder,
                     ..cur
                 }),
-                (max_k(1) >= 2).then(|| Complexity {
+                (max_k(1) >= 2).then_some(Complexity {
                     per_material_orientation: !cur.per_material_orientation,
                     ..cur
                 }),
-                (max_deg >= 1 && cur.size_degree >= 1).then(|| Complexity {
+                (max_deg >= 1 && cur.size_degree >= 1).then_some(Complexity {
                     per_material_size: !cur.per_material_size,
                     ..cur
                 }),
@@ -1329,4 +1333,113 @@ fn form_text(st: &Structure) -> String {
         ),
     };
     format!("value = A[material]{b}{o}{s}")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+    use rand_distr::{Distribution, StandardNormal};
+
+    fn structure(per_material: bool, degree: usize) -> Structure {
+        Structure {
+            materials: vec!["A".into(), "B".into()],
+            binder: Some(KnotCurve::new(vec![10.0, 15.0, 20.0, 35.0], 15.0).unwrap()),
+            orientation: Some(KnotCurve::new(vec![0.0, 5.0, 45.0, 90.0], 0.0).unwrap()),
+            size_base: 1.0,
+            size_degree: degree,
+            per_material_binder: per_material,
+            per_material_orientation: false,
+            per_material_size: per_material,
+        }
+    }
+
+    #[test]
+    fn gradient_matches_central_differences() {
+        let seed = 31;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        for (per, deg) in [(false, 1), (true, 2), (true, 0)] {
+            let st = structure(per, deg);
+            let p = st.n_params();
+            for _ in 0..20 {
+                let theta: Vec<f64> = (0..p).map(|_| rng.random_range(-1.5..1.5)).collect();
+                let x = [
+                    rng.random_range(8.0..37.0),
+                    rng.random_range(0.0..90.0),
+                    rng.random_range(0.5..4.0),
+                ];
+                let pb = st.basis(rng.random_range(0..2), x);
+                let mut g = vec![0.0; p];
+                st.eval(&theta, &pb, Some(&mut g));
+                for k in 0..p {
+                    let h = 1e-6;
+                    let mut tp = theta.clone();
+                    tp[k] += h;
+                    let mut tm = theta.clone();
+                    tm[k] -= h;
+                    let fd = (st.eval(&tp, &pb, None) - st.eval(&tm, &pb, None)) / (2.0 * h);
+                    assert!(
+                        (fd - g[k]).abs() <= 1e-6 * (1.0 + fd.abs()),
+                        "seed {seed}, θ_{k}: analytic {} vs difference {fd}",
+                        g[k]
+                    );
+                }
+            }
+        }
+    }
+
+    fn constant_data(kappa: f64, se_rel: f64, seed: u64) -> (ParamData, Vec<f64>) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut settings = Vec::new();
+        let mut mu = Vec::new();
+        for i in 0..40 {
+            let m = 2.0;
+            let values = (0..10)
+                .map(|_| {
+                    let e1: f64 = StandardNormal.sample(&mut rng);
+                    let e2: f64 = StandardNormal.sample(&mut rng);
+                    m * (1.0 + kappa * e1) + se_rel * m * e2
+                })
+                .collect();
+            settings.push(SettingData {
+                material: 0,
+                x: [10.0 + i as f64, 0.0, 1.0],
+                values,
+                std_errors: vec![se_rel * m; 10],
+            });
+            mu.push(m);
+        }
+        (
+            ParamData {
+                effect: "curling".into(),
+                param: "h1".into(),
+                materials: vec!["A".into()],
+                settings,
+            },
+            mu,
+        )
+    }
+
+    #[test]
+    fn paule_mandel_recovers_a_planted_extra_scatter() {
+        let seed = 32;
+        let (data, mu) = constant_data(0.06, 0.02, seed);
+        let theta = vec![2.0];
+        let scale2 = scatter_scale2(&data, &mu, &theta);
+        let k = paule_mandel(&data, &mu, &scale2, data.n_rows() as f64);
+        // κ² (μ² + (0.1 μ)²) = 0.06² μ²  ⇒  κ = 0.06 / √1.01
+        let want = 0.06 / 1.01f64.sqrt();
+        assert!(
+            (k - want).abs() < 0.1 * want,
+            "seed {seed}: κ = {k}, planted {want}"
+        );
+        // no extra scatter beyond the reported errors: κ ≈ 0
+        let (data, mu) = constant_data(0.0, 0.02, seed);
+        let k = paule_mandel(&data, &mu, &scale2, data.n_rows() as f64);
+        assert!(
+            k < 0.006,
+            "seed {seed}: κ = {k} where the errors explain the scatter"
+        );
+    }
 }

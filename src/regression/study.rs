@@ -186,7 +186,7 @@ fn csv_error_text(e: &csv::Error) -> String {
 
 /// Checks the factor values of a setting; `at` names the place for the message.
 pub(crate) fn check_setting(s: &Setting) -> Result<(), String> {
-    if !(s.scale > 0.0) {
+    if s.scale.is_nan() || s.scale <= 0.0 {
         return Err(format!(
             "scale = {} must be positive (size enters as a power law)",
             s.scale
@@ -251,7 +251,7 @@ impl Study {
             check_effect_param(&effect, &param).map_err(|m| t.error(line, m))?;
             let value = t.number(line, rec, c[6])?;
             let std_error = t.number(line, rec, c[7])?;
-            if !(std_error > 0.0) {
+            if std_error <= 0.0 {
                 return Err(t.error(
                     line,
                     format!("std_error = {std_error} must be positive (it weights the row)"),
@@ -296,8 +296,13 @@ impl Study {
             let setting = setting_of_fit(&fit).map_err(|m| IoError::format(f, m))?;
             let id = f.file_stem().map(|s| s.to_string_lossy().into_owned());
             for e in &fit.effects {
-                for (p, v) in &e.params {
-                    let (Some(v), Some(Some(se))) = (v, e.std_error.get(p)) else {
+                // parameters in the order of EFFECTS.md (FitFile::read checked the name)
+                let specs = crate::effects::effect_by_name(&e.effect)
+                    .map(|eff| eff.params())
+                    .unwrap_or(&[]);
+                for p in specs.iter().map(|s| s.name) {
+                    let (Some(Some(v)), Some(Some(se))) = (e.params.get(p), e.std_error.get(p))
+                    else {
                         continue;
                     };
                     if !(v.is_finite() && *se > 0.0 && se.is_finite()) {
@@ -308,7 +313,7 @@ impl Study {
                         print_id: id.clone(),
                         setting: setting.clone(),
                         effect: e.effect.clone(),
-                        param: p.clone(),
+                        param: p.to_string(),
                         value: *v,
                         std_error: *se,
                     });

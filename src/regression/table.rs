@@ -137,7 +137,7 @@ pub fn build_table(
                     .map_err(|source| RegressionError::Prediction {
                         path: grid_path.to_path_buf(),
                         line: row.line,
-                        source,
+                        source: Box::new(source),
                     })?;
                 rec.push(format_sig(p.value));
                 rec.push(format_sig(p.lo));

@@ -74,6 +74,20 @@ fn planted_trends_are_predicted_at_unstudied_settings() {
         );
         errs.extend(e_param);
     }
+    // the pincushion depth turns negative at high binder entry: so must the prediction
+    let pin = &model.models[idx[&("pincushion".to_string(), "t_ypos".to_string())]];
+    for material in MATERIALS {
+        for b in [32.0, 34.0] {
+            let s = Setting {
+                material: material.into(),
+                binder_entry_pct: b,
+                orientation_deg: 20.0,
+                scale: 2.0,
+            };
+            let p = pin.predict(&s).unwrap();
+            assert!(p.value < 0.0 && p.hi < 0.0, "seed {seed}: {s:?}: {p:?}");
+        }
+    }
     let med = quantile(&mut errs, 0.5);
     let p90 = quantile(&mut errs, 0.9);
     let coverage = covered as f64 / n as f64;
@@ -88,3 +102,117 @@ fn planted_trends_are_predicted_at_unstudied_settings() {
     assert!(coverage >= 0.80, "seed {seed}: coverage {coverage}");
 }
 
+/// Linear interpolation through `(x, y)` knots (an independent oracle of the model's curves).
+fn interp(knots: &[(f64, f64)], x: f64) -> f64 {
+    let j = knots
+        .windows(2)
+        .position(|w| x <= w[1].0)
+        .unwrap_or(knots.len() - 2);
+    let ((x0, y0), (x1, y1)) = (knots[j], knots[j + 1]);
+    y0 + (y1 - y0) * (x - x0) / (x1 - x0)
+}
+
+#[test]
+fn a_representable_truth_is_recovered_exactly_with_per_material_curves() {
+    // truth = A_m · (piecewise linear in binder, per material) · (piecewise linear in
+    // orientation, shared) · s^0.6, without noise: the model can represent it exactly, so the
+    // cross-validation must find per-material binder curves and the predictions must match
+    let seed = 41;
+    let design = Design::sample();
+    let binder = [
+        design
+            .binder_levels
+            .iter()
+            .map(|b| (*b, 1.0 + 0.05 * (b - 15.0) - 0.004 * (b - 15.0).powi(2)))
+            .collect::<Vec<_>>(),
+        design
+            .binder_levels
+            .iter()
+            .map(|b| (*b, 1.0 + 0.08 * (b - 15.0) - 0.009 * (b - 15.0).powi(2)))
+            .collect::<Vec<_>>(),
+    ];
+    let orient: Vec<(f64, f64)> = design
+        .orientation_levels
+        .iter()
+        .map(|o| {
+            (
+                *o,
+                if *o == 0.0 {
+                    1.0
+                } else {
+                    0.7 * (1.0 - o / 100.0)
+                },
+            )
+        })
+        .collect();
+    let amp = [0.3, 1.6];
+    let truth = |s: &Setting| {
+        let m = MATERIALS.iter().position(|x| *x == s.material).unwrap();
+        amp[m]
+            * interp(&binder[m], s.binder_entry_pct)
+            * interp(&orient, s.orientation_deg)
+            * s.scale.powf(0.6)
+    };
+    let mut rows = Vec::new();
+    for (m, material) in MATERIALS.iter().enumerate() {
+        for x in design.settings() {
+            let setting = Setting {
+                material: material.to_string(),
+                binder_entry_pct: x[0],
+                orientation_deg: x[1],
+                scale: x[2],
+            };
+            for _ in 0..2 {
+                rows.push(StudyRow {
+                    line: 0,
+                    print_id: None,
+                    setting: setting.clone(),
+                    effect: "curling".into(),
+                    param: "h1".into(),
+                    value: truth(&setting),
+                    std_error: 1e-4 * amp[m],
+                });
+            }
+        }
+    }
+    let study = Study {
+        source: "planted".into(),
+        hash: String::new(),
+        rows,
+    };
+    let model = regress(&study).unwrap();
+    let pm = &model.models[0];
+    assert!(pm.complexity.per_material_binder, "{:?}", pm.complexity);
+    assert_eq!(pm.complexity.binder_knots, design.binder_levels.len());
+    for s in probe_settings(200, seed) {
+        let p = pm.predict(&s).unwrap();
+        let t = truth(&s);
+        assert!(
+            (p.value - t).abs() < 1e-6 * t.abs().max(0.01),
+            "seed {seed}: {s:?}: {} vs {t}",
+            p.value
+        );
+    }
+}
+
+#[test]
+fn the_model_file_does_not_depend_on_the_thread_count() {
+    let seed = 43;
+    let trends: Vec<_> = trends()
+        .into_iter()
+        .filter(|t| t.effect == "curling")
+        .collect();
+    let study = generate(&Design::sample(), &trends, seed);
+    let with = |n: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build()
+            .unwrap();
+        let m = pool.install(|| regress(&study)).unwrap();
+        serde_json::to_string(&m).unwrap()
+    };
+    assert!(
+        with(1) == with(3),
+        "seed {seed}: MODEL.json differs between 1 and 3 threads"
+    );
+}
