@@ -1,8 +1,252 @@
-//! `warpfit compensate` (INTERFACE.md). Being written.
+//! `warpfit compensate --cad CAD.stl --fit FIT.json -o OUT.stl [--method negate|invert]
+//! [--factor NAME=F,…] [--tolerance MM] [--drop EFFECT,…]` (INTERFACE.md, EFFECTS.md §6).
+//!
+//! Writes the pre-deformed STL, refined to the chordal tolerance, and beside it
+//! `OUT.report.json` (recipe, triangle counts, what was left uncompensated, the predicted
+//! deviation before and after) and `OUT.deviation.png` (the predicted deviation along X).
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::Context;
+use serde_json::json;
+use warpfit::compensation::plan::read_fits;
+use warpfit::compensation::plot::plot_profile;
+use warpfit::compensation::{
+    compensate, parse_factor_list, plan, predict, CompensateOptions, CompensationError, Method,
+    PlanOptions, PredictOptions, DEFAULT_MAX_TRIANGLES, DEFAULT_TOLERANCE,
+};
 
 #[derive(clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// The nominal CAD (STL, binary or ASCII, mm).
+    #[arg(long)]
+    cad: PathBuf,
+    /// A fit file or recipe; repeat it to compose the fits of several regions of one part.
+    #[arg(long = "fit", required = true)]
+    fits: Vec<PathBuf>,
+    /// The compensated STL (binary).
+    #[arg(short, long)]
+    output: PathBuf,
+    /// negate: y = x − Σ f·u(x) (the paper's); invert: y + Σ f·u(y) = x (exact inverse).
+    #[arg(long, default_value = "invert", value_parser = parse_method)]
+    method: Method,
+    /// Compensation factor per effect, NAME=F,… (overrides a fit file's `factor`; default 1).
+    #[arg(long = "factor")]
+    factors: Vec<String>,
+    /// Largest chordal error of the compensated mesh against the mapped surface, mm.
+    #[arg(long, default_value_t = DEFAULT_TOLERANCE, allow_negative_numbers = true)]
+    tolerance: f64,
+    /// Effects to leave uncompensated, EFFECT,…
+    #[arg(long = "drop", value_delimiter = ',')]
+    drop: Vec<String>,
+    /// The report (default: OUT.report.json beside the STL).
+    #[arg(long)]
+    report: Option<PathBuf>,
+    /// The plot of predicted deviation along X (default: OUT.deviation.png).
+    #[arg(long)]
+    plot: Option<PathBuf>,
+    /// Fail rather than write more triangles than this.
+    #[arg(long, default_value_t = DEFAULT_MAX_TRIANGLES)]
+    max_triangles: usize,
+}
 
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("'compensate' is not available in this build yet")
+fn parse_method(s: &str) -> Result<Method, String> {
+    s.parse().map_err(|e: CompensationError| e.to_string())
+}
+
+/// `OUT.stl` → `OUT<suffix>` (the extension replaced).
+fn beside(output: &Path, suffix: &str) -> PathBuf {
+    let stem = output.with_extension("");
+    PathBuf::from(format!("{}{suffix}", stem.display()))
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    if !(args.tolerance.is_finite() && args.tolerance > 0.0) {
+        return Err(CompensationError::Tolerance(args.tolerance).into());
+    }
+    let mut factors = indexmap::IndexMap::new();
+    for list in &args.factors {
+        for (name, f) in parse_factor_list(list)? {
+            if factors.insert(name.clone(), f).is_some() {
+                anyhow::bail!("factor for '{name}' is given twice");
+            }
+        }
+    }
+    let read = warpfit::io::read_mesh(&args.cad)?;
+    let cad = read.mesh;
+    let fits = read_fits(&args.fits)?;
+    let plan = plan(
+        &fits,
+        &PlanOptions {
+            factors,
+            drop: args.drop.clone(),
+        },
+    )?;
+    let opts = CompensateOptions {
+        method: args.method,
+        tolerance: args.tolerance,
+        max_triangles: args.max_triangles,
+    };
+    let started = Instant::now();
+    let comp = compensate(&cad, &plan.compensation, &opts)
+        .with_context(|| format!("compensating {}", args.cad.display()))?;
+    let compensate_s = started.elapsed().as_secs_f64();
+    let started = Instant::now();
+    let pred = predict(&cad, &comp, &plan.forward, &PredictOptions::default())?;
+    let predict_s = started.elapsed().as_secs_f64();
+    let (rms_ratio, max_ratio) = pred.ratios();
+
+    let report_path = args
+        .report
+        .clone()
+        .unwrap_or_else(|| beside(&args.output, ".report.json"));
+    let plot_path = args
+        .plot
+        .clone()
+        .unwrap_or_else(|| beside(&args.output, ".deviation.png"));
+    let st = &comp.stats;
+    let report = json!({
+        "schema": "warpfit.compensation/1",
+        "cad": args.cad.display().to_string(),
+        "fits": args.fits.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
+        "output": args.output.display().to_string(),
+        "method": args.method,
+        "tolerance_mm": args.tolerance,
+        "effects": plan.effects,
+        "uncompensated": plan.uncompensated,
+        "triangles": { "input": st.input_triangles, "output": st.output_triangles },
+        "vertices": { "input": cad.vertices().len(), "output": st.output_vertices },
+        "dropped_degenerate_input_triangles": read.dropped_degenerate,
+        "refinement": st,
+        "closed": { "input": cad.is_closed(), "output": comp.mesh.is_closed() },
+        "predicted": {
+            "model": "the fitted forward model at factor 1 (dropped effects included), applied to the compensated mesh: a simulated print",
+            "surface": "signed distance of the printed surface to the nominal CAD, mm",
+            "material": "distance of each printed material point from its nominal position, mm",
+            "samples": pred.samples,
+            "before": pred.before,
+            "after": pred.after,
+            "ratio": { "rms": rms_ratio, "max": max_ratio },
+            "profile_x": pred.profile,
+        },
+        "plot": plot_path.display().to_string(),
+    });
+    let text = serde_json::to_string_pretty(&report)?;
+
+    warpfit::io::write_stl(&args.output, &comp.mesh)?;
+    let written = [args.output.clone()];
+    let rest = warpfit::io::write_atomic(&report_path, text.as_bytes())
+        .map_err(anyhow::Error::from)
+        .and_then(|()| {
+            let title = format!(
+                "{} — {} compensation, predicted",
+                args.cad
+                    .file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_default(),
+                args.method
+            );
+            plot_profile(&plot_path, &pred, &title).map_err(|e| {
+                let _ = std::fs::remove_file(&report_path);
+                anyhow::Error::from(e)
+            })
+        });
+    if let Err(e) = rest {
+        for p in &written {
+            let _ = std::fs::remove_file(p);
+        }
+        return Err(e);
+    }
+
+    println!(
+        "{}: {} compensation, tolerance {} mm: {} → {} triangles ({} refinement passes, max chordal error {:.4} mm, {:.2} s)",
+        args.output.display(),
+        args.method,
+        args.tolerance,
+        st.input_triangles,
+        st.output_triangles,
+        st.passes,
+        st.max_chordal_error,
+        compensate_s
+    );
+    if st.unresolved_triangles > 0 {
+        println!(
+            "  warning: {} triangles stay above the tolerance at edges shorter than {} mm (the field jumps there, e.g. at an effect's margin)",
+            st.unresolved_triangles, args.tolerance
+        );
+    }
+    println!("compensated:");
+    for e in plan.effects.iter().filter(|e| e.compensated) {
+        let params: Vec<String> = e
+            .params
+            .iter()
+            .map(|(k, v)| format!("{k}={v:.5}"))
+            .collect();
+        println!(
+            "  {} ({} #{}) × {} [{}]: {}",
+            e.effect,
+            e.source.display(),
+            e.index,
+            e.factor,
+            match e.factor_from {
+                warpfit::compensation::plan::FactorSource::Default => "default",
+                warpfit::compensation::plan::FactorSource::FitFile => "fit file",
+                warpfit::compensation::plan::FactorSource::Option => "--factor",
+            },
+            params.join(" ")
+        );
+    }
+    if plan.uncompensated.is_empty() {
+        println!("left uncompensated: nothing");
+    } else {
+        println!("left uncompensated:");
+        for u in &plan.uncompensated {
+            let what = match &u.param {
+                Some(p) => format!("{}.{p}", u.effect),
+                None => u.effect.clone(),
+            };
+            let consequence = if u.param.is_some() {
+                "taken as 0: that part of the warpage stays in the print"
+            } else {
+                "its warpage stays in the print"
+            };
+            println!(
+                "  {what} ({}): {} — {consequence}",
+                u.source.display(),
+                u.reason
+            );
+        }
+    }
+    println!(
+        "predicted by the fitted forward model (a simulated print, {} samples, {:.2} s):",
+        pred.samples, predict_s
+    );
+    println!(
+        "  uncompensated: RMS {:.4} mm, max {:.4} mm from the nominal surface",
+        pred.before.surface.rms, pred.before.surface.max
+    );
+    println!(
+        "  compensated:   RMS {:.4} mm, max {:.4} mm ({:.1} % and {:.1} % of uncompensated)",
+        pred.after.surface.rms,
+        pred.after.surface.max,
+        100.0 * rms_ratio,
+        100.0 * max_ratio
+    );
+    if plan
+        .effects
+        .iter()
+        .any(|e| e.compensated && e.factor != 1.0)
+    {
+        println!("  (factors ≠ 1 expect the print to respond differently from the fitted model; the model itself sees them as over- or under-compensation)");
+    }
+    if !plan.uncompensated.is_empty() {
+        println!("  (the prediction cannot see what the fit could not determine)");
+    }
+    println!(
+        "report: {}, plot: {}",
+        report_path.display(),
+        plot_path.display()
+    );
+    Ok(())
 }

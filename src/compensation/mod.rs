@@ -112,12 +112,17 @@ impl FromStr for Method {
     }
 }
 
+/// Fixed-point steps tried for an error sample of `invert` before falling back to Newton.
+const SAMPLE_FIXED_POINT_STEPS: usize = 12;
+
 /// The compensation map `x ↦ y` of a recipe (factors included) and a method.
 #[derive(Clone, Copy, Debug)]
 pub struct CompensationMap<'a> {
     recipe: &'a Recipe,
     method: Method,
     inverse: InverseOptions,
+    /// mm: how closely an error sample of `invert` must solve its equation.
+    sample_accuracy: f64,
 }
 
 impl<'a> CompensationMap<'a> {
@@ -126,7 +131,14 @@ impl<'a> CompensationMap<'a> {
             recipe,
             method,
             inverse: InverseOptions::default(),
+            sample_accuracy: 1e-6,
         }
+    }
+
+    /// The same map with error samples of `invert` solved to `mm` (vertices stay at 1e-9).
+    pub fn with_sample_accuracy(mut self, mm: f64) -> Self {
+        self.sample_accuracy = mm;
+        self
     }
 
     /// The pre-deformed position of the nominal point `x` (CAD frame, mm).
@@ -140,6 +152,26 @@ impl<'a> CompensationMap<'a> {
 
 impl PointMap for CompensationMap<'_> {
     fn map_point(&self, x: &Point3) -> Result<Point3, ModelError> {
+        self.compensate_point(x)
+    }
+
+    /// For `invert`, the fixed-point iteration `y ← x − Σ f u(y)` (a contraction with rate
+    /// `L = |J_u|` ≪ 1 for warpage): a few displacement evaluations instead of Newton steps
+    /// with Jacobians; stopped when a step is below the sample accuracy (the error is then
+    /// below `L/(1−L)` times that), else solved by Newton.
+    fn sample_point(&self, x: &Point3) -> Result<Point3, ModelError> {
+        if self.method == Method::Negate {
+            return self.compensate_point(x);
+        }
+        let mut y = x - self.recipe.displacement(x);
+        for _ in 0..SAMPLE_FIXED_POINT_STEPS {
+            let next = x - self.recipe.displacement(&y);
+            let step = (next - y).norm();
+            y = next;
+            if step <= self.sample_accuracy {
+                return Ok(y);
+            }
+        }
         self.compensate_point(x)
     }
 }
@@ -181,7 +213,8 @@ pub fn compensate(
     recipe: &Recipe,
     opts: &CompensateOptions,
 ) -> Result<Compensated, CompensationError> {
-    let map = CompensationMap::new(recipe, opts.method);
+    // error samples need only be far more accurate than the tolerance
+    let map = CompensationMap::new(recipe, opts.method).with_sample_accuracy(1e-3 * opts.tolerance);
     let refine_opts = RefineOptions {
         tolerance: opts.tolerance,
         // Any warpage field needs edges far longer than the tolerance to meet it (the

@@ -112,7 +112,7 @@ pub fn plan(fits: &[(PathBuf, FitFile)], opts: &PlanOptions) -> Result<Plan, Com
                 }
                 (None, None) => (1.0, FactorSource::Default),
             };
-            let dropped = opts.drop.iter().any(|d| *d == record.effect);
+            let dropped = opts.drop.contains(&record.effect);
             let params = item
                 .instance
                 .effect()

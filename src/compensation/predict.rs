@@ -15,10 +15,14 @@
 //! - *material*: `|printed − X|`, how far the material point moved, tangential sliding
 //!   included (exact at the vertices, where `invert` gives `F(y) = x` to 1e-9 mm).
 //!
-//! Samples are the centroids of the `n²` equal sub-triangles of each triangle, with
-//! `n ≈ √(area / a)` for a target sample area `a`; each stands for `area / n²`, so RMS values
-//! are area-weighted over the surface. Maxima also include the triangle corners. Work is
-//! split into fixed chunks reduced in order, so the figures do not depend on thread count.
+//! Samples are spread by area (systematic sampling): with `S_t` the cumulative area up to
+//! triangle `t` and `a = total area / target samples`, triangle `t` gets
+//! `k_t = ⌊S_t/a⌋ − ⌊S_{t−1}/a⌋` samples (none for a triangle far smaller than `a`, so a
+//! mesh of millions of triangles costs no more than the target), placed at the centroids of
+//! `n² ≈ k_t` equal sub-triangles, together standing for the area `k_t · a`. RMS values are
+//! thus area-weighted over the surface. Maxima also include every vertex when there are no
+//! more vertices than samples. Work is split into fixed chunks reduced in order, so the
+//! figures do not depend on the thread count.
 
 use rayon::prelude::*;
 
@@ -95,6 +99,9 @@ impl Prediction {
     }
 }
 
+/// Largest number of sub-triangles per edge of one triangle's samples.
+const MAX_STEPS: usize = 256;
+
 /// Triangles per reduction chunk (fixed, so the sums do not depend on the thread count).
 const CHUNK: usize = 2048;
 
@@ -156,7 +163,18 @@ pub fn predict(
         let f = (x - x0) / (x1 - x0);
         ((f * bins as f64).floor().max(0.0) as usize).min(bins - 1)
     };
-    let sample_area = nominal.total_area() / opts.target_samples.max(1) as f64;
+    let target = opts.target_samples.max(1);
+    let sample_area = nominal.total_area() / target as f64;
+    // systematic area sampling: samples per triangle from the cumulative area
+    let mut per_triangle = Vec::with_capacity(nominal.triangles().len());
+    let (mut cumulative, mut before_count) = (0.0f64, 0u64);
+    for t in 0..nominal.triangles().len() {
+        cumulative += nominal.area(t);
+        let count = (cumulative / sample_area).floor() as u64;
+        per_triangle.push((count - before_count.min(count)) as usize);
+        before_count = count;
+    }
+    let with_vertices = nominal.vertices().len() <= target;
     // the four measures of one material point x printed at `before` and `after`
     let measure = |x: &Point3, before: &Point3, after: &Point3| -> [f64; 4] {
         [
@@ -168,11 +186,14 @@ pub fn predict(
     };
     let x_v = nominal.vertices();
     let y_v = c.mesh.vertices();
-    let vertex_dev: Vec<[f64; 4]> = x_v
-        .par_iter()
-        .zip(y_v.par_iter())
-        .map(|(x, y)| measure(x, &forward.map(x), &forward.map(y)))
-        .collect();
+    let vertex_dev: Vec<[f64; 4]> = if with_vertices {
+        x_v.par_iter()
+            .zip(y_v.par_iter())
+            .map(|(x, y)| measure(x, &forward.map(x), &forward.map(y)))
+            .collect()
+    } else {
+        Vec::new()
+    };
     let tris = nominal.triangles();
     let partial: Vec<Acc> = tris
         .par_chunks(CHUNK)
@@ -181,16 +202,19 @@ pub fn predict(
             let mut acc = Acc::new(bins);
             for (k, tri) in chunk.iter().enumerate() {
                 let t = ci * CHUNK + k;
-                let area = nominal.area(t);
                 let x: [Point3; 3] = nominal.triangle(t);
                 let y: [Point3; 3] = c.mesh.triangle(t);
-                for &v in tri {
+                for &v in tri.iter().filter(|_| with_vertices) {
                     for (m, val) in acc.max.iter_mut().zip(vertex_dev[v as usize]) {
                         *m = m.max(val.abs());
                     }
                 }
-                let steps = ((area / sample_area).sqrt().round() as usize).clamp(1, 64);
-                let w_sample = area / (steps * steps) as f64;
+                let k_t = per_triangle[t];
+                if k_t == 0 {
+                    continue;
+                }
+                let steps = ((k_t as f64).sqrt().round() as usize).clamp(1, MAX_STEPS);
+                let w_sample = k_t as f64 * sample_area / (steps * steps) as f64;
                 for w in sub_centroids(steps) {
                     let xp =
                         Point3::from(x[0].coords * w[0] + x[1].coords * w[1] + x[2].coords * w[2]);

@@ -17,7 +17,14 @@
 //! midpoint is on the grid; `n ≈ longest edge / sample_spacing`, capped at [`MAX_STEPS`]),
 //! plus the centroid when `n = 2`. The spacing comes from the field's finest feature (the
 //! shortest knot span of the effects), so that a bump narrower than a big CAD triangle is
-//! not missed between samples.
+//! not missed between samples. On a triangle smaller than the spacing the map is close to
+//! quadratic, and for a quadratic map the interpolation error at barycentric `w` is
+//! `−Σ_{i<j} wᵢwⱼ Q_ij` (`Q_ij` the quadratic form on edge `ij`): the centroid error is then
+//! `4/9` of the sum of the signed edge-midpoint errors, and is taken from them instead of
+//! being mapped. Each edge midpoint is mapped once for both of its triangles. Samples go
+//! through [`PointMap::sample_point`] (for `invert`, a cheaper fixed-point solve to 1e-3 of
+//! the tolerance); vertices, and the midpoints that become vertices, through
+//! [`PointMap::map_point`] at full accuracy.
 //!
 //! Refinement splits *edges*, never triangles alone, so neighbours always agree (no
 //! T-junctions, no cracks). Per pass:
@@ -52,7 +59,13 @@ pub const MAX_STEPS: usize = 64;
 
 /// A point map `x ↦ M(x)` (mm → mm), e.g. the compensation map.
 pub trait PointMap: Sync {
+    /// `M(x)`, to full accuracy: used for every vertex of the output.
     fn map_point(&self, x: &Point3) -> Result<Point3, ModelError>;
+    /// `M(x)` at an error sample: may be cheaper, but must agree with [`PointMap::map_point`]
+    /// to far below the tolerance. Default: `map_point`.
+    fn sample_point(&self, x: &Point3) -> Result<Point3, ModelError> {
+        self.map_point(x)
+    }
 }
 
 impl<F: Fn(&Point3) -> Result<Point3, ModelError> + Sync> PointMap for F {
@@ -116,7 +129,7 @@ pub fn refine(
         f64::INFINITY
     };
     let mut nominal = mesh.vertices().to_vec();
-    let mut mapped: Vec<Point3> = map_all(map, &nominal)
+    let mut mapped: Vec<Point3> = map_all(map, &nominal, false)
         .map_err(|(vertex, source)| CompensationError::Vertex { vertex, source })?;
     let mut evaluations = nominal.len();
     let mut triangles = mesh.triangles().to_vec();
@@ -124,7 +137,7 @@ pub fn refine(
     let mut error = vec![0.0f64; triangles.len()];
     let mut passes = 0;
     loop {
-        let edges = EdgeTable::build(&triangles);
+        let edges = EdgeTable::build(&triangles, nominal.len());
         // Midpoints of the edges of new triangles: samples now, vertices if the edge splits.
         let wanted: Vec<u32> = (0..edges.len() as u32)
             .filter(|&e| edges.half_edges(e).iter().any(|&h| fresh[(h / 3) as usize]))
@@ -133,11 +146,12 @@ pub fn refine(
             .iter()
             .map(|&e| edges.midpoint(e, &nominal))
             .collect();
-        let wanted_mapped =
-            map_all(map, &wanted_points).map_err(|(i, source)| CompensationError::Sample {
+        let wanted_mapped = map_all(map, &wanted_points, true).map_err(|(i, source)| {
+            CompensationError::Sample {
                 triangle: edges.first_triangle(wanted[i]),
                 source,
-            })?;
+            }
+        })?;
         evaluations += wanted.len();
         let mut edge_mid: Vec<Option<Point3>> = vec![None; edges.len()];
         for (e, m) in wanted.iter().zip(wanted_mapped) {
@@ -151,7 +165,7 @@ pub fn refine(
                 let tri = triangles[t];
                 let mids = std::array::from_fn(|i| {
                     let e = edges.edge_of(3 * t + i);
-                    edge_mid[e as usize].map(|m| (edges.midpoint(e, &nominal), m))
+                    edge_mid[e as usize]
                 });
                 evaluate(&tri, &nominal, &mapped, &mids, map, opts, spacing).map_err(|source| {
                     CompensationError::Sample {
@@ -196,32 +210,27 @@ pub fn refine(
             });
         }
 
-        // One midpoint vertex per marked edge, in edge order (deterministic ids).
-        let missing: Vec<u32> = (0..edges.len() as u32)
-            .filter(|&e| edge_marked[e as usize] && edge_mid[e as usize].is_none())
+        // One midpoint vertex per marked edge, in edge order (deterministic ids), mapped
+        // to full accuracy.
+        let split_edges: Vec<u32> = (0..edges.len() as u32)
+            .filter(|&e| edge_marked[e as usize])
             .collect();
-        let missing_points: Vec<Point3> = missing
+        let split_points: Vec<Point3> = split_edges
             .iter()
             .map(|&e| edges.midpoint(e, &nominal))
             .collect();
-        let missing_mapped =
-            map_all(map, &missing_points).map_err(|(i, source)| CompensationError::Sample {
-                triangle: edges.first_triangle(missing[i]),
+        let split_mapped = map_all(map, &split_points, false).map_err(|(i, source)| {
+            CompensationError::Sample {
+                triangle: edges.first_triangle(split_edges[i]),
                 source,
-            })?;
-        evaluations += missing.len();
-        for (e, m) in missing.iter().zip(missing_mapped) {
-            edge_mid[*e as usize] = Some(m);
-        }
-        let mut mid_vertex = vec![u32::MAX; edges.len()];
-        for e in 0..edges.len() {
-            if edge_marked[e] {
-                if let Some(m) = edge_mid[e] {
-                    mid_vertex[e] = nominal.len() as u32;
-                    nominal.push(edges.midpoint(e as u32, &nominal));
-                    mapped.push(m);
-                }
             }
+        })?;
+        evaluations += split_edges.len();
+        let mut mid_vertex = vec![u32::MAX; edges.len()];
+        for ((e, p), m) in split_edges.iter().zip(split_points).zip(split_mapped) {
+            mid_vertex[*e as usize] = nominal.len() as u32;
+            nominal.push(p);
+            mapped.push(m);
         }
 
         let mut next = Vec::with_capacity(triangles.len() + extra);
@@ -265,15 +274,36 @@ pub fn refine(
     })
 }
 
-/// Maps `points` in parallel; the first failure in index order is returned with its index.
-fn map_all(map: &impl PointMap, points: &[Point3]) -> Result<Vec<Point3>, (usize, ModelError)> {
-    let results: Vec<Result<Point3, ModelError>> =
-        points.par_iter().map(|p| map.map_point(p)).collect();
-    let mut out = Vec::with_capacity(points.len());
-    for (i, r) in results.into_iter().enumerate() {
-        out.push(r.map_err(|e| (i, e))?);
+/// Maps `points` in parallel (as error samples when `samples`); the first failure in index
+/// order is returned with its index.
+fn map_all(
+    map: &impl PointMap,
+    points: &[Point3],
+    samples: bool,
+) -> Result<Vec<Point3>, (usize, ModelError)> {
+    let one = |p: &Point3| {
+        if samples {
+            map.sample_point(p)
+        } else {
+            map.map_point(p)
+        }
+    };
+    match points
+        .par_iter()
+        .map(one)
+        .collect::<Result<Vec<Point3>, ModelError>>()
+    {
+        Ok(mapped) => Ok(mapped),
+        Err(any) => {
+            // which failure rayon stopped at is not fixed: report the first one
+            for (i, p) in points.iter().enumerate() {
+                if let Err(e) = one(p) {
+                    return Err((i, e));
+                }
+            }
+            Err((0, any))
+        }
     }
-    Ok(out)
 }
 
 /// The undirected edges of a triangle list: half-edge `3t + i` runs from corner `i` to
@@ -289,39 +319,55 @@ struct EdgeTable {
 }
 
 impl EdgeTable {
-    fn build(triangles: &[[u32; 3]]) -> EdgeTable {
-        let mut keys: Vec<(u64, u32)> = triangles
-            .par_iter()
-            .enumerate()
-            .flat_map_iter(|(t, tri)| {
-                (0..3).map(move |i| {
-                    let (a, b) = (tri[i], tri[(i + 1) % 3]);
-                    let (lo, hi) = if a < b { (a, b) } else { (b, a) };
-                    (((lo as u64) << 32) | hi as u64, (3 * t + i) as u32)
-                })
-            })
-            .collect();
-        // keys are unique (the half-edge index), so the unstable sort is deterministic
-        keys.par_sort_unstable();
-        let mut edge_of = vec![0u32; keys.len()];
-        let mut ends = Vec::with_capacity(keys.len() / 2 + 1);
-        let mut grouped = Vec::with_capacity(keys.len());
-        let mut start = Vec::with_capacity(keys.len() / 2 + 2);
-        let mut last = u64::MAX;
-        for (key, h) in keys {
-            if key != last {
-                start.push(grouped.len() as u32);
-                ends.push([(key >> 32) as u32, (key & 0xffff_ffff) as u32]);
-                last = key;
+    fn build(triangles: &[[u32; 3]], n_vertices: usize) -> EdgeTable {
+        let n_half = 3 * triangles.len();
+        let ends_of = |h: usize| -> (u32, u32) {
+            let tri = &triangles[h / 3];
+            let (a, b) = (tri[h % 3], tri[(h + 1) % 3]);
+            if a < b {
+                (a, b)
+            } else {
+                (b, a)
+            }
+        };
+        // counting sort of the half-edges by their lower vertex, then a stable sort of each
+        // (small) bucket by the upper one: half-edges grouped by (lo, hi), in index order
+        let mut bucket = vec![0u32; n_vertices + 1];
+        for h in 0..n_half {
+            bucket[ends_of(h).0 as usize + 1] += 1;
+        }
+        for v in 0..n_vertices {
+            bucket[v + 1] += bucket[v];
+        }
+        let mut order = vec![0u32; n_half];
+        let mut fill = bucket.clone();
+        for h in 0..n_half {
+            let lo = ends_of(h).0 as usize;
+            order[fill[lo] as usize] = h as u32;
+            fill[lo] += 1;
+        }
+        for v in 0..n_vertices {
+            let group = &mut order[bucket[v] as usize..bucket[v + 1] as usize];
+            if group.len() > 1 {
+                group.sort_by_key(|&h| ends_of(h as usize).1);
+            }
+        }
+        let mut edge_of = vec![0u32; n_half];
+        let mut ends: Vec<[u32; 2]> = Vec::with_capacity(n_half / 2 + 1);
+        let mut start = Vec::with_capacity(n_half / 2 + 2);
+        for (k, &h) in order.iter().enumerate() {
+            let (lo, hi) = ends_of(h as usize);
+            if ends.last() != Some(&[lo, hi]) {
+                start.push(k as u32);
+                ends.push([lo, hi]);
             }
             edge_of[h as usize] = (ends.len() - 1) as u32;
-            grouped.push(h);
         }
-        start.push(grouped.len() as u32);
+        start.push(n_half as u32);
         EdgeTable {
             edge_of,
             ends,
-            grouped,
+            grouped: order,
             start,
         }
     }
@@ -420,13 +466,13 @@ struct TriangleEval {
     evaluations: usize,
 }
 
-/// Estimates the chordal error of `tri` (see the module doc). `mids[i]` is the nominal and
-/// mapped midpoint of edge `i` where already known.
+/// Estimates the chordal error of `tri` (see the module doc). `mids[i]` is the mapped
+/// midpoint of edge `i` where already known.
 fn evaluate(
     tri: &[u32; 3],
     nominal: &[Point3],
     mapped: &[Point3],
-    mids: &[Option<(Point3, Point3)>; 3],
+    mids: &[Option<Point3>; 3],
     map: &impl PointMap,
     opts: &RefineOptions,
     spacing: f64,
@@ -458,35 +504,44 @@ fn evaluate(
         let p = Point3::from(x[0].coords * w[0] + x[1].coords * w[1] + x[2].coords * w[2]);
         let lin = y[0].coords * w[0] + y[1].coords * w[1] + y[2].coords * w[2];
         evaluations += 1;
-        Ok(n_hat.dot(&(map.map_point(&p)?.coords - lin)).abs())
+        Ok(n_hat.dot(&(map.sample_point(&p)?.coords - lin)))
     };
     let mut edge_err = [0.0f64; 3];
+    // signed error at each edge midpoint
+    let mut mid_err = [0.0f64; 3];
     for (i, e_err) in edge_err.iter_mut().enumerate() {
         let (ia, ib) = (i, (i + 1) % 3);
         for s in 1..steps {
             let err = if 2 * s == steps {
-                match mids[i] {
-                    Some((_, m)) => {
+                let e = match mids[i] {
+                    Some(m) => {
                         let lin = (y[ia].coords + y[ib].coords) * 0.5;
-                        n_hat.dot(&(m.coords - lin)).abs()
+                        n_hat.dot(&(m.coords - lin))
                     }
                     None => err_at(edge_weights(ia, ib, 0.5))?,
-                }
+                };
+                mid_err[i] = e;
+                e
             } else {
                 err_at(edge_weights(ia, ib, s as f64 / steps as f64))?
             };
-            *e_err = e_err.max(err);
+            *e_err = e_err.max(err.abs());
         }
     }
     let mut interior = 0.0f64;
-    if steps == 2 {
-        interior = err_at([1.0 / 3.0; 3])?;
+    if steps == 2 && longest <= spacing {
+        // For a map that is quadratic over the triangle, the interpolation error at
+        // barycentric w is −Σ_{i<j} wᵢwⱼ Q_ij, so the centroid error is 4/9 of the sum of the
+        // three (signed) edge-midpoint errors: no evaluation needed on a small triangle.
+        interior = (4.0 / 9.0) * (mid_err[0] + mid_err[1] + mid_err[2]).abs();
+    } else if steps == 2 {
+        interior = err_at([1.0 / 3.0; 3])?.abs();
     } else {
         let inv = 1.0 / steps as f64;
         for i in 1..steps {
             for j in 1..(steps - i) {
                 let (w1, w2) = (j as f64 * inv, i as f64 * inv);
-                interior = interior.max(err_at([1.0 - w1 - w2, w1, w2])?);
+                interior = interior.max(err_at([1.0 - w1 - w2, w1, w2])?.abs());
             }
         }
     }
