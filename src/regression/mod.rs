@@ -61,10 +61,11 @@
 //!
 //! ## Prediction
 //!
-//! `μ̂ ± t₀.₉₅,ν √(gᵀ C g + κ² (μ̂² + (φ A_m)²))`: `g = ∂μ/∂θ`, `C = H⁻¹` the coefficient
-//! covariance, the second term the scatter of a new print, `ν = n − p_eff` (Student t). This is a 90 % interval
-//! for the parameter of a new print at that setting (the measurement error of a future scan
-//! fit is not included). An unknown material is an error; a factor outside the range studied
+//! `μ̂ ± t₀.₉₅,ν √(gᵀ C g + (κ² + ρ²) (μ̂² + (φ A_m)²))`: `g = ∂μ/∂θ`, `C = H⁻¹` the
+//! coefficient covariance, the second term the residual variance of a new print — its
+//! print-to-print scatter `κ` and the typical relative standard error `ρ` of the study's fits
+//! (the median of `se_i / q_i`) — and `ν = n − p_eff` (Student t). This is a 90 % interval for
+//! the parameter a fit of a new print at that setting would give. An unknown material is an error; a factor outside the range studied
 //! for that material is predicted but flagged, never silently.
 
 pub mod curve;
@@ -147,7 +148,7 @@ const METHOD: &str = "Per (effect, param): value = A[material] · F_b(binder) ·
 F_b, F_o piecewise linear through knots at studied levels, 1 at the base; F_s = exp(Σ α_d ln^d(scale/base)). \
 Weighted least squares (Levenberg–Marquardt) with row variance std_error² + κ²·(value² + (0.1·A)²), κ by Paule–Mandel. \
 Knots, size degree and per-material curves chosen by leave-one-setting-out cross-validation. \
-90 % prediction interval: value ± t(0.95, n − p_eff) · sqrt(gᵀCg + κ²·(value² + (0.1·A)²)).";
+90 % prediction interval: value ± t(0.95, n − p_eff) · sqrt(gᵀCg + (κ² + ρ²)·(value² + (0.1·A)²)), ρ the typical relative std_error.";
 
 impl ModelFile {
     /// Reads and checks a model file; errors name the file and the model.

@@ -727,6 +727,9 @@ pub struct ParamModel {
     pub theta: Vec<f64>,
     pub covariance: Vec<Vec<f64>>,
     pub kappa: f64,
+    /// `ρ`: the typical relative standard error of a fit in the study (median of
+    /// `se_i / q_i`, `q_i = √(μ_i² + (φ A_m)²)`) — the measurement error of a new print's fit.
+    pub measurement_sd_relative: f64,
     /// The 95 % quantile of Student's t with `diagnostics.dof` degrees of freedom.
     pub t90: f64,
     pub ranges: IndexMap<String, FactorRanges>,
@@ -779,8 +782,8 @@ impl ParamModel {
             })
     }
 
-    /// The prediction at a setting: `μ̂ ± t₀.₉₅ √(gᵀCg + κ²(μ̂² + (φA_m)²))` (module doc of
-    /// [`super`]),
+    /// The prediction at a setting: `μ̂ ± t₀.₉₅ √(gᵀCg + (κ² + ρ²)(μ̂² + (φA_m)²))` (module
+    /// doc of [`super`]),
     /// with every factor outside the material's studied range listed.
     pub fn predict(&self, s: &Setting) -> Result<Prediction, UnknownMaterial> {
         let m = self.material_index(&s.material)?;
@@ -796,7 +799,8 @@ impl ParamModel {
         }
         let var_mean = var_mean.max(0.0);
         let q2 = mu * mu + (RELATIVE_FLOOR * self.theta[m]).powi(2);
-        let half = self.t90 * (var_mean + self.kappa * self.kappa * q2).sqrt();
+        let rho = self.measurement_sd_relative;
+        let half = self.t90 * (var_mean + (self.kappa * self.kappa + rho * rho) * q2).sqrt();
         let mut extrapolated = Vec::new();
         if let Some(r) = self.ranges.get(&s.material) {
             for (f, name) in FACTOR_NAMES.iter().enumerate() {
@@ -853,7 +857,12 @@ impl ParamModel {
         if let Some(m) = st.materials.iter().find(|m| !self.ranges.contains_key(*m)) {
             return Err(format!("no studied ranges for material '{m}'"));
         }
-        if !(self.kappa >= 0.0 && self.kappa.is_finite() && self.t90 > 0.0 && self.t90.is_finite())
+        if !(self.kappa >= 0.0
+            && self.kappa.is_finite()
+            && self.measurement_sd_relative >= 0.0
+            && self.measurement_sd_relative.is_finite()
+            && self.t90 > 0.0
+            && self.t90.is_finite())
         {
             return Err("bad variance model (kappa, t90)".into());
         }
@@ -1159,6 +1168,14 @@ pub(crate) fn fit_param(
         }
     }
 
+    let rel_se: Vec<f64> = data
+        .settings
+        .iter()
+        .zip(&fit.scale2)
+        .flat_map(|(s, q2)| s.std_errors.iter().map(move |se| se / q2.sqrt()))
+        .filter(|r| r.is_finite())
+        .collect();
+    let measurement_sd_relative = median(&rel_se).unwrap_or(0.0);
     let covariance: Vec<Vec<f64>> = (0..fit.covariance.nrows())
         .map(|i| fit.covariance.row(i).iter().copied().collect())
         .collect();
@@ -1198,6 +1215,7 @@ pub(crate) fn fit_param(
         theta: fit.theta.clone(),
         covariance,
         kappa: fit.kappa,
+        measurement_sd_relative,
         t90,
         ranges,
         diagnostics: Diagnostics {

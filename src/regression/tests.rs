@@ -4,6 +4,9 @@
 use super::model::RELATIVE_FLOOR;
 use super::synth::{generate, probe_settings, trends, Design, MATERIALS};
 use super::*;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
 
 /// Relative error with the floor of [`RELATIVE_FLOOR`] × the material's true base value.
 fn rel_err(pred: f64, truth: f64, base: f64) -> f64 {
@@ -32,6 +35,8 @@ fn planted_trends_are_predicted_at_unstudied_settings() {
     let idx = model_index(&model);
     let mut errs = Vec::new();
     let mut covered = 0usize;
+    let mut new_covered = 0usize;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed + 2);
     let mut n = 0usize;
     for t in &trends {
         let pm = &model.models[idx[&(t.effect.to_string(), t.param.to_string())]];
@@ -58,6 +63,14 @@ fn planted_trends_are_predicted_at_unstudied_settings() {
             e_param.push(e);
             if p.lo <= truth && truth <= p.hi {
                 cov_param += 1;
+            }
+            // a new print at this setting, scattered as the study's prints are
+            let e1: f64 = StandardNormal.sample(&mut rng);
+            let e2: f64 = StandardNormal.sample(&mut rng);
+            let se = 0.025 * truth.abs() + 0.003 * t.base[m].abs();
+            let y_new = truth * (1.0 + t.kappa * e1) + se * e2;
+            if p.lo <= y_new && y_new <= p.hi {
+                new_covered += 1;
             }
         }
         covered += cov_param;
@@ -91,15 +104,23 @@ fn planted_trends_are_predicted_at_unstudied_settings() {
     let med = quantile(&mut errs, 0.5);
     let p90 = quantile(&mut errs, 0.9);
     let coverage = covered as f64 / n as f64;
+    let new_coverage = new_covered as f64 / n as f64;
     eprintln!(
-        "all: median {:.2} %, p90 {:.2} %, coverage {:.1} % ({n} predictions)",
+        "all: median {:.2} %, p90 {:.2} %, coverage of the truth {:.1} %, of new prints {:.1} % ({n} predictions)",
         100.0 * med,
         100.0 * p90,
-        100.0 * coverage
+        100.0 * coverage,
+        100.0 * new_coverage
     );
     assert!(med <= 0.06, "seed {seed}: median relative error {med}");
     assert!(p90 <= 0.15, "seed {seed}: 90th percentile {p90}");
     assert!(coverage >= 0.80, "seed {seed}: coverage {coverage}");
+    // as prediction intervals for a new print they are calibrated: neither too narrow nor
+    // uselessly wide (nominal 90 %)
+    assert!(
+        (0.82..=0.97).contains(&new_coverage),
+        "seed {seed}: coverage of new prints {new_coverage}"
+    );
 }
 
 /// Linear interpolation through `(x, y)` knots (an independent oracle of the model's curves).
