@@ -4,50 +4,25 @@
 
 use std::path::Path;
 
+use plotters::coord::Shift;
 use plotters::prelude::*;
 
 use super::predict::Prediction;
-use crate::error::IoError;
-
-/// Registers the embedded DejaVu font as `sans-serif` (plotters' `ab_glyph` backend draws
-/// no text without it).
-fn register_font() {
-    static ONCE: std::sync::Once = std::sync::Once::new();
-    ONCE.call_once(|| {
-        // the embedded font is valid; a failure would only leave the plot without text
-        let _ = plotters::style::register_font(
-            "sans-serif",
-            FontStyle::Normal,
-            dejavu::sans::regular(),
-        );
-    });
-}
+use crate::plot::{write_png_atomic, PlotError, FONT};
 
 /// Writes the profile of `pred` to `path` (PNG), atomically. `title` heads the plot.
-pub fn plot_profile(path: &Path, pred: &Prediction, title: &str) -> Result<(), IoError> {
-    register_font();
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
-    let tmp = tempfile::Builder::new()
-        .prefix(".warpfit-")
-        .suffix(".png")
-        .tempfile_in(dir)
-        .map_err(|e| IoError::io(path, e))?;
-    draw(tmp.path(), pred, title).map_err(|e| IoError::format(path, format!("plot: {e}")))?;
-    tmp.persist(path).map_err(|e| IoError::io(path, e.error))?;
-    Ok(())
+pub fn plot_profile(path: &Path, pred: &Prediction, title: &str) -> Result<(), PlotError> {
+    write_png_atomic(path, (1000, 760), |root| {
+        draw(root, pred, title).map_err(|e| e.to_string())
+    })
 }
 
 fn draw(
-    file: &Path,
+    root: &DrawingArea<BitMapBackend<'_>, Shift>,
     pred: &Prediction,
     title: &str,
 ) -> Result<(), Box<dyn std::error::Error + 'static>> {
-    let root = BitMapBackend::new(file, (1000, 760)).into_drawing_area();
-    root.fill(&WHITE)?;
-    let root = root.titled(title, ("sans-serif", 22))?;
+    let root = root.titled(title, (FONT, 22))?;
     let (top, bottom) = root.split_vertically(400);
     let bins: Vec<_> = pred.profile.iter().filter(|b| b.samples > 0).collect();
     let (x0, x1) = match (pred.profile.first(), pred.profile.last()) {
@@ -72,7 +47,7 @@ fn draw(
                 pred.before.surface.max,
                 pred.after.surface.max
             ),
-            ("sans-serif", 15),
+            (FONT, 15),
         )
         .build_cartesian_2d(x0..x1, 0.0..y_top)?;
     chart
@@ -107,10 +82,7 @@ fn draw(
         .margin(12)
         .x_label_area_size(40)
         .y_label_area_size(70)
-        .caption(
-            "compensated print alone (max and RMS per slab)",
-            ("sans-serif", 15),
-        )
+        .caption("compensated print alone (max and RMS per slab)", (FONT, 15))
         .build_cartesian_2d(x0..x1, 0.0..nice_max(after_max))?;
     chart
         .configure_mesh()
@@ -138,6 +110,5 @@ fn draw(
         .border_style(BLACK)
         .position(SeriesLabelPosition::UpperMiddle)
         .draw()?;
-    root.present()?;
     Ok(())
 }
