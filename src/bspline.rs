@@ -14,6 +14,10 @@
 //! * the derivatives with respect to `x` (a [`Dual`] with `x' = 1`), and
 //! * the derivatives with respect to the break-point positions (a [`Dual`] whose knots carry
 //!   `dt/dθ`), which the fit of `d`, `b`, `d1`, … needs.
+//!
+//! For the FFD's hot path the same scheme is also run once per knot span on polynomials in
+//! `x − t_s` (its divisors do not depend on `x`), so that evaluating a point is a Horner
+//! step per function without divisions; the two agree to rounding (~1e-16).
 
 use std::ops::{Add, Div, Mul, Sub};
 
@@ -101,6 +105,10 @@ pub struct NonZero<T> {
 pub struct BSplineBasis {
     order: usize,
     knots: Vec<f64>,
+    /// Per knot span `s = k−1 … n−1`: the `k` non-zero functions there as polynomials in
+    /// the local coordinate `x − t_s`, `N_{s−k+1+r}(x) = Σ_m c[r·k + m] (x − t_s)^m`,
+    /// stored `k·k` per span (derived from `knots`; the fast path of [`Self::eval_fixed`]).
+    span_polys: Vec<f64>,
 }
 
 impl BSplineBasis {
@@ -130,7 +138,14 @@ impl BSplineBasis {
         knots.extend(std::iter::repeat_n(a, order));
         knots.extend_from_slice(inner);
         knots.extend(std::iter::repeat_n(b, order));
-        Ok(BSplineBasis { order, knots })
+        let span_polys = (order - 1..knots.len() - order)
+            .flat_map(|s| span_polynomials(order, s, &knots))
+            .collect();
+        Ok(BSplineBasis {
+            order,
+            knots,
+            span_polys,
+        })
     }
 
     pub fn order(&self) -> usize {
@@ -175,15 +190,14 @@ impl BSplineBasis {
     pub fn span(&self, x: f64) -> usize {
         let k = self.order;
         let n = self.len();
-        if x >= self.knots[n] {
-            return n - 1;
-        }
-        // Few knots: a linear scan beats a binary search for the paper's bases.
-        let mut s = k - 1;
-        while s + 1 < n && x >= self.knots[s + 1] {
-            s += 1;
-        }
-        s
+        // s = k − 1 + #{inner break-points ≤ x} (all of them at x = b, the last span).
+        // Few knots: counting without branches beats a scan whose exit the branch
+        // predictor cannot guess for scattered points.
+        k - 1
+            + self.knots[k..n]
+                .iter()
+                .map(|t| usize::from(x >= *t))
+                .sum::<usize>()
     }
 
     /// The `order` non-zero basis values at `x` (clamped into `[a, b]`).
@@ -196,6 +210,31 @@ impl BSplineBasis {
             first: s + 1 - self.order,
             values,
         }
+    }
+
+    /// [`BSplineBasis::eval`] for an order `K` known at compile time, from the per-span
+    /// polynomial coefficients (Horner, no divisions, loops unrolled) — the FFD's hot path.
+    /// Agrees with `eval` to rounding (~1e-16). Returns the index of the first non-zero
+    /// function and the `K` values. `K` must be [`BSplineBasis::order`].
+    #[inline(always)]
+    pub(crate) fn eval_fixed<const K: usize>(&self, x: f64) -> (usize, [f64; K]) {
+        debug_assert_eq!(K, self.order);
+        let x = self.clamp(x);
+        let s = self.span(x);
+        let first = s + 1 - K;
+        let u = x - self.knots[s];
+        let mut out = [0.0; K];
+        // Horner on the span's polynomials: no divisions, unlike the triangular scheme
+        let c = &self.span_polys[first * K * K..(first + 1) * K * K];
+        for (r, o) in out.iter_mut().enumerate() {
+            let row = &c[r * K..(r + 1) * K];
+            let mut v = row[K - 1];
+            for m in (0..K - 1).rev() {
+                v = v * u + row[m];
+            }
+            *o = v;
+        }
+        (first, out)
     }
 
     /// Values and first derivatives `dN/dx` at `x`. Outside `[a, b]` the derivative is 0,
@@ -323,6 +362,38 @@ fn basis_funs<T: Scalar>(
     n
 }
 
+/// The coefficients (in `u = x − t_s`, `order²` of them, row `r` for `N_{s−k+1+r}`) of the
+/// non-zero functions on the non-empty span `s`: the triangular scheme of [`basis_funs`] run
+/// on polynomials. Its divisors `t_{s+r+1} − t_{s+r+1−j}` do not depend on `x`.
+fn span_polynomials(order: usize, s: usize, t: &[f64]) -> Vec<f64> {
+    type Poly = [f64; MAX_ORDER];
+    // (α + β u) · p
+    let times = |p: &Poly, alpha: f64, beta: f64| -> Poly {
+        let mut q = [0.0; MAX_ORDER];
+        for m in 0..MAX_ORDER {
+            q[m] = alpha * p[m] + if m > 0 { beta * p[m - 1] } else { 0.0 };
+        }
+        q
+    };
+    let ts = t[s];
+    let mut n = [[0.0; MAX_ORDER]; MAX_ORDER];
+    n[0][0] = 1.0;
+    for j in 1..order {
+        let mut saved = [0.0; MAX_ORDER];
+        for r in 0..j {
+            let denom = t[s + r + 1] - t[s + r + 1 - j];
+            let temp: Poly = std::array::from_fn(|m| n[r][m] / denom);
+            // right[r+1] = t_{s+r+1} − x = (t_{s+r+1} − t_s) − u
+            let right = times(&temp, t[s + r + 1] - ts, -1.0);
+            n[r] = std::array::from_fn(|m| saved[m] + right[m]);
+            // left[j−r] = x − t_{s+1−j+r} = u + (t_s − t_{s+1−j+r})
+            saved = times(&temp, ts - t[s + 1 - j + r], 1.0);
+        }
+        n[j] = saved;
+    }
+    (0..order).flat_map(|r| n[r][..order].to_vec()).collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -371,6 +442,42 @@ mod tests {
             // the end point belongs to the last span
             let all = basis.eval_all_naive(basis.end());
             assert!((all[basis.len() - 1] - 1.0).abs() < 1e-15);
+        }
+    }
+
+    #[test]
+    fn span_polynomials_match_the_triangular_scheme() {
+        fn check<const K: usize>(basis: &BSplineBasis, x: f64, seed: u64) {
+            let (first, v) = basis.eval_fixed::<K>(x);
+            let nz = basis.eval(x);
+            assert_eq!(first, nz.first, "seed {seed} x={x}");
+            for r in 0..K {
+                assert!(
+                    (v[r] - nz.values[r]).abs() < 1e-14,
+                    "seed {seed} x={x} r={r}: {} vs {}",
+                    v[r],
+                    nz.values[r]
+                );
+            }
+        }
+        let seed = 14;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        for basis in bases() {
+            let (a, b) = (basis.start(), basis.end());
+            for i in 0..2000 {
+                // inside, on the knots, and clamped from outside
+                let x = match i % 4 {
+                    0 => basis.knots()[rng.random_range(0..basis.knots().len())],
+                    1 => rng.random_range(a - 5.0..b + 5.0),
+                    _ => rng.random_range(a..=b),
+                };
+                match basis.order() {
+                    2 => check::<2>(&basis, x, seed),
+                    3 => check::<3>(&basis, x, seed),
+                    4 => check::<4>(&basis, x, seed),
+                    k => panic!("no test for order {k}"),
+                }
+            }
         }
     }
 

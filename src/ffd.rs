@@ -288,9 +288,38 @@ impl Ffd {
     }
 }
 
-impl DisplacementField for Ffd {
+impl Ffd {
+    /// `u(p)` for orders known at compile time: [`Ffd::contract`] of
+    /// [`BSplineBasis::eval`] with the same operations in the same order (bit-identical),
+    /// unrolled, one bounds check per row of control points.
+    #[inline(always)]
+    fn displacement_fixed<const KX: usize, const KY: usize, const KZ: usize>(
+        &self,
+        p: &Point3,
+    ) -> Vector3 {
+        let (fx, wx) = self.bases[0].eval_fixed::<KX>(p.x);
+        let (fy, wy) = self.bases[1].eval_fixed::<KY>(p.y);
+        let (fz, wz) = self.bases[2].eval_fixed::<KZ>(p.z);
+        let [nx, ny, _] = self.counts();
+        let mut u = Vector3::zeros();
+        for (c, wzc) in wz.iter().enumerate() {
+            for (b, wyb) in wy.iter().enumerate() {
+                let wyz = wyb * wzc;
+                let row = nx * (fy + b + ny * (fz + c)) + fx;
+                let mut acc = Vector3::zeros();
+                for (d, w) in self.displacements[row..row + KX].iter().zip(&wx) {
+                    acc += d * *w;
+                }
+                u += acc * wyz;
+            }
+        }
+        u
+    }
+
+    /// `u(p)` for any orders by the triangular scheme (the general path of
+    /// [`DisplacementField::displacement`], and a baseline of the benchmark).
     #[inline]
-    fn displacement(&self, p: &Point3) -> Vector3 {
+    pub fn displacement_any_order(&self, p: &Point3) -> Vector3 {
         let bx = self.bases[0].eval(p.x);
         let by = self.bases[1].eval(p.y);
         let bz = self.bases[2].eval(p.z);
@@ -300,6 +329,25 @@ impl DisplacementField for Ffd {
             &by.values,
             &bz.values,
         )
+    }
+}
+
+impl DisplacementField for Ffd {
+    /// Dispatches the orders of the effects of EFFECTS.md to unrolled kernels.
+    #[inline]
+    fn displacement(&self, p: &Point3) -> Vector3 {
+        let orders = [
+            self.bases[0].order(),
+            self.bases[1].order(),
+            self.bases[2].order(),
+        ];
+        match orders {
+            [3, 2, 2] => self.displacement_fixed::<3, 2, 2>(p),
+            [3, 3, 3] => self.displacement_fixed::<3, 3, 3>(p),
+            [2, 2, 2] => self.displacement_fixed::<2, 2, 2>(p),
+            [2, 2, 3] => self.displacement_fixed::<2, 2, 3>(p),
+            _ => self.displacement_any_order(p),
+        }
     }
 
     fn displacement_jacobian(&self, p: &Point3) -> Matrix3 {
@@ -378,6 +426,42 @@ mod tests {
             let a = f.displacement(&p);
             let b = f.displacement_naive(&p);
             assert!((a - b).norm() < 1e-13, "seed {seed}: {p}: {a} vs {b}");
+        }
+    }
+
+    #[test]
+    fn unrolled_kernels_match_naive_de_boor() {
+        // the order combinations of EFFECTS.md, which `displacement` dispatches to
+        // fixed-order kernels, plus one that takes the general path
+        let seed = 6;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let cuboid = Cuboid::new([0.0, -5.0, 1.0], [95.0, 15.0, 9.0]).unwrap();
+        for orders in [[3, 2, 2], [3, 3, 3], [2, 2, 2], [2, 2, 3], [2, 3, 2]] {
+            let inner: [&[f64]; 3] = [&[20.0, 75.0], &[0.0, 5.0], &[3.0, 4.0, 7.5]];
+            let bases: [BSplineBasis; 3] = std::array::from_fn(|a| {
+                BSplineBasis::new(orders[a], cuboid.min[a], cuboid.max[a], inner[a]).unwrap()
+            });
+            let n = bases.iter().map(|b| b.len()).product();
+            let d = (0..n)
+                .map(|_| {
+                    Vector3::new(
+                        rng.random_range(-0.5..0.5),
+                        rng.random_range(-0.5..0.5),
+                        rng.random_range(-0.5..0.5),
+                    )
+                })
+                .collect();
+            let f = Ffd::new(cuboid, bases, d).unwrap();
+            for _ in 0..3000 {
+                let p = random_point(&mut rng, &cuboid, 3.0);
+                let (a, b) = (f.displacement(&p), f.displacement_naive(&p));
+                assert!(
+                    (a - b).norm() < 1e-13,
+                    "seed {seed} orders {orders:?} {p}: {a} vs {b}"
+                );
+                let c = f.displacement_any_order(&p);
+                assert!((a - c).norm() < 1e-14, "seed {seed} orders {orders:?}");
+            }
         }
     }
 
