@@ -294,6 +294,57 @@ fn the_command_writes_a_closed_refined_stl_a_report_and_a_plot() {
 }
 
 #[test]
+fn several_fits_compose_like_one_recipe() {
+    // the curling and the shrinkage of one truth file, given as two fits, superpose to the
+    // same compensation, byte for byte
+    let dir = tempfile::tempdir().unwrap();
+    let cad = scans().join("bar-curl-shrink.stl");
+    let truth = scans().join("bar-curl-shrink.truth.json");
+    let whole = FitFile::read(&truth).unwrap();
+    let mut paths = Vec::new();
+    for (i, e) in whole.effects.iter().enumerate() {
+        let p = dir.path().join(format!("part{i}.json"));
+        FitFile::new(vec![e.clone()]).write(&p).unwrap();
+        paths.push(p);
+    }
+    let one = dir.path().join("one.stl");
+    let two = dir.path().join("two.stl");
+    let o = warpfit(&[
+        "compensate",
+        "--cad",
+        s(&cad),
+        "--fit",
+        s(&truth),
+        "-o",
+        s(&one),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = warpfit(&[
+        "compensate",
+        "--cad",
+        s(&cad),
+        "--fit",
+        s(&paths[0]),
+        "--fit",
+        s(&paths[1]),
+        "-o",
+        s(&two),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(std::fs::read(&one).unwrap(), std::fs::read(&two).unwrap());
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("two.report.json")).unwrap())
+            .unwrap();
+    let sources: Vec<&str> = report["effects"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e["source"].as_str().unwrap())
+        .collect();
+    assert_eq!(sources, [s(&paths[0]), s(&paths[1])]);
+}
+
+#[test]
 fn the_command_says_what_a_top_only_fit_leaves_uncompensated() {
     let dir = tempfile::tempdir().unwrap();
     let cad = scans().join("bar-curl-shrink.stl");

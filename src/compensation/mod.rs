@@ -54,9 +54,12 @@ pub enum CompensationError {
         #[source]
         source: ModelError,
     },
-    #[error("compensating a refinement point of triangle {triangle}: {source}")]
+    /// A point inside a triangle of the mesh being refined (`triangle` indexes the mesh after
+    /// `pass` splitting passes; pass 0 is the CAD itself).
+    #[error("compensating a point on triangle {triangle} of the CAD mesh after {pass} refinement passes: {source}")]
     Sample {
         triangle: usize,
+        pass: usize,
         #[source]
         source: ModelError,
     },

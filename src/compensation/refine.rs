@@ -149,6 +149,7 @@ pub fn refine(
         let wanted_mapped = map_all(map, &wanted_points, true).map_err(|(i, source)| {
             CompensationError::Sample {
                 triangle: edges.first_triangle(wanted[i]),
+                pass: passes,
                 source,
             }
         })?;
@@ -170,6 +171,7 @@ pub fn refine(
                 evaluate(&tri, &nominal, &mapped, &mids, map, opts, spacing).map_err(|source| {
                     CompensationError::Sample {
                         triangle: t,
+                        pass: passes,
                         source,
                     }
                 })
@@ -222,6 +224,7 @@ pub fn refine(
         let split_mapped = map_all(map, &split_points, false).map_err(|(i, source)| {
             CompensationError::Sample {
                 triangle: edges.first_triangle(split_edges[i]),
+                pass: passes,
                 source,
             }
         })?;
