@@ -451,13 +451,8 @@ mod tests {
             let (first, v) = basis.eval_fixed::<K>(x);
             let nz = basis.eval(x);
             assert_eq!(first, nz.first, "seed {seed} x={x}");
-            for r in 0..K {
-                assert!(
-                    (v[r] - nz.values[r]).abs() < 1e-14,
-                    "seed {seed} x={x} r={r}: {} vs {}",
-                    v[r],
-                    nz.values[r]
-                );
+            for (r, (a, b)) in v.iter().zip(&nz.values).enumerate() {
+                assert!((a - b).abs() < 1e-14, "seed {seed} x={x} r={r}: {a} vs {b}");
             }
         }
         let seed = 14;
