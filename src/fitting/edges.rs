@@ -5,25 +5,25 @@
 //! down skin, which the scanner never saw. Such points would inform parameters that the scan
 //! cannot determine (the down-skin curl `h1`, shrinkage in Z) with nothing but noise, so the
 //! fit leaves out points whose foot lies within a margin of a sharp edge. The edges (dihedral
-//! angle above 20°, and open boundaries) are sampled densely into a k-d tree (kiddo).
+//! angle above 20°, and open boundaries) form a polyline whose exact point distance parry
+//! answers through its BVH.
 
 use std::collections::HashMap;
 
-use kiddo::{ImmutableKdTree, SquaredEuclidean};
+use parry3d_f64::math::Vector as GVec;
+use parry3d_f64::query::PointQuery;
+use parry3d_f64::shape::Polyline;
 
 use crate::geometry::Point3;
 use crate::mesh::TriMesh;
 
-/// Samples along the sharp edges of a mesh.
+/// The sharp edges of a mesh.
 pub struct SharpEdges {
-    tree: Option<ImmutableKdTree<f64, 3>>,
-    /// Spacing of the samples (mm): distances are exact to half of it.
-    pub spacing: f64,
+    polyline: Option<Polyline>,
 }
 
 /// Dihedral angle above which an edge is sharp.
 const SHARP_COS: f64 = 0.94; // cos 20°
-const MAX_SAMPLES: f64 = 4.0e6;
 
 impl SharpEdges {
     pub fn new(mesh: &TriMesh) -> SharpEdges {
@@ -46,33 +46,26 @@ impl SharpEdges {
             let ky = [y.0.x, y.0.y, y.0.z, y.1.x, y.1.y, y.1.z];
             kx.partial_cmp(&ky).unwrap_or(std::cmp::Ordering::Equal)
         });
-        let total: f64 = sharp.iter().map(|(a, b)| (b - a).norm()).sum();
-        let spacing = (total / MAX_SAMPLES).max(0.01);
-        let mut samples: Vec<[f64; 3]> = Vec::new();
+        let mut vertices = Vec::with_capacity(2 * sharp.len());
+        let mut indices = Vec::with_capacity(sharp.len());
         for (a, b) in &sharp {
-            let n = ((b - a).norm() / spacing).ceil().max(1.0) as usize;
-            for i in 0..=n {
-                let p = a + (b - a) * (i as f64 / n as f64);
-                samples.push([p.x, p.y, p.z]);
-            }
+            let i = vertices.len() as u32;
+            vertices.push(GVec::new(a.x, a.y, a.z));
+            vertices.push(GVec::new(b.x, b.y, b.z));
+            indices.push([i, i + 1]);
         }
-        let tree = if samples.is_empty() {
-            None
-        } else {
-            ImmutableKdTree::new_from_slice(&samples).ok()
-        };
-        SharpEdges { tree, spacing }
+        let polyline = (!indices.is_empty()).then(|| Polyline::new(vertices, Some(indices)));
+        SharpEdges { polyline }
     }
 
     /// Distance (mm) from `p` to the nearest sharp edge (∞ when there is none).
     pub fn distance(&self, p: &Point3) -> f64 {
-        match &self.tree {
-            Some(t) => t
-                .query(&[p.x, p.y, p.z])
-                .nearest_one::<SquaredEuclidean<f64>>()
-                .execute()
-                .distance
-                .sqrt(),
+        match &self.polyline {
+            Some(pl) => {
+                let q = GVec::new(p.x, p.y, p.z);
+                let proj = pl.project_local_point(q, false);
+                (proj.point - q).length()
+            }
             None => f64::INFINITY,
         }
     }
@@ -140,7 +133,7 @@ mod tests {
                 .fold(f64::INFINITY, f64::min);
             let got = e.distance(&p);
             assert!(
-                (got - brute).abs() <= 0.5 * e.spacing + 1e-12,
+                (got - brute).abs() <= 1e-9,
                 "seed {seed} {p}: {got} vs {brute}"
             );
         }

@@ -189,6 +189,8 @@ struct CorrSet {
     corr: Vec<Corr>,
     sigma: f64,
     n_points: Vec<usize>,
+    /// Points left out because their foot lies at a sharp edge.
+    edge_excluded: usize,
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -217,50 +219,67 @@ impl Engine<'_> {
     /// to the nominal surface).
     fn correspondences(&self, gate: f64) -> CorrSet {
         let mut corr = Vec::new();
+        let mut abs_r = Vec::new();
         let mut n_points = Vec::new();
+        let mut edge_excluded = 0;
         for (v, pts) in self.views.iter().enumerate() {
             n_points.push(pts.len());
             let pose = self.poses[v];
-            let found: Vec<Option<Corr>> = pts
+            // None: beyond the gate; Some(None): at a sharp edge
+            let found: Vec<Option<Option<(Corr, f64)>>> = pts
                 .par_chunks(model::CHUNK)
                 .flat_map_iter(|chunk| {
                     chunk.iter().map(|p| {
                         let q = pose * p;
-                        let (u, _) = self.field(&q);
-                        let pulled = q - u;
+                        let pulled = q - self.displacement(&q);
                         let c = self.target.closest(&pulled);
-                        if (pulled - c.point).norm() > gate
-                            || self.edges.distance(&c.point) < self.edge_margin
-                        {
+                        if (pulled - c.point).norm() > gate {
                             return None;
                         }
-                        let (_, ju) = self.field(&c.point);
+                        if self.edges.distance(&c.point) < self.edge_margin {
+                            return Some(None);
+                        }
+                        let (u, ju) = self.field(&c.point);
                         let normal = model::warped_normal(&c.normal, &ju);
-                        Some(Corr {
-                            view: v as u32,
-                            q,
-                            foot: c.point,
-                            normal,
-                            face_normal: c.normal,
-                        })
+                        let r = normal.dot(&(q - c.point - u)).abs();
+                        Some(Some((
+                            Corr {
+                                view: v as u32,
+                                q,
+                                foot: c.point,
+                                normal,
+                                face_normal: c.normal,
+                            },
+                            r,
+                        )))
                     })
                 })
                 .collect();
-            corr.extend(found.into_iter().flatten());
+            for f in found.into_iter().flatten() {
+                match f {
+                    Some((c, r)) => {
+                        corr.push(c);
+                        abs_r.push(r);
+                    }
+                    None => edge_excluded += 1,
+                }
+            }
         }
-        let residuals: Vec<f64> = corr
-            .par_iter()
-            .map(|c| {
-                let (u, _) = self.field(&c.foot);
-                c.normal.dot(&(c.q - c.foot - u)).abs()
-            })
-            .collect();
-        let sigma = (1.4826 * median(residuals)).max(1e-4);
+        let sigma = (1.4826 * median(abs_r)).max(1e-4);
         CorrSet {
             corr,
             sigma,
             n_points,
+            edge_excluded,
         }
+    }
+
+    fn displacement(&self, p: &Point3) -> Vector3 {
+        let mut u = Vector3::zeros();
+        for e in &self.effects {
+            u += e.displacement(p);
+        }
+        u
     }
 
     fn layout(&self) -> Layout {
@@ -333,19 +352,21 @@ impl Engine<'_> {
         Ok((motion, cost, rep.termination, cs))
     }
 
-    /// Outer iterations until the motion is below `tol` (mm) or `max` iterations.
+    /// Outer iterations until the motion is below `tol` (mm) or `max` iterations. Returns
+    /// the iterations, the cost per point, why the last inner solve stopped and the robust
+    /// residual scale σ̂ (mm).
     fn run(
         &mut self,
         max: usize,
         tol: f64,
         bar: &ProgressBar,
-    ) -> Result<(usize, f64, Termination), FitError> {
+    ) -> Result<(usize, f64, Termination, f64), FitError> {
         let mut gate = 2.0;
-        let mut last = (0, f64::INFINITY, Termination::MaxIterations);
+        let mut last = (0, f64::INFINITY, Termination::MaxIterations, f64::NAN);
         for it in 0..max {
             let (motion, cost, term, cs) = self.outer(gate, 8)?;
             bar.inc(1);
-            last = (it + 1, cost, term);
+            last = (it + 1, cost, term, cs.sigma);
             gate = (6.0 * cs.sigma)
                 .max(if it < 3 { 0.5 } else { 0.1 })
                 .min(gate);
@@ -406,9 +427,21 @@ impl Engine<'_> {
             .collect::<Vec<_>>()
             .iter()
             .sum();
-        let n: usize = cs.n_points.iter().sum();
-        // points without a correspondence count as at the gate
+        // points beyond the gate count as at the gate; points at sharp edges do not count
+        let n: usize = cs.n_points.iter().sum::<usize>() - cs.edge_excluded;
         let missing = n.saturating_sub(cs.corr.len()) as f64;
+        if std::env::var_os("WARPFIT_DEBUG").is_some() {
+            eprintln!(
+                "cost: n={n} matched={} missing={missing} edge={} sigma={:.4} effects={:?}",
+                cs.corr.len(),
+                cs.edge_excluded,
+                cs.sigma,
+                self.effects
+                    .iter()
+                    .map(|e| e.params().to_vec())
+                    .collect::<Vec<_>>()
+            );
+        }
         (total + missing * (k * gate - 0.5 * k * k)) / n.max(1) as f64
     }
 }
@@ -581,13 +614,21 @@ pub fn fit(
         .map(|e| vec![true; e.params().len()])
         .collect();
 
+    let t0 = std::time::Instant::now();
+    let debug = std::env::var_os("WARPFIT_DEBUG").is_some();
+    let stage = |name: &str| {
+        if debug {
+            eprintln!("stage {name}: {:.2} s", t0.elapsed().as_secs_f64());
+        }
+    };
+    stage("coarse registration done");
     // 2. every combination of tied candidates, on a small subsample: rigid refinement,
     // the best variable-projection start, a short fit, and what the views cannot determine
     let small_views: Vec<Vec<Point3>> = views
         .iter()
         .map(|v| registration::subsample(&v.points, opts.subsample / 4))
         .collect();
-    let mut best: Option<(f64, f64, Vec<Isometry3>, f64)> = None;
+    let mut best: Option<(f64, f64, f64, Vec<Isometry3>, f64)> = None;
     for combo in &combos {
         let poses: Vec<Isometry3> = combo
             .iter()
@@ -611,7 +652,7 @@ pub fn fit(
             .iter()
             .map(|e| vec![false; e.params().len()])
             .collect();
-        base.run(5, 1e-3, &ProgressBar::hidden())?;
+        base.run(4, 1e-3, &ProgressBar::hidden())?;
         let rigid = base.rms(0.5);
         base.free = all_free.clone();
         let rigid_poses = base.poses.clone();
@@ -620,28 +661,41 @@ pub fn fit(
             .next()
             .unwrap_or_else(|| base.effects.clone());
         base.effects = start;
-        base.run(10, 1e-4, &ProgressBar::hidden())?;
-        settle(&mut base, 1)?;
+        let sigma = base.run(8, 1e-4, &ProgressBar::hidden())?.3;
+        settle(&mut base, 2, (6.0 * sigma).max(0.05))?;
+        // freezing moves the part (a strain taken isotropic shifts it): converge again
+        base.run(4, 1e-4, &ProgressBar::hidden())?;
         let cost = base.cost(0.5);
         let plaus = plausibility(&base.effects, &base.free);
+        // ties (a symmetric part) go to the physical sign of the warpage, then to the
+        // views lying as printed
+        if debug {
+            eprintln!("candidate {combo:?}: cost {cost:.5e} plausibility {plaus}");
+        }
+        let upright = -(combo
+            .iter()
+            .enumerate()
+            .filter(|(v, i)| candidates[*v][**i].1)
+            .count() as f64);
         let better = match &best {
             None => true,
-            Some((bc, bp, ..)) => {
+            Some((bc, bp, bu, ..)) => {
                 if (cost - bc).abs() <= 0.003 * bc {
-                    plaus > *bp
+                    plaus > *bp || (plaus == *bp && upright > *bu)
                 } else {
                     cost < *bc
                 }
             }
         };
         if better {
-            best = Some((cost, plaus, rigid_poses, rigid));
+            best = Some((cost, plaus, upright, rigid_poses, rigid));
         }
     }
-    let (_, _, poses, rms_rigid) =
+    let (_, _, _, poses, rms_rigid) =
         best.ok_or_else(|| FitError::Solver("no candidate pose could be refined".into()))?;
     bar.inc(1);
 
+    stage("candidates compared");
     // 3. the chosen poses on the larger subsample: multi-start over the break-point grid
     let mut base = Engine {
         target: &target,
@@ -655,7 +709,8 @@ pub fn fit(
         free: all_free.clone(),
         huber_k: opts.huber_k,
     };
-    let mut best: Option<(f64, Engine, Vec<Vec<Option<String>>>)> = None;
+    // every start a few outer iterations; the best one to convergence
+    let mut best: Option<(f64, Engine)> = None;
     for start in variable_projection_starts(&base, opts.starts)? {
         let mut eng = Engine {
             effects: start,
@@ -664,43 +719,46 @@ pub fn fit(
             free: base.free.clone(),
             ..base
         };
-        eng.run(opts.max_outer, 2e-5, &ProgressBar::hidden())?;
-        let reasons = settle(&mut eng, 2)?;
+        eng.run(4, 2e-5, &ProgressBar::hidden())?;
         let cost = eng.cost(0.5);
         if best.as_ref().is_none_or(|b| cost < b.0) {
-            best = Some((cost, eng, reasons));
+            best = Some((cost, eng));
         }
     }
     base.views = vec![];
-    let (_, mut eng, reasons_sub) =
-        best.ok_or_else(|| FitError::Solver("no start converged".into()))?;
+    let (_, mut eng) = best.ok_or_else(|| FitError::Solver("no start converged".into()))?;
+    let sigma = eng.run(opts.max_outer, 2e-5, &ProgressBar::hidden())?.3;
+    let reasons_sub = settle(&mut eng, 2, (6.0 * sigma).max(0.05))?.reasons;
     bar.inc(opts.max_outer as u64);
 
+    stage("subsample fitted");
     // 4. every point; parameters frozen on the subsample stay frozen
     eng.views = views.iter().map(|v| v.points.clone()).collect();
-    let sigma = eng.correspondences(0.5).sigma;
     eng.edge_margin = (5.0 * sigma).clamp(0.05, 0.3);
+    let gate = (6.0 * sigma).max(0.05);
     let mut termination = Termination::MaxIterations;
     let mut outer_iterations = 0;
-    for _ in 0..opts.final_outer {
-        let (motion, _, term, _) = eng.outer((6.0 * sigma).max(0.1), 4)?;
+    for k in 0..opts.final_outer {
+        let (motion, _, term, _) = eng.outer(gate, if k == 0 { 4 } else { 2 })?;
         termination = term;
         outer_iterations += 1;
         if motion < 1e-5 {
             break;
         }
     }
-    let more = settle(&mut eng, 1)?;
+    let Settled {
+        reasons: more,
+        cs: final_cs,
+        layout,
+        cov,
+    } = settle(&mut eng, 1, gate)?;
     let reasons: Vec<Vec<Option<String>>> = reasons_sub
         .into_iter()
         .zip(more)
         .map(|(a, b)| a.into_iter().zip(b).map(|(x, y)| x.or(y)).collect())
         .collect();
-    let final_gate = (6.0 * sigma).max(0.05);
-    let final_cs = eng.correspondences(final_gate);
-    let layout = eng.layout();
-    let cov = covariance(&eng, &final_cs, &layout)?;
     bar.inc(opts.final_outer as u64);
+    stage("all points fitted");
 
     // results
     let mut views_out = Vec::new();
@@ -802,20 +860,28 @@ pub fn fit(
     })
 }
 
+/// What [`settle`] leaves: the reasons per effect and parameter, and the correspondences,
+/// layout and covariance of the final state.
+struct Settled {
+    reasons: Vec<Vec<Option<String>>>,
+    cs: CorrSet,
+    layout: Layout,
+    cov: DMatrix<f64>,
+}
+
 /// Freezes, one at a time, the parameters the views cannot determine, refitting the rest
-/// with `refit` outer iterations after each; returns the reasons per effect and parameter.
-fn settle(eng: &mut Engine, refit: usize) -> Result<Vec<Vec<Option<String>>>, FitError> {
+/// with `refit` outer iterations after each (correspondences within `gate` mm).
+fn settle(eng: &mut Engine, refit: usize, gate: f64) -> Result<Settled, FitError> {
     let mut reasons: Vec<Vec<Option<String>>> = eng
         .effects
         .iter()
         .map(|e| vec![None; e.params().len()])
         .collect();
     loop {
-        let sigma = eng.correspondences(0.5).sigma;
-        let cs = eng.correspondences((6.0 * sigma).max(0.05));
+        let cs = eng.correspondences(gate);
         let layout = eng.layout();
-        let cov = covariance(eng, &cs, &layout)?;
-        let support = support_counts(eng, &cs, &layout);
+        let (cov, hess) = covariance(eng, &cs, &layout)?;
+        let support = support_counts(eng, &cs, &layout, &hess);
         let min_support = (0.001 * cs.corr.len() as f64).max(30.0) as usize;
         let mut worst: Option<(usize, usize, f64, f64)> = None;
         for (e, inst) in eng.effects.iter().enumerate() {
@@ -838,21 +904,32 @@ fn settle(eng: &mut Engine, refit: usize) -> Result<Vec<Vec<Option<String>>>, Fi
                 }
             }
         }
-        let Some((e, m, _, se)) = worst else { break };
+        let Some((e, m, _, se)) = worst else {
+            return Ok(Settled {
+                reasons,
+                cs,
+                layout,
+                cov,
+            });
+        };
         let i = layout.effect_index[e][m].unwrap_or(0);
         reasons[e][m] = Some(null_reason(eng, &cs, e, m, se, support[i], min_support));
         freeze(eng, e, m)?;
         for _ in 0..refit {
-            eng.outer((6.0 * sigma).max(0.05), 6)?;
+            eng.outer(gate, 6)?;
         }
     }
-    Ok(reasons)
 }
 
 /// For heights, depths and strains: how many points see the parameter clearly, i.e. have
 /// `|∂r/∂θ| ≥ 0.1` (per mm of height) or `≥ 0.5 mm` (per unit strain). Outliers that land
 /// near a face the scanner never saw must not be taken for a measurement of it.
-fn support_counts(eng: &Engine, cs: &CorrSet, layout: &Layout) -> Vec<Option<usize>> {
+fn support_counts(
+    eng: &Engine,
+    cs: &CorrSet,
+    layout: &Layout,
+    hess: &DMatrix<f64>,
+) -> Vec<Option<usize>> {
     let applied =
         apply(layout, &eng.effects, &DVector::zeros(layout.len())).expect("zero step is feasible");
     let n = layout.len();
@@ -874,14 +951,7 @@ fn support_counts(eng: &Engine, cs: &CorrSet, layout: &Layout) -> Vec<Option<usi
     // the part of each column that the other parameters cannot mimic: j_i − Σ_o β_o j_o with
     // β = A_oo⁻¹ A_oi (A = JᵀWJ), so that a parameter collinear with the pose (shrinkage in Z
     // seen from the top only is a shift in Z) has no support either
-    let m = JointModel {
-        corr: &cs.corr,
-        layout,
-        effects: &eng.effects,
-        pivot: eng.pivot,
-        huber: eng.huber_k * cs.sigma,
-    };
-    let hess = solver::LeastSquaresModel::evaluate(&m, &DVector::zeros(n)).map(|e| e.hessian);
+    let hess = Some(hess);
     let betas: Vec<Option<DVector<f64>>> = (0..n)
         .map(|i| {
             thresholds[i]?;
@@ -1030,8 +1100,12 @@ fn variable_projection_starts(
     Ok(out)
 }
 
-/// `σ̂² (JᵀWJ)⁻¹` in scaled units at the current state.
-fn covariance(eng: &Engine, cs: &CorrSet, layout: &Layout) -> Result<DMatrix<f64>, FitError> {
+/// `σ̂² (JᵀWJ)⁻¹` in scaled units at the current state, and `JᵀWJ` itself.
+fn covariance(
+    eng: &Engine,
+    cs: &CorrSet,
+    layout: &Layout,
+) -> Result<(DMatrix<f64>, DMatrix<f64>), FitError> {
     let m = JointModel {
         corr: &cs.corr,
         layout,
@@ -1075,7 +1149,7 @@ fn covariance(eng: &Engine, cs: &CorrSet, layout: &Layout) -> Result<DMatrix<f64
         .map(|c| c.inverse())
         .or_else(|| a.try_inverse())
         .ok_or_else(|| FitError::Solver("the normal matrix is singular".into()))?;
-    Ok(inv * s2)
+    Ok((inv * s2, ev.hessian))
 }
 
 /// Freezes parameter `m` of effect `e`: heights, depths and strains at zero (a strain at the

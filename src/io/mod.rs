@@ -32,6 +32,14 @@ pub fn write_atomic_with(
         w.flush().map_err(|e| IoError::io(path, e))?;
     }
     tmp.as_file().sync_all().map_err(|e| IoError::io(path, e))?;
+    // tempfile creates 0600; an output is an ordinary file (rw-r--r--)
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        tmp.as_file()
+            .set_permissions(std::fs::Permissions::from_mode(0o644))
+            .map_err(|e| IoError::io(path, e))?;
+    }
     tmp.persist(path).map_err(|e| IoError::io(path, e.error))?;
     Ok(())
 }
