@@ -161,6 +161,82 @@ fn the_simulated_print_of_every_sample_case_comes_out_nominal() {
 }
 
 #[test]
+fn fresh_random_recipes_come_out_nominal_too() {
+    use rand::{Rng, SeedableRng};
+    use warpfit::effects::{effect_by_name, EffectInstance};
+    use warpfit::geometry::Cuboid;
+    let seed = 2024;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let sets: [&[&str]; 4] = [
+        &["curling", "shrinkage"],
+        &["trapezoid", "pincushion"],
+        &["blocked_shrinkage", "curling"],
+        &["curling", "trapezoid", "pincushion", "shrinkage"],
+    ];
+    for (case, names) in sets.iter().enumerate() {
+        let size = [
+            rng.random_range(60.0..130.0),
+            rng.random_range(15.0..40.0),
+            rng.random_range(6.0..14.0),
+        ];
+        let region = Cuboid::new([0.0; 3], size).unwrap();
+        let cad = warpfit::parts::reference_part("tensile-bar")
+            .unwrap()
+            .map_vertices(|p| {
+                Point3::new(
+                    p.x / 95.0 * size[0],
+                    p.y / 20.0 * size[1],
+                    p.z / 8.0 * size[2],
+                )
+            })
+            .unwrap();
+        let mut items = Vec::new();
+        for name in names.iter() {
+            let effect = effect_by_name(name).unwrap();
+            // the catalogue's plausible instance, amplitudes scaled by 0.5…1.5
+            let mut theta = effect.example(&region);
+            for (v, spec) in theta.iter_mut().zip(effect.params()) {
+                if matches!(
+                    spec.kind,
+                    warpfit::effects::ParamKind::Amplitude | warpfit::effects::ParamKind::Strain
+                ) {
+                    *v *= rng.random_range(0.5..1.5);
+                }
+            }
+            items.push(EffectInstance::new(effect, region, theta).unwrap());
+        }
+        let truth = Recipe::new(items);
+        let (before_rms, before_max) = printed_deviation(&cad, &truth, &cad, 1.0);
+        for (method, rms_limit, max_limit) in
+            [(Method::Invert, 0.05, 0.10), (Method::Negate, 0.08, 0.16)]
+        {
+            let opts = CompensateOptions {
+                method,
+                ..Default::default()
+            };
+            let c = compensate(&cad, &truth, &opts).unwrap();
+            let (rms, max) = printed_deviation(&c.mesh, &truth, &cad, 1.0);
+            let (r_rms, r_max) = (rms / before_rms, max / before_max);
+            println!(
+                "seed {seed} case {case} {names:?} {method}: {} triangles, RMS {:.2} %, max {:.2} %",
+                c.stats.output_triangles,
+                100.0 * r_rms,
+                100.0 * r_max
+            );
+            assert!(c.mesh.is_closed(), "seed {seed} case {case}");
+            assert!(
+                r_rms <= rms_limit,
+                "seed {seed} case {case} {method}: RMS ratio {r_rms}"
+            );
+            assert!(
+                r_max <= max_limit,
+                "seed {seed} case {case} {method}: max ratio {r_max}"
+            );
+        }
+    }
+}
+
+#[test]
 fn a_curled_bar_keeps_large_triangles_in_its_flat_middle() {
     let (cad, truth) = load("bar-curl");
     let d = truth.items[0].instance.params()[0];
