@@ -132,10 +132,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .file_stem()
             .map(|s| s.to_string_lossy().to_string())
             .unwrap_or_else(|| "fit".into());
-        let written: Vec<PathBuf> = {
-            let _ = (&dir, &stem, &cad);
-            vec![]
-        }; // PLOTS-PENDING
+        let written = warpfit::plot::fit::write_fit_plots(&fit, &cad, &dir, &stem)?;
         if !args.quiet {
             for w in written {
                 eprintln!("plot: {}", w.display());

@@ -2,6 +2,7 @@
 //! DejaVu Sans (no system fonts needed). Every plot is written atomically: drawn into a
 //! temporary file next to the target, then renamed.
 
+pub mod fit;
 pub mod regression;
 
 use std::path::{Path, PathBuf};
