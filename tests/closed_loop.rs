@@ -1,0 +1,120 @@
+//! The closed loop, end to end through the command line: fit a sample scan, compensate the
+//! CAD with that fit, "print" the compensated part through the true warpage (the truth
+//! file's recipe: a simulated print), and measure the printed part against the nominal CAD.
+//! Issue 4: with `invert` the printed RMS deviation is at most 5 % of the uncompensated
+//! part's and its largest deviation at most 10 %.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use warpfit::distance::MeshDistance;
+use warpfit::ffd::DisplacementField;
+use warpfit::fitfile::FitFile;
+use warpfit::mesh::TriMesh;
+use warpfit::recipe::Recipe;
+
+fn scans() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("scans")
+}
+
+fn warpfit(args: &[&str]) {
+    let out = Command::new(env!("CARGO_BIN_EXE_warpfit"))
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "warpfit {args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// RMS and largest distance (mm) of the printed surface from the nominal CAD, sampled at the
+/// vertices and triangle centroids of `printed`.
+fn deviation(printed: &TriMesh, nominal: &MeshDistance) -> (f64, f64) {
+    let mut samples: Vec<_> = printed.vertices().to_vec();
+    for t in 0..printed.triangles().len() {
+        let [a, b, c] = printed.triangle(t);
+        samples.push(nalgebra::Point3::from(
+            (a.coords + b.coords + c.coords) / 3.0,
+        ));
+    }
+    let d: Vec<f64> = nominal
+        .closest_batch(&samples)
+        .iter()
+        .map(|c| c.signed_distance.abs())
+        .collect();
+    let rms = (d.iter().map(|v| v * v).sum::<f64>() / d.len() as f64).sqrt();
+    (rms, d.iter().copied().fold(0.0, f64::max))
+}
+
+fn round_trip(case: &str, scan_args: &[&str], effects: &str) {
+    let dir = tempfile::tempdir().unwrap();
+    let cad_path = scans().join(format!("{case}.stl"));
+    let fit_path = dir.path().join("fit.json");
+    let out_path = dir.path().join("comp.stl");
+    let cad_s = cad_path.to_str().unwrap();
+    let mut args = vec![
+        "fit",
+        "--cad",
+        cad_s,
+        "--effects",
+        effects,
+        "-o",
+        fit_path.to_str().unwrap(),
+        "-q",
+        "--no-plots",
+    ];
+    let scan_paths: Vec<String> = scan_args
+        .iter()
+        .map(|s| scans().join(s).display().to_string())
+        .collect();
+    for s in &scan_paths {
+        args.push("--scan");
+        args.push(s);
+    }
+    warpfit(&args);
+    warpfit(&[
+        "compensate",
+        "--cad",
+        cad_s,
+        "--fit",
+        fit_path.to_str().unwrap(),
+        "-o",
+        out_path.to_str().unwrap(),
+    ]);
+
+    let truth_path = scans().join(format!("{case}.truth.json"));
+    let truth = Recipe::from_fit(&FitFile::read(&truth_path).unwrap(), &truth_path).unwrap();
+    let cad = warpfit::io::read_mesh(&cad_path).unwrap().mesh;
+    let nominal = MeshDistance::new(&cad).unwrap();
+    let compensated = warpfit::io::read_mesh(&out_path).unwrap().mesh;
+    let printed = compensated.map_vertices(|p| truth.map(p)).unwrap();
+    let uncompensated = cad
+        .refined_uniform(1.0)
+        .map_vertices(|p| truth.map(p))
+        .unwrap();
+    let (rms0, max0) = deviation(&uncompensated, &nominal);
+    let (rms1, max1) = deviation(&printed, &nominal);
+    let msg = format!(
+        "{case}: uncompensated rms {rms0:.4} max {max0:.4} mm; compensated rms {rms1:.5} ({:.1} %) max {max1:.5} ({:.1} %)",
+        100.0 * rms1 / rms0,
+        100.0 * max1 / max0
+    );
+    eprintln!("{msg}");
+    assert!(rms1 <= 0.05 * rms0 && max1 <= 0.10 * max0, "{msg}");
+}
+
+#[test]
+fn fitted_curl_compensates_the_bar() {
+    round_trip("bar-curl", &["bar-curl.ply"], "curling");
+}
+
+#[test]
+fn fitted_curl_and_trapezoid_from_two_views_compensate_the_slab() {
+    round_trip(
+        "slab-curl-trap",
+        &["slab-curl-trap.top.ply", "slab-curl-trap.bottom.ply"],
+        "curling,trapezoid",
+    );
+}
