@@ -32,14 +32,7 @@ pub fn write_atomic_with(
         w.flush().map_err(|e| IoError::io(path, e))?;
     }
     tmp.as_file().sync_all().map_err(|e| IoError::io(path, e))?;
-    // tempfile creates 0600; an output is an ordinary file (rw-r--r--)
-    #[cfg(unix)]
-    {
-        use std::os::unix::fs::PermissionsExt;
-        tmp.as_file()
-            .set_permissions(std::fs::Permissions::from_mode(0o644))
-            .map_err(|e| IoError::io(path, e))?;
-    }
+    make_readable(tmp.as_file()).map_err(|e| IoError::io(path, e))?;
     tmp.persist(path).map_err(|e| IoError::io(path, e.error))?;
     Ok(())
 }
@@ -62,4 +55,16 @@ pub fn read_mesh(path: &Path) -> Result<MeshRead, IoError> {
 /// Whether `path` names a mesh (an `.stl`, any case) rather than a scan.
 pub fn is_mesh_path(path: &Path) -> bool {
     scan::extension(path).as_deref() == Some("stl")
+}
+
+/// tempfile creates its files 0600; an output is an ordinary file (rw-r--r--).
+pub fn make_readable(file: &std::fs::File) -> std::io::Result<()> {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        file.set_permissions(std::fs::Permissions::from_mode(0o644))?;
+    }
+    #[cfg(not(unix))]
+    let _ = file;
+    Ok(())
 }

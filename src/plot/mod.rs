@@ -78,6 +78,7 @@ pub fn write_png_atomic(
         path: path.to_path_buf(),
         message,
     })?;
+    crate::io::make_readable(tmp.as_file()).map_err(|e| IoError::io(path, e))?;
     tmp.persist(path).map_err(|e| IoError::io(path, e.error))?;
     Ok(())
 }
