@@ -266,22 +266,7 @@ mod tests {
 
     /// A box as 12 outward-oriented triangles.
     fn box_mesh(c: &Cuboid) -> TriMesh {
-        let v = c.corners().to_vec();
-        let t = vec![
-            [0, 2, 1],
-            [1, 2, 3],
-            [4, 5, 6],
-            [5, 7, 6],
-            [0, 1, 4],
-            [1, 5, 4],
-            [2, 6, 3],
-            [3, 6, 7],
-            [0, 4, 2],
-            [2, 4, 6],
-            [1, 3, 5],
-            [3, 7, 5],
-        ];
-        TriMesh::new(v, t).unwrap()
+        TriMesh::cuboid(c)
     }
 
     /// Exact signed distance to an axis-aligned box.

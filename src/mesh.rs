@@ -41,7 +41,31 @@ pub struct TriMesh {
 /// part of decimetres is still a triangle, a collapsed one is not.
 pub const MIN_TRIANGLE_AREA: f64 = 1e-12;
 
+/// The 12 outward-oriented triangles of a box over [`Cuboid::corners`] (x fastest).
+pub const CUBOID_TRIANGLES: [[u32; 3]; 12] = [
+    [0, 2, 1],
+    [1, 2, 3],
+    [4, 5, 6],
+    [5, 7, 6],
+    [0, 1, 4],
+    [1, 5, 4],
+    [2, 6, 3],
+    [3, 6, 7],
+    [0, 4, 2],
+    [2, 4, 6],
+    [1, 3, 5],
+    [3, 7, 5],
+];
+
 impl TriMesh {
+    /// A closed, outward-oriented box of 12 triangles, as a CAD system exports it.
+    pub fn cuboid(c: &Cuboid) -> TriMesh {
+        TriMesh {
+            vertices: c.corners().to_vec(),
+            triangles: CUBOID_TRIANGLES.to_vec(),
+        }
+    }
+
     pub fn new(vertices: Vec<Point3>, triangles: Vec<[u32; 3]>) -> Result<Self, MeshError> {
         if triangles.is_empty() {
             return Err(MeshError::Empty);

@@ -715,20 +715,7 @@ mod tests {
         for c in cs {
             let o = v.len() as u32;
             v.extend(c.corners());
-            for tri in [
-                [0, 2, 1],
-                [1, 2, 3],
-                [4, 5, 6],
-                [5, 7, 6],
-                [0, 1, 4],
-                [1, 5, 4],
-                [2, 6, 3],
-                [3, 6, 7],
-                [0, 4, 2],
-                [2, 4, 6],
-                [1, 3, 5],
-                [3, 7, 5],
-            ] {
+            for tri in crate::mesh::CUBOID_TRIANGLES {
                 t.push([o + tri[0], o + tri[1], o + tri[2]]);
             }
         }

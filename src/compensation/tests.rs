@@ -12,22 +12,7 @@ use crate::geometry::{Cuboid, Vector3};
 
 /// A closed, outward-oriented box of 12 triangles (as a CAD system exports it).
 fn box_mesh(min: [f64; 3], max: [f64; 3]) -> TriMesh {
-    let v = Cuboid::new(min, max).unwrap().corners().to_vec();
-    let t = vec![
-        [0, 2, 1],
-        [1, 2, 3],
-        [4, 5, 6],
-        [5, 7, 6],
-        [0, 1, 4],
-        [1, 5, 4],
-        [2, 6, 3],
-        [3, 6, 7],
-        [0, 4, 2],
-        [2, 4, 6],
-        [1, 3, 5],
-        [3, 7, 5],
-    ];
-    TriMesh::new(v, t).unwrap()
+    TriMesh::cuboid(&Cuboid::new(min, max).unwrap())
 }
 
 fn opts(tolerance: f64) -> RefineOptions {

@@ -79,25 +79,7 @@ mod tests {
     use rand_chacha::ChaCha8Rng;
 
     fn box_mesh() -> TriMesh {
-        let v = Cuboid::new([0.0; 3], [10.0, 4.0, 2.0])
-            .unwrap()
-            .corners()
-            .to_vec();
-        let t = vec![
-            [0, 2, 1],
-            [1, 2, 3],
-            [4, 5, 6],
-            [5, 7, 6],
-            [0, 1, 4],
-            [1, 5, 4],
-            [2, 6, 3],
-            [3, 6, 7],
-            [0, 4, 2],
-            [2, 4, 6],
-            [1, 3, 5],
-            [3, 7, 5],
-        ];
-        TriMesh::new(v, t).unwrap()
+        TriMesh::cuboid(&Cuboid::new([0.0; 3], [10.0, 4.0, 2.0]).unwrap())
     }
 
     #[test]
