@@ -96,7 +96,7 @@ pub struct FitOptions {
 impl Default for FitOptions {
     fn default() -> Self {
         FitOptions {
-            subsample: 60_000,
+            subsample: 40_000,
             max_outer: 25,
             final_outer: 3,
             huber_k: 1.345,
@@ -742,7 +742,7 @@ pub fn fit(
         let (motion, _, term, _) = eng.outer(gate, if k == 0 { 4 } else { 2 })?;
         termination = term;
         outer_iterations += 1;
-        if motion < 1e-5 {
+        if motion < 1e-4 {
             break;
         }
     }

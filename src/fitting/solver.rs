@@ -59,7 +59,7 @@ impl Default for SolveOptions {
         SolveOptions {
             max_iterations: 30,
             step_tolerance: 1e-6,
-            cost_tolerance: 1e-10,
+            cost_tolerance: 1e-8,
             initial_radius: 1.0,
         }
     }
