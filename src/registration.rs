@@ -55,8 +55,10 @@ pub struct Footprint {
     pub extent: [f64; 2],
 }
 
-/// Fraction trimmed at each end when measuring extents: outliers float around the part.
-const TRIM: f64 = 0.005;
+/// Fraction trimmed at each end when measuring extents: outliers float around the part, and a
+/// scanner spreads them over its whole field, so up to about 2 % of the points (1.4 % beyond
+/// each side of a long part turned across the field) lie outside it.
+const TRIM: f64 = 0.025;
 
 fn quantile(values: &mut [f64], q: f64) -> f64 {
     let n = values.len();

@@ -256,7 +256,6 @@ fn bad_scans_fail_in_one_line_without_output() {
 /// box (100 × 20 × 10 mm) scanned, fitted against the tensile bar (95 × 20 × 8 mm), and the
 /// other way round. Only about half the points lie on the surface after the fit.
 #[test]
-#[ignore = "the fit accepts a wrong part of a similar footprint: 54 % inliers pass the 50 % PoorFit gate, exit 0 with curling d = 47.50 ± 0.59, h2 = 0.027 ± 0.0002 (see the report)"]
 fn a_similar_but_wrong_part_is_an_error() {
     let dir = tempfile::tempdir().unwrap();
     let out_dir = dir.path().join("out");

@@ -244,7 +244,6 @@ fn bar_two_views(outlier_fraction: f64) {
 }
 
 #[test]
-#[ignore = "coarse registration: with 2 % outliers the trimmed footprint of a bar turned 137° is 94.7 × 35.8 mm (CAD 95 × 20): WrongPart (see the report)"]
 fn bar_curling_and_shrinkage_two_views_two_percent_outliers() {
     bar_two_views(0.02);
 }

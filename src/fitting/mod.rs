@@ -160,6 +160,9 @@ pub struct Fit {
     pub samples: Vec<ResidualSample>,
 }
 
+/// Share of a view's points (%) that must lie on the fitted surface for the fit to count.
+pub const MIN_INLIER_PCT: f64 = 80.0;
+
 /// Standard error above which a parameter is not determined by the scan.
 fn undetermined_threshold(kind: ParamKind) -> f64 {
     match kind {
@@ -784,7 +787,9 @@ pub fn fit(
         n_in_total += n_in;
         sum_sq += ss;
         let pct = 100.0 * n_in as f64 / view.points.len().max(1) as f64;
-        if pct < 50.0 {
+        // good fits keep 97–99.5 % of the points (outliers and sharp-edge points aside); a
+        // part of a similar footprint but another shape keeps about half
+        if pct < MIN_INLIER_PCT {
             return Err(FitError::PoorFit {
                 view: view.name.clone(),
                 inliers: n_in,
