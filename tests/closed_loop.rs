@@ -118,3 +118,74 @@ fn fitted_curl_and_trapezoid_from_two_views_compensate_the_slab() {
         "curling,trapezoid",
     );
 }
+
+/// A fresh case from warpfit's own simulator: a bar curled with other parameters, scanned
+/// lying as printed (turned 35°) and upside down (turned −70°), fitted, compensated from the
+/// fit, printed through the true warpage.
+#[test]
+fn fresh_simulated_two_view_scan_fit_compensates_the_bar() {
+    use indicatif::ProgressBar;
+    use warpfit::compensation::{compensate, CompensateOptions};
+    use warpfit::effects::{effect_by_name, EffectInstance};
+    use warpfit::fitting::{fit, FitOptions, View};
+    use warpfit::simulate::{simulate_scan, ScanOptions, TablePose};
+
+    const SEED: u64 = 4242;
+    let cad = warpfit::parts::reference_part("tensile-bar").unwrap();
+    let bbox = cad.bounding_box();
+    let truth = Recipe::new(vec![EffectInstance::new(
+        effect_by_name("curling").unwrap(),
+        bbox,
+        vec![24.0, 0.36, 0.21],
+    )
+    .unwrap()]);
+    let views: Vec<View> = [(35.0, false), (-70.0, true)]
+        .iter()
+        .enumerate()
+        .map(|(i, (turn, down))| {
+            let opts = ScanOptions {
+                seed: SEED + i as u64,
+                spacing: 0.6,
+                max_edge: 1.0,
+                pose: Some(TablePose {
+                    turn_deg: *turn,
+                    tilt_deg: [0.8, -0.5],
+                    offset: nalgebra::Vector3::new(120.0, -35.0, 4.0),
+                    upside_down: *down,
+                }),
+                ..ScanOptions::default()
+            };
+            View {
+                name: format!("view{i}"),
+                points: simulate_scan(&cad, &truth, &opts).unwrap().points,
+                initial: None,
+            }
+        })
+        .collect();
+    let f = fit(
+        &cad,
+        &views,
+        &["curling".to_string()],
+        &FitOptions::default(),
+        &ProgressBar::hidden(),
+    )
+    .unwrap();
+    let fitted = Recipe::new(f.effects.iter().map(|e| e.instance.clone()).collect());
+    let comp = compensate(&cad, &fitted, &CompensateOptions::default()).unwrap();
+    let nominal = MeshDistance::new(&cad).unwrap();
+    let printed = comp.mesh.map_vertices(|p| truth.map(p)).unwrap();
+    let uncompensated = cad
+        .refined_uniform(1.0)
+        .map_vertices(|p| truth.map(p))
+        .unwrap();
+    let (rms0, max0) = deviation(&uncompensated, &nominal);
+    let (rms1, max1) = deviation(&printed, &nominal);
+    let msg = format!(
+        "seed {SEED}: fitted {:?}; uncompensated rms {rms0:.4} max {max0:.4}; compensated rms {rms1:.5} ({:.1} %) max {max1:.5} ({:.1} %)",
+        f.effects[0].instance.params(),
+        100.0 * rms1 / rms0,
+        100.0 * max1 / max0
+    );
+    eprintln!("{msg}");
+    assert!(rms1 <= 0.05 * rms0 && max1 <= 0.10 * max0, "{msg}");
+}
