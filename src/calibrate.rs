@@ -289,7 +289,7 @@ mod tests {
     fn table1_gives_the_papers_factors() {
         let text = std::fs::read(concat!(
             env!("CARGO_MANIFEST_DIR"),
-            "/../shared/studies/table1-reprints.csv"
+            "/studies/table1-reprints.csv"
         ))
         .unwrap();
         let rows = parse_reprints(Path::new("table1-reprints.csv"), &text).unwrap();

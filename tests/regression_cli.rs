@@ -9,10 +9,9 @@ use warpfit::regression::synth::{generate, probe_settings, trends, Design, MATER
 
 const BIN: &str = env!("CARGO_BIN_EXE_warpfit");
 
+/// A file of the repository (the sample studies are copies of `shared/studies`).
 fn shared(p: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared")
-        .join(p)
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(p)
 }
 
 fn run(args: &[&str]) -> Output {
