@@ -27,6 +27,7 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
+use super::tick_label;
 use super::{write_png_atomic, PlotError, FONT};
 use crate::effects::{Frame, ParamKind};
 use crate::error::IoError;
@@ -188,21 +189,6 @@ fn diverging(value: f64, clip: f64) -> RGBColor {
     let (a, b) = (RDBU[i], RDBU[i + 1]);
     let mix = |p: u8, q: u8| (p as f64 + f * (q as f64 - p as f64)).round() as u8;
     RGBColor(mix(a.0, b.0), mix(a.1, b.1), mix(a.2, b.2))
-}
-
-/// A tick label: up to four significant digits, and no "-0" from rounding noise.
-fn tick_label(v: f64) -> String {
-    if v.abs() < 1e-9 {
-        return "0".into();
-    }
-    let mag = v.abs().log10().floor() as i32;
-    let decimals = (3 - mag).clamp(0, 10) as usize;
-    let s = format!("{v:.decimals$}");
-    if s.contains('.') {
-        s.trim_end_matches('0').trim_end_matches('.').to_string()
-    } else {
-        s
-    }
 }
 
 /// A round step (1, 2 or 5 × 10ᵏ) giving about `n` intervals over `span`.

@@ -50,6 +50,21 @@ pub fn register_font() -> Result<(), PlotError> {
     }
 }
 
+/// A tick label: up to four significant digits, and no "-0" from rounding noise.
+pub(crate) fn tick_label(v: f64) -> String {
+    if v.abs() < 1e-9 {
+        return "0".into();
+    }
+    let mag = v.abs().log10().floor() as i32;
+    let decimals = (3 - mag).clamp(0, 10) as usize;
+    let s = format!("{v:.decimals$}");
+    if s.contains('.') {
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    } else {
+        s
+    }
+}
+
 /// Draws a `size` (pixels) PNG with `draw` and writes it to `path` atomically.
 pub fn write_png_atomic(
     path: &Path,

@@ -6,6 +6,7 @@ use std::path::Path;
 
 use plotters::prelude::*;
 
+use super::tick_label;
 use super::{write_png_atomic, PlotError, FONT};
 use crate::regression::study::FACTOR_NAMES;
 use crate::regression::{ModelFile, ParamModel, Setting, Study};
@@ -25,21 +26,6 @@ fn factor_label(f: usize) -> &'static str {
         0 => "binder entry (%)",
         1 => "orientation (°)",
         _ => "scale (–)",
-    }
-}
-
-/// A tick label: up to four significant digits, and no "-0" from rounding noise.
-fn tick_label(v: f64) -> String {
-    if v.abs() < 1e-9 {
-        return "0".into();
-    }
-    let mag = v.abs().log10().floor() as i32;
-    let decimals = (3 - mag).clamp(0, 10) as usize;
-    let s = format!("{v:.decimals$}");
-    if s.contains('.') {
-        s.trim_end_matches('0').trim_end_matches('.').to_string()
-    } else {
-        s
     }
 }
 
