@@ -219,6 +219,11 @@ pub struct EffectInstance {
     ffd: Ffd,
     rates: Vec<ParamRates>,
     applies: Cuboid,
+    /// For each block of control points that one knot cell touches (indexed by the cell's
+    /// first control point on each axis), whether any displacement or displacement rate in
+    /// it is non-zero: where none is, the field and all its parameter derivatives vanish
+    /// (a curled bar's flat middle).
+    active_cells: Vec<bool>,
 }
 
 impl EffectInstance {
@@ -247,9 +252,10 @@ impl EffectInstance {
         let local = frame.local_cuboid(&region);
         validate_params(effect, &local, &params)?;
         let ffd = build_ffd(effect, &local, &params)?;
-        let rates = (0..params.len())
+        let rates: Vec<ParamRates> = (0..params.len())
             .map(|m| param_rates(effect, &local, &params, &ffd, m))
             .collect();
+        let active_cells = active_cells(&ffd, &rates);
         Ok(EffectInstance {
             effect,
             region,
@@ -259,6 +265,7 @@ impl EffectInstance {
             ffd,
             rates,
             applies: region.grown(margin),
+            active_cells,
         })
     }
 
@@ -307,6 +314,11 @@ impl EffectInstance {
         let first = [nz[0].first, nz[1].first, nz[2].first];
         let orders = [bases[0].order(), bases[1].order(), bases[2].order()];
         let counts = self.ffd.counts();
+        let cells = [counts[0] + 1 - orders[0], counts[1] + 1 - orders[1]];
+        if !self.active_cells[first[0] + cells[0] * (first[1] + cells[1] * first[2])] {
+            rates.iter_mut().for_each(|r| *r = Vector3::zeros());
+            return Vector3::zeros();
+        }
         let disp = self.ffd.displacements();
         let contract = |w: [&[f64; MAX_ORDER]; 3], cp: &[Vector3]| -> Vector3 {
             let mut u = Vector3::zeros();
@@ -379,6 +391,43 @@ impl DisplacementField for EffectInstance {
         let r = self.frame.rotation();
         r * self.ffd.displacement_jacobian(&q) * r.transpose()
     }
+}
+
+/// [`EffectInstance::active_cells`]: for each knot cell's block of control points, whether
+/// any displacement or displacement rate in it is non-zero.
+fn active_cells(ffd: &Ffd, rates: &[ParamRates]) -> Vec<bool> {
+    let counts = ffd.counts();
+    let orders = [
+        ffd.bases()[0].order(),
+        ffd.bases()[1].order(),
+        ffd.bases()[2].order(),
+    ];
+    let cells = [0, 1, 2].map(|a| counts[a] + 1 - orders[a]);
+    let nonzero = |i: usize| {
+        ffd.displacements()[i] != Vector3::zeros()
+            || rates.iter().any(|r| {
+                r.control_rates
+                    .as_ref()
+                    .is_some_and(|c| c[i] != Vector3::zeros())
+            })
+    };
+    let mut out = Vec::with_capacity(cells[0] * cells[1] * cells[2]);
+    for k in 0..cells[2] {
+        for j in 0..cells[1] {
+            for i in 0..cells[0] {
+                let mut any = false;
+                for c in 0..orders[2] {
+                    for b in 0..orders[1] {
+                        for a in 0..orders[0] {
+                            any |= nonzero(ffd.index(i + a, j + b, k + c));
+                        }
+                    }
+                }
+                out.push(any);
+            }
+        }
+    }
+    out
 }
 
 /// Validates `params` for `effect` on the local cuboid: count, ranges, coupled conditions.
