@@ -566,7 +566,6 @@ pub fn fit(
 
     // 1. coarse registration of every view
     let mut candidates: Vec<Vec<(Isometry3, bool)>> = Vec::new();
-    let mut rigid_rms = Vec::new();
     for v in views {
         if let Some(init) = v.initial {
             candidates.push(vec![(init, (init.rotation * Vector3::z()).z < 0.0)]);
@@ -580,7 +579,6 @@ pub fn fit(
                 }
             })?;
         let best = ranked[0].icp.trimmed_cost;
-        rigid_rms.push(ranked[0].icp.inlier_rmse);
         candidates.push(
             ranked
                 .iter()

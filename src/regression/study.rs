@@ -169,6 +169,24 @@ impl CsvTable {
         }
     }
 
+    /// The process setting of a record whose first four columns `c` are material, binder
+    /// entry, orientation and scale (the order of the study and grid column lists), checked.
+    pub fn setting(
+        &self,
+        line: u64,
+        rec: &csv::StringRecord,
+        c: &[usize],
+    ) -> Result<Setting, IoError> {
+        let setting = Setting {
+            material: self.text(line, rec, c[0])?,
+            binder_entry_pct: self.number(line, rec, c[1])?,
+            orientation_deg: self.number(line, rec, c[2])?,
+            scale: self.number(line, rec, c[3])?,
+        };
+        check_setting(&setting).map_err(|m| self.error(line, m))?;
+        Ok(setting)
+    }
+
     pub fn error(&self, line: u64, message: impl std::fmt::Display) -> IoError {
         IoError::format(&self.path, format!("line {line}: {message}"))
     }
@@ -239,13 +257,7 @@ impl Study {
         let mut rows = Vec::with_capacity(t.records.len());
         for (line, rec) in &t.records {
             let line = *line;
-            let setting = Setting {
-                material: t.text(line, rec, c[0])?,
-                binder_entry_pct: t.number(line, rec, c[1])?,
-                orientation_deg: t.number(line, rec, c[2])?,
-                scale: t.number(line, rec, c[3])?,
-            };
-            check_setting(&setting).map_err(|m| t.error(line, m))?;
+            let setting = t.setting(line, rec, &c)?;
             let effect = t.text(line, rec, c[4])?;
             let param = t.text(line, rec, c[5])?;
             check_effect_param(&effect, &param).map_err(|m| t.error(line, m))?;

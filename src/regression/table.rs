@@ -10,7 +10,7 @@ use std::path::Path;
 
 use indexmap::IndexMap;
 
-use super::study::{check_setting, CsvTable, Setting};
+use super::study::{CsvTable, Setting};
 use super::{ModelFile, RegressionError};
 use crate::error::IoError;
 
@@ -42,13 +42,7 @@ pub fn parse_grid(path: &Path, bytes: &[u8]) -> Result<Vec<GridRow>, IoError> {
     let mut out = Vec::with_capacity(t.records.len());
     for (line, rec) in &t.records {
         let line = *line;
-        let setting = Setting {
-            material: t.text(line, rec, c[0])?,
-            binder_entry_pct: t.number(line, rec, c[1])?,
-            orientation_deg: t.number(line, rec, c[2])?,
-            scale: t.number(line, rec, c[3])?,
-        };
-        check_setting(&setting).map_err(|m| t.error(line, m))?;
+        let setting = t.setting(line, rec, &c)?;
         let cells = std::array::from_fn(|i| rec.get(c[i]).unwrap_or("").to_string());
         out.push(GridRow {
             line,

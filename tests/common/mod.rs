@@ -116,7 +116,3 @@ pub fn check_params(
         Ok(report)
     }
 }
-
-pub fn unit(v: Vector3) -> Vector3 {
-    v.normalize()
-}
