@@ -31,4 +31,5 @@ pub mod plot;
 pub mod recipe;
 pub mod registration;
 pub mod regression;
+pub mod report;
 pub mod simulate;
