@@ -38,6 +38,14 @@ enum Command {
     Regress(cli::regress::Args),
     /// Predict parameters (with 90 % intervals) on a grid of process settings.
     Table(cli::table::Args),
+    /// Rigid registration alone (coarse search + robust ICP), no warpage model.
+    Register(cli::register::Args),
+    /// Signed distances of given points to a mesh.
+    Distance(cli::distance::Args),
+    /// A recipe's displacement at given points, and its effects' control nets.
+    Field(cli::field::Args),
+    /// The part as a recipe predicts it prints: the CAD refined and warped.
+    Warp(cli::warp::Args),
 }
 
 fn main() -> ExitCode {
@@ -52,6 +60,10 @@ fn main() -> ExitCode {
         Command::Calibrate(a) => cli::calibrate::run(a),
         Command::Regress(a) => cli::regress::run(a),
         Command::Table(a) => cli::table::run(a),
+        Command::Register(a) => cli::register::run(a),
+        Command::Distance(a) => cli::distance::run(a),
+        Command::Field(a) => cli::field::run(a),
+        Command::Warp(a) => cli::warp::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

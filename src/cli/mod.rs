@@ -1,10 +1,14 @@
 //! One file per subcommand: its clap arguments and a `run` that calls the library.
 pub mod calibrate;
 pub mod compensate;
+pub mod distance;
 pub mod effects;
+pub mod field;
 pub mod fit;
 pub mod info;
 pub mod part;
+pub mod register;
 pub mod regress;
 pub mod simulate;
 pub mod table;
+pub mod warp;

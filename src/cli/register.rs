@@ -1,0 +1,99 @@
+//! `warpfit register --cad CAD.stl --scan SCAN -o REG.json`: the rigid registration alone,
+//! no warpage model — warpfit's coarse search (footprint, symmetric candidates, robust ICP on
+//! a subsample) followed by its robust point-to-plane ICP (`registration::icp_point_to_plane`,
+//! Huber weights) on every point. This is the registration a plain ICP gives, biased by the
+//! warpage; `warpfit fit` does better by fitting pose and warpage together.
+//!
+//! Writes a fit file (INTERFACE.md layout, `effects: []`) whose `registration` is the refined
+//! `scan_to_cad` (`p_cad = R · p_scan + t`, mm) and whose `coarse_registration` is the
+//! subsample stage's; it can start a fit (`warpfit fit --init REG.json`).
+
+use std::path::PathBuf;
+
+use serde_json::json;
+use warpfit::distance::MeshDistance;
+use warpfit::fitfile::{FitFile, Registration, ViewRecord};
+use warpfit::registration::{coarse_register, icp_point_to_plane, IcpOptions};
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// Nominal CAD (STL, mm).
+    #[arg(long)]
+    cad: PathBuf,
+    /// The scan (PLY, XYZ, E57) in its scanner frame.
+    #[arg(long)]
+    scan: PathBuf,
+    /// Output registration (a fit file without effects, JSON).
+    #[arg(short = 'o', long)]
+    output: PathBuf,
+    /// Maximum correspondence distance of the final ICP, mm.
+    #[arg(long, default_value_t = 1.0)]
+    max_distance: f64,
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    if !(args.max_distance.is_finite() && args.max_distance > 0.0) {
+        anyhow::bail!(
+            "--max-distance {} must be a positive length (mm)",
+            args.max_distance
+        );
+    }
+    let cad = warpfit::io::read_mesh(&args.cad)?.mesh;
+    let points = warpfit::io::read_scan(&args.scan)?;
+    let target =
+        MeshDistance::new(&cad).map_err(|e| anyhow::anyhow!("{}: {e}", args.cad.display()))?;
+    let ranked = coarse_register(&points, &target, &cad.bounding_box())
+        .map_err(|e| anyhow::anyhow!("{}: {e}", args.scan.display()))?;
+    let coarse = ranked
+        .first()
+        .ok_or_else(|| anyhow::anyhow!("{}: no registration candidate", args.scan.display()))?;
+    let opts = IcpOptions {
+        max_correspondence_distance: args.max_distance,
+        ..IcpOptions::default()
+    };
+    let icp = icp_point_to_plane(&points, &target, &coarse.icp.scan_to_cad, &opts);
+    let registration = Registration::from_isometry(&icp.scan_to_cad);
+    let mut file = FitFile::new(vec![]);
+    file.registration = registration;
+    file.views = vec![ViewRecord {
+        scan: args.scan.display().to_string(),
+        registration,
+        n_points: Some(points.len()),
+        n_inliers: None,
+        rms: Some(icp.inlier_rmse),
+    }];
+    let extra = [
+        ("cad", json!(args.cad.display().to_string())),
+        (
+            "coarse_registration",
+            json!(Registration::from_isometry(&coarse.icp.scan_to_cad)),
+        ),
+        (
+            "icp",
+            json!({
+                "method": "robust point-to-plane ICP (Huber weights, k = 1.345 MAD scale) on every point",
+                "max_correspondence_distance": args.max_distance,
+                "fitness": icp.fitness,
+                "inlier_rmse": icp.inlier_rmse,
+                "iterations": icp.iterations,
+                "converged": icp.converged,
+                "upside_down": coarse.flipped,
+            }),
+        ),
+    ];
+    for (k, v) in extra {
+        file.extra.insert(k.to_string(), v);
+    }
+    file.write(&args.output)?;
+    println!(
+        "{}: {} points registered, fitness {:.4}, inlier RMSE {:.4} mm after {} ICP iterations{}; wrote {}",
+        args.scan.display(),
+        points.len(),
+        icp.fitness,
+        icp.inlier_rmse,
+        icp.iterations,
+        if icp.converged { "" } else { " (not converged)" },
+        args.output.display()
+    );
+    Ok(())
+}
