@@ -32,4 +32,5 @@ pub mod recipe;
 pub mod registration;
 pub mod regression;
 pub mod report;
+pub mod serve;
 pub mod simulate;

@@ -38,6 +38,8 @@ enum Command {
     Regress(cli::regress::Args),
     /// Predict parameters (with 90 % intervals) on a grid of process settings.
     Table(cli::table::Args),
+    /// The fitting service: HTTP API, job queue, fits store and web page.
+    Serve(cli::serve::Args),
     /// Rigid registration alone (coarse search + robust ICP), no warpage model.
     Register(cli::register::Args),
     /// Signed distances of given points to a mesh.
@@ -60,6 +62,7 @@ fn main() -> ExitCode {
         Command::Calibrate(a) => cli::calibrate::run(a),
         Command::Regress(a) => cli::regress::run(a),
         Command::Table(a) => cli::table::run(a),
+        Command::Serve(a) => cli::serve::run(a),
         Command::Register(a) => cli::register::run(a),
         Command::Distance(a) => cli::distance::run(a),
         Command::Field(a) => cli::field::run(a),

@@ -9,6 +9,7 @@ pub mod info;
 pub mod part;
 pub mod register;
 pub mod regress;
+pub mod serve;
 pub mod simulate;
 pub mod table;
 pub mod warp;

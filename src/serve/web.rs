@@ -1,0 +1,280 @@
+//! The web page: plain server-rendered HTML, no script.
+//!
+//! - `/` — the list of fits (date, part, status, effects, parameters ± standard errors, RMS
+//!   in mm), filterable by part, material and date, and a form to post a scan;
+//! - `/fits/{id}` — one fit: its parameters, factors, scans, the deviation colour maps, the
+//!   profile and residual plots, and links to the fit file and the compensated STL;
+//! - `/study` — the parameter table of the study (`warpfit table` of `warpfit regress` on the
+//!   stored fits that carry process factors), at the studied settings, with 90 % intervals.
+
+use axum::extract::{Path as UrlPath, Query, State};
+use axum::http::StatusCode;
+use axum::response::{Html, IntoResponse, Response};
+
+use super::http::{blocking, find_job, progress_of, stored_table, ListQuery, Shared};
+use super::store::{iso_utc, FitSummary, JobRecord, Status};
+use crate::regression::table::format_sig;
+
+/// Escapes text for HTML content and attribute values.
+pub fn esc(s: &str) -> String {
+    let mut out = String::with_capacity(s.len());
+    for c in s.chars() {
+        match c {
+            '&' => out.push_str("&amp;"),
+            '<' => out.push_str("&lt;"),
+            '>' => out.push_str("&gt;"),
+            '"' => out.push_str("&quot;"),
+            '\'' => out.push_str("&#39;"),
+            _ => out.push(c),
+        }
+    }
+    out
+}
+
+const STYLE: &str = "body{font-family:sans-serif;margin:1.5em;color:#222}table{border-collapse:collapse;margin:.5em 0}\
+td,th{border:1px solid #ccc;padding:.25em .5em;text-align:left;vertical-align:top}th{background:#f3f3f3}\
+td.num{text-align:right;font-variant-numeric:tabular-nums}.failed{color:#b00}.done{color:#070}\
+img{max-width:100%;border:1px solid #ddd;margin:.3em 0}form{margin:.5em 0}code{background:#f6f6f6}";
+
+fn page(title: &str, body: &str) -> Html<String> {
+    Html(format!(
+        "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>{}</title><style>{STYLE}</style></head>\n<body>\n<p><a href=\"/\">fits</a> · <a href=\"/study\">study table</a></p>\n{body}\n</body></html>\n",
+        esc(title)
+    ))
+}
+
+fn error_page(status: StatusCode, message: &str) -> Response {
+    (
+        status,
+        page(
+            "warpfit",
+            &format!(
+                "<h1>{}</h1><p class=\"failed\">{}</p>",
+                status,
+                esc(message)
+            ),
+        ),
+    )
+        .into_response()
+}
+
+/// `v ± se unit` of every parameter of a summary, one per line.
+fn params_html(summary: &FitSummary) -> String {
+    let mut out = String::new();
+    for e in &summary.effects {
+        let name = e.get("effect").and_then(|v| v.as_str()).unwrap_or("?");
+        out.push_str(&format!("<b>{}</b>", esc(name)));
+        if let Some(params) = e.get("params").and_then(|v| v.as_object()) {
+            let specs = crate::effects::effect_by_name(name)
+                .map(|e| e.params())
+                .unwrap_or(&[]);
+            // in the order of EFFECTS.md (the summary's maps are sorted by name)
+            let mut names: Vec<&str> = specs.iter().map(|s| s.name).collect();
+            for k in params.keys() {
+                if !names.contains(&k.as_str()) {
+                    names.push(k);
+                }
+            }
+            for k in names {
+                let Some(v) = params.get(k) else { continue };
+                let se = e
+                    .get("std_error")
+                    .and_then(|s| s.get(k))
+                    .and_then(|v| v.as_f64());
+                let unit = specs.iter().find(|s| s.name == k).map_or("", |s| s.unit);
+                let text = match (v.as_f64(), se) {
+                    (Some(v), Some(se)) => format!("{} ± {}", format_sig(v), format_sig(se)),
+                    (Some(v), None) => format_sig(v),
+                    (None, _) => "null".into(),
+                };
+                out.push_str(&format!("<br>{} = {} {}", esc(k), esc(&text), esc(unit)));
+            }
+        }
+        out.push_str("<br>");
+    }
+    out
+}
+
+fn status_html(s: &super::http::AppState, job: &JobRecord) -> String {
+    match job.status {
+        Status::Running => format!("running {:.0} %", 100.0 * progress_of(&s.jobs, job)),
+        st => format!("<span class=\"{0}\">{0}</span>", st.as_str()),
+    }
+}
+
+/// `GET /`: the list of fits.
+pub async fn index(State(s): State<Shared>, Query(q): Query<ListQuery>) -> Response {
+    let filter = match q.filter() {
+        Ok(f) => f,
+        Err(e) => return error_page(e.0, &e.1),
+    };
+    let jobs = match s.store.list(&filter) {
+        Ok(j) => j,
+        Err(e) => return error_page(StatusCode::INTERNAL_SERVER_ERROR, &e.to_string()),
+    };
+    let v = |o: &Option<String>| esc(o.as_deref().unwrap_or(""));
+    let mut body = format!(
+        "<h1>warpfit: fits</h1>\n<form method=\"get\" action=\"/\">part <input name=\"part\" value=\"{}\"> material <input name=\"material\" value=\"{}\"> since <input name=\"since\" placeholder=\"YYYY-MM-DD\" value=\"{}\"> <button>filter</button></form>\n",
+        v(&q.part),
+        v(&q.material),
+        v(&q.since)
+    );
+    body.push_str(&format!("<p>{} fits.</p>\n", jobs.len()));
+    body.push_str("<table id=\"fits\"><tr><th>date (UTC)</th><th>part</th><th>status</th><th>effects</th><th>parameters ± standard error</th><th>RMS (mm)</th><th>factors</th></tr>\n");
+    for job in &jobs {
+        let params = job.summary.as_ref().map(params_html).unwrap_or_default();
+        let rms = job
+            .summary
+            .as_ref()
+            .and_then(|s| s.rms)
+            .map(|r| format!("{r:.4}"))
+            .unwrap_or_default();
+        let factors: Vec<String> = job
+            .factors
+            .iter()
+            .map(|(k, v)| format!("{}={}", esc(k), esc(&v.to_string().replace('"', ""))))
+            .collect();
+        body.push_str(&format!(
+            "<tr><td><a class=\"fit\" href=\"/fits/{id}\">{date}</a></td><td>{part}</td><td>{status}</td><td>{effects}</td><td>{params}</td><td class=\"num\">{rms}</td><td>{factors}</td></tr>\n",
+            id = esc(&job.id),
+            date = esc(&iso_utc(job.created)),
+            part = esc(&job.part),
+            status = status_html(&s, job),
+            effects = esc(&job.effects.join(", ")),
+            factors = factors.join("<br>"),
+        ));
+    }
+    body.push_str("</table>\n");
+    body.push_str(&format!(
+        "<h2>Post a scan</h2>\n<form method=\"post\" action=\"/api/fits\" enctype=\"multipart/form-data\">\
+CAD (STL) <input type=\"file\" name=\"cad\"> or reference part <select name=\"part\"><option value=\"\"></option>{}</select><br>\
+scan <input type=\"file\" name=\"scan\"> effects <input name=\"effects\" value=\"curling\"> factors <input name=\"factors\" placeholder=\"material=PolyPor,binder_entry_pct=15,orientation_deg=0,scale=1\" size=\"50\"> <button>fit</button></form>\n<p>API: <code>curl -F part=tensile-bar -F scan=@SCAN.ply -F effects=curling http://HOST/api/fits</code>, then <code>GET /api/fits/ID</code>.</p>\n",
+        crate::parts::PART_NAMES
+            .iter()
+            .map(|p| format!("<option>{p}</option>"))
+            .collect::<String>()
+    ));
+    page("warpfit: fits", &body).into_response()
+}
+
+/// `GET /fits/{id}`: one fit.
+pub async fn fit_page(State(s): State<Shared>, UrlPath(id): UrlPath<String>) -> Response {
+    let job = match find_job(&s.store, &id) {
+        Ok(j) => j,
+        Err(e) => return error_page(e.0, &e.1),
+    };
+    let mut body = format!(
+        "<h1>Fit of {} <small>({})</small></h1>\n",
+        esc(&job.part),
+        esc(&job.id)
+    );
+    let refresh = matches!(job.status, Status::Queued | Status::Running);
+    body.push_str(&format!(
+        "<table><tr><th>status</th><td id=\"status\">{}</td></tr><tr><th>CAD</th><td>{}</td></tr><tr><th>scans</th><td>{}</td></tr><tr><th>effects</th><td>{}</td></tr><tr><th>posted</th><td>{}</td></tr>",
+        status_html(&s, &job),
+        esc(&job.cad_name),
+        job.scans
+            .iter()
+            .map(|sc| format!("{} ({} points)", esc(&sc.name), sc.points))
+            .collect::<Vec<_>>()
+            .join("<br>"),
+        esc(&job.effects.join(", ")),
+        esc(&iso_utc(job.created))
+    ));
+    for (k, v) in &job.factors {
+        body.push_str(&format!(
+            "<tr><th>{}</th><td>{}</td></tr>",
+            esc(k),
+            esc(&v.to_string().replace('"', ""))
+        ));
+    }
+    body.push_str("</table>\n");
+    if let Some(err) = &job.error {
+        body.push_str(&format!("<p class=\"failed\">{}</p>\n", esc(err)));
+    }
+    if let Some(sum) = &job.summary {
+        body.push_str(&format!(
+            "<h2>Parameters</h2><p>{}</p><p>RMS against the fitted warpage {} mm (after rigid registration only: {} mm); {} of {} points inliers.</p>\n",
+            params_html(sum),
+            sum.rms.map(|r| format!("{r:.4}")).unwrap_or_default(),
+            sum.rms_before.map(|r| format!("{r:.4}")).unwrap_or_default(),
+            sum.n_inliers.unwrap_or(0),
+            sum.n_points.unwrap_or(0)
+        ));
+        body.push_str(&format!(
+            "<p><a href=\"/api/fits/{id}/fit.json\">fit file</a> · <a href=\"/api/fits/{id}/compensated.stl\">compensated STL</a> · <a href=\"/api/fits/{id}\">JSON</a></p>\n",
+            id = esc(&job.id)
+        ));
+        let captions = [
+            (
+                "deviation",
+                "Deviation colour maps: top and side, before and after the fit (mm)",
+            ),
+            (
+                "profile",
+                "Deviation along X with the fitted effects' curve",
+            ),
+            ("histogram", "Residuals with the fit's Gaussian"),
+        ];
+        for (kind, caption) in captions {
+            if job.plots.iter().any(|p| p == kind) {
+                body.push_str(&format!(
+                    "<h3>{caption}</h3><img class=\"plot\" id=\"{kind}\" alt=\"{kind} plot\" src=\"/api/fits/{}/{kind}.png\">\n",
+                    esc(&job.id)
+                ));
+            }
+        }
+    }
+    let mut html = page(&format!("warpfit: fit of {}", job.part), &body).0;
+    if refresh {
+        html = html.replacen(
+            "<meta charset=\"utf-8\">",
+            "<meta charset=\"utf-8\"><meta http-equiv=\"refresh\" content=\"3\">",
+            1,
+        );
+    }
+    Html(html).into_response()
+}
+
+/// `GET /study`: the parameter table of the stored study.
+pub async fn study_page(State(s): State<Shared>, Query(q): Query<ListQuery>) -> Response {
+    let filter = match q.filter() {
+        Ok(f) => f,
+        Err(e) => return error_page(e.0, &e.1),
+    };
+    let store = s.store.clone();
+    let table = blocking(move || stored_table(&store, &filter, None)).await;
+    let mut body = String::from("<h1>Parameter table of the study</h1>\n<p>Each parameter regressed on the process factors over the stored fits that carry them (<code>warpfit regress</code>), predicted at the studied settings with its 90 % prediction interval (<code>warpfit table</code>). <a href=\"/api/table\">CSV</a> · <a href=\"/api/model\">model</a> · <a href=\"/api/study.csv\">study</a>.</p>\n");
+    match table {
+        Ok(t) => {
+            let mut reader = csv::ReaderBuilder::new()
+                .has_headers(false)
+                .from_reader(t.csv.as_slice());
+            body.push_str("<table id=\"table\">");
+            for (i, rec) in reader.records().flatten().enumerate() {
+                let cell = if i == 0 { "th" } else { "td" };
+                body.push_str("<tr>");
+                for c in rec.iter() {
+                    body.push_str(&format!("<{cell}>{}</{cell}>", esc(c)));
+                }
+                body.push_str("</tr>\n");
+            }
+            body.push_str("</table>\n");
+        }
+        Err(e) => body.push_str(&format!("<p class=\"failed\">{}</p>\n", esc(&e.1))),
+    }
+    page("warpfit: study table", &body).into_response()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn html_is_escaped() {
+        assert_eq!(
+            esc("<a href=\"x\">'&'</a>"),
+            "&lt;a href=&quot;x&quot;&gt;&#39;&amp;&#39;&lt;/a&gt;"
+        );
+    }
+}
