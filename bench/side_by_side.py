@@ -14,7 +14,8 @@ frame), σ = 0.015 mm, 0.5 % outliers, turned 30° and tilted.
 - SciPy: `cKDTree` built on those CAD samples, queried with every scan point (CAD frame,
   true pose), workers=-1.
 
-Corner errors are against the true registration (largest distance at the CAD's corners).
+Corner errors are against the true registration (largest distance at the CAD's corners;
+the bar turned 180° about Z is the same warped part, so that twin counts as right).
 Run: bench/run (makes the notebooks' environment and the release binary first).
 """
 
@@ -71,7 +72,7 @@ fit_out = work / "fit.json"
 _, t_fit = wf.warpfit("fit", "--cad", cad, "--scan", scan, "--effects", "curling,shrinkage",
                       "-o", fit_out, "--no-plots", "--quiet")
 fit = wf.load_json(fit_out)
-e_fit = wf.corner_error(wf.as_matrix(*wf.registration(fit)), T_true, LO, HI, symmetric=False)[0]
+e_fit = wf.corner_error(wf.as_matrix(*wf.registration(fit)), T_true, LO, HI)[0]
 rows.append(("warpfit fit (read, register, joint fit, write)", t_fit, e_fit))
 
 _, t_reg = wf.warpfit("register", "--cad", cad, "--scan", scan, "-o", work / "reg.json", quiet=True)
@@ -103,7 +104,7 @@ for label, est in (("Open3D ICP point-to-plane", reg_.TransformationEstimationPo
     t = time.perf_counter()
     r = reg_.registration_icp(source, target, 1.0, T_coarse, est, crit)
     dt = time.perf_counter() - t
-    rows.append((label, dt, wf.corner_error(np.asarray(r.transformation), T_true, LO, HI, symmetric=False)[0]))
+    rows.append((label, dt, wf.corner_error(np.asarray(r.transformation), T_true, LO, HI)[0]))
 
 q = points @ T_true[:3, :3].T + T_true[:3, 3]
 samples = np.asarray(target.points)
@@ -120,4 +121,4 @@ print(f"target: {len(samples):,} CAD samples; scan {len(points):,} points\n")
 print(f"| step | wall s | step / warpfit fit | corner error vs truth (mm) |")
 print(f"|---|---|---|---|")
 for label, s, e in rows:
-    print(f"| {label} | {s:.2f} | {s / t_fit:.2f} | {'' if e is None else f'{e:.4f}'} |")
+    print(f"| {label} | {s:.2f} | {s / t_fit:.2f} | {'' if e is None else f'{e:.5f}'} |")
