@@ -549,18 +549,23 @@ fn check_store(data: &Path) -> Vec<(String, String)> {
 #[test]
 fn twenty_fits_posted_at_once_all_complete_and_the_store_agrees() {
     let w = work();
+    let dir = w.path();
     let data = tempfile::tempdir().unwrap();
     let server = Server::start(data.path(), &[]);
-    let (ct, body) = multipart(&bar_fields(w.path()));
+    // one scan, six process settings (binder 10/15/20 % × orientation 0/90°)
+    let setting = |i: usize| ([10, 15, 20][i % 3], [0, 90][i / 3 % 2]);
     let barrier = std::sync::Arc::new(std::sync::Barrier::new(20));
     let handles: Vec<_> = (0..20)
-        .map(|_| {
-            let (addr, ct, body, barrier) = (
-                server.addr.clone(),
-                ct.clone(),
-                body.clone(),
-                barrier.clone(),
-            );
+        .map(|i| {
+            let (b, o) = setting(i);
+            let mut fields = bar_fields(dir);
+            fields.pop();
+            fields.push(Field::Text(
+                "factors",
+                format!("material=PolyPor,binder_entry_pct={b},orientation_deg={o},scale=1"),
+            ));
+            let (ct, body) = multipart(&fields);
+            let (addr, barrier) = (server.addr.clone(), barrier.clone());
             std::thread::spawn(move || {
                 barrier.wait();
                 http(
@@ -581,17 +586,19 @@ fn twenty_fits_posted_at_once_all_complete_and_the_store_agrees() {
     ids.sort();
     ids.dedup();
     assert_eq!(ids.len(), 20, "ids are not unique");
-    let mut first: Option<Vec<u8>> = None;
+    let fits_dir = dir.join("fits");
+    std::fs::create_dir(&fits_dir).unwrap();
+    let mut first: Option<serde_json::Value> = None;
     for id in &ids {
         let v = server.wait(id, Duration::from_secs(240));
         assert_eq!(v["status"], "done", "{v}");
         let bytes = server.get(&format!("/api/fits/{id}/fit.json")).body;
+        std::fs::write(fits_dir.join(format!("{id}.json")), &bytes).unwrap();
+        let mut fit: serde_json::Value = serde_json::from_slice(&bytes).unwrap();
+        fit["factors"] = serde_json::Value::Null;
         match &first {
-            None => first = Some(bytes),
-            Some(f) => assert!(
-                *f == bytes,
-                "fit {id} differs from the first of the same scan"
-            ),
+            None => first = Some(fit),
+            Some(f) => assert_eq!(*f, fit, "fit {id} differs from the first of the same scan"),
         }
     }
     let list = server.json("/api/fits?status=done");
@@ -599,10 +606,54 @@ fn twenty_fits_posted_at_once_all_complete_and_the_store_agrees() {
     let jobs = check_store(data.path());
     assert_eq!(jobs.len(), 20);
     assert!(jobs.iter().all(|(_, s)| s == "done"), "{jobs:?}");
-    // the study: 20 fits of one setting cannot be regressed, and the service says so
-    let t = server.get("/api/table");
-    assert_eq!(t.status, 422, "{}", t.text());
-    assert!(t.error().contains("at least 2"), "{}", t.error());
+    // the study's table: `warpfit regress --fits` + `warpfit table` on the same fit files
+    let grid = "material,binder_entry_pct,orientation_deg,scale\nPolyPor,12,45,1\nPolyPor,20,0,1\n";
+    std::fs::write(dir.join("grid.csv"), grid).unwrap();
+    let out = cli(
+        dir,
+        &[
+            "regress",
+            "--fits",
+            "fits",
+            "-o",
+            "model.json",
+            "--no-plots",
+        ],
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let out = cli(
+        dir,
+        &[
+            "table",
+            "--model",
+            "model.json",
+            "--grid",
+            "grid.csv",
+            "-o",
+            "table.csv",
+        ],
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let t = http(
+        &server.addr,
+        "POST",
+        "/api/table",
+        &[("Content-Type", "text/csv".into())],
+        grid.as_bytes(),
+        false,
+    );
+    assert_eq!(t.status, 200, "{}", t.text());
+    assert_eq!(t.text(), String::from_utf8(read(dir, "table.csv")).unwrap());
+    let study = server.get("/study").text();
+    assert!(study.contains("curling.h2_hi"), "{study}");
     server.assert_up();
 }
 
@@ -820,7 +871,7 @@ fn bad_requests_get_their_status_and_the_server_stays_up() {
         &server.addr,
         "POST",
         "/api/fits",
-        &[auth.clone()],
+        std::slice::from_ref(&auth),
         b"scan=1",
         false,
     );

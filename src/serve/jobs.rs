@@ -5,7 +5,6 @@
 //! A panic inside a fit fails that job, never the server.
 
 use std::collections::{HashMap, VecDeque};
-use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 
@@ -254,9 +253,4 @@ fn execute(store: &Store, job: &JobRecord, bar: &ProgressBar) -> Result<NewFit, 
 /// Path of a stored plot of fit `id` (`id` checked by the caller).
 pub fn plot_path(store: &Store, id: &str, kind: &str) -> std::path::PathBuf {
     store.folder("plots").join(format!("{id}.{kind}.png"))
-}
-
-/// Whether `path` is inside the store's data folder (a last guard before serving a file).
-pub fn inside(store: &Store, path: &Path) -> bool {
-    path.starts_with(store.root())
 }

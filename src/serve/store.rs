@@ -452,7 +452,16 @@ impl Store {
                     "cads" | "scans" => valid_id(id) && jobs.contains(id),
                     _ => valid_id(id) && fits.contains(id),
                 };
-                if !keep && entry.path().is_file() && std::fs::remove_file(entry.path()).is_ok() {
+                let path = entry.path();
+                let gone = if keep {
+                    false
+                } else if path.is_dir() {
+                    // only store/tmp holds folders (the study's links)
+                    folder == "tmp" && std::fs::remove_dir_all(&path).is_ok()
+                } else {
+                    std::fs::remove_file(&path).is_ok()
+                };
+                if gone {
                     removed += 1;
                 }
             }
