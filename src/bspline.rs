@@ -237,6 +237,37 @@ impl BSplineBasis {
         (first, out)
     }
 
+    /// [`BSplineBasis::eval_with_derivative`] for an order `K` known at compile time: the
+    /// span polynomials and their derivatives by Horner's scheme. Returns the first non-zero
+    /// function, the `K` values and the `K` derivatives `dN/dx` (0 outside `[a, b]`).
+    #[inline(always)]
+    pub(crate) fn eval_fixed_with_derivative<const K: usize>(
+        &self,
+        x: f64,
+    ) -> (usize, [f64; K], [f64; K]) {
+        debug_assert_eq!(K, self.order);
+        let inside = x >= self.start() && x <= self.end();
+        let xc = self.clamp(x);
+        let s = self.span(xc);
+        let first = s + 1 - K;
+        let u = xc - self.knots[s];
+        let mut values = [0.0; K];
+        let mut ders = [0.0; K];
+        let c = &self.span_polys[first * K * K..(first + 1) * K * K];
+        for r in 0..K {
+            let row = &c[r * K..(r + 1) * K];
+            let mut v = row[K - 1];
+            let mut d = 0.0;
+            for m in (0..K - 1).rev() {
+                d = d * u + v;
+                v = v * u + row[m];
+            }
+            values[r] = v;
+            ders[r] = if inside { d } else { 0.0 };
+        }
+        (first, values, ders)
+    }
+
     /// Values and first derivatives `dN/dx` at `x`. Outside `[a, b]` the derivative is 0,
     /// because the field is constant along the clamped direction there.
     pub fn eval_with_derivative(&self, x: f64) -> (NonZero<f64>, [f64; MAX_ORDER]) {
@@ -453,6 +484,22 @@ mod tests {
             assert_eq!(first, nz.first, "seed {seed} x={x}");
             for (r, (a, b)) in v.iter().zip(&nz.values).enumerate() {
                 assert!((a - b).abs() < 1e-14, "seed {seed} x={x} r={r}: {a} vs {b}");
+            }
+            // values and x-derivatives together, against the dual-number scheme
+            let (first_d, vd, dd) = basis.eval_fixed_with_derivative::<K>(x);
+            let (nzd, ders) = basis.eval_with_derivative(x);
+            assert_eq!(first_d, nzd.first, "seed {seed} x={x}");
+            for r in 0..K {
+                assert!(
+                    (vd[r] - nzd.values[r]).abs() < 1e-14,
+                    "seed {seed} x={x} r={r}"
+                );
+                assert!(
+                    (dd[r] - ders[r]).abs() < 1e-12 * (1.0 + ders[r].abs()),
+                    "seed {seed} x={x} r={r}: dN/dx {} vs {}",
+                    dd[r],
+                    ders[r]
+                );
             }
         }
         let seed = 14;

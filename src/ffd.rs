@@ -316,6 +316,73 @@ impl Ffd {
         u
     }
 
+    /// `u(p)` and `∂u/∂p` together for orders known at compile time, in one sweep over the
+    /// non-zero control points (values and x-derivatives of the bases by Horner's scheme).
+    #[inline(always)]
+    fn displacement_and_jacobian_fixed<const KX: usize, const KY: usize, const KZ: usize>(
+        &self,
+        p: &Point3,
+    ) -> (Vector3, Matrix3) {
+        let (fx, wx, dx) = self.bases[0].eval_fixed_with_derivative::<KX>(p.x);
+        let (fy, wy, dy) = self.bases[1].eval_fixed_with_derivative::<KY>(p.y);
+        let (fz, wz, dz) = self.bases[2].eval_fixed_with_derivative::<KZ>(p.z);
+        let [nx, ny, _] = self.counts();
+        let (mut u, mut gx, mut gy, mut gz) = (
+            Vector3::zeros(),
+            Vector3::zeros(),
+            Vector3::zeros(),
+            Vector3::zeros(),
+        );
+        for c in 0..KZ {
+            for b in 0..KY {
+                let row = nx * (fy + b + ny * (fz + c)) + fx;
+                let mut acc = Vector3::zeros();
+                let mut acc_dx = Vector3::zeros();
+                for (a, d) in self.displacements[row..row + KX].iter().enumerate() {
+                    acc += d * wx[a];
+                    acc_dx += d * dx[a];
+                }
+                let wyz = wy[b] * wz[c];
+                u += acc * wyz;
+                gx += acc_dx * wyz;
+                gy += acc * (dy[b] * wz[c]);
+                gz += acc * (wy[b] * dz[c]);
+            }
+        }
+        (u, Matrix3::from_columns(&[gx, gy, gz]))
+    }
+
+    /// `u(p)` and `∂u/∂p` (row = component of `u`, column = coordinate) in one evaluation:
+    /// the correspondence step's need (the foot point and the normal carried through the
+    /// warpage).
+    #[inline]
+    pub fn displacement_and_jacobian(&self, p: &Point3) -> (Vector3, Matrix3) {
+        let orders = [
+            self.bases[0].order(),
+            self.bases[1].order(),
+            self.bases[2].order(),
+        ];
+        match orders {
+            [3, 2, 2] => self.displacement_and_jacobian_fixed::<3, 2, 2>(p),
+            [3, 3, 3] => self.displacement_and_jacobian_fixed::<3, 3, 3>(p),
+            [2, 2, 2] => self.displacement_and_jacobian_fixed::<2, 2, 2>(p),
+            [2, 2, 3] => self.displacement_and_jacobian_fixed::<2, 2, 3>(p),
+            _ => (self.displacement_any_order(p), self.jacobian_any_order(p)),
+        }
+    }
+
+    /// `∂u/∂p` for any orders by the dual-number triangular scheme (the general path).
+    pub fn jacobian_any_order(&self, p: &Point3) -> Matrix3 {
+        let (bx, dx) = self.bases[0].eval_with_derivative(p.x);
+        let (by, dy) = self.bases[1].eval_with_derivative(p.y);
+        let (bz, dz) = self.bases[2].eval_with_derivative(p.z);
+        let first = [bx.first, by.first, bz.first];
+        let cx = self.contract(first, &dx, &by.values, &bz.values);
+        let cy = self.contract(first, &bx.values, &dy, &bz.values);
+        let cz = self.contract(first, &bx.values, &by.values, &dz);
+        Matrix3::from_columns(&[cx, cy, cz])
+    }
+
     /// `u(p)` for any orders by the triangular scheme (the general path of
     /// [`DisplacementField::displacement`], and a baseline of the benchmark).
     #[inline]
@@ -351,14 +418,7 @@ impl DisplacementField for Ffd {
     }
 
     fn displacement_jacobian(&self, p: &Point3) -> Matrix3 {
-        let (bx, dx) = self.bases[0].eval_with_derivative(p.x);
-        let (by, dy) = self.bases[1].eval_with_derivative(p.y);
-        let (bz, dz) = self.bases[2].eval_with_derivative(p.z);
-        let first = [bx.first, by.first, bz.first];
-        let cx = self.contract(first, &dx, &by.values, &bz.values);
-        let cy = self.contract(first, &bx.values, &dy, &bz.values);
-        let cz = self.contract(first, &bx.values, &by.values, &dz);
-        Matrix3::from_columns(&[cx, cy, cz])
+        self.displacement_and_jacobian(p).1
     }
 }
 
@@ -475,6 +535,50 @@ mod tests {
         let batch = f.displacement_batch(&pts);
         for (p, u) in pts.iter().zip(&batch) {
             assert_eq!(*u, f.displacement(p));
+        }
+    }
+
+    /// The unrolled kernels of every dispatched order triple against the general
+    /// triangular path, inside, on the knots and outside the cuboid (where ∂u/∂p has zero
+    /// columns along the clamped axes).
+    #[test]
+    fn fixed_order_displacement_and_jacobian_match_the_general_path() {
+        let seed = 15;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let cuboid = Cuboid::new([0.0, -5.0, 1.0], [95.0, 15.0, 9.0]).unwrap();
+        let inner = |k: usize, a: f64, b: f64| -> Vec<f64> {
+            if k == 2 {
+                vec![]
+            } else {
+                vec![a + 0.3 * (b - a), a + 0.7 * (b - a)]
+            }
+        };
+        for orders in [[3, 2, 2], [3, 3, 3], [2, 2, 2], [2, 2, 3]] {
+            let bases = [0, 1, 2].map(|a| {
+                let (lo, hi) = (cuboid.min[a], cuboid.max[a]);
+                BSplineBasis::new(orders[a], lo, hi, &inner(orders[a], lo, hi)).unwrap()
+            });
+            let n: usize = bases.iter().map(|b| b.len()).product();
+            let d = (0..n)
+                .map(|_| {
+                    Vector3::new(
+                        rng.random_range(-0.5..0.5),
+                        rng.random_range(-0.5..0.5),
+                        rng.random_range(-0.5..0.5),
+                    )
+                })
+                .collect();
+            let f = Ffd::new(cuboid, bases, d).unwrap();
+            for i in 0..600 {
+                let p = random_point(&mut rng, &cuboid, if i % 3 == 0 { 4.0 } else { 0.0 });
+                let (u, j) = f.displacement_and_jacobian(&p);
+                let (u0, j0) = (f.displacement_any_order(&p), f.jacobian_any_order(&p));
+                assert!(
+                    (u - u0).norm() < 1e-13 && (j - j0).norm() < 1e-11 * (1.0 + j0.norm()),
+                    "seed {seed} orders {orders:?} p={p}: u {u} vs {u0}, J {j} vs {j0}"
+                );
+                assert_eq!(u, f.displacement(&p), "seed {seed} orders {orders:?}");
+            }
         }
     }
 

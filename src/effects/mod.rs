@@ -309,13 +309,110 @@ impl EffectInstance {
             return Vector3::zeros();
         }
         let q = self.frame.to_local(p);
+        let b = self.ffd.bases();
+        match [b[0].order(), b[1].order(), b[2].order()] {
+            [3, 2, 2] => self.rates_fixed::<3, 2, 2>(&q, rates),
+            [3, 3, 3] => self.rates_fixed::<3, 3, 3>(&q, rates),
+            [2, 2, 2] => self.rates_fixed::<2, 2, 2>(&q, rates),
+            [2, 2, 3] => self.rates_fixed::<2, 2, 3>(&q, rates),
+            _ => self.rates_any_order(&q, rates),
+        }
+    }
+
+    /// Whether the knot cell whose first non-zero functions are `first` holds any
+    /// displacement or displacement rate.
+    #[inline(always)]
+    fn cell_is_active(&self, first: [usize; 3]) -> bool {
+        let b = self.ffd.bases();
+        let counts = self.ffd.counts();
+        let cells = [counts[0] + 1 - b[0].order(), counts[1] + 1 - b[1].order()];
+        self.active_cells[first[0] + cells[0] * (first[1] + cells[1] * first[2])]
+    }
+
+    /// [`EffectInstance::displacement_and_rates`] at a local point for orders known at
+    /// compile time: the bases from the span polynomials, the tensor-product weights formed
+    /// once and shared by `u` and every control-point rate.
+    #[inline(always)]
+    fn rates_fixed<const KX: usize, const KY: usize, const KZ: usize>(
+        &self,
+        q: &Point3,
+        rates: &mut [Vector3],
+    ) -> Vector3 {
+        let bases = self.ffd.bases();
+        let (fx, wx) = bases[0].eval_fixed::<KX>(q.x);
+        let (fy, wy) = bases[1].eval_fixed::<KY>(q.y);
+        let (fz, wz) = bases[2].eval_fixed::<KZ>(q.z);
+        if !self.cell_is_active([fx, fy, fz]) {
+            rates.iter_mut().for_each(|r| *r = Vector3::zeros());
+            return Vector3::zeros();
+        }
+        let [nx, ny, _] = self.ffd.counts();
+        let mut rows = [[0usize; KY]; KZ];
+        let mut w = [[[0.0; KX]; KY]; KZ];
+        for c in 0..KZ {
+            for b in 0..KY {
+                rows[c][b] = nx * (fy + b + ny * (fz + c)) + fx;
+                let wyz = wy[b] * wz[c];
+                for a in 0..KX {
+                    w[c][b][a] = wx[a] * wyz;
+                }
+            }
+        }
+        let weighted = |cp: &[Vector3]| -> Vector3 {
+            let mut u = Vector3::zeros();
+            for c in 0..KZ {
+                for b in 0..KY {
+                    let r = rows[c][b];
+                    for (d, wa) in cp[r..r + KX].iter().zip(&w[c][b]) {
+                        u += d * *wa;
+                    }
+                }
+            }
+            u
+        };
+        let disp = self.ffd.displacements();
+        let u = weighted(disp);
+        let coords = [q.x, q.y, q.z];
+        for (r, pr) in rates.iter_mut().zip(&self.rates) {
+            let mut d = Vector3::zeros();
+            if let Some(cr) = &pr.control_rates {
+                d += weighted(cr);
+            }
+            for (a, kr) in pr.knot_rates.iter().enumerate() {
+                let Some(kr) = kr else { continue };
+                let (nzk, dk) = bases[a].eval_knot_derivative(coords[a], kr);
+                debug_assert_eq!(nzk.first, [fx, fy, fz][a]);
+                let (mut ax, mut ay, mut az) = (wx, wy, wz);
+                match a {
+                    0 => ax.copy_from_slice(&dk[..KX]),
+                    1 => ay.copy_from_slice(&dk[..KY]),
+                    _ => az.copy_from_slice(&dk[..KZ]),
+                }
+                for c in 0..KZ {
+                    for b in 0..KY {
+                        let r = rows[c][b];
+                        let mut acc = Vector3::zeros();
+                        for (dp, wa) in disp[r..r + KX].iter().zip(&ax) {
+                            acc += dp * *wa;
+                        }
+                        d += acc * (ay[b] * az[c]);
+                    }
+                }
+            }
+            *r = self.frame.to_cad(&d);
+        }
+        self.frame.to_cad(&u)
+    }
+
+    /// [`EffectInstance::displacement_and_rates`] at a local point for any orders (the
+    /// triangular scheme).
+    fn rates_any_order(&self, q: &Point3, rates: &mut [Vector3]) -> Vector3 {
         let bases = self.ffd.bases();
         let nz = [bases[0].eval(q.x), bases[1].eval(q.y), bases[2].eval(q.z)];
         let first = [nz[0].first, nz[1].first, nz[2].first];
         let orders = [bases[0].order(), bases[1].order(), bases[2].order()];
         let counts = self.ffd.counts();
-        let cells = [counts[0] + 1 - orders[0], counts[1] + 1 - orders[1]];
-        if !self.active_cells[first[0] + cells[0] * (first[1] + cells[1] * first[2])] {
+        if !self.cell_is_active(first) {
             rates.iter_mut().for_each(|r| *r = Vector3::zeros());
             return Vector3::zeros();
         }
@@ -355,6 +452,23 @@ impl EffectInstance {
         self.frame.to_cad(&u)
     }
 
+    /// `u(p)` and `∂u/∂p` (CAD frame) in one evaluation; zero outside where it applies.
+    #[inline]
+    pub fn displacement_and_jacobian(&self, p: &Point3) -> (Vector3, Matrix3) {
+        if !self.applies_at(p) {
+            return (Vector3::zeros(), Matrix3::zeros());
+        }
+        let q = self.frame.to_local(p);
+        let (u, j) = self.ffd.displacement_and_jacobian(&q);
+        match self.frame {
+            Frame::Cad => (u, j),
+            _ => {
+                let r = self.frame.rotation();
+                (self.frame.to_cad(&u), r * j * r.transpose())
+            }
+        }
+    }
+
     /// `u(p)` from the closed form of EFFECTS.md, where the effect has one (tests only use it
     /// as an oracle).
     pub fn closed_form(&self, p: &Point3) -> Option<Vector3> {
@@ -387,9 +501,7 @@ impl DisplacementField for EffectInstance {
         if !self.applies_at(p) {
             return Matrix3::zeros();
         }
-        let q = self.frame.to_local(p);
-        let r = self.frame.rotation();
-        r * self.ffd.displacement_jacobian(&q) * r.transpose()
+        self.displacement_and_jacobian(p).1
     }
 }
 

@@ -290,3 +290,53 @@ fn turned_frame_moves_the_y_faces() {
     let closed = tr.closed_form(&p).unwrap();
     assert!((closed - tr.displacement(&p)).norm() < 1e-13);
 }
+
+/// The unrolled rate kernels (every effect's orders are dispatched) against the general
+/// triangular path, in both frames, inside the cuboid and in its margin.
+#[test]
+fn fixed_order_rates_match_the_general_path() {
+    let seed = 77;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    for e in catalogue() {
+        let c = cuboid_for(e.name());
+        for frame in [Frame::Cad, Frame::TurnedZ90] {
+            for _ in 0..5 {
+                let params = random_params(e, &c, &mut rng);
+                let Ok(inst) = EffectInstance::with_frame(e, c, frame, 0.5, params) else {
+                    continue; // the turned frame swaps L and W: some draws are invalid there
+                };
+                let n = inst.params().len();
+                let (mut fast, mut general) =
+                    (vec![Vector3::zeros(); n], vec![Vector3::zeros(); n]);
+                for _ in 0..200 {
+                    let p = random_point(&c.grown(0.4), &mut rng);
+                    let u = inst.displacement_and_rates(&p, &mut fast);
+                    let q = inst.frame.to_local(&p);
+                    let u0 = inst.rates_any_order(&q, &mut general);
+                    let u0 = if inst.applies_at(&p) {
+                        u0
+                    } else {
+                        Vector3::zeros()
+                    };
+                    assert!(
+                        (u - u0).norm() < 1e-13,
+                        "seed {seed} {} {frame:?} p={p}: u {u} vs {u0}",
+                        e.name()
+                    );
+                    if !inst.applies_at(&p) {
+                        continue;
+                    }
+                    for m in 0..n {
+                        assert!(
+                            (fast[m] - general[m]).norm() < 1e-11 * (1.0 + general[m].norm()),
+                            "seed {seed} {} {frame:?} p={p} param {m}: {} vs {}",
+                            e.name(),
+                            fast[m],
+                            general[m]
+                        );
+                    }
+                }
+            }
+        }
+    }
+}
