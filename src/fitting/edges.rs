@@ -20,7 +20,13 @@ use crate::mesh::TriMesh;
 /// The sharp edges of a mesh.
 pub struct SharpEdges {
     polyline: Option<Polyline>,
+    /// The segments `(a, b − a)` themselves when there are few (a box has 12): a plain scan
+    /// over them is cheaper than a BVH traversal, and the fit asks once per point and pass.
+    few: Vec<(Point3, crate::geometry::Vector3)>,
 }
+
+/// Up to this many sharp edges, [`SharpEdges::distance`] scans them all.
+const FEW_EDGES: usize = 32;
 
 /// Dihedral angle above which an edge is sharp.
 const SHARP_COS: f64 = 0.94; // cos 20°
@@ -54,12 +60,42 @@ impl SharpEdges {
             vertices.push(GVec::new(b.x, b.y, b.z));
             indices.push([i, i + 1]);
         }
+        let few = if sharp.len() <= FEW_EDGES {
+            sharp.iter().map(|(a, b)| (*a, b - a)).collect()
+        } else {
+            Vec::new()
+        };
         let polyline = (!indices.is_empty()).then(|| Polyline::new(vertices, Some(indices)));
-        SharpEdges { polyline }
+        SharpEdges { polyline, few }
     }
 
     /// Distance (mm) from `p` to the nearest sharp edge (∞ when there is none).
     pub fn distance(&self, p: &Point3) -> f64 {
+        if !self.few.is_empty() {
+            return self.distance_by_scan(p);
+        }
+        self.distance_by_bvh(p)
+    }
+
+    /// [`SharpEdges::distance`] by scanning the segments (closest point `a + t·d`,
+    /// `t = clamp((p − a)·d / |d|², 0, 1)`).
+    fn distance_by_scan(&self, p: &Point3) -> f64 {
+        let mut best = f64::INFINITY;
+        for (a, d) in &self.few {
+            let len2 = d.norm_squared();
+            let ap = p - a;
+            let t = if len2 > 0.0 {
+                (ap.dot(d) / len2).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            best = best.min((ap - d * t).norm_squared());
+        }
+        best.sqrt()
+    }
+
+    /// [`SharpEdges::distance`] through parry's BVH over the polyline.
+    fn distance_by_bvh(&self, p: &Point3) -> f64 {
         match &self.polyline {
             Some(pl) => {
                 let q = GVec::new(p.x, p.y, p.z);
@@ -118,6 +154,9 @@ mod tests {
                 (got - brute).abs() <= 1e-9,
                 "seed {seed} {p}: {got} vs {brute}"
             );
+            // the BVH path of larger meshes agrees with the scan
+            let bvh = e.distance_by_bvh(&p);
+            assert!((bvh - brute).abs() <= 1e-9, "seed {seed} {p}: bvh {bvh}");
         }
         // a point in the middle of a face diagonal is far from every sharp edge
         assert!(e.distance(&Point3::new(5.0, 2.0, 2.0)) > 1.9);

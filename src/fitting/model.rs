@@ -201,8 +201,12 @@ pub(crate) fn residual_row(
     row.clear();
     let n = c.normal;
     let rot_j = arm.cross(&n);
+    // entries in increasing slot order (rotations, shifts, then effects), which
+    // `JointModel::evaluate`'s triangular accumulation relies on
     for k in 0..3 {
         row.push((6 * v + k, rot_j[k] * layout.scales[6 * v + k]));
+    }
+    for k in 0..3 {
         row.push((6 * v + 3 + k, n[k] * layout.scales[6 * v + 3 + k]));
     }
     for (e, inst) in applied.effects.iter().enumerate() {
@@ -238,11 +242,12 @@ impl LeastSquaresModel for JointModel<'_> {
     fn evaluate(&self, z: &DVector<f64>) -> Option<Evaluation> {
         let applied = self.apply(z)?;
         let n = self.layout.len();
-        let partial: Vec<(f64, Vec<f64>, Vec<f64>)> = self
+        let partial: Vec<(f64, f64, Vec<f64>, Vec<f64>)> = self
             .corr
             .par_chunks(CHUNK)
             .map(|chunk| {
                 let mut cost = 0.0;
+                let mut weighted_ss = 0.0;
                 let mut g = vec![0.0; n];
                 let mut h = vec![0.0; n * n];
                 let mut rates = Vec::new();
@@ -252,24 +257,29 @@ impl LeastSquaresModel for JointModel<'_> {
                         residual_row(c, &applied, self.layout, &self.pivot, &mut rates, &mut row);
                     let (rho, psi, w) = huber(r, self.huber);
                     cost += rho;
-                    for &(i, ji) in &row {
+                    weighted_ss += w * r * r;
+                    // the row is in increasing slot order: the upper triangle is the
+                    // pairs (a, b ≥ a) of its entries
+                    debug_assert!(row.windows(2).all(|p| p[0].0 < p[1].0));
+                    for (a, &(i, ji)) in row.iter().enumerate() {
                         g[i] += psi * ji;
                         let wi = w * ji;
-                        for &(j, jj) in &row {
-                            if j >= i {
-                                h[i * n + j] += wi * jj;
-                            }
+                        let hi = &mut h[i * n..(i + 1) * n];
+                        for &(j, jj) in &row[a..] {
+                            hi[j] += wi * jj;
                         }
                     }
                 }
-                (cost, g, h)
+                (cost, weighted_ss, g, h)
             })
             .collect();
         let mut cost = 0.0;
+        let mut weighted_ss = 0.0;
         let mut gradient = DVector::zeros(n);
         let mut hessian = DMatrix::zeros(n, n);
-        for (c, g, h) in partial {
+        for (c, ss, g, h) in partial {
             cost += c;
+            weighted_ss += ss;
             for i in 0..n {
                 gradient[i] += g[i];
                 for j in i..n {
@@ -286,6 +296,7 @@ impl LeastSquaresModel for JointModel<'_> {
             cost,
             gradient,
             hessian,
+            weighted_ss,
         })
     }
 }

@@ -22,6 +22,9 @@ pub struct Evaluation {
     pub cost: f64,
     pub gradient: DVector<f64>,
     pub hessian: DMatrix<f64>,
+    /// `Σ w_i r_i²` with the robust weights `w_i = ψ(r_i)/r_i` (the residual variance's
+    /// numerator); models without weights give `2·cost`.
+    pub weighted_ss: f64,
 }
 
 /// A least-squares model in well-scaled parameters `z` (each of order 1 per typical step).
@@ -149,6 +152,14 @@ pub fn minimize<M: LeastSquaresModel>(
     };
     let mut current = problem.eval(&z0).ok_or(SolveError::InfeasibleStart)?;
     let mut z = z0;
+    if converged(&current, opts.cost_tolerance) {
+        return Ok(SolveReport {
+            z,
+            evaluation: current,
+            iterations: 0,
+            termination: Termination::CostTolerance,
+        });
+    }
     // Steihaug's truncated conjugate gradients solve the subproblem; argmin's dogleg returns
     // a zero step when the Cauchy point coincides with the Newton point (one dominant
     // direction), which stalls the fit
@@ -208,7 +219,7 @@ pub fn minimize<M: LeastSquaresModel>(
             termination = Termination::StepTolerance;
             break;
         }
-        if decrease.abs() < opts.cost_tolerance {
+        if decrease.abs() < opts.cost_tolerance || converged(&current, opts.cost_tolerance) {
             termination = Termination::CostTolerance;
             break;
         }
@@ -219,6 +230,27 @@ pub fn minimize<M: LeastSquaresModel>(
         iterations,
         termination,
     })
+}
+
+/// Whether the Gauss–Newton model predicts no further relative decrease of the cost above
+/// `tolerance`: the Newton decrement `½ gᵀH⁻¹g ≤ tolerance · |cost|`. Stopping on it saves
+/// the trial evaluation that would only confirm convergence (each one a pass over all
+/// points); a Hessian that is not positive definite never counts as converged.
+fn converged(ev: &Evaluation, tolerance: f64) -> bool {
+    let n = ev.hessian.nrows();
+    if n == 0 {
+        return true;
+    }
+    let mut h = ev.hessian.clone();
+    let tr = h.trace().abs().max(1e-300) / n as f64;
+    for i in 0..n {
+        h[(i, i)] += 1e-12 * tr;
+    }
+    let Some(ch) = h.cholesky() else {
+        return false;
+    };
+    let decrement = 0.5 * ev.gradient.dot(&ch.solve(&ev.gradient));
+    decrement.is_finite() && decrement <= tolerance * ev.cost.abs()
 }
 
 #[cfg(test)]
@@ -242,6 +274,7 @@ mod tests {
                 cost: 0.5 * r.norm_squared(),
                 gradient: j.transpose() * &r,
                 hessian: j.transpose() * &j,
+                weighted_ss: r.norm_squared(),
             })
         }
     }
@@ -283,6 +316,7 @@ mod tests {
                     cost: 0.5 * r * r,
                     gradient: DVector::from_element(1, r),
                     hessian: DMatrix::from_element(1, 1, 1.0),
+                    weighted_ss: r * r,
                 })
             }
         }
