@@ -278,3 +278,77 @@ fn a_similar_but_wrong_part_is_an_error() {
     );
     assert_fails("bar scan on the box", &r, &out_dir, &["bar-curl.ply"]);
 }
+
+/// The commands of a reported failure, as the service's load test ran them: a fresh
+/// simulated top-only scan of the curled, shrunk bar at scanner density (10⁶ points), fitted
+/// with curling and shrinkage. `h1` and `sz` are undetermined from the top; before the fit
+/// re-acquired its points with wide gates after freezing one, `sz` drifted to 5.8 % on the
+/// subsample, its freeze dropped the top face 0.4 mm out of the gate and the fit ended with
+/// "only 38.4 % lie on the part".
+#[test]
+fn a_fresh_top_only_scan_at_scanner_density_fits_with_h1_and_sz_null() {
+    let dir = tempfile::tempdir().unwrap();
+    let (scan, truth_out, out) = (
+        dir.path().join("s1.ply"),
+        dir.path().join("t1.json"),
+        dir.path().join("f1.json"),
+    );
+    let cad = scans().join("bar-curl-shrink.stl");
+    let r = warpfit(&[
+        "simulate",
+        "--cad",
+        path_str(&cad),
+        "--recipe",
+        path_str(&scans().join("bar-curl-shrink.truth.json")),
+        "--spacing",
+        "0.143",
+        "--seed",
+        "1",
+        "--turn-deg",
+        "37",
+        "--offset",
+        "120,30,0",
+        "-o",
+        path_str(&scan),
+        "--truth",
+        path_str(&truth_out),
+    ]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let r = fit(&cad, &scan, "curling,shrinkage", &out, &["--no-plots"]);
+    assert!(
+        r.status.success(),
+        "exit {:?}: {}",
+        r.status.code(),
+        String::from_utf8_lossy(&r.stderr)
+    );
+    let fitted = FitFile::read(&out).unwrap();
+    let truth = FitFile::read(&truth_out).unwrap();
+    let bbox = warpfit::parts::reference_part("tensile-bar")
+        .unwrap()
+        .bounding_box();
+    let (err, _) = common::corner_error(
+        &bbox,
+        &fitted.registration.to_isometry().unwrap(),
+        &truth.registration.to_isometry().unwrap(),
+    );
+    // the registration's z rests on sz = mean(sx, sy) from the top (README): 0.007 mm here
+    assert!(err <= 0.02, "corner error {err} mm");
+    for (e, p, tol) in [
+        (0, "d", 0.3),
+        (0, "h2", 0.005),
+        (1, "sx", 0.0002),
+        (1, "sy", 0.0002),
+    ] {
+        let f = fitted.effects[e].params[p].unwrap_or(f64::NAN);
+        let t = truth.effects[e].params[p].unwrap();
+        assert!((f - t).abs() <= tol, "{p}: fitted {f}, truth {t}");
+    }
+    for (e, p) in [(0, "h1"), (1, "sz")] {
+        assert_eq!(fitted.effects[e].params[p], None, "{p} must be null");
+        assert!(
+            fitted.effects[e].reasons[p].contains("down skin"),
+            "{p}: {}",
+            fitted.effects[e].reasons[p]
+        );
+    }
+}

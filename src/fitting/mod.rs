@@ -211,8 +211,9 @@ impl Engine<'_> {
         let mut j = nalgebra::Matrix3::zeros();
         for e in &self.effects {
             if e.applies_at(p) {
-                u += e.displacement(p);
-                j += e.displacement_jacobian(p);
+                let (ue, je) = e.displacement_and_jacobian(p);
+                u += ue;
+                j += je;
             }
         }
         (u, j)
@@ -228,44 +229,46 @@ impl Engine<'_> {
         for (v, pts) in self.views.iter().enumerate() {
             n_points.push(pts.len());
             let pose = self.poses[v];
-            // None: beyond the gate; Some(None): at a sharp edge
-            let found: Vec<Option<Option<(Corr, f64)>>> = pts
+            // per chunk: the correspondences within the gate, their |r|, and the number of
+            // points at a sharp edge (chunks are concatenated in order)
+            let found: Vec<(Vec<Corr>, Vec<f64>, usize)> = pts
                 .par_chunks(model::CHUNK)
-                .flat_map_iter(|chunk| {
-                    chunk.iter().map(|p| {
+                .map(|chunk| {
+                    let mut cs = Vec::with_capacity(chunk.len());
+                    let mut rs = Vec::with_capacity(chunk.len());
+                    let mut at_edge = 0;
+                    for p in chunk {
                         let q = pose * p;
                         let pulled = q - self.displacement(&q);
                         let c = self.target.closest(&pulled);
                         if (pulled - c.point).norm() > gate {
-                            return None;
+                            continue;
                         }
                         if self.edges.distance(&c.point) < self.edge_margin {
-                            return Some(None);
+                            at_edge += 1;
+                            continue;
                         }
                         let (u, ju) = self.field(&c.point);
                         let normal = model::warped_normal(&c.normal, &ju);
-                        let r = normal.dot(&(q - c.point - u)).abs();
-                        Some(Some((
-                            Corr {
-                                view: v as u32,
-                                q,
-                                foot: c.point,
-                                normal,
-                                face_normal: c.normal,
-                            },
-                            r,
-                        )))
-                    })
+                        rs.push(normal.dot(&(q - c.point - u)).abs());
+                        cs.push(Corr {
+                            view: v as u32,
+                            q,
+                            foot: c.point,
+                            normal,
+                            face_normal: c.normal,
+                        });
+                    }
+                    (cs, rs, at_edge)
                 })
                 .collect();
-            for f in found.into_iter().flatten() {
-                match f {
-                    Some((c, r)) => {
-                        corr.push(c);
-                        abs_r.push(r);
-                    }
-                    None => edge_excluded += 1,
-                }
+            let total: usize = found.iter().map(|f| f.0.len()).sum();
+            corr.reserve(total);
+            abs_r.reserve(total);
+            for (cs, rs, at_edge) in found {
+                corr.extend_from_slice(&cs);
+                abs_r.extend_from_slice(&rs);
+                edge_excluded += at_edge;
             }
         }
         let sigma = (1.4826 * median(abs_r)).max(1e-4);
@@ -317,7 +320,9 @@ impl Engine<'_> {
         gate: f64,
         inner: usize,
     ) -> Result<(f64, f64, Termination, CorrSet), FitError> {
+        let t_start = std::time::Instant::now();
         let cs = self.correspondences(gate);
+        let t_corr = t_start.elapsed().as_secs_f64();
         let layout = self.layout();
         let m = JointModel {
             corr: &cs.corr,
@@ -344,7 +349,8 @@ impl Engine<'_> {
                 .map(|e| format!("{}{:?}", e.effect().name(), e.params()))
                 .collect();
             eprintln!(
-                "outer: n={} gate={gate:.3} sigma={:.4} cost={cost:.3e} motion={motion:.2e} {:?} it={} {}",
+                "outer: corr {t_corr:.3} s, total {:.3} s; n={} gate={gate:.3} sigma={:.4} cost={cost:.6e} motion={motion:.2e} {:?} it={} {}",
+                t_start.elapsed().as_secs_f64(),
                 cs.corr.len(),
                 cs.sigma,
                 rep.termination,
@@ -369,12 +375,17 @@ impl Engine<'_> {
         for it in 0..max {
             let (motion, cost, term, cs) = self.outer(gate, 8)?;
             bar.inc(1);
+            let previous = last.1;
             last = (it + 1, cost, term, cs.sigma);
-            gate = (6.0 * cs.sigma)
+            let new_gate = (6.0 * cs.sigma)
                 .max(if it < 3 { 0.5 } else { 0.1 })
                 .min(gate);
             self.edge_margin = (5.0 * cs.sigma).clamp(0.05, 0.3);
-            if motion < tol && it >= 2 {
+            // converged: the part no longer moves, or it drifts along a valley in which the
+            // cost (at an unchanged gate) no longer falls
+            let stalled = new_gate == gate && (previous - cost).abs() <= 1e-6 * cost;
+            gate = new_gate;
+            if (motion < tol || stalled) && it >= 2 {
                 break;
             }
         }
@@ -619,7 +630,11 @@ pub fn fit(
     let debug = std::env::var_os("WARPFIT_DEBUG").is_some();
     let stage = |name: &str| {
         if debug {
-            eprintln!("stage {name}: {:.2} s", t0.elapsed().as_secs_f64());
+            eprintln!(
+                "stage {name}: {:.2} s wall, {:.2} CPU s",
+                t0.elapsed().as_secs_f64(),
+                process_cpu_s()
+            );
         }
     };
     stage("coarse registration done");
@@ -629,45 +644,54 @@ pub fn fit(
         .iter()
         .map(|v| registration::subsample(&v.points, opts.subsample / 4))
         .collect();
+    // the combinations are independent: refined in parallel, compared in their order
+    let refined: Vec<(f64, f64, Vec<Isometry3>, f64)> = combos
+        .par_iter()
+        .map(
+            |combo| -> Result<(f64, f64, Vec<Isometry3>, f64), FitError> {
+                let poses: Vec<Isometry3> = combo
+                    .iter()
+                    .enumerate()
+                    .map(|(v, i)| candidates[v][*i].0)
+                    .collect();
+                let mut base = Engine {
+                    target: &target,
+                    edges: &sharp,
+                    edge_margin: 0.3,
+                    pivot: bbox.center(),
+                    radius: cad_radius,
+                    views: small_views.clone(),
+                    poses,
+                    effects: effects0.clone(),
+                    free: vec![],
+                    huber_k: opts.huber_k,
+                };
+                // a rigid refinement first, with the effects frozen at zero
+                base.free = effects0
+                    .iter()
+                    .map(|e| vec![false; e.params().len()])
+                    .collect();
+                base.run(4, 1e-3, &ProgressBar::hidden())?;
+                let rigid = base.rms(0.5);
+                base.free = all_free.clone();
+                let rigid_poses = base.poses.clone();
+                let start = variable_projection_starts(&base, 1)?
+                    .into_iter()
+                    .next()
+                    .unwrap_or_else(|| base.effects.clone());
+                base.effects = start;
+                let sigma = base.run(8, 1e-4, &ProgressBar::hidden())?.3;
+                settle(&mut base, 2, (6.0 * sigma).max(0.05), None)?;
+                // freezing moves the part (a strain taken isotropic shifts it): converge again
+                base.run(4, 1e-4, &ProgressBar::hidden())?;
+                let cost = base.cost(0.5);
+                let plaus = plausibility(&base.effects, &base.free);
+                Ok((cost, plaus, rigid_poses, rigid))
+            },
+        )
+        .collect::<Result<_, _>>()?;
     let mut best: Option<(f64, f64, f64, Vec<Isometry3>, f64)> = None;
-    for combo in &combos {
-        let poses: Vec<Isometry3> = combo
-            .iter()
-            .enumerate()
-            .map(|(v, i)| candidates[v][*i].0)
-            .collect();
-        let mut base = Engine {
-            target: &target,
-            edges: &sharp,
-            edge_margin: 0.3,
-            pivot: bbox.center(),
-            radius: cad_radius,
-            views: small_views.clone(),
-            poses,
-            effects: effects0.clone(),
-            free: vec![],
-            huber_k: opts.huber_k,
-        };
-        // a rigid refinement first, with the effects frozen at zero
-        base.free = effects0
-            .iter()
-            .map(|e| vec![false; e.params().len()])
-            .collect();
-        base.run(4, 1e-3, &ProgressBar::hidden())?;
-        let rigid = base.rms(0.5);
-        base.free = all_free.clone();
-        let rigid_poses = base.poses.clone();
-        let start = variable_projection_starts(&base, 1)?
-            .into_iter()
-            .next()
-            .unwrap_or_else(|| base.effects.clone());
-        base.effects = start;
-        let sigma = base.run(8, 1e-4, &ProgressBar::hidden())?.3;
-        settle(&mut base, 2, (6.0 * sigma).max(0.05))?;
-        // freezing moves the part (a strain taken isotropic shifts it): converge again
-        base.run(4, 1e-4, &ProgressBar::hidden())?;
-        let cost = base.cost(0.5);
-        let plaus = plausibility(&base.effects, &base.free);
+    for (combo, (cost, plaus, rigid_poses, rigid)) in combos.iter().zip(refined) {
         // ties (a symmetric part) go to the physical sign of the warpage, then to the
         // views lying as printed
         if debug {
@@ -711,17 +735,23 @@ pub fn fit(
         huber_k: opts.huber_k,
     };
     // every start a few outer iterations; the best one to convergence
+    // the starts are independent: run in parallel, compared in their order
+    let started: Vec<(f64, Engine)> = variable_projection_starts(&base, opts.starts)?
+        .into_par_iter()
+        .map(|start| -> Result<(f64, Engine), FitError> {
+            let mut eng = Engine {
+                effects: start,
+                poses: base.poses.clone(),
+                views: base.views.clone(),
+                free: base.free.clone(),
+                ..base
+            };
+            eng.run(4, 2e-5, &ProgressBar::hidden())?;
+            Ok((eng.cost(0.5), eng))
+        })
+        .collect::<Result<_, _>>()?;
     let mut best: Option<(f64, Engine)> = None;
-    for start in variable_projection_starts(&base, opts.starts)? {
-        let mut eng = Engine {
-            effects: start,
-            poses: base.poses.clone(),
-            views: base.views.clone(),
-            free: base.free.clone(),
-            ..base
-        };
-        eng.run(4, 2e-5, &ProgressBar::hidden())?;
-        let cost = eng.cost(0.5);
+    for (cost, eng) in started {
         if best.as_ref().is_none_or(|b| cost < b.0) {
             best = Some((cost, eng));
         }
@@ -729,7 +759,7 @@ pub fn fit(
     base.views = vec![];
     let (_, mut eng) = best.ok_or_else(|| FitError::Solver("no start converged".into()))?;
     let sigma = eng.run(opts.max_outer, 2e-5, &ProgressBar::hidden())?.3;
-    let reasons_sub = settle(&mut eng, 2, (6.0 * sigma).max(0.05))?.reasons;
+    let reasons_sub = settle(&mut eng, 2, (6.0 * sigma).max(0.05), None)?.reasons;
     bar.inc(opts.max_outer as u64);
 
     stage("subsample fitted");
@@ -739,20 +769,28 @@ pub fn fit(
     let gate = (6.0 * sigma).max(0.05);
     let mut termination = Termination::MaxIterations;
     let mut outer_iterations = 0;
+    // the correspondences of an outer iteration that did not move anything are those of the
+    // final state: settle starts from them instead of a pass of its own
+    let mut unmoved: Option<CorrSet> = None;
     for k in 0..opts.final_outer {
-        let (motion, _, term, _) = eng.outer(gate, if k == 0 { 4 } else { 2 })?;
+        let (motion, _, term, cs) = eng.outer(gate, if k == 0 { 4 } else { 2 })?;
         termination = term;
         outer_iterations += 1;
+        if motion == 0.0 {
+            unmoved = Some(cs);
+        }
         if motion < 1e-4 {
             break;
         }
     }
+    stage("all points: outer iterations done");
     let Settled {
         reasons: more,
         cs: final_cs,
         layout,
         cov,
-    } = settle(&mut eng, 1, gate)?;
+    } = settle(&mut eng, 1, gate, unmoved)?;
+    stage("all points: settled");
     let reasons: Vec<Vec<Option<String>>> = reasons_sub
         .into_iter()
         .zip(more)
@@ -766,19 +804,38 @@ pub fn fit(
     let (mut n_in_total, mut sum_sq) = (0, 0.0);
     let applied =
         apply(&layout, &eng.effects, &DVector::zeros(layout.len())).expect("zero step is feasible");
-    let mut per_view: Vec<(usize, f64, [usize; 6])> = vec![(0, 0.0, [0; 6]); views.len()];
-    let mut rates = Vec::new();
-    let mut row = Vec::new();
-    for c in &final_cs.corr {
-        let r = model::residual_row(c, &applied, &layout, &eng.pivot, &mut rates, &mut row);
-        let pv = &mut per_view[c.view as usize];
-        pv.0 += 1;
-        pv.1 += r * r;
-        let n = c.face_normal;
-        let a = (0..3)
-            .max_by(|i, j| n[*i].abs().total_cmp(&n[*j].abs()))
-            .unwrap_or(2);
-        pv.2[2 * a + usize::from(n[a] > 0.0)] += 1;
+    // per view: inliers, sum of squared residuals, inliers by face (chunks in order)
+    type ViewStats = Vec<(usize, f64, [usize; 6])>;
+    let chunk_stats: Vec<ViewStats> = final_cs
+        .corr
+        .par_chunks(model::CHUNK)
+        .map(|chunk| {
+            let mut stats: ViewStats = vec![(0, 0.0, [0; 6]); views.len()];
+            let mut rates = Vec::new();
+            let mut row = Vec::new();
+            for c in chunk {
+                let r = model::residual_row(c, &applied, &layout, &eng.pivot, &mut rates, &mut row);
+                let pv = &mut stats[c.view as usize];
+                pv.0 += 1;
+                pv.1 += r * r;
+                let n = c.face_normal;
+                let a = (0..3)
+                    .max_by(|i, j| n[*i].abs().total_cmp(&n[*j].abs()))
+                    .unwrap_or(2);
+                pv.2[2 * a + usize::from(n[a] > 0.0)] += 1;
+            }
+            stats
+        })
+        .collect();
+    let mut per_view: ViewStats = vec![(0, 0.0, [0; 6]); views.len()];
+    for stats in chunk_stats {
+        for (pv, s) in per_view.iter_mut().zip(stats) {
+            pv.0 += s.0;
+            pv.1 += s.1;
+            for f in 0..6 {
+                pv.2[f] += s.2[f];
+            }
+        }
     }
     for (v, view) in views.iter().enumerate() {
         let (n_in, ss, cov_faces) = per_view[v];
@@ -863,6 +920,21 @@ pub fn fit(
     })
 }
 
+/// CPU seconds of this process so far (utime + stime of all threads, Linux
+/// `/proc/self/stat`, 100 ticks per second); NaN elsewhere. For `WARPFIT_DEBUG` only.
+fn process_cpu_s() -> f64 {
+    let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else {
+        return f64::NAN;
+    };
+    let rest = stat.rsplit_once(')').map_or("", |(_, r)| r);
+    let f: Vec<f64> = rest
+        .split_whitespace()
+        .map(|v| v.parse().unwrap_or(f64::NAN))
+        .collect();
+    // fields after the name start at 3: utime is field 14, stime 15
+    (f.get(11).copied().unwrap_or(f64::NAN) + f.get(12).copied().unwrap_or(f64::NAN)) / 100.0
+}
+
 /// What [`settle`] leaves: the reasons per effect and parameter, and the correspondences,
 /// layout and covariance of the final state.
 struct Settled {
@@ -873,15 +945,24 @@ struct Settled {
 }
 
 /// Freezes, one at a time, the parameters the views cannot determine, refitting the rest
-/// with `refit` outer iterations after each (correspondences within `gate` mm).
-fn settle(eng: &mut Engine, refit: usize, gate: f64) -> Result<Settled, FitError> {
+/// with `refit` outer iterations after each (correspondences within `gate` mm; `current`:
+/// those of the present state, when the caller has them).
+fn settle(
+    eng: &mut Engine,
+    refit: usize,
+    gate: f64,
+    mut current: Option<CorrSet>,
+) -> Result<Settled, FitError> {
     let mut reasons: Vec<Vec<Option<String>>> = eng
         .effects
         .iter()
         .map(|e| vec![None; e.params().len()])
         .collect();
     loop {
-        let cs = eng.correspondences(gate);
+        let cs = match current.take() {
+            Some(cs) => cs,
+            None => eng.correspondences(gate),
+        };
         let layout = eng.layout();
         let (cov, hess) = covariance(eng, &cs, &layout)?;
         let support = support_counts(eng, &cs, &layout, &hess);
@@ -918,6 +999,14 @@ fn settle(eng: &mut Engine, refit: usize, gate: f64) -> Result<Settled, FitError
         let i = layout.effect_index[e][m].unwrap_or(0);
         reasons[e][m] = Some(null_reason(eng, &cs, e, m, se, support[i], min_support));
         freeze(eng, e, m)?;
+        // freezing can move the warped surface by more than the gate (a strain that drifted
+        // along an undetermined direction, taken isotropic, shifts a face by tenths of a
+        // mm): re-acquire the points with wide gates first, as a fresh run does
+        for wide in [2.0, 0.5] {
+            if wide > gate {
+                eng.outer(wide, 6)?;
+            }
+        }
         for _ in 0..refit {
             eng.outer(gate, 6)?;
         }
@@ -1119,26 +1208,7 @@ fn covariance(
     let ev = solver::LeastSquaresModel::evaluate(&m, &DVector::zeros(layout.len()))
         .ok_or_else(|| FitError::Solver("the solution is outside the valid ranges".into()))?;
     // weighted residual variance
-    let applied =
-        apply(layout, &eng.effects, &DVector::zeros(layout.len())).expect("zero step is feasible");
-    let k = eng.huber_k * cs.sigma;
-    let (sw, n): (f64, usize) = cs
-        .corr
-        .par_chunks(model::CHUNK)
-        .map(|chunk| {
-            let mut rates = Vec::new();
-            let mut row = Vec::new();
-            let mut s = 0.0;
-            for c in chunk {
-                let r = model::residual_row(c, &applied, layout, &eng.pivot, &mut rates, &mut row);
-                let (_, _, w) = model::huber(r, k);
-                s += w * r * r;
-            }
-            (s, chunk.len())
-        })
-        .collect::<Vec<_>>()
-        .into_iter()
-        .fold((0.0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
+    let (sw, n) = (ev.weighted_ss, cs.corr.len());
     let p = layout.len();
     let s2 = sw / (n.saturating_sub(p)).max(1) as f64;
     let mut a = ev.hessian.clone();
