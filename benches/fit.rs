@@ -200,11 +200,15 @@ fn main() {
     drop(views);
 
     // the whole command on the scan written as binary PLY
+    // WARPFIT_BENCH_DIR keeps the files (for profiling, and for `bench/` to reuse)
     let dir = tempfile::tempdir().expect("a temporary folder");
-    let (cad_path, scan_path) = (dir.path().join("bar.stl"), dir.path().join("bar.ply"));
+    let keep = std::env::var_os("WARPFIT_BENCH_DIR").map(std::path::PathBuf::from);
+    let out_dir = keep.as_deref().unwrap_or(dir.path());
+    std::fs::create_dir_all(out_dir).expect("creates WARPFIT_BENCH_DIR");
+    let (cad_path, scan_path) = (out_dir.join("bar.stl"), out_dir.join("bar.ply"));
     warpfit::io::write_stl(&cad_path, &cad).expect("writes the CAD");
     warpfit::io::write_ply(&scan_path, &points, true).expect("writes the scan");
-    let (t_cli, c_cli, rss_cli) = run_cli(&cad_path, &scan_path, &dir.path().join("fit.json"));
+    let (t_cli, c_cli, rss_cli) = run_cli(&cad_path, &scan_path, &out_dir.join("fit.json"));
 
     // the fit's numbers against the truth, so that the times belong to a right answer
     for (fe, te) in f.effects.iter().zip(&recipe.items) {

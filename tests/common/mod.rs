@@ -4,7 +4,7 @@
 
 use warpfit::effects::ParamKind;
 use warpfit::fitting::Fit;
-use warpfit::geometry::{Cuboid, Isometry3, Point3, Vector3};
+use warpfit::geometry::{Cuboid, Isometry3, Point3};
 use warpfit::recipe::Recipe;
 
 /// Tolerance of a fitted parameter against the truth (issue 3 "Done when").
