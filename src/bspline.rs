@@ -139,7 +139,7 @@ impl BSplineBasis {
         knots.extend_from_slice(inner);
         knots.extend(std::iter::repeat_n(b, order));
         let span_polys = (order - 1..knots.len() - order)
-            .flat_map(|s| span_polynomials(order, s, &knots))
+            .flat_map(|s| span_polynomials::<f64>(order, s, &knots))
             .collect();
         Ok(BSplineBasis {
             order,
@@ -266,6 +266,59 @@ impl BSplineBasis {
             ders[r] = if inside { d } else { 0.0 };
         }
         (first, values, ders)
+    }
+
+    /// `d/dθ` of the span polynomials' coefficients (layout of `span_polys`) for knots that
+    /// move with a parameter θ at `knot_rates[i] = dt_i/dθ`: the triangular scheme on
+    /// polynomials run on dual numbers. Computed once per instance for
+    /// [`Self::eval_fixed_knot_derivative`].
+    pub fn span_polynomial_rates(&self, knot_rates: &[f64]) -> Vec<f64> {
+        debug_assert_eq!(knot_rates.len(), self.knots.len());
+        let t: Vec<Dual> = self
+            .knots
+            .iter()
+            .zip(knot_rates)
+            .map(|(k, r)| Dual::new(*k, *r))
+            .collect();
+        (self.order - 1..t.len() - self.order)
+            .flat_map(|s| span_polynomials(self.order, s, &t))
+            .map(|d| d.eps)
+            .collect()
+    }
+
+    /// [`BSplineBasis::eval_knot_derivative`] for an order `K` known at compile time:
+    /// `N_r(x) = Σ_m c_rm (x − t_s)^m` on the span, so
+    /// `dN_r/dθ = Σ_m ċ_rm u^m − ṫ_s Σ_m m c_rm u^{m−1}` with `u = x − t_s` (Horner for both).
+    /// `poly_rates` comes from [`Self::span_polynomial_rates`] of the same `knot_rates`.
+    #[inline(always)]
+    pub(crate) fn eval_fixed_knot_derivative<const K: usize>(
+        &self,
+        x: f64,
+        knot_rates: &[f64],
+        poly_rates: &[f64],
+    ) -> [f64; K] {
+        debug_assert_eq!(K, self.order);
+        let xc = self.clamp(x);
+        let s = self.span(xc);
+        let first = s + 1 - K;
+        let u = xc - self.knots[s];
+        let ts_rate = knot_rates[s];
+        let c = &self.span_polys[first * K * K..(first + 1) * K * K];
+        let dc = &poly_rates[first * K * K..(first + 1) * K * K];
+        let mut out = [0.0; K];
+        for r in 0..K {
+            let (row, drow) = (&c[r * K..(r + 1) * K], &dc[r * K..(r + 1) * K]);
+            let mut v = row[K - 1];
+            let mut d = 0.0;
+            let mut w = drow[K - 1];
+            for m in (0..K - 1).rev() {
+                d = d * u + v;
+                v = v * u + row[m];
+                w = w * u + drow[m];
+            }
+            out[r] = w - ts_rate * d;
+        }
+        out
     }
 
     /// Values and first derivatives `dN/dx` at `x`. Outside `[a, b]` the derivative is 0,
@@ -396,29 +449,31 @@ fn basis_funs<T: Scalar>(
 /// The coefficients (in `u = x − t_s`, `order²` of them, row `r` for `N_{s−k+1+r}`) of the
 /// non-zero functions on the non-empty span `s`: the triangular scheme of [`basis_funs`] run
 /// on polynomials. Its divisors `t_{s+r+1} − t_{s+r+1−j}` do not depend on `x`.
-fn span_polynomials(order: usize, s: usize, t: &[f64]) -> Vec<f64> {
-    type Poly = [f64; MAX_ORDER];
+fn span_polynomials<T: Scalar>(order: usize, s: usize, t: &[T]) -> Vec<T> {
+    type Poly<T> = [T; MAX_ORDER];
+    let zero = T::constant(0.0);
     // (α + β u) · p
-    let times = |p: &Poly, alpha: f64, beta: f64| -> Poly {
-        let mut q = [0.0; MAX_ORDER];
+    let times = |p: &Poly<T>, alpha: T, beta: T| -> Poly<T> {
+        let mut q = [zero; MAX_ORDER];
         for m in 0..MAX_ORDER {
-            q[m] = alpha * p[m] + if m > 0 { beta * p[m - 1] } else { 0.0 };
+            q[m] = alpha * p[m] + if m > 0 { beta * p[m - 1] } else { zero };
         }
         q
     };
+    let (one, minus_one) = (T::constant(1.0), T::constant(-1.0));
     let ts = t[s];
-    let mut n = [[0.0; MAX_ORDER]; MAX_ORDER];
-    n[0][0] = 1.0;
+    let mut n = [[zero; MAX_ORDER]; MAX_ORDER];
+    n[0][0] = one;
     for j in 1..order {
-        let mut saved = [0.0; MAX_ORDER];
+        let mut saved = [zero; MAX_ORDER];
         for r in 0..j {
             let denom = t[s + r + 1] - t[s + r + 1 - j];
-            let temp: Poly = std::array::from_fn(|m| n[r][m] / denom);
+            let temp: Poly<T> = std::array::from_fn(|m| n[r][m] / denom);
             // right[r+1] = t_{s+r+1} − x = (t_{s+r+1} − t_s) − u
-            let right = times(&temp, t[s + r + 1] - ts, -1.0);
+            let right = times(&temp, t[s + r + 1] - ts, minus_one);
             n[r] = std::array::from_fn(|m| saved[m] + right[m]);
             // left[j−r] = x − t_{s+1−j+r} = u + (t_s − t_{s+1−j+r})
-            saved = times(&temp, ts - t[s + 1 - j + r], 1.0);
+            saved = times(&temp, ts - t[s + 1 - j + r], one);
         }
         n[j] = saved;
     }
@@ -484,6 +539,28 @@ mod tests {
             assert_eq!(first, nz.first, "seed {seed} x={x}");
             for (r, (a, b)) in v.iter().zip(&nz.values).enumerate() {
                 assert!((a - b).abs() < 1e-14, "seed {seed} x={x} r={r}: {a} vs {b}");
+            }
+            // knot derivatives for an arbitrary motion of the inner knots
+            let n_knots = basis.knots().len();
+            let rates: Vec<f64> = (0..n_knots)
+                .map(|i| {
+                    if i < K || i >= n_knots - K {
+                        0.0
+                    } else {
+                        ((i * 7 + 3) % 5) as f64 * 0.4 - 0.9
+                    }
+                })
+                .collect();
+            let poly_rates = basis.span_polynomial_rates(&rates);
+            let fast = basis.eval_fixed_knot_derivative::<K>(x, &rates, &poly_rates);
+            let (_, slow) = basis.eval_knot_derivative(x, &rates);
+            for r in 0..K {
+                assert!(
+                    (fast[r] - slow[r]).abs() < 1e-11 * (1.0 + slow[r].abs()),
+                    "seed {seed} x={x} r={r}: dN/dθ {} vs {}",
+                    fast[r],
+                    slow[r]
+                );
             }
             // values and x-derivatives together, against the dual-number scheme
             let (first_d, vd, dd) = basis.eval_fixed_with_derivative::<K>(x);

@@ -203,6 +203,9 @@ impl Frame {
 struct ParamRates {
     /// `dt/dθ` of every knot of each axis (None where the axis does not depend on θ).
     knot_rates: [Option<Vec<f64>>; 3],
+    /// `d/dθ` of each axis' span polynomials where its knots move
+    /// ([`BSplineBasis::span_polynomial_rates`]; the unrolled kernels' knot derivative).
+    knot_poly_rates: [Option<Vec<f64>>; 3],
     /// `∂ΔP/∂θ` (None where ΔP does not depend on θ).
     control_rates: Option<Vec<Vector3>>,
 }
@@ -378,15 +381,15 @@ impl EffectInstance {
             if let Some(cr) = &pr.control_rates {
                 d += weighted(cr);
             }
-            for (a, kr) in pr.knot_rates.iter().enumerate() {
-                let Some(kr) = kr else { continue };
-                let (nzk, dk) = bases[a].eval_knot_derivative(coords[a], kr);
-                debug_assert_eq!(nzk.first, [fx, fy, fz][a]);
+            for (a, (kr, pr)) in pr.knot_rates.iter().zip(&pr.knot_poly_rates).enumerate() {
+                let (Some(kr), Some(pr)) = (kr, pr) else {
+                    continue;
+                };
                 let (mut ax, mut ay, mut az) = (wx, wy, wz);
                 match a {
-                    0 => ax.copy_from_slice(&dk[..KX]),
-                    1 => ay.copy_from_slice(&dk[..KY]),
-                    _ => az.copy_from_slice(&dk[..KZ]),
+                    0 => ax = bases[0].eval_fixed_knot_derivative::<KX>(coords[0], kr, pr),
+                    1 => ay = bases[1].eval_fixed_knot_derivative::<KY>(coords[1], kr, pr),
+                    _ => az = bases[2].eval_fixed_knot_derivative::<KZ>(coords[2], kr, pr),
                 }
                 for c in 0..KZ {
                     for b in 0..KY {
@@ -609,8 +612,14 @@ fn param_rates(effect: &dyn Effect, c: &Cuboid, params: &[f64], ffd: &Ffd, m: us
     } else {
         Some(cr)
     };
+    let knot_poly_rates = std::array::from_fn(|a| {
+        knot_rates[a]
+            .as_ref()
+            .map(|kr| ffd.bases()[a].span_polynomial_rates(kr))
+    });
     ParamRates {
         knot_rates,
+        knot_poly_rates,
         control_rates,
     }
 }
