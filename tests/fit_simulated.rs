@@ -449,3 +449,66 @@ fn cube_pincushion_top_only_four_side_depths() {
         "seed {SEED}: the reason for t_zneg should name the down skin: {reason}"
     );
 }
+
+/// The same scan gives the same fit, bit for bit, on 1, 2 and 3 threads (the sums over
+/// points run in fixed chunks reduced in order; candidate poses and starts are compared in
+/// their order, whatever finishes first).
+#[test]
+fn the_fit_does_not_depend_on_the_thread_count() {
+    const SEED: u64 = 91;
+    let cad = reference_part("tensile-bar").unwrap();
+    let truth = truth_recipe(
+        &cad,
+        &[
+            ("curling", vec![24.0, 0.35, 0.21]),
+            ("shrinkage", vec![0.004, 0.0035, 0.005]),
+        ],
+    );
+    let q = Quality {
+        noise_sigma: 0.02,
+        outlier_fraction: 0.01,
+        spacing: 0.9,
+    };
+    let views = [scan(
+        &cad,
+        &truth,
+        &pose(71.0, [0.5, -0.9], [-40.0, 12.0, 1.0], false),
+        q,
+        SEED,
+    )];
+    let fits: Vec<Fit> = [1, 2, 3]
+        .iter()
+        .map(|&threads| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(|| run_fit(&cad, &views, &["curling", "shrinkage"]))
+        })
+        .collect();
+    let bits = |f: &Fit| -> Vec<u64> {
+        let mut b: Vec<u64> = f
+            .effects
+            .iter()
+            .flat_map(|e| e.instance.params().iter().map(|v| v.to_bits()))
+            .collect();
+        b.extend(f.effects.iter().flat_map(|e| {
+            e.std_error
+                .iter()
+                .map(|s| s.map_or(u64::MAX, |v| v.to_bits()))
+        }));
+        let p = f.views[0].scan_to_cad;
+        b.extend(p.translation.vector.iter().map(|v| v.to_bits()));
+        b.extend(p.rotation.coords.iter().map(|v| v.to_bits()));
+        b.push(f.rms.to_bits());
+        b.push(f.n_inliers as u64);
+        b
+    };
+    for (f, threads) in fits.iter().zip([1, 2, 3]).skip(1) {
+        assert_eq!(
+            bits(f),
+            bits(&fits[0]),
+            "seed {SEED}: the fit on {threads} threads differs from the one on 1"
+        );
+    }
+}

@@ -22,7 +22,7 @@ pub struct SharpEdges {
     polyline: Option<Polyline>,
     /// The segments `(a, b − a)` themselves when there are few (a box has 12): a plain scan
     /// over them is cheaper than a BVH traversal, and the fit asks once per point and pass.
-    few: Vec<(Point3, crate::geometry::Vector3)>,
+    few: Vec<(Point3, crate::geometry::Vector3, f64)>,
 }
 
 /// Up to this many sharp edges, [`SharpEdges::distance`] scans them all.
@@ -61,7 +61,14 @@ impl SharpEdges {
             indices.push([i, i + 1]);
         }
         let few = if sharp.len() <= FEW_EDGES {
-            sharp.iter().map(|(a, b)| (*a, b - a)).collect()
+            sharp
+                .iter()
+                .map(|(a, b)| {
+                    let d = b - a;
+                    let len2 = d.norm_squared();
+                    (*a, d, if len2 > 0.0 { 1.0 / len2 } else { 0.0 })
+                })
+                .collect()
         } else {
             Vec::new()
         };
@@ -81,14 +88,9 @@ impl SharpEdges {
     /// `t = clamp((p − a)·d / |d|², 0, 1)`).
     fn distance_by_scan(&self, p: &Point3) -> f64 {
         let mut best = f64::INFINITY;
-        for (a, d) in &self.few {
-            let len2 = d.norm_squared();
+        for (a, d, inv_len2) in &self.few {
             let ap = p - a;
-            let t = if len2 > 0.0 {
-                (ap.dot(d) / len2).clamp(0.0, 1.0)
-            } else {
-                0.0
-            };
+            let t = (ap.dot(d) * inv_len2).clamp(0.0, 1.0);
             best = best.min((ap - d * t).norm_squared());
         }
         best.sqrt()

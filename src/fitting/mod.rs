@@ -789,6 +789,7 @@ pub fn fit(
         cs: final_cs,
         layout,
         cov,
+        view_stats,
     } = settle(&mut eng, 1, gate, unmoved)?;
     stage("all points: settled");
     let reasons: Vec<Vec<Option<String>>> = reasons_sub
@@ -802,43 +803,12 @@ pub fn fit(
     // results
     let mut views_out = Vec::new();
     let (mut n_in_total, mut sum_sq) = (0, 0.0);
-    let applied =
-        apply(&layout, &eng.effects, &DVector::zeros(layout.len())).expect("zero step is feasible");
-    // per view: inliers, sum of squared residuals, inliers by face (chunks in order)
-    type ViewStats = Vec<(usize, f64, [usize; 6])>;
-    let chunk_stats: Vec<ViewStats> = final_cs
-        .corr
-        .par_chunks(model::CHUNK)
-        .map(|chunk| {
-            let mut stats: ViewStats = vec![(0, 0.0, [0; 6]); views.len()];
-            let mut rates = Vec::new();
-            let mut row = Vec::new();
-            for c in chunk {
-                let r = model::residual_row(c, &applied, &layout, &eng.pivot, &mut rates, &mut row);
-                let pv = &mut stats[c.view as usize];
-                pv.0 += 1;
-                pv.1 += r * r;
-                let n = c.face_normal;
-                let a = (0..3)
-                    .max_by(|i, j| n[*i].abs().total_cmp(&n[*j].abs()))
-                    .unwrap_or(2);
-                pv.2[2 * a + usize::from(n[a] > 0.0)] += 1;
-            }
-            stats
-        })
-        .collect();
-    let mut per_view: ViewStats = vec![(0, 0.0, [0; 6]); views.len()];
-    for stats in chunk_stats {
-        for (pv, s) in per_view.iter_mut().zip(stats) {
-            pv.0 += s.0;
-            pv.1 += s.1;
-            for f in 0..6 {
-                pv.2[f] += s.2[f];
-            }
-        }
-    }
     for (v, view) in views.iter().enumerate() {
-        let (n_in, ss, cov_faces) = per_view[v];
+        let ViewStat {
+            n: n_in,
+            sum_sq: ss,
+            faces: cov_faces,
+        } = view_stats[v];
         n_in_total += n_in;
         sum_sq += ss;
         let pct = 100.0 * n_in as f64 / view.points.len().max(1) as f64;
@@ -942,6 +912,8 @@ struct Settled {
     cs: CorrSet,
     layout: Layout,
     cov: DMatrix<f64>,
+    /// Residual statistics per view of `cs` at the final state.
+    view_stats: ViewStats,
 }
 
 /// Freezes, one at a time, the parameters the views cannot determine, refitting the rest
@@ -965,7 +937,7 @@ fn settle(
         };
         let layout = eng.layout();
         let (cov, hess) = covariance(eng, &cs, &layout)?;
-        let support = support_counts(eng, &cs, &layout, &hess);
+        let (support, view_stats) = support_counts(eng, &cs, &layout, &hess);
         let min_support = (0.001 * cs.corr.len() as f64).max(30.0) as usize;
         let mut worst: Option<(usize, usize, f64, f64)> = None;
         for (e, inst) in eng.effects.iter().enumerate() {
@@ -994,6 +966,7 @@ fn settle(
                 cs,
                 layout,
                 cov,
+                view_stats,
             });
         };
         let i = layout.effect_index[e][m].unwrap_or(0);
@@ -1021,7 +994,7 @@ fn support_counts(
     cs: &CorrSet,
     layout: &Layout,
     hess: &DMatrix<f64>,
-) -> Vec<Option<usize>> {
+) -> (Vec<Option<usize>>, ViewStats) {
     let applied =
         apply(layout, &eng.effects, &DVector::zeros(layout.len())).expect("zero step is feasible");
     let n = layout.len();
@@ -1063,16 +1036,18 @@ fn support_counts(
             Some(full)
         })
         .collect();
-    let counts: Vec<Vec<usize>> = cs
+    let counts: Vec<(Vec<usize>, ViewStats)> = cs
         .corr
         .par_chunks(model::CHUNK)
         .map(|chunk| {
             let mut c = vec![0usize; n];
+            let mut stats = vec![ViewStat::default(); eng.views.len()];
             let mut rates = Vec::new();
             let mut row = Vec::new();
             let mut dense = vec![0.0; n];
             for p in chunk {
-                model::residual_row(p, &applied, layout, &eng.pivot, &mut rates, &mut row);
+                let r = model::residual_row(p, &applied, layout, &eng.pivot, &mut rates, &mut row);
+                stats[p.view as usize].add(p, r);
                 dense.iter_mut().for_each(|d| *d = 0.0);
                 for &(i, j) in &row {
                     dense[i] += j;
@@ -1088,12 +1063,48 @@ fn support_counts(
                     }
                 }
             }
-            c
+            (c, stats)
         })
         .collect();
-    (0..n)
-        .map(|i| thresholds[i].map(|_| counts.iter().map(|c| c[i]).sum()))
-        .collect()
+    let support = (0..n)
+        .map(|i| thresholds[i].map(|_| counts.iter().map(|c| c.0[i]).sum()))
+        .collect();
+    let mut stats = vec![ViewStat::default(); eng.views.len()];
+    for (_, chunk) in &counts {
+        for (s, c) in stats.iter_mut().zip(chunk) {
+            s.merge(c);
+        }
+    }
+    (support, stats)
+}
+
+/// Per view: inliers, sum of squared residuals (mm²) and inliers by nominal face direction
+/// (−X, +X, −Y, +Y, −Z, +Z).
+#[derive(Clone, Copy, Debug, Default)]
+struct ViewStat {
+    n: usize,
+    sum_sq: f64,
+    faces: [usize; 6],
+}
+type ViewStats = Vec<ViewStat>;
+
+impl ViewStat {
+    fn add(&mut self, c: &Corr, r: f64) {
+        self.n += 1;
+        self.sum_sq += r * r;
+        let f = c.face_normal;
+        let a = (0..3)
+            .max_by(|i, j| f[*i].abs().total_cmp(&f[*j].abs()))
+            .unwrap_or(2);
+        self.faces[2 * a + usize::from(f[a] > 0.0)] += 1;
+    }
+    fn merge(&mut self, o: &ViewStat) {
+        self.n += o.n;
+        self.sum_sq += o.sum_sq;
+        for f in 0..6 {
+            self.faces[f] += o.faces[f];
+        }
+    }
 }
 
 /// The best `k` start values over the break-point grid, by the cost reduction that the
