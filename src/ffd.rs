@@ -491,8 +491,9 @@ mod tests {
 
     #[test]
     fn unrolled_kernels_match_naive_de_boor() {
-        // the order combinations of EFFECTS.md, which `displacement` dispatches to
-        // fixed-order kernels, plus one that takes the general path
+        // the order combinations of EFFECTS.md, which `displacement` and
+        // `displacement_and_jacobian` dispatch to fixed-order kernels, plus one that takes the
+        // general path
         let seed = 6;
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let cuboid = Cuboid::new([0.0, -5.0, 1.0], [95.0, 15.0, 9.0]).unwrap();
@@ -521,6 +522,15 @@ mod tests {
                 );
                 let c = f.displacement_any_order(&p);
                 assert!((a - c).norm() < 1e-14, "seed {seed} orders {orders:?}");
+                // u with ∂u/∂p in one sweep against the general dual-number path (outside
+                // the cuboid the columns along the clamped axes are zero in both)
+                let (u, j) = f.displacement_and_jacobian(&p);
+                let j0 = f.jacobian_any_order(&p);
+                assert_eq!(u, a, "seed {seed} orders {orders:?} {p}");
+                assert!(
+                    (j - j0).norm() < 1e-11 * (1.0 + j0.norm()),
+                    "seed {seed} orders {orders:?} {p}: J {j} vs {j0}"
+                );
             }
         }
     }
@@ -535,50 +545,6 @@ mod tests {
         let batch = f.displacement_batch(&pts);
         for (p, u) in pts.iter().zip(&batch) {
             assert_eq!(*u, f.displacement(p));
-        }
-    }
-
-    /// The unrolled kernels of every dispatched order triple against the general
-    /// triangular path, inside, on the knots and outside the cuboid (where ∂u/∂p has zero
-    /// columns along the clamped axes).
-    #[test]
-    fn fixed_order_displacement_and_jacobian_match_the_general_path() {
-        let seed = 15;
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let cuboid = Cuboid::new([0.0, -5.0, 1.0], [95.0, 15.0, 9.0]).unwrap();
-        let inner = |k: usize, a: f64, b: f64| -> Vec<f64> {
-            if k == 2 {
-                vec![]
-            } else {
-                vec![a + 0.3 * (b - a), a + 0.7 * (b - a)]
-            }
-        };
-        for orders in [[3, 2, 2], [3, 3, 3], [2, 2, 2], [2, 2, 3]] {
-            let bases = [0, 1, 2].map(|a| {
-                let (lo, hi) = (cuboid.min[a], cuboid.max[a]);
-                BSplineBasis::new(orders[a], lo, hi, &inner(orders[a], lo, hi)).unwrap()
-            });
-            let n: usize = bases.iter().map(|b| b.len()).product();
-            let d = (0..n)
-                .map(|_| {
-                    Vector3::new(
-                        rng.random_range(-0.5..0.5),
-                        rng.random_range(-0.5..0.5),
-                        rng.random_range(-0.5..0.5),
-                    )
-                })
-                .collect();
-            let f = Ffd::new(cuboid, bases, d).unwrap();
-            for i in 0..600 {
-                let p = random_point(&mut rng, &cuboid, if i % 3 == 0 { 4.0 } else { 0.0 });
-                let (u, j) = f.displacement_and_jacobian(&p);
-                let (u0, j0) = (f.displacement_any_order(&p), f.jacobian_any_order(&p));
-                assert!(
-                    (u - u0).norm() < 1e-13 && (j - j0).norm() < 1e-11 * (1.0 + j0.norm()),
-                    "seed {seed} orders {orders:?} p={p}: u {u} vs {u0}, J {j} vs {j0}"
-                );
-                assert_eq!(u, f.displacement(&p), "seed {seed} orders {orders:?}");
-            }
         }
     }
 

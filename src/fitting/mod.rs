@@ -173,6 +173,7 @@ fn undetermined_threshold(kind: ParamKind) -> f64 {
     }
 }
 
+#[derive(Clone)]
 struct Engine<'a> {
     target: &'a MeshDistance,
     edges: &'a edges::SharpEdges,
@@ -644,6 +645,19 @@ pub fn fit(
         .iter()
         .map(|v| registration::subsample(&v.points, opts.subsample / 4))
         .collect();
+    // the state every stage starts from: nominal effects, no views yet
+    let start_engine = Engine {
+        target: &target,
+        edges: &sharp,
+        edge_margin: 0.3,
+        pivot: bbox.center(),
+        radius: cad_radius,
+        views: vec![],
+        poses: vec![],
+        effects: effects0.clone(),
+        free: vec![],
+        huber_k: opts.huber_k,
+    };
     // the combinations are independent: refined in parallel, compared in their order
     let refined: Vec<(f64, f64, Vec<Isometry3>, f64)> = combos
         .par_iter()
@@ -655,16 +669,9 @@ pub fn fit(
                     .map(|(v, i)| candidates[v][*i].0)
                     .collect();
                 let mut base = Engine {
-                    target: &target,
-                    edges: &sharp,
-                    edge_margin: 0.3,
-                    pivot: bbox.center(),
-                    radius: cad_radius,
                     views: small_views.clone(),
                     poses,
-                    effects: effects0.clone(),
-                    free: vec![],
-                    huber_k: opts.huber_k,
+                    ..start_engine.clone()
                 };
                 // a rigid refinement first, with the effects frozen at zero
                 base.free = effects0
@@ -723,19 +730,13 @@ pub fn fit(
     stage("candidates compared");
     // 3. the chosen poses on the larger subsample: multi-start over the break-point grid
     let mut base = Engine {
-        target: &target,
-        edges: &sharp,
-        edge_margin: 0.3,
-        pivot: bbox.center(),
-        radius: cad_radius,
         views: sub_views,
         poses,
-        effects: effects0.clone(),
         free: all_free.clone(),
-        huber_k: opts.huber_k,
+        ..start_engine
     };
-    // every start a few outer iterations; the best one to convergence
-    // the starts are independent: run in parallel, compared in their order
+    // every start a few outer iterations, in parallel and compared in their order; the best
+    // one to convergence
     let started: Vec<(f64, Engine)> = variable_projection_starts(&base, opts.starts)?
         .into_par_iter()
         .map(|start| -> Result<(f64, Engine), FitError> {
