@@ -66,6 +66,8 @@ impl TriMesh {
         }
     }
 
+    // `!(area > MIN)` on purpose: a NaN area is degenerate too
+    #[allow(clippy::neg_cmp_op_on_partial_ord)]
     pub fn new(vertices: Vec<Point3>, triangles: Vec<[u32; 3]>) -> Result<Self, MeshError> {
         if triangles.is_empty() {
             return Err(MeshError::Empty);
@@ -108,6 +110,7 @@ impl TriMesh {
     /// Builds an indexed mesh from separate triangles, welding corners with bit-identical
     /// coordinates, and dropping degenerate triangles. Returns the mesh and how many
     /// triangles were dropped.
+    #[allow(clippy::neg_cmp_op_on_partial_ord)] // a NaN area is degenerate too
     pub fn from_soup(soup: &[[Point3; 3]]) -> Result<(Self, usize), MeshError> {
         let mut index: HashMap<[u64; 3], u32> = HashMap::new();
         let mut vertices = Vec::new();

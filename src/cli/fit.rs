@@ -72,12 +72,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     .map(|v| v.registration)
                     .unwrap_or(f.registration);
                 Some(reg.to_isometry().with_context(|| {
-                    format!(
-                        "{}",
-                        args.init
-                            .as_ref()
-                            .map_or(String::new(), |p| p.display().to_string())
-                    )
+                    args.init
+                        .as_ref()
+                        .map_or(String::new(), |p| p.display().to_string())
                 })?)
             }
             None => None,
