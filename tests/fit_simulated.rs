@@ -512,3 +512,57 @@ fn the_fit_does_not_depend_on_the_thread_count() {
         );
     }
 }
+
+/// A cube whose pincushion sinks the top but not the down skin, scanned upright and upside
+/// down. Turned over, the fit would explain the data equally well (the down skin sinking,
+/// the top flat: same cost, same physical sign); the first view is the one lying as
+/// printed, so the top is the top. (Before that tie-break, a −90° turn gave t_zneg 0.144
+/// and t_zpos 0.)
+#[test]
+fn cube_two_views_the_first_lies_as_printed() {
+    const SEED: u64 = 537;
+    let cad = reference_part("cube").unwrap();
+    let t = [14.07, 0.2875, 0.2875, 0.2875, 0.2875, 0.0, 0.1438];
+    let truth = truth_recipe(&cad, &[("pincushion", t.to_vec())]);
+    let q = Quality {
+        noise_sigma: 0.015,
+        outlier_fraction: 0.005,
+        spacing: 0.7,
+    };
+    let views = [
+        scan(
+            &cad,
+            &truth,
+            &pose(-90.0, [0.6, -1.1], [-120.0, 35.0, 0.0], false),
+            q,
+            SEED,
+        ),
+        scan(
+            &cad,
+            &truth,
+            &pose(-53.0, [-0.4, 0.9], [80.0, -140.0, 0.0], true),
+            q,
+            SEED + 1,
+        ),
+    ];
+    let f = run_fit(&cad, &views, &["pincushion"]);
+    let bbox = cad.bounding_box();
+    let mut reg = String::new();
+    let mut reg_ok = true;
+    let mut turns = Vec::new();
+    for (v, (points, to_cad)) in views.iter().enumerate() {
+        let (e, k) = corner_error_square(&bbox, &f.views[v].scan_to_cad, to_cad);
+        reg_ok &= e <= 0.02;
+        turns.push(k);
+        reg.push_str(&format!(
+            "view {v}: {} points, corner error {e:.4} mm (turned {}°)\n",
+            points.len(),
+            90 * k
+        ));
+    }
+    let seen = pincushion_in_turned_frame(&cad, &t, turns[0]);
+    match common::check_params(&f, &seen, &[], &[], false) {
+        Ok(r) if reg_ok => eprintln!("cube, two views (seed {SEED}):\n{r}{reg}"),
+        Ok(r) | Err(r) => panic!("cube, two views (seed {SEED}):\n{r}{reg}"),
+    }
+}

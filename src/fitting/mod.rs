@@ -704,11 +704,15 @@ pub fn fit(
         if debug {
             eprintln!("candidate {combo:?}: cost {cost:.5e} plausibility {plaus}");
         }
-        let upright = -(combo
+        // fewer views upside down first; among as many, the earlier views upright (the
+        // first --scan lies as printed, the usual order of a two-view scan): view v turned
+        // over costs 1 + 2^−(v+1), and those fractions sum to less than 1
+        let upright = -combo
             .iter()
             .enumerate()
             .filter(|(v, i)| candidates[*v][**i].1)
-            .count() as f64);
+            .map(|(v, _)| 1.0 + 0.5f64.powi(v as i32 + 1))
+            .sum::<f64>();
         let better = match &best {
             None => true,
             Some((bc, bp, bu, ..)) => {
