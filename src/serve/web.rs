@@ -58,6 +58,17 @@ fn error_page(status: StatusCode, message: &str) -> Response {
         .into_response()
 }
 
+/// `v ± se` as metrology writes it: the standard error to two significant digits, the value
+/// to the same decimal place (`0.42040 ± 0.00088`). A zero or non-finite error falls back to
+/// six significant digits for both.
+fn with_error(v: f64, se: f64) -> String {
+    if !(se.is_finite() && se > 0.0 && v.is_finite()) {
+        return format!("{} ± {}", format_sig(v), format_sig(se));
+    }
+    let decimals = (1 - se.log10().floor() as i32).clamp(0, 15) as usize;
+    format!("{v:.decimals$} ± {se:.decimals$}")
+}
+
 /// `v ± se unit` of every parameter of a summary, one per line.
 fn params_html(summary: &FitSummary) -> String {
     let mut out = String::new();
@@ -83,7 +94,7 @@ fn params_html(summary: &FitSummary) -> String {
                     .and_then(|v| v.as_f64());
                 let unit = specs.iter().find(|s| s.name == k).map_or("", |s| s.unit);
                 let text = match (v.as_f64(), se) {
-                    (Some(v), Some(se)) => format!("{} ± {}", format_sig(v), format_sig(se)),
+                    (Some(v), Some(se)) => with_error(v, se),
                     (Some(v), None) => format_sig(v),
                     (None, _) => "null".into(),
                 };
@@ -269,6 +280,15 @@ pub async fn study_page(State(s): State<Shared>, Query(q): Query<ListQuery>) -> 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn values_carry_the_decimals_of_their_two_digit_error() {
+        assert_eq!(with_error(0.4204, 0.000881879), "0.42040 ± 0.00088");
+        assert_eq!(with_error(27.5431, 0.0746751), "27.543 ± 0.075");
+        assert_eq!(with_error(0.0033516, 1.7e-6), "0.0033516 ± 0.0000017");
+        assert_eq!(with_error(1234.4, 25.0), "1234 ± 25");
+        assert_eq!(with_error(0.25, 0.0), "0.25 ± 0");
+    }
 
     #[test]
     fn html_is_escaped() {
