@@ -19,6 +19,23 @@ use crate::bspline::{BSplineBasis, MAX_ORDER};
 use crate::error::ModelError;
 use crate::geometry::{Cuboid, Matrix3, Point3, Vector3};
 
+/// Calls the method `$kernel::<KX, KY, KZ>(args)` of `$on` for the order triples of the
+/// effects of EFFECTS.md (curling and blocked shrinkage 3·2·2, pincushion 3·3·3, shrinkage
+/// 2·2·2, trapezoid 2·2·3), which have unrolled kernels, and evaluates `$general` for any
+/// other orders. The one list of those triples, for every kernel family.
+macro_rules! dispatch_orders {
+    ($orders:expr, $on:ident . $kernel:ident ( $($arg:expr),* ), $general:expr) => {
+        match $orders {
+            [3, 2, 2] => $on.$kernel::<3, 2, 2>($($arg),*),
+            [3, 3, 3] => $on.$kernel::<3, 3, 3>($($arg),*),
+            [2, 2, 2] => $on.$kernel::<2, 2, 2>($($arg),*),
+            [2, 2, 3] => $on.$kernel::<2, 2, 3>($($arg),*),
+            _ => $general,
+        }
+    };
+}
+pub(crate) use dispatch_orders;
+
 /// Points per parallel task: large enough to amortise scheduling, small enough to balance.
 pub const BATCH_CHUNK: usize = 8192;
 
@@ -362,13 +379,11 @@ impl Ffd {
             self.bases[1].order(),
             self.bases[2].order(),
         ];
-        match orders {
-            [3, 2, 2] => self.displacement_and_jacobian_fixed::<3, 2, 2>(p),
-            [3, 3, 3] => self.displacement_and_jacobian_fixed::<3, 3, 3>(p),
-            [2, 2, 2] => self.displacement_and_jacobian_fixed::<2, 2, 2>(p),
-            [2, 2, 3] => self.displacement_and_jacobian_fixed::<2, 2, 3>(p),
-            _ => (self.displacement_any_order(p), self.jacobian_any_order(p)),
-        }
+        dispatch_orders!(
+            orders,
+            self.displacement_and_jacobian_fixed(p),
+            (self.displacement_any_order(p), self.jacobian_any_order(p))
+        )
     }
 
     /// `∂u/∂p` for any orders by the dual-number triangular scheme (the general path).
@@ -408,13 +423,11 @@ impl DisplacementField for Ffd {
             self.bases[1].order(),
             self.bases[2].order(),
         ];
-        match orders {
-            [3, 2, 2] => self.displacement_fixed::<3, 2, 2>(p),
-            [3, 3, 3] => self.displacement_fixed::<3, 3, 3>(p),
-            [2, 2, 2] => self.displacement_fixed::<2, 2, 2>(p),
-            [2, 2, 3] => self.displacement_fixed::<2, 2, 3>(p),
-            _ => self.displacement_any_order(p),
-        }
+        dispatch_orders!(
+            orders,
+            self.displacement_fixed(p),
+            self.displacement_any_order(p)
+        )
     }
 
     fn displacement_jacobian(&self, p: &Point3) -> Matrix3 {

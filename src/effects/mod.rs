@@ -313,13 +313,11 @@ impl EffectInstance {
         }
         let q = self.frame.to_local(p);
         let b = self.ffd.bases();
-        match [b[0].order(), b[1].order(), b[2].order()] {
-            [3, 2, 2] => self.rates_fixed::<3, 2, 2>(&q, rates),
-            [3, 3, 3] => self.rates_fixed::<3, 3, 3>(&q, rates),
-            [2, 2, 2] => self.rates_fixed::<2, 2, 2>(&q, rates),
-            [2, 2, 3] => self.rates_fixed::<2, 2, 3>(&q, rates),
-            _ => self.rates_any_order(&q, rates),
-        }
+        crate::ffd::dispatch_orders!(
+            [b[0].order(), b[1].order(), b[2].order()],
+            self.rates_fixed(&q, rates),
+            self.rates_any_order(&q, rates)
+        )
     }
 
     /// Whether the knot cell whose first non-zero functions are `first` holds any
