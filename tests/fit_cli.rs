@@ -138,9 +138,19 @@ fn fit_of_the_bar_sample_writes_the_interface_layout_with_factors() {
     );
 
     // the numbers against the sample's truth (issue 3 tolerances)
-    let fitted = FitFile::read(&out).unwrap();
-    let truth_path = scans().join("bar-curl.truth.json");
-    let truth = FitFile::read(&truth_path).unwrap();
+    let (fitted, truth) = bar_fit_against_truth(&out, &scans().join("bar-curl.truth.json"));
+    for (p, tol) in [("d", 0.3), ("h1", 0.005), ("h2", 0.005)] {
+        let f = fitted.effects[0].params[p].unwrap();
+        let t = truth.effects[0].params[p].unwrap();
+        assert!((f - t).abs() <= tol, "{p}: fitted {f}, truth {t}");
+    }
+}
+
+/// Reads the fit and the truth file of a tensile-bar scan and checks the registration
+/// within 0.02 mm at every corner of the bar (issue 3), allowing the bar's 180° turn.
+fn bar_fit_against_truth(fit: &Path, truth: &Path) -> (FitFile, FitFile) {
+    let fitted = FitFile::read(fit).unwrap();
+    let truth = FitFile::read(truth).unwrap();
     let bbox = warpfit::parts::reference_part("tensile-bar")
         .unwrap()
         .bounding_box();
@@ -150,11 +160,7 @@ fn fit_of_the_bar_sample_writes_the_interface_layout_with_factors() {
         &truth.registration.to_isometry().unwrap(),
     );
     assert!(err <= 0.02, "corner error {err} mm");
-    for (p, tol) in [("d", 0.3), ("h1", 0.005), ("h2", 0.005)] {
-        let f = fitted.effects[0].params[p].unwrap();
-        let t = truth.effects[0].params[p].unwrap();
-        assert!((f - t).abs() <= tol, "{p}: fitted {f}, truth {t}");
-    }
+    (fitted, truth)
 }
 
 /// A bad input: exit ≠ 0, exactly one line on stderr containing every one of `expect`
@@ -321,18 +327,8 @@ fn a_fresh_top_only_scan_at_scanner_density_fits_with_h1_and_sz_null() {
         r.status.code(),
         String::from_utf8_lossy(&r.stderr)
     );
-    let fitted = FitFile::read(&out).unwrap();
-    let truth = FitFile::read(&truth_out).unwrap();
-    let bbox = warpfit::parts::reference_part("tensile-bar")
-        .unwrap()
-        .bounding_box();
-    let (err, _) = common::corner_error(
-        &bbox,
-        &fitted.registration.to_isometry().unwrap(),
-        &truth.registration.to_isometry().unwrap(),
-    );
     // the registration's z rests on sz = mean(sx, sy) from the top (README): 0.007 mm here
-    assert!(err <= 0.02, "corner error {err} mm");
+    let (fitted, truth) = bar_fit_against_truth(&out, &truth_out);
     for (e, p, tol) in [
         (0, "d", 0.3),
         (0, "h2", 0.005),
