@@ -19,11 +19,11 @@
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use indicatif::ProgressBar;
 use warpfit::distance::MeshDistance;
 use warpfit::effects::{effect_by_name, EffectInstance};
 use warpfit::fitting::{fit, FitOptions, View};
 use warpfit::geometry::{Isometry3, Point3, Vector3};
+use warpfit::progress::NoProgress;
 use warpfit::recipe::Recipe;
 use warpfit::registration::{icp_point_to_plane, IcpOptions};
 use warpfit::simulate::{simulate_scan, ScanOptions, TablePose};
@@ -180,22 +180,14 @@ fn main() {
         &[view(warm)],
         &names,
         &FitOptions::default(),
-        &ProgressBar::hidden(),
+        &NoProgress,
     )
     .expect("warm-up fit");
     let rss_before = peak_rss_mb("self");
     let reset = reset_peak_rss();
     let views = [view(points.clone())];
-    let (t_fit, c_fit, f) = timed(|| {
-        fit(
-            &cad,
-            &views,
-            &names,
-            &FitOptions::default(),
-            &ProgressBar::hidden(),
-        )
-        .expect("fits")
-    });
+    let (t_fit, c_fit, f) =
+        timed(|| fit(&cad, &views, &names, &FitOptions::default(), &NoProgress).expect("fits"));
     let rss_fit = peak_rss_mb("self");
     drop(views);
 

@@ -28,6 +28,7 @@ pub mod io;
 pub mod mesh;
 pub mod parts;
 pub mod plot;
+pub mod progress;
 pub mod recipe;
 pub mod registration;
 pub mod regression;

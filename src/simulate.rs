@@ -38,7 +38,6 @@
 //! Reproducible: every profile draws from its own ChaCha8 stream of `seed`, and profiles are
 //! gathered in order, so a seed gives the same points whatever the thread count.
 
-use indicatif::ProgressBar;
 use nalgebra::{Matrix3 as NMatrix3, Rotation3, Translation3, UnitQuaternion};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -49,6 +48,7 @@ use crate::distance::{DistanceError, MeshDistance};
 use crate::ffd::DisplacementField;
 use crate::geometry::{Cuboid, Isometry3, Point3, Vector3};
 use crate::mesh::{MeshError, TriMesh};
+use crate::progress::{NoProgress, Progress};
 use crate::recipe::Recipe;
 
 /// mm around the part's bounding box within which outliers are spread.
@@ -390,7 +390,7 @@ pub fn simulate_scan(
     recipe: &Recipe,
     opts: &ScanOptions,
 ) -> Result<SimulatedScan, SimError> {
-    simulate_scan_with_progress(cad, recipe, opts, &ProgressBar::hidden())
+    simulate_scan_with_progress(cad, recipe, opts, &NoProgress)
 }
 
 /// [`simulate_scan`], advancing `progress` by one per profile (its length is set here).
@@ -398,7 +398,7 @@ pub fn simulate_scan_with_progress(
     cad: &TriMesh,
     recipe: &Recipe,
     opts: &ScanOptions,
-    progress: &ProgressBar,
+    progress: &dyn Progress,
 ) -> Result<SimulatedScan, SimError> {
     opts.validate()?;
     let (refined, warped) = warped_mesh(cad, recipe, opts.max_edge, opts.max_triangles)?;

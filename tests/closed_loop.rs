@@ -124,10 +124,10 @@ fn fitted_curl_and_trapezoid_from_two_views_compensate_the_slab() {
 /// fit, printed through the true warpage.
 #[test]
 fn fresh_simulated_two_view_scan_fit_compensates_the_bar() {
-    use indicatif::ProgressBar;
     use warpfit::compensation::{compensate, CompensateOptions};
     use warpfit::effects::{effect_by_name, EffectInstance};
     use warpfit::fitting::{fit, FitOptions, View};
+    use warpfit::progress::NoProgress;
     use warpfit::simulate::{simulate_scan, ScanOptions, TablePose};
 
     const SEED: u64 = 4242;
@@ -167,7 +167,7 @@ fn fresh_simulated_two_view_scan_fit_compensates_the_bar() {
         &views,
         &["curling".to_string()],
         &FitOptions::default(),
-        &ProgressBar::hidden(),
+        &NoProgress,
     )
     .unwrap();
     let fitted = Recipe::new(f.effects.iter().map(|e| e.instance.clone()).collect());

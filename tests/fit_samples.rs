@@ -3,9 +3,9 @@
 
 mod common;
 
-use indicatif::ProgressBar;
 use warpfit::fitfile::FitFile;
 use warpfit::fitting::{fit, FitOptions, View};
+use warpfit::progress::NoProgress;
 use warpfit::recipe::Recipe;
 
 fn scans() -> std::path::PathBuf {
@@ -37,14 +37,7 @@ fn check_case(case: &str, skip: &[&str]) {
         .get("unobservable")
         .and_then(|v| serde_json::from_value(v.clone()).ok())
         .unwrap_or_default();
-    let f = fit(
-        &cad,
-        &views,
-        &names,
-        &FitOptions::default(),
-        &ProgressBar::hidden(),
-    )
-    .unwrap();
+    let f = fit(&cad, &views, &names, &FitOptions::default(), &NoProgress).unwrap();
     let bbox = cad.bounding_box();
     let mut reg = String::new();
     let mut reg_ok = true;

@@ -12,12 +12,12 @@
 
 mod common;
 
-use indicatif::ProgressBar;
 use warpfit::effects::{effect_by_name, EffectInstance};
 use warpfit::fitting::{fit, Fit, FitOptions, View};
 use warpfit::geometry::{Cuboid, Isometry3, Point3, Vector3};
 use warpfit::mesh::TriMesh;
 use warpfit::parts::reference_part;
+use warpfit::progress::NoProgress;
 use warpfit::recipe::Recipe;
 use warpfit::simulate::{simulate_scan, ScanOptions, TablePose};
 
@@ -110,14 +110,7 @@ fn run_fit(cad: &TriMesh, views: &[(Vec<Point3>, Isometry3)], names: &[&str]) ->
         })
         .collect();
     let names: Vec<String> = names.iter().map(|s| s.to_string()).collect();
-    fit(
-        cad,
-        &views,
-        &names,
-        &FitOptions::default(),
-        &ProgressBar::hidden(),
-    )
-    .unwrap()
+    fit(cad, &views, &names, &FitOptions::default(), &NoProgress).unwrap()
 }
 
 /// Corner errors of every view (allowing the box's 180° turn) and whether the first view's

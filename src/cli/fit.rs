@@ -4,6 +4,7 @@
 
 use std::path::{Path, PathBuf};
 
+use super::progress::Bar;
 use anyhow::Context;
 use indexmap::IndexMap;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
@@ -42,7 +43,7 @@ pub struct Args {
     quiet: bool,
 }
 
-fn progress(quiet: bool) -> ProgressBar {
+fn progress(quiet: bool) -> Bar {
     let bar = ProgressBar::with_draw_target(Some(0), ProgressDrawTarget::stderr());
     if quiet {
         bar.set_draw_target(ProgressDrawTarget::hidden());
@@ -52,7 +53,7 @@ fn progress(quiet: bool) -> ProgressBar {
             .unwrap_or_else(|_| ProgressStyle::default_bar())
             .progress_chars("=> "),
     );
-    bar
+    Bar(bar)
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
@@ -91,7 +92,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let bar = progress(args.quiet);
     let fit = fitting::fit(&cad, &views, &args.effects, &FitOptions::default(), &bar)?;
-    bar.finish_and_clear();
+    bar.0.finish_and_clear();
     let file = warpfit::report::fit_file(&fit, &args.cad.display().to_string(), factors);
     file.write(&args.output)?;
     if !args.no_plots {

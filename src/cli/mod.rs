@@ -7,6 +7,7 @@ pub mod field;
 pub mod fit;
 pub mod info;
 pub mod part;
+pub mod progress;
 pub mod register;
 pub mod regress;
 pub mod serve;

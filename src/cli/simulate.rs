@@ -6,6 +6,8 @@
 use std::path::PathBuf;
 
 use indicatif::{ProgressBar, ProgressStyle};
+
+use super::progress::Bar;
 use serde_json::json;
 use warpfit::fitfile::{EffectRecord, FitFile, Registration, ViewRecord};
 use warpfit::geometry::Vector3;
@@ -111,7 +113,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     {
         progress.set_style(style);
     }
-    let scan = simulate_scan_with_progress(&cad, &recipe, &opts, &progress)?;
+    let scan = simulate_scan_with_progress(&cad, &recipe, &opts, &Bar(progress.clone()))?;
     progress.finish_and_clear();
 
     warpfit::io::write_ply(&args.output, &scan.points, true)?;

@@ -7,7 +7,7 @@
 //! Closed form: `u_y = h (2η − 1) g(s)` with `s = min(x−x0, x1−x) − d1` and `g` rising from
 //! 0 at `s = 0` to 1 at `s = d2` with its inflection at `λ d2`.
 
-use super::{Effect, EffectClass, ParamKind, ParamSpec, ValidRange};
+use super::{with_values, Effect, EffectClass, ParamKind, ParamSpec, ValidRange};
 use crate::error::ModelError;
 use crate::geometry::{Cuboid, Point3, Vector3};
 
@@ -140,6 +140,28 @@ impl Effect for BlockedShrinkage {
     }
     fn control_point_count(&self) -> usize {
         44
+    }
+    fn start(&self, c: &Cuboid) -> Vec<f64> {
+        let l = c.extent()[0];
+        vec![0.0, 0.125 * l, 0.26 * l, 0.39]
+    }
+    fn start_grid(&self, c: &Cuboid, base: &[f64]) -> Vec<Vec<f64>> {
+        let l = c.extent()[0];
+        let mut out = Vec::new();
+        for d1 in [0.04, 0.1, 0.16, 0.24] {
+            for d2 in [0.1, 0.2, 0.3] {
+                if d1 + d2 < 0.48 {
+                    for lam in [0.35, 0.65] {
+                        out.push(with_values(base, &[(1, d1 * l), (2, d2 * l), (3, lam)]));
+                    }
+                }
+            }
+        }
+        out
+    }
+    /// Blocked shrinkage bulges the walls out: `h > 0`.
+    fn plausibility(&self, theta: &[f64]) -> f64 {
+        theta[0]
     }
     fn example(&self, c: &Cuboid) -> Vec<f64> {
         let l = c.extent()[0];

@@ -4,7 +4,7 @@
 //! 20 control points. `ΔP_ijk = (0, 0, w_i · (k = 0 ? h1 : h2))`, `w = (1, 0, 0, 0, 1)`.
 //! Closed form: `u_z = (h1(1−ζ) + h2 ζ)(1 − s/d)²` for `s = min(x−x0, x1−x) < d`.
 
-use super::{Effect, EffectClass, ParamKind, ParamSpec, ValidRange};
+use super::{with_values, Effect, EffectClass, ParamKind, ParamSpec, ValidRange};
 use crate::geometry::{Cuboid, Point3, Vector3};
 
 #[derive(Debug, Clone, Copy)]
@@ -93,6 +93,20 @@ impl Effect for Curling {
     }
     fn control_point_count(&self) -> usize {
         20
+    }
+    fn start(&self, c: &Cuboid) -> Vec<f64> {
+        vec![0.29 * c.extent()[0], 0.0, 0.0]
+    }
+    fn start_grid(&self, c: &Cuboid, base: &[f64]) -> Vec<Vec<f64>> {
+        let l = c.extent()[0];
+        [0.08, 0.15, 0.22, 0.3, 0.38, 0.45]
+            .iter()
+            .map(|f| with_values(base, &[(0, f * l)]))
+            .collect()
+    }
+    /// Curling lifts the ends: `h1 + h2 > 0`.
+    fn plausibility(&self, theta: &[f64]) -> f64 {
+        theta[1] + theta[2]
     }
     fn example(&self, c: &Cuboid) -> Vec<f64> {
         vec![0.29 * c.extent()[0], 0.42, 0.24]

@@ -131,9 +131,42 @@ pub trait Effect: Send + Sync + std::fmt::Debug {
     fn breakpoint_text(&self) -> [&'static str; 3];
     /// The typical control-point count of EFFECTS.md.
     fn control_point_count(&self) -> usize;
-    /// Parameters for a plausible, valid instance on `c` (used by the catalogue, tests and
-    /// as a fit's first guess).
+    /// Parameters for a plausible, valid instance on `c`: round numbers within the paper's
+    /// ranges, for the catalogue, tests and benchmarks (the fit does not start from them).
     fn example(&self, c: &Cuboid) -> Vec<f64>;
+
+    /// The fit's first guess on `c` (the effect's own frame): no warpage — heights, depths
+    /// and strains zero, where the valid ranges allow — with break-points at a middle value.
+    fn start(&self, c: &Cuboid) -> Vec<f64>;
+    /// Start values the fit scans for the break-point parameters (its variable projection
+    /// solves the heights for each): variants of `base`, a start on `c`. Effects without
+    /// break-points keep `base`.
+    fn start_grid(&self, _c: &Cuboid, base: &[f64]) -> Vec<Vec<f64>> {
+        vec![base.to_vec()]
+    }
+    /// Moves a start whose heights were estimated linearly back to where the fit should
+    /// begin (within the valid ranges, away from their ends).
+    fn clamp_start(&self, _theta: &mut [f64]) {}
+    /// The value an amplitude `m` takes when the fit freezes it as "no such warpage"
+    /// (zero, unless the valid range excludes it).
+    fn frozen_amplitude(&self, _theta: &[f64], _m: usize) -> f64 {
+        0.0
+    }
+    /// A quantity whose sign is the physical sign of the warpage (positive for the way parts
+    /// warp), from the free parameters (the frozen ones are zero). The fit uses it to tell an
+    /// upside-down view from an upright one where the cost cannot.
+    fn plausibility(&self, theta: &[f64]) -> f64 {
+        theta.iter().sum()
+    }
+}
+
+/// `base` with the listed `(index, value)` pairs replaced (for [`Effect::start_grid`]).
+fn with_values(base: &[f64], values: &[(usize, f64)]) -> Vec<f64> {
+    let mut p = base.to_vec();
+    for (i, v) in values {
+        p[*i] = *v;
+    }
+    p
 }
 
 /// The effect catalogue, in the order of EFFECTS.md.
@@ -187,7 +220,8 @@ impl Frame {
             Frame::TurnedZ90 => Matrix3::new(0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0),
         }
     }
-    fn local_cuboid(self, c: &Cuboid) -> Cuboid {
+    /// The cuboid `c` of the CAD frame in this frame.
+    pub fn local_cuboid(self, c: &Cuboid) -> Cuboid {
         match self {
             Frame::Cad => *c,
             Frame::TurnedZ90 => Cuboid {
@@ -282,6 +316,10 @@ impl EffectInstance {
     }
     pub fn region(&self) -> &Cuboid {
         &self.region
+    }
+    /// The definition cuboid in the instance's own frame (what [`Effect`]'s methods take).
+    pub fn local_region(&self) -> Cuboid {
+        self.frame.local_cuboid(&self.region)
     }
     pub fn frame(&self) -> Frame {
         self.frame
@@ -623,81 +661,7 @@ fn param_rates(effect: &dyn Effect, c: &Cuboid, params: &[f64], ffd: &Ffd, m: us
 }
 
 /// Closed forms of EFFECTS.md, written independently of the B-spline code, as oracles.
-pub mod closed_forms {
-    use super::*;
-
-    fn q(s: f64, w: f64) -> f64 {
-        if s < w {
-            (1.0 - s / w).powi(2)
-        } else {
-            0.0
-        }
-    }
-
-    /// `u(p)` for a point inside the local cuboid `c`.
-    pub fn field(name: &str, c: &Cuboid, t: &[f64], p: &Point3) -> Option<Vector3> {
-        let [x0, y0, z0] = c.min;
-        let [x1, y1, z1] = c.max;
-        let (w, h) = (y1 - y0, z1 - z0);
-        match name {
-            "curling" => {
-                let (d, h1, h2) = (t[0], t[1], t[2]);
-                let s = (p.x - x0).min(x1 - p.x);
-                let zeta = (p.z - z0) / h;
-                Some(Vector3::new(
-                    0.0,
-                    0.0,
-                    (h1 * (1.0 - zeta) + h2 * zeta) * q(s, d),
-                ))
-            }
-            "trapezoid" => {
-                let (b, hh) = (t[0], t[1]);
-                let lin = |s: f64| if s < hh { 1.0 - s / hh } else { 0.0 };
-                let sx = lin(p.x - x0) - lin(x1 - p.x);
-                Some(Vector3::new(b * sx * q(p.z - z0, hh), 0.0, 0.0))
-            }
-            "blocked_shrinkage" => {
-                let (hh, d1, d2, lambda) = (t[0], t[1], t[2], t[3]);
-                let s = (p.x - x0).min(x1 - p.x) - d1;
-                let g = if s <= 0.0 {
-                    0.0
-                } else if s <= lambda * d2 {
-                    s * s / (lambda * d2 * d2)
-                } else if s < d2 {
-                    1.0 - (d2 - s).powi(2) / ((1.0 - lambda) * d2 * d2)
-                } else {
-                    1.0
-                };
-                let eta = (p.y - y0) / w;
-                Some(Vector3::new(0.0, hh * (2.0 * eta - 1.0) * g, 0.0))
-            }
-            "pincushion" => {
-                let b = t[0];
-                let lo = [x0, y0, z0];
-                let hi = [x1, y1, z1];
-                let pc = [p.x, p.y, p.z];
-                let mid = |a: usize| 1.0 - q(pc[a] - lo[a], b) - q(hi[a] - pc[a], b);
-                let mut u = Vector3::zeros();
-                for a in 0..3 {
-                    let (o1, o2) = ((a + 1) % 3, (a + 2) % 3);
-                    let across = mid(o1) * mid(o2);
-                    let (tneg, tpos) = (t[1 + 2 * a], t[2 + 2 * a]);
-                    u[a] = across * (tneg * q(pc[a] - lo[a], b) - tpos * q(hi[a] - pc[a], b));
-                }
-                Some(u)
-            }
-            "shrinkage" => {
-                let cc = c.center();
-                Some(Vector3::new(
-                    -t[0] * (p.x - cc.x),
-                    -t[1] * (p.y - cc.y),
-                    -t[2] * (p.z - cc.z),
-                ))
-            }
-            _ => None,
-        }
-    }
-}
+pub mod closed_forms;
 
 #[cfg(test)]
 mod tests;

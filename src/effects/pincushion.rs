@@ -6,7 +6,7 @@
 //! the face's axis), restricted to indices 1…3 on the other axes, moves inward by the face's
 //! `t`. Positive `t` is a subsidence.
 
-use super::{Effect, EffectClass, ParamKind, ParamSpec, ValidRange};
+use super::{with_values, Effect, EffectClass, ParamKind, ParamSpec, ValidRange};
 use crate::geometry::{Cuboid, Point3, Vector3};
 
 #[derive(Debug, Clone, Copy)]
@@ -109,6 +109,23 @@ impl Effect for Pincushion {
     }
     fn control_point_count(&self) -> usize {
         125
+    }
+    fn start(&self, c: &Cuboid) -> Vec<f64> {
+        let e = c.extent();
+        let m = e[0].min(e[1]).min(e[2]);
+        vec![0.28 * m, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    }
+    fn start_grid(&self, c: &Cuboid, base: &[f64]) -> Vec<Vec<f64>> {
+        let [l, w, h] = c.extent();
+        let m = l.min(w).min(h) / 2.0;
+        [0.15, 0.3, 0.45, 0.6, 0.8]
+            .iter()
+            .map(|f| with_values(base, &[(0, f * m)]))
+            .collect()
+    }
+    /// The pincushion sinks the faces in: `Σ t > 0`.
+    fn plausibility(&self, theta: &[f64]) -> f64 {
+        theta[1..].iter().sum()
     }
     fn example(&self, c: &Cuboid) -> Vec<f64> {
         let e = c.extent();

@@ -81,6 +81,9 @@ impl Effect for Shrinkage {
     fn control_point_count(&self) -> usize {
         8
     }
+    fn start(&self, _c: &Cuboid) -> Vec<f64> {
+        vec![0.0; 3]
+    }
     fn example(&self, _c: &Cuboid) -> Vec<f64> {
         vec![0.0034, 0.0038, 0.0052]
     }

@@ -8,7 +8,7 @@
 //! control values 1, ½, 0 at those knots reproduce it), fading linearly over `h` into the
 //! part. The faces perpendicular to Y take a second instance turned 90° about Z.
 
-use super::{Effect, EffectClass, ParamKind, ParamSpec, ValidRange};
+use super::{with_values, Effect, EffectClass, ParamKind, ParamSpec, ValidRange};
 use crate::error::ModelError;
 use crate::geometry::{Cuboid, Point3, Vector3};
 
@@ -107,6 +107,35 @@ impl Effect for Trapezoid {
     }
     fn control_point_count(&self) -> usize {
         40
+    }
+    /// `b` must stay positive: 5 % of `h`, so that the field starts nearly flat.
+    fn start(&self, c: &Cuboid) -> Vec<f64> {
+        let h = 0.65 * c.extent()[2].min(c.extent()[0] / 2.0);
+        vec![0.05 * h, h]
+    }
+    fn start_grid(&self, c: &Cuboid, base: &[f64]) -> Vec<Vec<f64>> {
+        let [l, _, hh] = c.extent();
+        let hmax = hh.min(l / 2.0);
+        [0.2, 0.4, 0.6, 0.8, 0.95]
+            .iter()
+            .map(|f| with_values(base, &[(1, f * hmax), (0, 0.05 * f * hmax)]))
+            .collect()
+    }
+    /// `b` within 1 % … 90 % of `h` (valid is `0 < b < h`).
+    fn clamp_start(&self, theta: &mut [f64]) {
+        theta[0] = theta[0].clamp(0.01 * theta[1], 0.9 * theta[1]);
+    }
+    /// `b` cannot be zero (`0 < b < h`): a millionth of `h`.
+    fn frozen_amplitude(&self, theta: &[f64], m: usize) -> f64 {
+        if m == 0 {
+            1e-6 * theta[1]
+        } else {
+            0.0
+        }
+    }
+    /// The trapezoid narrows the down skin: `b > 0`.
+    fn plausibility(&self, theta: &[f64]) -> f64 {
+        theta[0]
     }
     fn example(&self, c: &Cuboid) -> Vec<f64> {
         let h = 0.65 * c.extent()[2].min(c.extent()[0] / 2.0);

@@ -1302,6 +1302,7 @@ mod tests {
                 n_inliers: n,
                 rms: NOISE,
                 face_coverage: per_face,
+                left_out: vec![],
             }],
             param_names: inst
                 .effect()

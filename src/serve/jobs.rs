@@ -1,17 +1,16 @@
 //! The job queue: a bounded pool of worker threads (default one per core) takes queued fits
 //! in order of submission and runs exactly what `warpfit fit` runs (read the CAD and the
 //! scans, [`crate::fitting::fit`], [`crate::report::fit_file`], the plots). The fit's
-//! progress bar is hidden but still counts, which gives the poll its progress `pos / len`.
+//! progress goes to a [`Counter`], which gives the poll its progress `pos / len`.
 //! A panic inside a fit fails that job, never the server.
 
 use std::collections::{HashMap, VecDeque};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 
-use indicatif::{ProgressBar, ProgressDrawTarget};
-
 use super::store::{FitSummary, JobRecord, NewFit, Store};
 use crate::fitting::{self, FitOptions, View};
+use crate::progress::Counter;
 
 /// The kinds of plot a fit has, as `warpfit fit` names them.
 pub const PLOT_KINDS: [&str; 3] = ["deviation", "profile", "histogram"];
@@ -25,7 +24,7 @@ struct Inner {
     store: Arc<Store>,
     queue: Mutex<VecDeque<String>>,
     wake: Condvar,
-    progress: Mutex<HashMap<String, ProgressBar>>,
+    progress: Mutex<HashMap<String, Arc<Counter>>>,
     max_queue: usize,
     stop: AtomicBool,
 }
@@ -83,13 +82,7 @@ impl Jobs {
     /// The fraction done of a running job (0 before its first step).
     pub fn progress(&self, id: &str) -> Option<f64> {
         let p = lock(&self.inner.progress);
-        let bar = p.get(id)?;
-        let len = bar.length().unwrap_or(0);
-        Some(if len == 0 {
-            0.0
-        } else {
-            (bar.position() as f64 / len as f64).clamp(0.0, 1.0)
-        })
+        Some(p.get(id)?.fraction())
     }
 
     /// Jobs waiting.
@@ -136,7 +129,7 @@ fn run_one(inner: &Inner, id: &str) {
             return;
         }
     }
-    let bar = ProgressBar::with_draw_target(Some(0), ProgressDrawTarget::hidden());
+    let bar = Arc::new(Counter::new());
     lock(&inner.progress).insert(id.to_string(), bar.clone());
     let outcome = match store.get(id) {
         Ok(Some(job)) => {
@@ -194,7 +187,7 @@ pub fn client_message(message: &str, names: &[(String, String)]) -> String {
 
 /// What `warpfit fit --cad CAD --scan SCAN… --effects LIST --factors F -o ID.json` does,
 /// on the stored files.
-fn execute(store: &Store, job: &JobRecord, bar: &ProgressBar) -> Result<NewFit, String> {
+fn execute(store: &Store, job: &JobRecord, bar: &Counter) -> Result<NewFit, String> {
     let mut names: Vec<(String, String)> = Vec::new();
     let cad_path = store.path(&job.cad_file);
     names.push((cad_path.display().to_string(), job.cad_name.clone()));

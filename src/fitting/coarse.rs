@@ -1,0 +1,225 @@
+//! Coarse registration and the choice among tied candidates (scan frame → CAD frame, mm).
+//!
+//! Every view is registered without a hint by [`crate::registration::coarse_register`]
+//! (every symmetric candidate, upright and upside down, ranked by a robust ICP); the
+//! candidates within 1.5× the best cost are kept (at most 4 a view). Candidates of the views
+//! that tie (a symmetric box seen from one side) are told apart by a short joint fit of each
+//! combination on a small subsample: by the cost, and where the cost cannot tell (curling
+//! seen on one face looks the same upside down with the sign turned), by the physical sign
+//! of the warpage ([`crate::effects::Effect::plausibility`]), then by the views lying as
+//! printed.
+
+use rayon::prelude::*;
+
+use super::condition::ConditionedView;
+use super::engine::Engine;
+use super::observe::settle;
+use super::start::variable_projection_starts;
+use super::FitError;
+use crate::distance::MeshDistance;
+use crate::effects::EffectInstance;
+use crate::geometry::{Cuboid, Isometry3, Point3, Vector3};
+use crate::registration;
+
+/// A candidate pose of one view.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Candidate {
+    pub scan_to_cad: Isometry3,
+    /// The view lies upside down (its scan frame's +Z points down in the CAD frame).
+    pub upside_down: bool,
+}
+
+/// Combinations of candidates the fit compares, at most this many.
+pub const MAX_COMBINATIONS: usize = 16;
+
+/// The candidate poses of every view: the user's initial pose where given, else the tied
+/// results of the coarse registration, best first.
+pub(super) fn candidates(
+    views: &[ConditionedView],
+    target: &MeshDistance,
+    bbox: &Cuboid,
+) -> Result<Vec<Vec<Candidate>>, FitError> {
+    let mut out = Vec::new();
+    for v in views {
+        if let Some(init) = v.initial {
+            out.push(vec![Candidate {
+                scan_to_cad: init,
+                upside_down: (init.rotation * Vector3::z()).z < 0.0,
+            }]);
+            continue;
+        }
+        let ranked = registration::coarse_register(&v.points, target, bbox).map_err(|source| {
+            FitError::Registration {
+                view: v.name.clone(),
+                source,
+            }
+        })?;
+        let best = ranked[0].icp.trimmed_cost;
+        out.push(
+            ranked
+                .iter()
+                .filter(|s| s.icp.trimmed_cost <= 1.5 * best + 1e-4)
+                .take(4)
+                .map(|s| Candidate {
+                    scan_to_cad: s.icp.scan_to_cad,
+                    upside_down: s.flipped,
+                })
+                .collect(),
+        );
+    }
+    Ok(out)
+}
+
+/// Combinations of the views' candidates (an index per view), in lexicographic order, at
+/// most [`MAX_COMBINATIONS`].
+pub(super) fn combinations(candidates: &[Vec<Candidate>]) -> Vec<Vec<usize>> {
+    let mut combos: Vec<Vec<usize>> = vec![vec![]];
+    for c in candidates {
+        let mut next = Vec::new();
+        for combo in &combos {
+            for i in 0..c.len() {
+                let mut k = combo.clone();
+                k.push(i);
+                next.push(k);
+            }
+        }
+        combos = next;
+        combos.truncate(MAX_COMBINATIONS);
+    }
+    combos
+}
+
+/// The chosen combination: the poses after a rigid refinement (effects at zero).
+#[derive(Clone, Debug)]
+pub(super) struct Chosen {
+    pub(super) rigid_poses: Vec<Isometry3>,
+    /// RMS of the small subsample's deviations within 0.5 mm at `rigid_poses`.
+    pub(super) rms_rigid: f64,
+}
+
+/// How one combination fared.
+struct Trial {
+    cost: f64,
+    plausibility: f64,
+    rigid_poses: Vec<Isometry3>,
+    rms_rigid: f64,
+}
+
+/// A combination on the small subsample: rigid refinement, the best variable-projection
+/// start, a short fit, and what the views cannot determine.
+fn try_combination(
+    start: &Engine,
+    poses: Vec<Isometry3>,
+    small_views: &[Vec<Point3>],
+) -> Result<Trial, FitError> {
+    let mut base = Engine {
+        views: small_views.to_vec(),
+        poses,
+        ..start.clone()
+    };
+    // a rigid refinement first, with the effects frozen at zero
+    base.free = base.all(false);
+    base.run(4, 1e-3)?;
+    let rms_rigid = base.rms(0.5);
+    base.free = base.all(true);
+    let rigid_poses = base.poses.clone();
+    let first = variable_projection_starts(&base, 1)?
+        .into_iter()
+        .next()
+        .unwrap_or_else(|| base.effects.clone());
+    base.effects = first;
+    let sigma = base.run(8, 1e-4)?.3;
+    settle(&mut base, 2, (6.0 * sigma).max(0.05), None)?;
+    // freezing moves the part (a strain taken isotropic shifts it): converge again
+    base.run(4, 1e-4)?;
+    Ok(Trial {
+        cost: base.cost(0.5),
+        plausibility: plausibility(&base.effects, &base.free),
+        rigid_poses,
+        rms_rigid,
+    })
+}
+
+/// Refines every combination of the candidates (in parallel, compared in their order) and
+/// chooses one.
+pub(super) fn choose(
+    start: &Engine,
+    candidates: &[Vec<Candidate>],
+    small_views: &[Vec<Point3>],
+) -> Result<Chosen, FitError> {
+    let combos = combinations(candidates);
+    let trials: Vec<Trial> = combos
+        .par_iter()
+        .map(|combo| {
+            let poses = combo
+                .iter()
+                .enumerate()
+                .map(|(v, i)| candidates[v][*i].scan_to_cad)
+                .collect();
+            try_combination(start, poses, small_views)
+        })
+        .collect::<Result<_, _>>()?;
+    let debug = std::env::var_os("WARPFIT_DEBUG").is_some();
+    let mut best: Option<(f64, Trial)> = None;
+    for (combo, trial) in combos.iter().zip(trials) {
+        if debug {
+            eprintln!(
+                "candidate {combo:?}: cost {:.5e} plausibility {}",
+                trial.cost, trial.plausibility
+            );
+        }
+        let upright = upright_score(combo, candidates);
+        // ties (a symmetric part) go to the physical sign of the warpage, then to the
+        // views lying as printed
+        let better = match &best {
+            None => true,
+            Some((bu, b)) => {
+                if (trial.cost - b.cost).abs() <= 0.003 * b.cost {
+                    trial.plausibility > b.plausibility
+                        || (trial.plausibility == b.plausibility && upright > *bu)
+                } else {
+                    trial.cost < b.cost
+                }
+            }
+        };
+        if better {
+            best = Some((upright, trial));
+        }
+    }
+    let (_, trial) =
+        best.ok_or_else(|| FitError::Solver("no candidate pose could be refined".into()))?;
+    Ok(Chosen {
+        rigid_poses: trial.rigid_poses,
+        rms_rigid: trial.rms_rigid,
+    })
+}
+
+/// Fewer views upside down first; among as many, the earlier views upright (the first
+/// `--scan` lies as printed, the usual order of a two-view scan): view v turned over costs
+/// 1 + 2^−(v+1), and those fractions sum to less than 1. Higher is better.
+fn upright_score(combo: &[usize], candidates: &[Vec<Candidate>]) -> f64 {
+    -combo
+        .iter()
+        .enumerate()
+        .filter(|(v, i)| candidates[*v][**i].upside_down)
+        .map(|(v, _)| 1.0 + 0.5f64.powi(v as i32 + 1))
+        .sum::<f64>()
+}
+
+/// Physical sign of the warpage summed over the effects, from their free parameters (see
+/// [`crate::effects::Effect::plausibility`]).
+pub(super) fn plausibility(effects: &[EffectInstance], free: &[Vec<bool>]) -> f64 {
+    effects
+        .iter()
+        .zip(free)
+        .map(|(e, f)| {
+            let p: Vec<f64> = e
+                .params()
+                .iter()
+                .zip(f)
+                .map(|(v, free)| if *free { *v } else { 0.0 })
+                .collect();
+            e.effect().plausibility(&p).signum()
+        })
+        .sum()
+}

@@ -1,0 +1,342 @@
+//! Observability (CAD frame, mm): which effect parameters the views determine. A parameter
+//! whose standard error exceeds what could be called a measurement (0.02 mm for heights and
+//! depths, 3 mm for break-point distances, 0.2 for λ, 0.001 for strains), or that too few
+//! points see clearly, is frozen — one at a time, the worst first — reported `null` with the
+//! reason, and the rest is fitted again. A face the scan did not see is named in the reason.
+
+use nalgebra::{DMatrix, DVector};
+use rayon::prelude::*;
+
+use super::engine::{CorrSet, Engine};
+use super::model::{self, apply, Corr, Layout};
+use super::uncertainty::covariance;
+use super::FitError;
+use crate::effects::ParamKind;
+
+/// Standard error above which a parameter is not determined by the scan.
+pub(super) fn undetermined_threshold(kind: ParamKind) -> f64 {
+    match kind {
+        ParamKind::Amplitude => 0.02,
+        ParamKind::Breakpoint => 3.0,
+        ParamKind::BreakpointRatio => 0.2,
+        ParamKind::Strain => 0.001,
+    }
+}
+/// What [`settle`] leaves: the reasons per effect and parameter, and the correspondences,
+/// layout and covariance of the final state.
+pub(super) struct Settled {
+    pub(super) reasons: Vec<Vec<Option<String>>>,
+    pub(super) cs: CorrSet,
+    pub(super) layout: Layout,
+    pub(super) cov: DMatrix<f64>,
+    /// Residual statistics per view of `cs` at the final state.
+    pub(super) view_stats: ViewStats,
+}
+
+/// Freezes, one at a time, the parameters the views cannot determine, refitting the rest
+/// with `refit` outer iterations after each (correspondences within `gate` mm; `current`:
+/// those of the present state, when the caller has them).
+pub(super) fn settle(
+    eng: &mut Engine,
+    refit: usize,
+    gate: f64,
+    mut current: Option<CorrSet>,
+) -> Result<Settled, FitError> {
+    let mut reasons: Vec<Vec<Option<String>>> = eng
+        .effects
+        .iter()
+        .map(|e| vec![None; e.params().len()])
+        .collect();
+    loop {
+        let cs = match current.take() {
+            Some(cs) => cs,
+            None => eng.correspondences(gate),
+        };
+        let layout = eng.layout();
+        let (cov, hess) = covariance(eng, &cs, &layout)?;
+        let (support, view_stats) = support_counts(eng, &cs, &layout, &hess);
+        let min_support = (0.001 * cs.corr.len() as f64).max(30.0) as usize;
+        let mut worst: Option<(usize, usize, f64, f64)> = None;
+        for (e, inst) in eng.effects.iter().enumerate() {
+            for (m, spec) in inst.effect().params().iter().enumerate() {
+                let Some(i) = layout.effect_index[e][m] else {
+                    continue;
+                };
+                let se = cov[(i, i)].sqrt() * layout.scales[i];
+                let mut ratio = se / undetermined_threshold(spec.kind);
+                if !ratio.is_finite() {
+                    ratio = f64::MAX;
+                }
+                if let Some(n) = support[i] {
+                    if n < min_support {
+                        ratio = ratio.max(1e6 * (1.0 + (min_support - n) as f64));
+                    }
+                }
+                if ratio > 1.0 && worst.is_none_or(|w| ratio > w.2) {
+                    worst = Some((e, m, ratio, se));
+                }
+            }
+        }
+        let Some((e, m, _, se)) = worst else {
+            return Ok(Settled {
+                reasons,
+                cs,
+                layout,
+                cov,
+                view_stats,
+            });
+        };
+        let i = layout.effect_index[e][m].unwrap_or(0);
+        reasons[e][m] = Some(null_reason(eng, &cs, e, m, se, support[i], min_support));
+        freeze(eng, e, m)?;
+        // freezing can move the warped surface by more than the gate (a strain that drifted
+        // along an undetermined direction, taken isotropic, shifts a face by tenths of a
+        // mm): re-acquire the points with wide gates first, as a fresh run does
+        for wide in [2.0, 0.5] {
+            if wide > gate {
+                eng.outer(wide, 6)?;
+            }
+        }
+        for _ in 0..refit {
+            eng.outer(gate, 6)?;
+        }
+    }
+}
+
+/// The reasons of two passes of [`settle`] merged: a parameter frozen in either is null, with
+/// the first reason.
+pub(super) fn merge_reasons(
+    first: Vec<Vec<Option<String>>>,
+    second: Vec<Vec<Option<String>>>,
+) -> Vec<Vec<Option<String>>> {
+    first
+        .into_iter()
+        .zip(second)
+        .map(|(a, b)| a.into_iter().zip(b).map(|(x, y)| x.or(y)).collect())
+        .collect()
+}
+/// For heights, depths and strains: how many points see the parameter clearly, i.e. have
+/// `|∂r/∂θ| ≥ 0.1` (per mm of height) or `≥ 0.5 mm` (per unit strain). Outliers that land
+/// near a face the scanner never saw must not be taken for a measurement of it.
+fn support_counts(
+    eng: &Engine,
+    cs: &CorrSet,
+    layout: &Layout,
+    hess: &DMatrix<f64>,
+) -> (Vec<Option<usize>>, ViewStats) {
+    let applied =
+        apply(layout, &eng.effects, &DVector::zeros(layout.len())).expect("zero step is feasible");
+    let n = layout.len();
+    let thresholds: Vec<Option<f64>> = layout
+        .slots
+        .iter()
+        .zip(&layout.scales)
+        .map(|(s, sc)| match s {
+            model::Slot::Effect { effect, param } => {
+                match eng.effects[*effect].effect().params()[*param].kind {
+                    ParamKind::Amplitude => Some(0.1 * sc),
+                    ParamKind::Strain => Some(0.5 * sc),
+                    _ => None,
+                }
+            }
+            _ => None,
+        })
+        .collect();
+    // the part of each column that the other parameters cannot mimic: j_i − Σ_o β_o j_o with
+    // β = A_oo⁻¹ A_oi (A = JᵀWJ), so that a parameter collinear with the pose (shrinkage in Z
+    // seen from the top only is a shift in Z) has no support either
+    let hess = Some(hess);
+    let betas: Vec<Option<DVector<f64>>> = (0..n)
+        .map(|i| {
+            thresholds[i]?;
+            let h = hess.as_ref()?;
+            let others: Vec<usize> = (0..n).filter(|o| *o != i).collect();
+            let k = others.len();
+            let mut a = DMatrix::from_fn(k, k, |r, c| h[(others[r], others[c])]);
+            for d in 0..k {
+                a[(d, d)] += 1e-12 * (1.0 + a[(d, d)]);
+            }
+            let b = DVector::from_fn(k, |r, _| h[(others[r], i)]);
+            let sol = a.cholesky()?.solve(&b);
+            let mut full = DVector::zeros(n);
+            for (r, o) in others.iter().enumerate() {
+                full[*o] = sol[r];
+            }
+            Some(full)
+        })
+        .collect();
+    let counts: Vec<(Vec<usize>, ViewStats)> = cs
+        .corr
+        .par_chunks(model::CHUNK)
+        .map(|chunk| {
+            let mut c = vec![0usize; n];
+            let mut stats = vec![ViewStat::default(); eng.views.len()];
+            let mut rates = Vec::new();
+            let mut row = Vec::new();
+            let mut dense = vec![0.0; n];
+            for p in chunk {
+                let r = model::residual_row(p, &applied, layout, &eng.pivot, &mut rates, &mut row);
+                stats[p.view as usize].add(p, r);
+                dense.iter_mut().for_each(|d| *d = 0.0);
+                for &(i, j) in &row {
+                    dense[i] += j;
+                }
+                for i in 0..n {
+                    let Some(t) = thresholds[i] else { continue };
+                    let resid = match &betas[i] {
+                        Some(b) => dense[i] - (0..n).map(|o| b[o] * dense[o]).sum::<f64>(),
+                        None => dense[i],
+                    };
+                    if resid.abs() >= t {
+                        c[i] += 1;
+                    }
+                }
+            }
+            (c, stats)
+        })
+        .collect();
+    let support = (0..n)
+        .map(|i| thresholds[i].map(|_| counts.iter().map(|c| c.0[i]).sum()))
+        .collect();
+    let mut stats = vec![ViewStat::default(); eng.views.len()];
+    for (_, chunk) in &counts {
+        for (s, c) in stats.iter_mut().zip(chunk) {
+            s.merge(c);
+        }
+    }
+    (support, stats)
+}
+
+/// Per view: inliers, sum of squared residuals (mm²) and inliers by nominal face direction
+/// (−X, +X, −Y, +Y, −Z, +Z).
+#[derive(Clone, Copy, Debug, Default)]
+pub(super) struct ViewStat {
+    pub(super) n: usize,
+    pub(super) sum_sq: f64,
+    pub(super) faces: [usize; 6],
+}
+pub(super) type ViewStats = Vec<ViewStat>;
+
+impl ViewStat {
+    pub(super) fn add(&mut self, c: &Corr, r: f64) {
+        self.n += 1;
+        self.sum_sq += r * r;
+        let f = c.face_normal;
+        let a = (0..3)
+            .max_by(|i, j| f[*i].abs().total_cmp(&f[*j].abs()))
+            .unwrap_or(2);
+        self.faces[2 * a + usize::from(f[a] > 0.0)] += 1;
+    }
+    pub(super) fn merge(&mut self, o: &ViewStat) {
+        self.n += o.n;
+        self.sum_sq += o.sum_sq;
+        for f in 0..6 {
+            self.faces[f] += o.faces[f];
+        }
+    }
+}
+/// Freezes parameter `m` of effect `e`: heights, depths and strains at zero (a strain at the
+/// mean of the effect's determined strains: the part is taken to shrink isotropically where
+/// the scan cannot tell), break-point parameters where they are.
+fn freeze(eng: &mut Engine, e: usize, m: usize) -> Result<(), FitError> {
+    let inst = &eng.effects[e];
+    let spec = inst.effect().params()[m];
+    let mut p = inst.params().to_vec();
+    match spec.kind {
+        ParamKind::Amplitude => p[m] = inst.effect().frozen_amplitude(&p, m),
+        ParamKind::Strain => {
+            let others: Vec<f64> = (0..p.len())
+                .filter(|i| *i != m && eng.free[e][*i])
+                .map(|i| p[i])
+                .collect();
+            p[m] = if others.is_empty() {
+                0.0
+            } else {
+                others.iter().sum::<f64>() / others.len() as f64
+            };
+        }
+        _ => {}
+    }
+    eng.effects[e] = inst.with_params(p)?;
+    eng.free[e][m] = false;
+    Ok(())
+}
+
+/// Why parameter `m` of effect `e` is not determined, with advice.
+fn null_reason(
+    eng: &Engine,
+    cs: &CorrSet,
+    e: usize,
+    m: usize,
+    se: f64,
+    support: Option<usize>,
+    min_support: usize,
+) -> String {
+    let inst = &eng.effects[e];
+    let spec = inst.effect().params()[m];
+    let mut faces = [0usize; 6];
+    for c in &cs.corr {
+        let n = c.face_normal;
+        let a = (0..3)
+            .max_by(|i, j| n[*i].abs().total_cmp(&n[*j].abs()))
+            .unwrap_or(2);
+        faces[2 * a + usize::from(n[a] > 0.0)] += 1;
+    }
+    let names = [
+        "−X end face",
+        "+X end face",
+        "−Y side face",
+        "+Y side face",
+        "down skin (−Z)",
+        "top face (+Z)",
+    ];
+    let total: usize = faces.iter().sum();
+    let unseen: Vec<&str> = faces
+        .iter()
+        .zip(names)
+        .filter(|(n, _)| (**n as f64) < 0.002 * total as f64)
+        .map(|(_, s)| s)
+        .collect();
+    let what = match support {
+        Some(n) if n < min_support => format!(
+            "{}.{} is not determined by the scan (only {n} points see it, fewer than {min_support})",
+            inst.effect().name(),
+            spec.name
+        ),
+        _ => format!(
+            "{}.{} is not determined by the scan (standard error {:.3e} {} exceeds {} {})",
+            inst.effect().name(),
+            spec.name,
+            se,
+            spec.unit,
+            undetermined_threshold(spec.kind),
+            spec.unit
+        ),
+    };
+    let amp_zero = matches!(
+        spec.kind,
+        ParamKind::Breakpoint | ParamKind::BreakpointRatio
+    );
+    if !unseen.is_empty() {
+        let flip = if unseen.iter().any(|s| s.contains("down skin"))
+            || unseen.iter().any(|s| s.contains("top"))
+        {
+            "; scan the other side too (the part turned upside down) and pass it as a second --scan"
+        } else {
+            "; scan the unseen faces as another view (--scan)"
+        };
+        let extra = if spec.kind == ParamKind::Strain {
+            " (it was taken equal to the mean of the determined shrinkages for the registration)"
+        } else {
+            ""
+        };
+        format!(
+            "{what}: the scan did not see the {}{flip}{extra}",
+            unseen.join(", ")
+        )
+    } else if amp_zero {
+        format!("{what}: the effect's height is indistinguishable from zero, so where it starts cannot be told")
+    } else {
+        format!("{what}: its influence on the scanned surfaces cannot be told from the part's pose or the other parameters")
+    }
+}
