@@ -165,6 +165,6 @@ impl Effect for BlockedShrinkage {
     }
     fn example(&self, c: &Cuboid) -> Vec<f64> {
         let l = c.extent()[0];
-        vec![0.29, 0.125 * l, 0.26 * l, 0.39]
+        vec![0.3, 0.1 * l, 0.25 * l, 0.5]
     }
 }

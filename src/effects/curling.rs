@@ -109,6 +109,6 @@ impl Effect for Curling {
         theta[1] + theta[2]
     }
     fn example(&self, c: &Cuboid) -> Vec<f64> {
-        vec![0.29 * c.extent()[0], 0.42, 0.24]
+        vec![0.25 * c.extent()[0], 0.3, 0.2]
     }
 }

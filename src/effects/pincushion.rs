@@ -130,6 +130,6 @@ impl Effect for Pincushion {
     fn example(&self, c: &Cuboid) -> Vec<f64> {
         let e = c.extent();
         let m = e[0].min(e[1]).min(e[2]);
-        vec![0.28 * m, 0.29, 0.29, 0.29, 0.29, 0.14, 0.14]
+        vec![0.25 * m, 0.2, 0.2, 0.2, 0.2, 0.1, 0.1]
     }
 }

@@ -85,6 +85,6 @@ impl Effect for Shrinkage {
         vec![0.0; 3]
     }
     fn example(&self, _c: &Cuboid) -> Vec<f64> {
-        vec![0.0034, 0.0038, 0.0052]
+        vec![0.004, 0.004, 0.006]
     }
 }

@@ -340,3 +340,48 @@ fn fixed_order_rates_match_the_general_path() {
         }
     }
 }
+
+/// The fit's start values: valid on the sample shapes, no warpage (zero heights and strains,
+/// the trapezoid's `b` aside, which must stay positive); every grid point valid; the
+/// examples are valid and warp the way parts do (positive physical sign); a clamped start
+/// and a frozen amplitude stay valid.
+#[test]
+fn start_values_grids_and_signs() {
+    let shapes = [
+        Cuboid::new([0.0; 3], [95.0, 20.0, 8.0]).unwrap(),
+        Cuboid::new([0.0; 3], [60.0, 30.0, 20.0]).unwrap(),
+        Cuboid::new([0.0; 3], [40.0, 40.0, 40.0]).unwrap(),
+        Cuboid::new([-10.0, 5.0, 1.0], [110.0, 45.0, 6.0]).unwrap(),
+    ];
+    for c in &shapes {
+        for e in catalogue() {
+            let start = e.start(c);
+            validate_params(e, c, &start).unwrap_or_else(|err| panic!("{}: {err}", e.name()));
+            for (v, spec) in start.iter().zip(e.params()) {
+                let flat = matches!(spec.kind, ParamKind::Amplitude | ParamKind::Strain);
+                if flat && e.name() != "trapezoid" {
+                    assert_eq!(*v, 0.0, "{}.{}", e.name(), spec.name);
+                }
+            }
+            let grid = e.start_grid(c, &start);
+            assert!(!grid.is_empty());
+            for g in &grid {
+                validate_params(e, c, g).unwrap_or_else(|err| panic!("{} {g:?}: {err}", e.name()));
+            }
+            let ex = e.example(c);
+            validate_params(e, c, &ex).unwrap();
+            assert!(e.plausibility(&ex) > 0.0, "{}", e.name());
+            let mut clamped = ex.clone();
+            e.clamp_start(&mut clamped);
+            validate_params(e, c, &clamped).unwrap();
+            for (m, spec) in e.params().iter().enumerate() {
+                if spec.kind == ParamKind::Amplitude {
+                    let mut frozen = ex.clone();
+                    frozen[m] = e.frozen_amplitude(&ex, m);
+                    validate_params(e, c, &frozen)
+                        .unwrap_or_else(|err| panic!("{}.{}: {err}", e.name(), spec.name));
+                }
+            }
+        }
+    }
+}

@@ -138,7 +138,7 @@ impl Effect for Trapezoid {
         theta[0]
     }
     fn example(&self, c: &Cuboid) -> Vec<f64> {
-        let h = 0.65 * c.extent()[2].min(c.extent()[0] / 2.0);
-        vec![0.066 * h, h]
+        let h = 0.5 * c.extent()[2].min(c.extent()[0] / 2.0);
+        vec![0.1 * h, h]
     }
 }

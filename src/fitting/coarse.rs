@@ -89,12 +89,11 @@ pub(super) fn combinations(candidates: &[Vec<Candidate>]) -> Vec<Vec<usize>> {
     combos
 }
 
-/// The chosen combination: the poses after a rigid refinement (effects at zero).
+/// The chosen combination: the poses after a rigid refinement (effects at zero), a plain
+/// robust ICP.
 #[derive(Clone, Debug)]
 pub(super) struct Chosen {
     pub(super) rigid_poses: Vec<Isometry3>,
-    /// RMS of the small subsample's deviations within 0.5 mm at `rigid_poses`.
-    pub(super) rms_rigid: f64,
 }
 
 /// How one combination fared.
@@ -102,7 +101,6 @@ struct Trial {
     cost: f64,
     plausibility: f64,
     rigid_poses: Vec<Isometry3>,
-    rms_rigid: f64,
 }
 
 /// A combination on the small subsample: rigid refinement, the best variable-projection
@@ -120,7 +118,6 @@ fn try_combination(
     // a rigid refinement first, with the effects frozen at zero
     base.free = base.all(false);
     base.run(4, 1e-3)?;
-    let rms_rigid = base.rms(0.5);
     base.free = base.all(true);
     let rigid_poses = base.poses.clone();
     let first = variable_projection_starts(&base, 1)?
@@ -136,7 +133,6 @@ fn try_combination(
         cost: base.cost(0.5),
         plausibility: plausibility(&base.effects, &base.free),
         rigid_poses,
-        rms_rigid,
     })
 }
 
@@ -190,7 +186,6 @@ pub(super) fn choose(
         best.ok_or_else(|| FitError::Solver("no candidate pose could be refined".into()))?;
     Ok(Chosen {
         rigid_poses: trial.rigid_poses,
-        rms_rigid: trial.rms_rigid,
     })
 }
 
@@ -222,4 +217,86 @@ pub(super) fn plausibility(effects: &[EffectInstance], free: &[Vec<bool>]) -> f6
             e.effect().plausibility(&p).signum()
         })
         .sum()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::testkit::{bar, instance, nominal};
+    use super::*;
+
+    fn cand(upside_down: bool) -> Candidate {
+        Candidate {
+            scan_to_cad: Isometry3::identity(),
+            upside_down,
+        }
+    }
+
+    /// Combinations in lexicographic order, capped at 16 (2 × 3 × 4 = 24 possible).
+    #[test]
+    fn combinations_are_lexicographic_and_capped() {
+        let c = vec![
+            vec![cand(false); 2],
+            vec![cand(false); 3],
+            vec![cand(false); 4],
+        ];
+        let k = combinations(&c);
+        assert_eq!(k.len(), MAX_COMBINATIONS);
+        assert_eq!(k[0], vec![0, 0, 0]);
+        assert_eq!(k[1], vec![0, 0, 1]);
+        assert_eq!(k[4], vec![0, 1, 0]);
+        assert_eq!(k[15], vec![1, 0, 3]);
+        assert_eq!(combinations(&[vec![cand(false)]]), vec![vec![0]]);
+    }
+
+    /// Fewer views upside down rank higher; among as many, the earlier views upright.
+    #[test]
+    fn upright_views_rank_first() {
+        let c = vec![vec![cand(false), cand(true)], vec![cand(false), cand(true)]];
+        let s = |k: &[usize]| upright_score(k, &c);
+        assert!(s(&[0, 0]) > s(&[0, 1]));
+        assert!(s(&[0, 1]) > s(&[1, 0]));
+        assert!(s(&[1, 0]) > s(&[1, 1]));
+    }
+
+    /// The physical sign per effect, from the free parameters only: a curl that lifts the
+    /// ends counts +1, one that sinks them −1, and a frozen height does not count.
+    #[test]
+    fn plausibility_counts_the_sign_of_each_effect() {
+        let c = bar();
+        let up = instance("curling", &c, &[25.0, 0.4, 0.2]);
+        let down = instance("curling", &c, &[25.0, -0.4, -0.2]);
+        let shrink = instance("shrinkage", &c, &[0.004, 0.004, 0.006]);
+        let all = |e: &EffectInstance| vec![true; e.params().len()];
+        let f = vec![all(&up), all(&shrink)];
+        assert_eq!(plausibility(&[up.clone(), shrink.clone()], &f), 2.0);
+        assert_eq!(plausibility(&[down.clone(), shrink], &f), 0.0);
+        // only h1 free, and it is positive: +1 although h1 + h2 of all would be negative
+        let mixed = instance("curling", &c, &[25.0, 0.1, -0.4]);
+        assert_eq!(plausibility(&[mixed], &[vec![true, true, false]]), 1.0);
+    }
+
+    /// A view with an initial pose is not searched: its one candidate is that pose.
+    #[test]
+    fn an_initial_pose_is_the_only_candidate() {
+        let c = bar();
+        let (target, _) = nominal(&c);
+        let turned = Isometry3::new(
+            crate::geometry::Vector3::new(1.0, 2.0, 3.0),
+            crate::geometry::Vector3::new(std::f64::consts::PI, 0.0, 0.0),
+        );
+        let v = ConditionedView {
+            name: "v".into(),
+            points: vec![],
+            initial: Some(turned),
+            left_out: vec![],
+        };
+        let k = candidates(&[v], target, &c).unwrap();
+        assert_eq!(
+            k,
+            vec![vec![Candidate {
+                scan_to_cad: turned,
+                upside_down: true,
+            }]]
+        );
+    }
 }

@@ -1,7 +1,7 @@
 //! The state of the joint fit and what is measured at it (CAD frame, mm): the poses of the
 //! views, the effect instances and which of their parameters are free; the correspondences
-//! of the points within a gate ([`Engine::correspondences`]), the RMS and the robust cost at
-//! the current state. The stages move this state: [`super::solve`] by outer iterations,
+//! of the points within a gate ([`Engine::correspondences`]) and the robust cost at the
+//! current state. The stages move this state: [`super::solve`] by outer iterations,
 //! [`super::observe`] by freezing parameters.
 
 use nalgebra::DVector;
@@ -166,20 +166,6 @@ impl Engine<'_> {
         Layout::new(self.views.len(), &self.effects, &self.free, self.radius)
     }
 
-    /// RMS of the residuals within `gate` at the current state (mm).
-    pub(super) fn rms(&self, gate: f64) -> f64 {
-        let cs = self.correspondences(gate);
-        let ss: f64 = cs
-            .corr
-            .iter()
-            .map(|c| {
-                let (u, _) = self.field(&c.foot);
-                c.normal.dot(&(c.q - c.foot - u)).powi(2)
-            })
-            .sum();
-        (ss / cs.corr.len().max(1) as f64).sqrt()
-    }
-
     /// The robust cost per point at the current state (correspondences included).
     pub(super) fn cost(&self, gate: f64) -> f64 {
         let cs = self.correspondences(gate);
@@ -231,5 +217,73 @@ impl Engine<'_> {
             );
         }
         (total + missing * (k * gate - 0.5 * k * k)) / n.max(1) as f64
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::testkit::{bar, engine, face_points, instance};
+    use crate::geometry::{Isometry3, Point3, Vector3};
+
+    /// Points 0.1 mm above the top face, none elsewhere: within a 0.5 mm gate every one away
+    /// from the sharp edges corresponds, with |r| = 0.1 mm (σ̂ = 1.4826 · 0.1); within a
+    /// 0.05 mm gate none does.
+    #[test]
+    fn correspondences_within_the_gate() {
+        let c = bar();
+        let pts: Vec<Point3> = face_points(&c, &[5], 0.5, &[], 0.0, 1)
+            .into_iter()
+            .map(|p| p + Vector3::new(0.0, 0.0, 0.1))
+            .collect();
+        let n = pts.len();
+        let eng = engine(
+            &c,
+            vec![instance("curling", &c, &[27.0, 0.0, 0.0])],
+            pts.clone(),
+            Isometry3::identity(),
+        );
+        let cs = eng.correspondences(0.5);
+        // brute force: the feet closer than the edge margin (0.3 mm) to an edge are left out
+        let at_edge = pts
+            .iter()
+            .filter(|p| p.x < 0.3 || p.x > 94.7 || p.y < 0.3 || p.y > 19.7)
+            .count();
+        assert_eq!(cs.edge_excluded, at_edge);
+        assert_eq!(cs.corr.len(), n - at_edge);
+        assert_eq!(cs.n_points, vec![n]);
+        for k in &cs.corr {
+            assert!((k.q.z - k.foot.z - 0.1).abs() < 1e-12);
+            assert!((k.normal - Vector3::z()).norm() < 1e-12);
+        }
+        assert!((cs.sigma - 1.4826 * 0.1).abs() < 1e-9, "{}", cs.sigma);
+        assert!(eng.correspondences(0.05).corr.is_empty());
+    }
+
+    /// Points beyond the gate count as at the gate: with every point 1 mm off and a 0.5 mm
+    /// gate, the cost per point is Huber's `k·gate − k²/2` at k = 0.05 mm.
+    #[test]
+    fn cost_counts_missing_points_at_the_gate() {
+        let c = bar();
+        let pts: Vec<Point3> = face_points(&c, &[5], 1.0, &[], 0.0, 2)
+            .into_iter()
+            .map(|p| p + Vector3::new(0.0, 0.0, 1.0))
+            .collect();
+        let eng = engine(
+            &c,
+            vec![instance("shrinkage", &c, &[0.0, 0.0, 0.0])],
+            pts,
+            Isometry3::identity(),
+        );
+        let cost = eng.cost(0.5);
+        let expected = 0.05 * 0.5 - 0.5 * 0.05 * 0.05;
+        assert!((cost - expected).abs() < 1e-12, "{cost} vs {expected}");
+        // on the surface the cost vanishes
+        let on = engine(
+            &c,
+            vec![instance("shrinkage", &c, &[0.0, 0.0, 0.0])],
+            face_points(&c, &[5], 1.0, &[], 0.0, 2),
+            Isometry3::identity(),
+        );
+        assert!(on.cost(0.5).abs() < 1e-20);
     }
 }

@@ -33,6 +33,8 @@ mod solve;
 pub mod solver;
 pub mod spec;
 pub mod start;
+#[cfg(test)]
+mod testkit;
 mod trace;
 pub mod uncertainty;
 
@@ -164,7 +166,8 @@ pub fn fit_effects(
     trace.stage("candidates compared");
     // 3. start values on the subsample
     let sub_views = subsample(opts.subsample, &views);
-    let mut eng = start::multi_start(&start_state, sub_views, chosen.rigid_poses, opts.starts)?;
+    let rigid_poses = chosen.rigid_poses;
+    let mut eng = start::multi_start(&start_state, sub_views, rigid_poses.clone(), opts.starts)?;
     // 4. the joint solve on the subsample, what it cannot determine frozen (5.)
     let sigma = solve::converge(&mut eng, opts.max_outer)?;
     let frozen_sub = observe::settle(&mut eng, 2, solve::gate_for(sigma), None)?.reasons;
@@ -189,7 +192,7 @@ pub fn fit_effects(
         correlation: unc.correlation,
         termination: last.termination,
         outer_iterations: last.outer_iterations,
-        rms_rigid: chosen.rms_rigid,
+        rms_rigid: outcome::rms_rigid(&eng, &rigid_poses, &settled.cs),
         rms: outcome::rms(sum_sq, n_inliers),
         sigma: settled.cs.sigma,
         n_points: views.iter().map(|v| v.points.len()).sum(),

@@ -340,3 +340,72 @@ fn null_reason(
         format!("{what}: its influence on the scanned surfaces cannot be told from the part's pose or the other parameters")
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::super::testkit::{bar, engine, face_points, instance};
+    use super::*;
+    use crate::geometry::Isometry3;
+
+    /// A bar scanned from above (no down skin): the down-skin curl `h1` is frozen at zero
+    /// with a reason that names the unseen face; `d` and `h2` stay free and right.
+    #[test]
+    fn a_parameter_of_an_unseen_face_is_frozen_with_the_reason() {
+        let c = bar();
+        let truth = [25.0, 0.4, 0.25];
+        let pts = face_points(
+            &c,
+            &[0, 1, 2, 3, 5],
+            0.5,
+            &[instance("curling", &c, &truth)],
+            0.005,
+            6,
+        );
+        let start = instance("curling", &c, &[25.0, 0.3, 0.3]);
+        let mut eng = engine(&c, vec![start], pts, Isometry3::identity());
+        eng.run(10, 1e-5).unwrap();
+        let s = settle(&mut eng, 2, 0.1, None).unwrap();
+        assert_eq!(eng.free, vec![vec![true, false, true]]);
+        assert_eq!(eng.effects[0].params()[1], 0.0);
+        let why = s.reasons[0][1].as_deref().unwrap();
+        assert!(why.contains("curling.h1 is not determined"), "{why}");
+        assert!(why.contains("down skin (−Z)"), "{why}");
+        assert!(s.reasons[0][0].is_none() && s.reasons[0][2].is_none());
+        assert!((eng.effects[0].params()[2] - truth[2]).abs() < 5e-3);
+        // one free effect parameter more than frozen: the layout has 6 pose slots + 2
+        assert_eq!(s.layout.len(), 8);
+        assert_eq!(s.view_stats.len(), 1);
+        assert_eq!(s.view_stats[0].faces[4], 0);
+    }
+
+    /// A strain is frozen at the mean of the effect's free strains, an amplitude at the
+    /// effect's frozen value (trapezoid `b`: a millionth of `h`).
+    #[test]
+    fn frozen_values() {
+        let c = bar();
+        let mut eng = engine(
+            &c,
+            vec![
+                instance("shrinkage", &c, &[0.003, 0.005, 0.0]),
+                instance("trapezoid", &c, &[0.3, 5.0]),
+            ],
+            vec![],
+            Isometry3::identity(),
+        );
+        freeze(&mut eng, 0, 2).unwrap();
+        assert_eq!(eng.effects[0].params(), &[0.003, 0.005, 0.004]);
+        freeze(&mut eng, 1, 0).unwrap();
+        assert_eq!(eng.effects[1].params(), &[1e-6 * 5.0, 5.0]);
+        assert_eq!(eng.free, vec![vec![true, true, false], vec![false, true]]);
+    }
+
+    #[test]
+    fn reasons_merge_keeping_the_first() {
+        let a = vec![vec![Some("a".to_string()), None, None]];
+        let b = vec![vec![Some("b".to_string()), Some("c".to_string()), None]];
+        assert_eq!(
+            merge_reasons(a, b),
+            vec![vec![Some("a".to_string()), Some("c".to_string()), None]]
+        );
+    }
+}

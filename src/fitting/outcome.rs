@@ -3,6 +3,7 @@
 //! correlation of the free parameters, and residual samples for plots.
 
 use nalgebra::{DMatrix, DVector};
+use rayon::prelude::*;
 
 use super::condition::{ConditionedView, LeftOut};
 use super::engine::{CorrSet, Engine};
@@ -59,7 +60,10 @@ pub struct Fit {
     pub correlation: DMatrix<f64>,
     pub termination: Termination,
     pub outer_iterations: usize,
-    /// RMS of the inliers' deviations from the nominal surface after a plain robust ICP.
+    /// RMS of the deviations from the nominal surface after a plain robust ICP (the poses of
+    /// a rigid refinement with the effects at zero), of the same points as `rms`: the final
+    /// inliers, within the final gate and away from sharp edges. `rms_rigid / rms` is what
+    /// fitting the warpage gained.
     pub rms_rigid: f64,
     pub rms: f64,
     /// Robust residual scale σ̂ (mm).
@@ -168,5 +172,96 @@ pub(super) fn rms(sum_sq: f64, n: usize) -> f64 {
         (sum_sq / n as f64).sqrt()
     } else {
         f64::NAN
+    }
+}
+
+/// RMS (mm) of the distances to the nominal surface of the points of `cs` moved from the
+/// final poses to `rigid_poses`, the poses of a plain robust ICP: the same points as the
+/// fitted RMS, so that the two compare. Chunks summed in order (any thread count, one
+/// result).
+pub(super) fn rms_rigid(eng: &Engine, rigid_poses: &[Isometry3], cs: &CorrSet) -> f64 {
+    // final CAD frame → scan frame → CAD frame of the rigid registration
+    let back: Vec<Isometry3> = rigid_poses
+        .iter()
+        .zip(&eng.poses)
+        .map(|(rigid, fitted)| rigid * fitted.inverse())
+        .collect();
+    let sums: Vec<f64> = cs
+        .corr
+        .par_chunks(model::CHUNK)
+        .map(|chunk| {
+            chunk
+                .iter()
+                .map(|c| {
+                    let q = back[c.view as usize] * c.q;
+                    (q - eng.target.closest(&q).point).norm_squared()
+                })
+                .sum()
+        })
+        .collect();
+    rms(sums.iter().sum(), cs.corr.len())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::testkit::{bar, engine, face_points, instance};
+    use super::*;
+    use crate::geometry::Vector3;
+
+    /// The rigid RMS is taken on the fit's own correspondences, moved to the rigid poses:
+    /// with the rigid pose 0.1 mm higher than the fitted one, the top face's points lie
+    /// 0.1 mm off and the long sides' stay on (brute force over the points).
+    #[test]
+    fn rms_rigid_on_the_same_points() {
+        let c = bar();
+        let pts = face_points(&c, &[2, 3, 5], 0.5, &[], 0.0, 7);
+        let eng = engine(
+            &c,
+            vec![instance("shrinkage", &c, &[0.0; 3])],
+            pts,
+            Isometry3::identity(),
+        );
+        let cs = eng.correspondences(0.2);
+        assert!(rms_rigid(&eng, &eng.poses, &cs) < 1e-12);
+        let up = [Isometry3::translation(0.0, 0.0, 0.1)];
+        let top = cs.corr.iter().filter(|k| k.face_normal.z > 0.5).count();
+        let expected = (0.01 * top as f64 / cs.corr.len() as f64).sqrt();
+        let got = rms_rigid(&eng, &up, &cs);
+        assert!((got - expected).abs() < 1e-9, "{got} vs {expected}");
+        assert!(rms(0.0, 0).is_nan());
+        assert_eq!(rms(8.0, 2), 2.0);
+    }
+
+    /// A view with fewer than 80 % of its points on the part fails the fit, naming it; the
+    /// others get their RMS, face coverage, pose and what was left out.
+    #[test]
+    fn view_fits_from_their_statistics() {
+        let c = bar();
+        let flipped = Isometry3::rotation(Vector3::new(std::f64::consts::PI, 0.0, 0.0));
+        let mut eng = engine(&c, vec![], vec![], Isometry3::identity());
+        eng.poses = vec![Isometry3::identity(), flipped];
+        let view = |name: &str, n: usize| ConditionedView {
+            name: name.into(),
+            points: vec![Point3::origin(); n],
+            initial: None,
+            left_out: vec![LeftOut {
+                count: 3,
+                reason: "test".into(),
+            }],
+        };
+        let views = vec![view("a.ply", 100), view("b.ply", 100)];
+        let stat = |n: usize, sum_sq: f64| ViewStat {
+            n,
+            sum_sq,
+            faces: [0, 0, 0, 0, 0, n],
+        };
+        let (fits, n, ss) = view_fits(&eng, &views, &[stat(90, 0.036), stat(81, 0.81)]).unwrap();
+        assert_eq!((n, ss), (171, 0.036 + 0.81));
+        assert!((fits[0].rms - 0.02).abs() < 1e-12);
+        assert!(!fits[0].upside_down && fits[1].upside_down);
+        assert_eq!(fits[1].face_coverage[5], 81);
+        assert_eq!(fits[1].left_out[0].count, 3);
+        let e = view_fits(&eng, &views, &[stat(90, 0.036), stat(79, 0.1)]).unwrap_err();
+        assert!(e.to_string().contains("view b.ply: only 79 of 100"), "{e}");
     }
 }

@@ -163,3 +163,62 @@ pub(super) fn on_every_point(
     }
     Ok(last)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::super::testkit::{bar, engine, face_points, instance};
+    use super::*;
+    use crate::geometry::{Isometry3, Vector3};
+
+    /// A planted curl and a planted pose, without noise, are recovered by the outer
+    /// iterations from the flat start at the identity pose.
+    #[test]
+    fn outer_iterations_recover_a_planted_pose_and_curl() {
+        let c = bar();
+        let truth = [25.0, 0.4, 0.25];
+        let warped = face_points(
+            &c,
+            &[0, 1, 2, 3, 4, 5],
+            0.5,
+            &[instance("curling", &c, &truth)],
+            0.0,
+            3,
+        );
+        let scan_to_cad = Isometry3::new(
+            Vector3::new(0.05, -0.03, 0.08),
+            Vector3::new(0.002, -0.001, 0.003),
+        );
+        let scan: Vec<_> = warped.iter().map(|p| scan_to_cad.inverse() * p).collect();
+        let mut eng = engine(
+            &c,
+            vec![instance("curling", &c, &[0.29 * 95.0, 0.0, 0.0])],
+            scan,
+            Isometry3::identity(),
+        );
+        let sigma = converge(&mut eng, 25).unwrap();
+        let p = eng.effects[0].params();
+        for (got, want) in p.iter().zip(truth) {
+            assert!(
+                (got - want).abs() < 2e-3 * want.max(1.0),
+                "{p:?} vs {truth:?}"
+            );
+        }
+        for corner in c.corners() {
+            let e = (eng.poses[0] * (scan_to_cad.inverse() * corner) - corner).norm();
+            assert!(e < 1e-3, "corner error {e} mm");
+        }
+        assert!(sigma < 1e-3, "{sigma}");
+        // on every point: nothing moves any more
+        let cv = vec![super::super::condition::ConditionedView {
+            name: "v".into(),
+            points: eng.views[0].clone(),
+            initial: None,
+            left_out: vec![],
+        }];
+        let last = on_every_point(&mut eng, &cv, sigma, 3).unwrap();
+        assert!(last.outer_iterations >= 1 && last.outer_iterations <= 3);
+        assert_eq!(last.gate, gate_for(sigma));
+        assert_eq!(gate_for(0.001), 0.05);
+        assert_eq!(gate_for(0.02), 0.12);
+    }
+}

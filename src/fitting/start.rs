@@ -147,3 +147,70 @@ pub(super) fn multi_start<'a>(
     best.map(|b| b.1)
         .ok_or_else(|| FitError::Solver("no start converged".into()))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::super::testkit::{bar, engine, face_points, instance};
+    use super::*;
+    use crate::geometry::Isometry3;
+
+    /// Noise-free points of a curl whose `d` is a grid point (0.22 L): variable projection
+    /// ranks that grid point first, and its linear solve gives the heights (the residual is
+    /// linear in them at fixed break-points, whatever the robust weights; only points near
+    /// the ends that the curl lifts past an edge are not).
+    #[test]
+    fn variable_projection_finds_the_planted_breakpoint_and_heights() {
+        let c = bar();
+        let truth = [0.22 * 95.0, 0.4, 0.25];
+        let pts = face_points(
+            &c,
+            &[0, 1, 2, 3, 4, 5],
+            0.5,
+            &[instance("curling", &c, &truth)],
+            0.0,
+            4,
+        );
+        let start = instance("curling", &c, &[0.29 * 95.0, 0.0, 0.0]);
+        let eng = engine(&c, vec![start], pts.clone(), Isometry3::identity());
+        let starts = variable_projection_starts(&eng, 3).unwrap();
+        assert_eq!(starts.len(), 3);
+        let best = starts[0][0].params();
+        assert_eq!(best[0], truth[0]);
+        assert!((best[1] - truth[1]).abs() < 1e-4, "{best:?}");
+        assert!((best[2] - truth[2]).abs() < 1e-4, "{best:?}");
+        // the next best are other grid points
+        assert!(starts[1..].iter().all(|s| s[0].params()[0] != truth[0]));
+
+        // multi-start keeps the views and poses given, frees everything and converges from
+        // the best start
+        let eng = multi_start(&eng, vec![pts], vec![Isometry3::identity()], 2).unwrap();
+        assert_eq!(eng.free, vec![vec![true; 3]]);
+        let p = eng.effects[0].params();
+        assert!((p[0] - truth[0]).abs() < 1e-3, "{p:?}");
+    }
+
+    /// Trapezoid starts are moved back inside `0.01 h ≤ b ≤ 0.9 h` by the effect.
+    #[test]
+    fn trapezoid_starts_stay_valid() {
+        let c = Cuboid::new([0.0; 3], [60.0, 30.0, 20.0]).unwrap();
+        let b_true = 0.4;
+        let pts = face_points(
+            &c,
+            &[0, 1, 2, 3, 4, 5],
+            0.5,
+            &[instance("trapezoid", &c, &[b_true, 8.0])],
+            0.0,
+            5,
+        );
+        let start = instance("trapezoid", &c, &[0.05 * 13.0, 13.0]);
+        let eng = engine(&c, vec![start], pts, Isometry3::identity());
+        for s in variable_projection_starts(&eng, 5).unwrap() {
+            let p = s[0].params();
+            assert!(
+                p[0] >= 0.01 * p[1] - 1e-12 && p[0] <= 0.9 * p[1] + 1e-12,
+                "{p:?}"
+            );
+        }
+    }
+    use crate::geometry::Cuboid;
+}
