@@ -67,3 +67,82 @@ impl IoError {
         }
     }
 }
+
+/// An error and its sources on one line, outermost first, joined by `": "`, as `warpfit`
+/// prints it and the service returns it. A source whose text the line already holds (a
+/// wrapper that formats its source into its own message, as [`IoError::Io`] does) is left
+/// out, and line breaks inside messages become spaces.
+pub fn one_line(e: &(dyn std::error::Error + 'static)) -> String {
+    let mut line = e.to_string();
+    let mut source = e.source();
+    while let Some(s) = source {
+        let text = s.to_string();
+        if !line.contains(text.as_str()) {
+            line.push_str(": ");
+            line.push_str(&text);
+        }
+        source = s.source();
+    }
+    line.replace("\r\n", " ").replace(['\n', '\r'], " ")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// An error with a message and an optional source, to build chains.
+    #[derive(Debug)]
+    struct Link(String, Option<Box<Link>>);
+
+    impl std::fmt::Display for Link {
+        fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+            f.write_str(&self.0)
+        }
+    }
+
+    impl std::error::Error for Link {
+        fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+            self.1
+                .as_deref()
+                .map(|l| l as &(dyn std::error::Error + 'static))
+        }
+    }
+
+    fn chain(texts: &[&str]) -> Link {
+        texts
+            .iter()
+            .rev()
+            .fold(None, |inner, t| {
+                Some(Link(t.to_string(), inner.map(Box::new)))
+            })
+            .unwrap()
+    }
+
+    #[test]
+    fn a_chain_becomes_one_line_outermost_first() {
+        let e = chain(&[
+            "reading the scan",
+            "part.ply: line 7",
+            "'x' is not a number",
+        ]);
+        assert_eq!(
+            one_line(&e),
+            "reading the scan: part.ply: line 7: 'x' is not a number"
+        );
+        assert_eq!(one_line(&chain(&["alone"])), "alone");
+    }
+
+    #[test]
+    fn sources_already_in_the_line_are_left_out_and_breaks_become_spaces() {
+        let io = IoError::io(
+            "cad.stl",
+            std::io::Error::new(std::io::ErrorKind::NotFound, "no such file"),
+        );
+        // IoError::Io prints its source itself: it is not repeated
+        assert_eq!(one_line(&io), "cad.stl: no such file");
+        let e = chain(&["fit failed", "solver: step\nrejected", "rejected"]);
+        assert_eq!(one_line(&e), "fit failed: solver: step rejected");
+        let e = chain(&["a\r\nb", "c\rd"]);
+        assert_eq!(one_line(&e), "a b: c d");
+    }
+}

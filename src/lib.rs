@@ -34,3 +34,4 @@ pub mod regression;
 pub mod report;
 pub mod serve;
 pub mod simulate;
+pub mod stats;

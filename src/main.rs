@@ -72,20 +72,8 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             // one line: the error chain, outermost first (no backtrace even with RUST_BACKTRACE)
-            let chain: Vec<String> = e.chain().map(|c| c.to_string()).collect();
-            let mut line = String::from("warpfit: error: ");
-            let mut last = String::new();
-            for (i, c) in chain.iter().enumerate() {
-                if i > 0 && last.contains(c.as_str()) {
-                    continue;
-                }
-                if i > 0 {
-                    line.push_str(": ");
-                }
-                line.push_str(c);
-                last = c.clone();
-            }
-            eprintln!("{}", line.replace('\n', " "));
+            let chain: &(dyn std::error::Error + 'static) = e.as_ref();
+            eprintln!("warpfit: error: {}", warpfit::error::one_line(chain));
             ExitCode::from(1)
         }
     }

@@ -64,17 +64,7 @@ pub fn read_e57(path: &Path) -> Result<Vec<Point3>, IoError> {
 
 /// The crate's error with its causes, on one line.
 fn e57_text(e: &::e57::Error) -> String {
-    let mut s = e.to_string();
-    let mut source = std::error::Error::source(e);
-    while let Some(cause) = source {
-        let c = cause.to_string();
-        if !s.contains(&c) {
-            s.push_str(": ");
-            s.push_str(&c);
-        }
-        source = cause.source();
-    }
-    one_line(&s)
+    one_line(&crate::error::one_line(e))
 }
 
 #[cfg(test)]

@@ -165,23 +165,8 @@ fn run_one(inner: &Inner, id: &str) {
     lock(&inner.progress).remove(id);
 }
 
-/// One line of an error and its sources, outermost first, repeats left out (as `warpfit`
-/// prints it).
-pub fn one_line(e: &(dyn std::error::Error + 'static)) -> String {
-    let mut line = e.to_string();
-    let mut last = line.clone();
-    let mut src = e.source();
-    while let Some(s) = src {
-        let t = s.to_string();
-        if !last.contains(t.as_str()) {
-            line.push_str(": ");
-            line.push_str(&t);
-        }
-        last = t;
-        src = s.source();
-    }
-    line.replace('\n', " ")
-}
+/// One line of an error and its sources, as `warpfit` prints it.
+pub use crate::error::one_line;
 
 /// Replaces the store's own file paths in a message by the names the client gave.
 pub fn client_message(message: &str, names: &[(String, String)]) -> String {
