@@ -466,6 +466,28 @@ pub fn simulate_scan_with_progress(
     }
     stats.surface_points = surface.len();
 
+    let (points, ray_dirs, is_out) = mix_outliers(surface, &bbox, opts, &mut stats);
+    Ok(SimulatedScan {
+        points,
+        scan_to_cad: cad_to_scan.inverse(),
+        outlier: is_out,
+        ray_dirs,
+        table_z: bbox.min[2],
+        passes,
+        stats,
+    })
+}
+
+/// The surface points (with their ray directions) with outliers mixed in at seeded slots: a
+/// fraction `opts.outlier_fraction` of the output, uniform over `bbox` (scanner frame) grown
+/// by [`OUTLIER_MARGIN`] (ray direction zero). Returns the points, their ray directions and
+/// which are outliers, and counts the outliers in `stats`.
+fn mix_outliers(
+    surface: Vec<(Point3, Vector3)>,
+    bbox: &Cuboid,
+    opts: &ScanOptions,
+    stats: &mut ScanStats,
+) -> (Vec<Point3>, Vec<Vector3>, Vec<bool>) {
     // outliers: a fraction f of the total, so n_out = f/(1−f) · n_surface
     let f = opts.outlier_fraction;
     let n_out = (f / (1.0 - f) * surface.len() as f64).round() as usize;
@@ -506,15 +528,7 @@ pub fn simulate_scan_with_progress(
             ray_dirs.push(u);
         }
     }
-    Ok(SimulatedScan {
-        points,
-        scan_to_cad: cad_to_scan.inverse(),
-        outlier: is_out,
-        ray_dirs,
-        table_z: bbox.min[2],
-        passes,
-        stats,
-    })
+    (points, ray_dirs, is_out)
 }
 
 /// Lanes, levels and sweeps that cover `bbox` (scanner frame).
