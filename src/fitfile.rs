@@ -78,6 +78,12 @@ impl Registration {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EffectRecord {
     pub effect: String,
+    /// The name of the region (regions file) the effect acts on.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub name: Option<String>,
+    /// The body of the CAD that region lies in, where the regions file names one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub body: Option<usize>,
     pub region: Cuboid,
     /// Parameter values by the names of EFFECTS.md; `null` where the scan cannot tell.
     pub params: IndexMap<String, Option<f64>>,
@@ -111,6 +117,8 @@ impl EffectRecord {
             .collect();
         EffectRecord {
             effect: inst.effect().name().to_string(),
+            name: None,
+            body: None,
             region: *inst.region(),
             params,
             std_error: IndexMap::new(),

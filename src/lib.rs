@@ -30,6 +30,7 @@ pub mod parts;
 pub mod plot;
 pub mod progress;
 pub mod recipe;
+pub mod regions;
 pub mod registration;
 pub mod regression;
 pub mod report;

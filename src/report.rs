@@ -62,6 +62,8 @@ pub fn fit_file(
         .iter()
         .map(|fe| {
             let mut rec = EffectRecord::from_instance(&fe.instance);
+            rec.name = fe.region_name.clone();
+            rec.body = fe.body;
             for (m, spec) in fe.instance.effect().params().iter().enumerate() {
                 if let Some(reason) = &fe.null_reason[m] {
                     rec.params.insert(spec.name.to_string(), None);

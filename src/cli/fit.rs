@@ -1,4 +1,4 @@
-//! `warpfit fit --cad CAD.stl --scan SCAN [--scan SCAN2 …] --effects LIST -o FIT.json`
+//! `warpfit fit --cad CAD.stl --scan SCAN [--scan SCAN2 …] --effects LIST|--regions FILE -o FIT.json`
 //! (INTERFACE.md): registers the views and fits the effects jointly; writes the fit file,
 //! a summary on the terminal and plots.
 
@@ -19,9 +19,14 @@ pub struct Args {
     /// A scan (PLY, XYZ, E57) in its scanner frame; repeat for several views of one part.
     #[arg(long, required = true)]
     scan: Vec<PathBuf>,
-    /// Comma-separated effects: curling, trapezoid, blocked_shrinkage, pincushion, shrinkage.
-    #[arg(long, value_delimiter = ',', required = true)]
+    /// Comma-separated effects: curling, trapezoid, blocked_shrinkage, pincushion, shrinkage,
+    /// each on the CAD's bounding box.
+    #[arg(long, value_delimiter = ',', required_unless_present = "regions")]
     effects: Vec<String>,
+    /// A regions file (JSON, INTERFACE.md "Regions"): effects on sub-cuboids of the part,
+    /// fitted jointly, each named after its region in the fit file. Instead of --effects.
+    #[arg(long, conflicts_with = "effects")]
+    regions: Option<PathBuf>,
     /// Output fit file (JSON).
     #[arg(short = 'o', long)]
     output: PathBuf,
@@ -91,7 +96,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         None => IndexMap::new(),
     };
     let bar = progress(args.quiet);
-    let fit = fitting::fit(&cad, &views, &args.effects, &FitOptions::default(), &bar)?;
+    let specs = match &args.regions {
+        Some(path) => warpfit::regions::RegionsFile::read(path)?
+            .effect_specs(&cad.bounding_box())
+            .map_err(|m| anyhow::anyhow!("{}: {m}", path.display()))?,
+        None => fitting::on_bounding_box(&args.effects, &cad.bounding_box()),
+    };
+    let fit = fitting::fit_effects(&cad, &views, &specs, &FitOptions::default(), &bar)?;
     bar.0.finish_and_clear();
     let file = warpfit::report::fit_file(&fit, &args.cad.display().to_string(), factors);
     file.write(&args.output)?;

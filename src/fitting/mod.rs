@@ -187,7 +187,7 @@ pub fn fit_effects(
     let (view_fits, n_inliers, sum_sq) = outcome::view_fits(&eng, &views, &settled.view_stats)?;
     Ok(Fit {
         views: view_fits,
-        effects: outcome::fitted_effects(&eng.effects, unc.std_errors, reasons),
+        effects: outcome::fitted_effects(&eng.effects, specs, unc.std_errors, reasons),
         param_names: unc.param_names,
         correlation: unc.correlation,
         termination: last.termination,

@@ -274,8 +274,11 @@ fn null_reason(
 ) -> String {
     let inst = &eng.effects[e];
     let spec = inst.effect().params()[m];
+    // the faces of the effect's own region (1 mm around it): a region whose telling faces
+    // were not scanned is named so even where the rest of the part was
+    let near = inst.region().grown(1.0);
     let mut faces = [0usize; 6];
-    for c in &cs.corr {
+    for c in cs.corr.iter().filter(|c| near.contains(&c.foot)) {
         let n = c.face_normal;
         let a = (0..3)
             .max_by(|i, j| n[*i].abs().total_cmp(&n[*j].abs()))

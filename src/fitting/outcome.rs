@@ -10,6 +10,7 @@ use super::engine::{CorrSet, Engine};
 use super::model::{self, apply};
 use super::observe::ViewStat;
 pub use super::solver::Termination;
+use super::spec::EffectSpec;
 use super::FitError;
 use crate::effects::EffectInstance;
 use crate::geometry::{Isometry3, Point3, Vector3};
@@ -21,6 +22,10 @@ pub struct FittedEffect {
     pub instance: EffectInstance,
     pub std_error: Vec<Option<f64>>,
     pub null_reason: Vec<Option<String>>,
+    /// The name of the region the effect acts on (regions file), if any.
+    pub region_name: Option<String>,
+    /// The body of that region, where the regions file names one.
+    pub body: Option<usize>,
 }
 
 /// Per-view registration and statistics.
@@ -128,17 +133,21 @@ pub(super) fn view_fits(
 /// The fitted effects with their standard errors and null reasons.
 pub(super) fn fitted_effects(
     effects: &[EffectInstance],
+    specs: &[EffectSpec],
     std_errors: Vec<Vec<Option<f64>>>,
     reasons: Vec<Vec<Option<String>>>,
 ) -> Vec<FittedEffect> {
     effects
         .iter()
+        .zip(specs)
         .zip(std_errors)
         .zip(reasons)
-        .map(|((inst, std_error), null_reason)| FittedEffect {
+        .map(|(((inst, spec), std_error), null_reason)| FittedEffect {
             instance: inst.clone(),
             std_error,
             null_reason,
+            region_name: spec.region.clone(),
+            body: spec.body,
         })
         .collect()
 }

@@ -17,6 +17,9 @@ pub struct EffectSpec {
     pub frame: Frame,
     /// The region it covers, where the fit has regions.
     pub region: Option<String>,
+    /// The body (connected component of the CAD) the region lies in, where the regions
+    /// file names one.
+    pub body: Option<usize>,
 }
 
 impl EffectSpec {
@@ -27,6 +30,7 @@ impl EffectSpec {
             cuboid: *cuboid,
             frame: Frame::Cad,
             region: None,
+            body: None,
         }
     }
 }

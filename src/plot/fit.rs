@@ -1314,6 +1314,8 @@ mod tests {
                 instance: inst,
                 std_error: vec![Some(1e-3); np],
                 null_reason: vec![None; np],
+                region_name: None,
+                body: None,
             }],
             correlation: DMatrix::identity(np, np),
             termination: Termination::CostTolerance,
