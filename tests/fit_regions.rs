@@ -1,0 +1,158 @@
+//! Effects on regions of one part (issue 12 item 1): a bar with a tower on it, curling on
+//! the bar and the trapezoid only on the tower, planted in the simulator and scanned in two
+//! views (upright and upside down, each in its own table pose). The fit from the regions
+//! file must give every region's parameters within the tolerances of issue 3
+//! (`common::check_params`) and each view's registration within 0.02 mm at the corners.
+
+mod common;
+
+use warpfit::effects::{effect_by_name, EffectInstance, Frame};
+use warpfit::fitting::{fit_effects, FitOptions, View};
+use warpfit::geometry::{Cuboid, Point3, Vector3};
+use warpfit::mesh::TriMesh;
+use warpfit::progress::NoProgress;
+use warpfit::recipe::Recipe;
+use warpfit::regions::RegionsFile;
+use warpfit::simulate::{simulate_scan, ScanOptions, TablePose};
+
+const REGIONS: &str = r#"{ "regions": [
+    { "name": "bar",   "min": [0, 0, 0],  "max": [95, 20, 8],  "effects": ["curling"] },
+    { "name": "tower", "min": [25, 0, 8], "max": [50, 20, 30], "effects": ["trapezoid"] }
+] }"#;
+
+/// The bar 95 × 20 × 8 mm with a tower 25 × 20 × 22 mm on it at x = 25…50: the profile in
+/// the XZ plane extruded along Y, a closed mesh with outward normals.
+fn bar_with_tower() -> TriMesh {
+    let profile = [
+        [0.0, 0.0],
+        [95.0, 0.0],
+        [95.0, 8.0],
+        [50.0, 8.0],
+        [50.0, 30.0],
+        [25.0, 30.0],
+        [25.0, 8.0],
+        [0.0, 8.0],
+    ];
+    let n = profile.len() as u32;
+    let mut v = Vec::new();
+    for y in [0.0, 20.0] {
+        v.extend(profile.iter().map(|[x, z]| Point3::new(*x, y, *z)));
+    }
+    // the −Y face, counter-clockwise in (x, z); the +Y face reversed
+    let face = [
+        [0, 1, 2],
+        [0, 2, 3],
+        [0, 3, 6],
+        [0, 6, 7],
+        [6, 3, 4],
+        [6, 4, 5],
+    ];
+    let mut t = Vec::new();
+    for [a, b, c] in face {
+        t.push([a, b, c]);
+        t.push([n + a, n + c, n + b]);
+    }
+    for i in 0..n {
+        let j = (i + 1) % n;
+        t.push([i, n + i, n + j]);
+        t.push([i, n + j, j]);
+    }
+    TriMesh::new(v, t).unwrap()
+}
+
+fn scan(cad: &TriMesh, truth: &Recipe, pose: TablePose, seed: u64) -> View {
+    let opts = ScanOptions {
+        noise_sigma: 0.025,
+        outlier_fraction: 0.01,
+        seed,
+        spacing: 0.6,
+        max_edge: 1.0,
+        pose: Some(pose),
+        ..ScanOptions::default()
+    };
+    let s = simulate_scan(cad, truth, &opts).unwrap();
+    View {
+        name: format!("view seed {seed}"),
+        points: s.points,
+        initial: Some(s.scan_to_cad),
+    }
+}
+
+/// The mesh is closed and has the volume of its two boxes (the oracle of the test part).
+#[test]
+fn the_bar_with_tower_is_a_closed_mesh() {
+    let m = bar_with_tower();
+    assert!(m.is_closed());
+    assert!((m.signed_volume() - (95.0 * 20.0 * 8.0 + 25.0 * 20.0 * 22.0)).abs() < 1e-6);
+}
+
+#[test]
+fn bar_with_tower_curling_on_the_bar_trapezoid_on_the_tower_two_views() {
+    const SEED: u64 = 71;
+    let cad = bar_with_tower();
+    let regions = RegionsFile::parse(REGIONS).unwrap();
+    let specs = regions.effect_specs(&cad.bounding_box()).unwrap();
+    let truth_params = [vec![27.5, 0.42, 0.245], vec![0.12, 6.0]];
+    let truth = Recipe::new(
+        specs
+            .iter()
+            .zip(&truth_params)
+            .map(|(s, p)| {
+                EffectInstance::new(effect_by_name(&s.effect).unwrap(), s.cuboid, p.clone())
+            })
+            .collect::<Result<Vec<_>, _>>()
+            .unwrap(),
+    );
+    let pose = |turn_deg: f64, tilt_deg: [f64; 2], offset: [f64; 3], upside_down: bool| TablePose {
+        turn_deg,
+        tilt_deg,
+        offset: Vector3::new(offset[0], offset[1], offset[2]),
+        upside_down,
+    };
+    let truths = [
+        pose(131.0, [1.2, -0.5], [-110.0, 30.0, 3.0], false),
+        pose(-55.0, [-0.7, 0.4], [50.0, -80.0, 1.0], true),
+    ];
+    let mut views: Vec<View> = truths
+        .iter()
+        .enumerate()
+        .map(|(i, p)| scan(&cad, &truth, p.clone(), SEED + i as u64))
+        .collect();
+    // the true registrations, kept for the check; the fit must find its own
+    let true_poses: Vec<_> = views
+        .iter_mut()
+        .map(|v| v.initial.take().unwrap())
+        .collect();
+    let fit = fit_effects(&cad, &views, &specs, &FitOptions::default(), &NoProgress).unwrap();
+
+    let names: Vec<_> = fit
+        .effects
+        .iter()
+        .map(|e| e.region_name.as_deref())
+        .collect();
+    assert_eq!(names, [Some("bar"), Some("tower")]);
+    assert_eq!(fit.effects[1].instance.frame(), Frame::Cad);
+    assert_eq!(
+        fit.effects[1].instance.region(),
+        &Cuboid::new([25.0, 0.0, 8.0], [50.0, 20.0, 30.0]).unwrap()
+    );
+    let file = warpfit::report::fit_file(&fit, "bar-with-tower.stl", Default::default());
+    assert_eq!(file.effects[0].name.as_deref(), Some("bar"));
+    assert_eq!(file.effects[1].name.as_deref(), Some("tower"));
+
+    let bbox = cad.bounding_box();
+    let mut report = String::new();
+    let mut reg_ok = true;
+    for (i, (vf, t)) in fit.views.iter().zip(&true_poses).enumerate() {
+        // the part is not symmetric under the 180° turn: the straight pose must be the one
+        let (e, turned) = common::corner_error(&bbox, &vf.scan_to_cad, t);
+        report.push_str(&format!(
+            "view {i}: corner error {e:.4} mm, turned {turned}\n"
+        ));
+        reg_ok &= e <= 0.02 && !turned;
+    }
+    match common::check_params(&fit, &truth, &[], &[], false) {
+        Ok(r) if reg_ok => eprintln!("{r}{report}"),
+        Ok(r) | Err(r) => panic!("{r}{report}"),
+    }
+}
