@@ -78,6 +78,31 @@ fn scan(cad: &TriMesh, truth: &Recipe, pose: TablePose, seed: u64) -> View {
     }
 }
 
+/// The planted truth on the regions of [`REGIONS`]: curling (d, h1, h2) on the bar and
+/// trapezoid (b, h) on the tower, the numbers of issue 12.
+fn truth_on(specs: &[warpfit::fitting::EffectSpec]) -> Recipe {
+    let truth_params = [vec![27.5, 0.42, 0.245], vec![0.12, 6.0]];
+    Recipe::new(
+        specs
+            .iter()
+            .zip(&truth_params)
+            .map(|(s, p)| {
+                EffectInstance::new(effect_by_name(&s.effect).unwrap(), s.cuboid, p.clone())
+            })
+            .collect::<Result<Vec<_>, _>>()
+            .unwrap(),
+    )
+}
+
+fn pose(turn_deg: f64, tilt_deg: [f64; 2], offset: [f64; 3], upside_down: bool) -> TablePose {
+    TablePose {
+        turn_deg,
+        tilt_deg,
+        offset: Vector3::new(offset[0], offset[1], offset[2]),
+        upside_down,
+    }
+}
+
 /// The mesh is closed and has the volume of its two boxes (the oracle of the test part).
 #[test]
 fn the_bar_with_tower_is_a_closed_mesh() {
@@ -155,4 +180,136 @@ fn bar_with_tower_curling_on_the_bar_trapezoid_on_the_tower_two_views() {
         Ok(r) if reg_ok => eprintln!("{r}{report}"),
         Ok(r) | Err(r) => panic!("{r}{report}"),
     }
+}
+
+/// Observability per region: scanned from above only, the bar's down skin is unseen, so the
+/// bar's `curling.h1` is null with a reason that names it; the tower's trapezoid, whose end
+/// faces were scanned, is still fitted within tolerance.
+#[test]
+fn an_unseen_down_skin_nulls_the_bars_h1_only() {
+    const SEED: u64 = 83;
+    let cad = bar_with_tower();
+    let specs = RegionsFile::parse(REGIONS)
+        .unwrap()
+        .effect_specs(&cad.bounding_box())
+        .unwrap();
+    let truth = truth_on(&specs);
+    let mut view = scan(
+        &cad,
+        &truth,
+        pose(40.0, [0.8, 0.3], [20.0, 10.0, 2.0], false),
+        SEED,
+    );
+    view.initial = None;
+    let fit = fit_effects(&cad, &[view], &specs, &FitOptions::default(), &NoProgress).unwrap();
+    let unobservable = vec!["curling.h1".to_string()];
+    let report = common::check_params(&fit, &truth, &unobservable, &[], false)
+        .unwrap_or_else(|r| panic!("{r}"));
+    let reason = fit.effects[0].null_reason[1].as_deref().unwrap();
+    assert!(reason.contains("down skin"), "{reason}\n{report}");
+    assert!(
+        fit.effects[1].null_reason.iter().all(|r| r.is_none()),
+        "{report}"
+    );
+}
+
+fn warpfit(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_warpfit"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+/// `warpfit fit --regions` end to end: the fit file names each effect's region and carries
+/// the planted parameters; a bad regions file, or `--regions` with `--effects`, is a one-line
+/// error naming the file (or the clash) and nothing is written.
+#[test]
+fn cli_fit_with_a_regions_file() {
+    let dir = std::env::temp_dir().join(format!("warpfit-fit-regions-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let cad = bar_with_tower();
+    let stl = dir.join("bar-tower.stl");
+    warpfit::io::write_stl(&stl, &cad).unwrap();
+    let regions = dir.join("regions.json");
+    std::fs::write(&regions, REGIONS).unwrap();
+    let specs = RegionsFile::read(&regions)
+        .unwrap()
+        .effect_specs(&cad.bounding_box())
+        .unwrap();
+    let truth = truth_on(&specs);
+    let mut scans = Vec::new();
+    for (i, p) in [
+        pose(131.0, [1.2, -0.5], [-110.0, 30.0, 3.0], false),
+        pose(-55.0, [-0.7, 0.4], [50.0, -80.0, 1.0], true),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let v = scan(&cad, &truth, p, 91 + i as u64);
+        let path = dir.join(format!("view{i}.ply"));
+        warpfit::io::write_ply(&path, &v.points, true).unwrap();
+        scans.push(path.display().to_string());
+    }
+    let out = dir.join("fit.json");
+    let (s, r, o) = (
+        stl.display().to_string(),
+        regions.display().to_string(),
+        out.display().to_string(),
+    );
+    let base = [
+        "fit",
+        "--cad",
+        &s,
+        "--scan",
+        &scans[0],
+        "--scan",
+        &scans[1],
+        "-o",
+        &o,
+        "--no-plots",
+        "-q",
+    ];
+
+    let bad = dir.join("bad-regions.json");
+    std::fs::write(
+        &bad,
+        r#"{"regions": [{"name": "bar", "effects": ["curl"]}]}"#,
+    )
+    .unwrap();
+    let b = bad.display().to_string();
+    let res = warpfit(&[&base[..], &["--regions", &b]].concat());
+    let err = String::from_utf8_lossy(&res.stderr);
+    assert!(
+        !res.status.success() && err.contains("bad-regions.json") && err.contains("curl"),
+        "{err}"
+    );
+    assert!(!out.exists());
+    let res = warpfit(&[&base[..], &["--regions", &r, "--effects", "curling"]].concat());
+    assert!(!res.status.success());
+    assert!(String::from_utf8_lossy(&res.stderr).contains("--effects"));
+
+    let res = warpfit(&[&base[..], &["--regions", &r]].concat());
+    assert!(
+        res.status.success(),
+        "{}",
+        String::from_utf8_lossy(&res.stderr)
+    );
+    let file = warpfit::fitfile::FitFile::read(&out).unwrap();
+    let names: Vec<_> = file.effects.iter().map(|e| e.name.as_deref()).collect();
+    assert_eq!(names, [Some("bar"), Some("tower")]);
+    let text = std::fs::read_to_string(&out).unwrap();
+    assert!(text.contains("\"name\": \"tower\""), "{text}");
+    for (rec, t) in file.effects.iter().zip(&truth.items) {
+        for (spec, tv) in t.instance.effect().params().iter().zip(t.instance.params()) {
+            let v = rec.params[spec.name].unwrap();
+            let tol = common::tolerance(&rec.effect, spec.name, spec.kind);
+            assert!(
+                (v - tv).abs() <= tol,
+                "{}.{}: {v} vs {tv}",
+                rec.effect,
+                spec.name
+            );
+        }
+    }
+    std::fs::remove_dir_all(&dir).ok();
 }
