@@ -202,21 +202,14 @@ fn nice_step(span: f64, n: f64) -> f64 {
         .unwrap_or(10.0 * mag)
 }
 
-/// Linear-interpolated quantile of sorted values.
+/// The type-7 quantile of sorted values ([`crate::stats`]), NaN when there are none.
 fn quantile(sorted: &[f64], q: f64) -> f64 {
-    match sorted.len() {
-        0 => f64::NAN,
-        1 => sorted[0],
-        n => {
-            let x = q.clamp(0.0, 1.0) * (n - 1) as f64;
-            let i = (x.floor() as usize).min(n - 2);
-            let f = x - i as f64;
-            sorted[i] + f * (sorted[i + 1] - sorted[i])
-        }
-    }
+    crate::stats::quantile_sorted(sorted, q).unwrap_or(f64::NAN)
 }
 
+/// The values without NaN, sorted ascending.
 fn sorted(mut v: Vec<f64>) -> Vec<f64> {
+    v.retain(|x| !x.is_nan());
     v.sort_by(f64::total_cmp);
     v
 }

@@ -69,7 +69,11 @@
 //! for that material is predicted but flagged, never silently.
 
 pub mod curve;
+pub mod design;
+pub mod diagnostics;
 pub mod model;
+pub mod selection;
+pub mod solver;
 pub mod stats;
 pub mod study;
 pub mod synth;
@@ -237,9 +241,9 @@ pub fn base_setting(study: &Study) -> Base {
 }
 
 /// Groups the study rows of one (effect, param) by setting.
-fn param_data(study: &Study, effect: &str, param: &str) -> model::ParamData {
+fn param_data(study: &Study, effect: &str, param: &str) -> design::ParamData {
     let mut materials: Vec<String> = Vec::new();
-    let mut settings: Vec<model::SettingData> = Vec::new();
+    let mut settings: Vec<design::SettingData> = Vec::new();
     for r in study
         .rows
         .iter()
@@ -261,7 +265,7 @@ fn param_data(study: &Study, effect: &str, param: &str) -> model::ParamData {
                 s.values.push(r.value);
                 s.std_errors.push(r.std_error);
             }
-            None => settings.push(model::SettingData {
+            None => settings.push(design::SettingData {
                 material: m,
                 x,
                 values: vec![r.value],
@@ -269,7 +273,7 @@ fn param_data(study: &Study, effect: &str, param: &str) -> model::ParamData {
             }),
         }
     }
-    model::ParamData {
+    design::ParamData {
         effect: effect.to_string(),
         param: param.to_string(),
         materials,

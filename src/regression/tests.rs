@@ -13,10 +13,9 @@ fn rel_err(pred: f64, truth: f64, base: f64) -> f64 {
     (pred - truth).abs() / truth.abs().max(RELATIVE_FLOOR * base.abs())
 }
 
-fn quantile(v: &mut [f64], q: f64) -> f64 {
-    v.sort_by(f64::total_cmp);
-    let i = ((v.len() - 1) as f64 * q).round() as usize;
-    v[i]
+/// The `q`-quantile of the errors ([`crate::stats`]; there is at least one).
+fn quantile(v: &[f64], q: f64) -> f64 {
+    crate::stats::quantile(v, q).unwrap_or(f64::NAN)
 }
 
 #[test]
@@ -75,14 +74,14 @@ fn planted_trends_are_predicted_at_unstudied_settings() {
         }
         covered += cov_param;
         n += probes.len();
-        let mut ep = e_param.clone();
+        let ep = &e_param;
         eprintln!(
             "{}.{}: median {:.2} %, p90 {:.2} %, max {:.2} %, coverage {:.1} %",
             t.effect,
             t.param,
-            100.0 * quantile(&mut ep, 0.5),
-            100.0 * quantile(&mut ep, 0.9),
-            100.0 * quantile(&mut ep, 1.0),
+            100.0 * quantile(ep, 0.5),
+            100.0 * quantile(ep, 0.9),
+            100.0 * quantile(ep, 1.0),
             100.0 * cov_param as f64 / probes.len() as f64
         );
         errs.extend(e_param);
@@ -101,8 +100,8 @@ fn planted_trends_are_predicted_at_unstudied_settings() {
             assert!(p.value < 0.0 && p.hi < 0.0, "seed {seed}: {s:?}: {p:?}");
         }
     }
-    let med = quantile(&mut errs, 0.5);
-    let p90 = quantile(&mut errs, 0.9);
+    let med = quantile(&errs, 0.5);
+    let p90 = quantile(&errs, 0.9);
     let coverage = covered as f64 / n as f64;
     let new_coverage = new_covered as f64 / n as f64;
     eprintln!(
@@ -113,6 +112,22 @@ fn planted_trends_are_predicted_at_unstudied_settings() {
         100.0 * new_coverage
     );
     assert!(med <= 0.06, "seed {seed}: median relative error {med}");
+    if seed == 20_251 {
+        // the README's figures ("a median error of 1.5 % and a 90th percentile of 5.6 %,
+        // … cover the truth 98 % of the time") are this seed's
+        assert!(
+            (0.0135..=0.0165).contains(&med),
+            "seed {seed}: median {med}, the README says 1.5 %"
+        );
+        assert!(
+            (0.052..=0.060).contains(&p90),
+            "seed {seed}: 90th percentile {p90}, the README says 5.6 %"
+        );
+        assert!(
+            (0.97..=0.99).contains(&coverage),
+            "seed {seed}: coverage {coverage}, the README says 98 %"
+        );
+    }
     assert!(p90 <= 0.15, "seed {seed}: 90th percentile {p90}");
     assert!(coverage >= 0.80, "seed {seed}: coverage {coverage}");
     // as prediction intervals for a new print they are calibrated: neither too narrow nor
