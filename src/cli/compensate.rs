@@ -10,12 +10,15 @@ use std::time::Instant;
 
 use anyhow::Context;
 use serde_json::json;
-use warpfit::compensation::plan::read_fits;
+use warpfit::compensation::plan::{read_fits, FactorSource, Plan};
 use warpfit::compensation::plot::plot_profile;
+use warpfit::compensation::predict::Prediction;
 use warpfit::compensation::{
-    compensate, parse_factor_list, plan, predict, CompensateOptions, CompensationError, Method,
-    PlanOptions, PredictOptions, DEFAULT_MAX_TRIANGLES, DEFAULT_TOLERANCE,
+    compensate, parse_factor_list, plan, predict, CompensateOptions, Compensated,
+    CompensationError, Method, PlanOptions, PredictOptions, DEFAULT_MAX_TRIANGLES,
+    DEFAULT_TOLERANCE,
 };
+use warpfit::io::MeshRead;
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -65,16 +68,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if !(args.tolerance.is_finite() && args.tolerance > 0.0) {
         return Err(CompensationError::Tolerance(args.tolerance).into());
     }
-    let mut factors = indexmap::IndexMap::new();
-    for list in &args.factors {
-        for (name, f) in parse_factor_list(list)? {
-            if factors.insert(name.clone(), f).is_some() {
-                anyhow::bail!("factor for '{name}' is given twice");
-            }
-        }
-    }
+    let factors = factor_options(&args.factors)?;
     let read = warpfit::io::read_mesh(&args.cad)?;
-    let cad = read.mesh;
     let fits = read_fits(&args.fits)?;
     let plan = plan(
         &fits,
@@ -89,24 +84,71 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         max_triangles: args.max_triangles,
     };
     let started = Instant::now();
-    let comp = compensate(&cad, &plan.compensation, &opts)
+    let comp = compensate(&read.mesh, &plan.compensation, &opts)
         .with_context(|| format!("compensating {}", args.cad.display()))?;
     let compensate_s = started.elapsed().as_secs_f64();
     let started = Instant::now();
-    let pred = predict(&cad, &comp, &plan.forward, &PredictOptions::default())?;
+    let pred = predict(&read.mesh, &comp, &plan.forward, &PredictOptions::default())?;
     let predict_s = started.elapsed().as_secs_f64();
-    let (rms_ratio, max_ratio) = pred.ratios();
 
-    let report_path = args
-        .report
-        .clone()
-        .unwrap_or_else(|| beside(&args.output, ".report.json"));
-    let plot_path = args
-        .plot
-        .clone()
-        .unwrap_or_else(|| beside(&args.output, ".deviation.png"));
+    let outputs = Outputs {
+        report: args
+            .report
+            .clone()
+            .unwrap_or_else(|| beside(&args.output, ".report.json")),
+        plot: args
+            .plot
+            .clone()
+            .unwrap_or_else(|| beside(&args.output, ".deviation.png")),
+    };
+    let report = report_json(&args, &read, &plan, &comp, &pred, &outputs);
+    let text = serde_json::to_string_pretty(&report)?;
+    write_outputs(&args, &comp, &pred, &text, &outputs)?;
+
+    print_refinement(&args, &comp, compensate_s);
+    print_plan(&plan);
+    print_prediction(&plan, &pred, predict_s);
+    println!(
+        "report: {}, plot: {}",
+        outputs.report.display(),
+        outputs.plot.display()
+    );
+    Ok(())
+}
+
+/// The `--factor NAME=F,…` lists merged; a name given twice is an error.
+fn factor_options(lists: &[String]) -> anyhow::Result<indexmap::IndexMap<String, f64>> {
+    let mut factors = indexmap::IndexMap::new();
+    for list in lists {
+        for (name, f) in parse_factor_list(list)? {
+            if factors.insert(name.clone(), f).is_some() {
+                anyhow::bail!("factor for '{name}' is given twice");
+            }
+        }
+    }
+    Ok(factors)
+}
+
+/// Where the report and the plot go.
+struct Outputs {
+    report: PathBuf,
+    plot: PathBuf,
+}
+
+/// `OUT.report.json`: the recipe, triangle counts, what was left uncompensated and the
+/// predicted deviation before and after.
+fn report_json(
+    args: &Args,
+    read: &MeshRead,
+    plan: &Plan,
+    comp: &Compensated,
+    pred: &Prediction,
+    outputs: &Outputs,
+) -> serde_json::Value {
+    let (rms_ratio, max_ratio) = pred.ratios();
+    let cad = &read.mesh;
     let st = &comp.stats;
-    let report = json!({
+    json!({
         "schema": "warpfit.compensation/1",
         "cad": args.cad.display().to_string(),
         "fits": args.fits.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
@@ -130,13 +172,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             "ratio": { "rms": rms_ratio, "max": max_ratio },
             "profile_x": pred.profile,
         },
-        "plot": plot_path.display().to_string(),
-    });
-    let text = serde_json::to_string_pretty(&report)?;
+        "plot": outputs.plot.display().to_string(),
+    })
+}
 
+/// Writes the STL, the report and the plot; on a failure removes what was written.
+fn write_outputs(
+    args: &Args,
+    comp: &Compensated,
+    pred: &Prediction,
+    report: &str,
+    outputs: &Outputs,
+) -> anyhow::Result<()> {
     warpfit::io::write_stl(&args.output, &comp.mesh)?;
     let written = [args.output.clone()];
-    let rest = warpfit::io::write_atomic(&report_path, text.as_bytes())
+    let rest = warpfit::io::write_atomic(&outputs.report, report.as_bytes())
         .map_err(anyhow::Error::from)
         .and_then(|()| {
             let title = format!(
@@ -147,8 +197,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     .unwrap_or_default(),
                 args.method
             );
-            plot_profile(&plot_path, &pred, &title).map_err(|e| {
-                let _ = std::fs::remove_file(&report_path);
+            plot_profile(&outputs.plot, pred, &title).map_err(|e| {
+                let _ = std::fs::remove_file(&outputs.report);
                 anyhow::Error::from(e)
             })
         });
@@ -158,7 +208,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
         return Err(e);
     }
+    Ok(())
+}
 
+/// The refinement: triangles in and out, passes, chordal error, time.
+fn print_refinement(args: &Args, comp: &Compensated, seconds: f64) {
+    let st = &comp.stats;
     println!(
         "{}: {} compensation, tolerance {} mm: {} → {} triangles ({} refinement passes, max chordal error {:.4} mm, {:.2} s)",
         args.output.display(),
@@ -168,7 +223,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         st.output_triangles,
         st.passes,
         st.max_chordal_error,
-        compensate_s
+        seconds
     );
     if st.unresolved_triangles > 0 {
         println!(
@@ -176,6 +231,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             st.unresolved_triangles, args.tolerance
         );
     }
+}
+
+/// What was compensated (with which factor, from where) and what was left out and why.
+fn print_plan(plan: &Plan) {
     println!("compensated:");
     for e in plan.effects.iter().filter(|e| e.compensated) {
         let params: Vec<String> = e
@@ -190,9 +249,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             e.index,
             e.factor,
             match e.factor_from {
-                warpfit::compensation::plan::FactorSource::Default => "default",
-                warpfit::compensation::plan::FactorSource::FitFile => "fit file",
-                warpfit::compensation::plan::FactorSource::Option => "--factor",
+                FactorSource::Default => "default",
+                FactorSource::FitFile => "fit file",
+                FactorSource::Option => "--factor",
             },
             params.join(" ")
         );
@@ -218,9 +277,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             );
         }
     }
+}
+
+/// The predicted deviation of a print before and after compensation.
+fn print_prediction(plan: &Plan, pred: &Prediction, seconds: f64) {
+    let (rms_ratio, max_ratio) = pred.ratios();
     println!(
         "predicted by the fitted forward model (a simulated print, {} samples, {:.2} s):",
-        pred.samples, predict_s
+        pred.samples, seconds
     );
     println!(
         "  uncompensated: RMS {:.4} mm, max {:.4} mm from the nominal surface",
@@ -243,10 +307,4 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if !plan.uncompensated.is_empty() {
         println!("  (the prediction cannot see what the fit could not determine)");
     }
-    println!(
-        "report: {}, plot: {}",
-        report_path.display(),
-        plot_path.display()
-    );
-    Ok(())
 }

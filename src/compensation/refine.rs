@@ -128,38 +128,111 @@ pub fn refine(
     } else {
         f64::INFINITY
     };
-    let mut nominal = mesh.vertices().to_vec();
-    let mut mapped: Vec<Point3> = map_all(map, &nominal, false)
+    let nominal = mesh.vertices().to_vec();
+    let mapped: Vec<Point3> = map_all(map, &nominal, false)
         .map_err(|(vertex, source)| CompensationError::Vertex { vertex, source })?;
-    let mut evaluations = nominal.len();
-    let mut triangles = mesh.triangles().to_vec();
-    let mut fresh = vec![true; triangles.len()];
-    let mut error = vec![0.0f64; triangles.len()];
-    let mut passes = 0;
+    let n_triangles = mesh.triangles().len();
+    let mut state = Refinement {
+        evaluations: nominal.len(),
+        nominal,
+        mapped,
+        triangles: mesh.triangles().to_vec(),
+        fresh: vec![true; n_triangles],
+        error: vec![0.0f64; n_triangles],
+        passes: 0,
+    };
     loop {
-        let edges = EdgeTable::build(&triangles, nominal.len());
-        // Midpoints of the edges of new triangles: samples now, vertices if the edge splits.
+        let edges = EdgeTable::build(&state.triangles, state.nominal.len());
+        let edge_mid = state.sample_midpoints(&edges, map)?;
+        let mut edge_marked = state.evaluate_fresh(&edges, &edge_mid, map, opts, spacing)?;
+        if !edge_marked.iter().any(|m| *m) {
+            break;
+        }
+        state.passes += 1;
+        close_longest_edge(&state.triangles, &state.nominal, &edges, &mut edge_marked);
+        state.split_marked(&edges, &edge_marked, map, opts)?;
+    }
+    let error = &state.error;
+    let max_chordal_error = error.iter().copied().fold(0.0, f64::max);
+    let unresolved_triangles = error.iter().filter(|e| **e > opts.tolerance).count();
+    Ok(Refined {
+        stats: RefineStats {
+            input_triangles: n_triangles,
+            output_triangles: state.triangles.len(),
+            output_vertices: state.nominal.len(),
+            passes: state.passes,
+            max_chordal_error,
+            unresolved_triangles,
+            map_evaluations: state.evaluations,
+        },
+        nominal: state.nominal,
+        mapped: state.mapped,
+        triangles: state.triangles,
+    })
+}
+
+/// The mesh being refined: vertices (nominal and mapped), triangles, which triangles are new
+/// since the last evaluation and each one's estimated chordal error.
+struct Refinement {
+    nominal: Vec<Point3>,
+    mapped: Vec<Point3>,
+    triangles: Vec<[u32; 3]>,
+    fresh: Vec<bool>,
+    error: Vec<f64>,
+    evaluations: usize,
+    passes: usize,
+}
+
+impl Refinement {
+    /// The mapped midpoints of the edges of new triangles (samples now, vertices if the edge
+    /// splits), per edge; `None` for the edges of untouched triangles.
+    fn sample_midpoints(
+        &mut self,
+        edges: &EdgeTable,
+        map: &impl PointMap,
+    ) -> Result<Vec<Option<Point3>>, CompensationError> {
         let wanted: Vec<u32> = (0..edges.len() as u32)
-            .filter(|&e| edges.half_edges(e).iter().any(|&h| fresh[(h / 3) as usize]))
+            .filter(|&e| {
+                edges
+                    .half_edges(e)
+                    .iter()
+                    .any(|&h| self.fresh[(h / 3) as usize])
+            })
             .collect();
         let wanted_points: Vec<Point3> = wanted
             .iter()
-            .map(|&e| edges.midpoint(e, &nominal))
+            .map(|&e| edges.midpoint(e, &self.nominal))
             .collect();
         let wanted_mapped = map_all(map, &wanted_points, true).map_err(|(i, source)| {
             CompensationError::Sample {
                 triangle: edges.first_triangle(wanted[i]),
-                pass: passes,
+                pass: self.passes,
                 source,
             }
         })?;
-        evaluations += wanted.len();
+        self.evaluations += wanted.len();
         let mut edge_mid: Vec<Option<Point3>> = vec![None; edges.len()];
         for (e, m) in wanted.iter().zip(wanted_mapped) {
             edge_mid[*e as usize] = Some(m);
         }
+        Ok(edge_mid)
+    }
 
-        let todo: Vec<usize> = (0..triangles.len()).filter(|&t| fresh[t]).collect();
+    /// Evaluates every new triangle (in parallel, gathered in index order) and returns the
+    /// edges to split.
+    fn evaluate_fresh(
+        &mut self,
+        edges: &EdgeTable,
+        edge_mid: &[Option<Point3>],
+        map: &impl PointMap,
+        opts: &RefineOptions,
+        spacing: f64,
+    ) -> Result<Vec<bool>, CompensationError> {
+        let todo: Vec<usize> = (0..self.triangles.len())
+            .filter(|&t| self.fresh[t])
+            .collect();
+        let (nominal, mapped, triangles) = (&self.nominal, &self.mapped, &self.triangles);
+        let passes = self.passes;
         let evals: Vec<Result<TriangleEval, CompensationError>> = todo
             .par_iter()
             .map(|&t| {
@@ -168,7 +241,7 @@ pub fn refine(
                     let e = edges.edge_of(3 * t + i);
                     edge_mid[e as usize]
                 });
-                evaluate(&tri, &nominal, &mapped, &mids, map, opts, spacing).map_err(|source| {
+                evaluate(&tri, nominal, mapped, &mids, map, opts, spacing).map_err(|source| {
                     CompensationError::Sample {
                         triangle: t,
                         pass: passes,
@@ -178,103 +251,89 @@ pub fn refine(
             })
             .collect();
         let mut edge_marked = vec![false; edges.len()];
-        let mut any = false;
         for (&t, ev) in todo.iter().zip(evals) {
             let ev = ev?;
-            evaluations += ev.evaluations;
-            error[t] = ev.error;
-            fresh[t] = false;
+            self.evaluations += ev.evaluations;
+            self.error[t] = ev.error;
+            self.fresh[t] = false;
             for (i, marked) in ev.marks.iter().enumerate() {
                 if *marked {
                     edge_marked[edges.edge_of(3 * t + i) as usize] = true;
-                    any = true;
                 }
             }
         }
-        if !any {
-            break;
-        }
-        passes += 1;
-        close_longest_edge(&triangles, &nominal, &edges, &mut edge_marked);
+        Ok(edge_marked)
+    }
 
-        // The new triangle count, checked before anything is allocated.
-        let extra: usize = (0..triangles.len())
+    /// Splits every marked edge at its midpoint (one vertex per edge, in edge order, mapped
+    /// to full accuracy) and every triangle by its bisection pattern; refuses before
+    /// allocating when the result would exceed `opts.max_triangles`.
+    fn split_marked(
+        &mut self,
+        edges: &EdgeTable,
+        edge_marked: &[bool],
+        map: &impl PointMap,
+        opts: &RefineOptions,
+    ) -> Result<(), CompensationError> {
+        let extra: usize = (0..self.triangles.len())
             .map(|t| {
                 (0..3)
                     .filter(|&i| edge_marked[edges.edge_of(3 * t + i) as usize])
                     .count()
             })
             .sum();
-        if triangles.len() + extra > opts.max_triangles {
+        if self.triangles.len() + extra > opts.max_triangles {
             return Err(CompensationError::TooManyTriangles {
                 limit: opts.max_triangles,
                 tolerance: opts.tolerance,
             });
         }
-
-        // One midpoint vertex per marked edge, in edge order (deterministic ids), mapped
-        // to full accuracy.
         let split_edges: Vec<u32> = (0..edges.len() as u32)
             .filter(|&e| edge_marked[e as usize])
             .collect();
         let split_points: Vec<Point3> = split_edges
             .iter()
-            .map(|&e| edges.midpoint(e, &nominal))
+            .map(|&e| edges.midpoint(e, &self.nominal))
             .collect();
         let split_mapped = map_all(map, &split_points, false).map_err(|(i, source)| {
             CompensationError::Sample {
                 triangle: edges.first_triangle(split_edges[i]),
-                pass: passes,
+                pass: self.passes,
                 source,
             }
         })?;
-        evaluations += split_edges.len();
+        self.evaluations += split_edges.len();
         let mut mid_vertex = vec![u32::MAX; edges.len()];
         for ((e, p), m) in split_edges.iter().zip(split_points).zip(split_mapped) {
-            mid_vertex[*e as usize] = nominal.len() as u32;
-            nominal.push(p);
-            mapped.push(m);
+            mid_vertex[*e as usize] = self.nominal.len() as u32;
+            self.nominal.push(p);
+            self.mapped.push(m);
         }
 
-        let mut next = Vec::with_capacity(triangles.len() + extra);
-        let mut next_fresh = Vec::with_capacity(triangles.len() + extra);
-        let mut next_error = Vec::with_capacity(triangles.len() + extra);
-        for (t, tri) in triangles.iter().enumerate() {
+        let mut next = Vec::with_capacity(self.triangles.len() + extra);
+        let mut next_fresh = Vec::with_capacity(self.triangles.len() + extra);
+        let mut next_error = Vec::with_capacity(self.triangles.len() + extra);
+        for (t, tri) in self.triangles.iter().enumerate() {
             let mids: [u32; 3] =
                 std::array::from_fn(|i| mid_vertex[edges.edge_of(3 * t + i) as usize]);
             if mids.iter().all(|&m| m == u32::MAX) {
                 next.push(*tri);
                 next_fresh.push(false);
-                next_error.push(error[t]);
+                next_error.push(self.error[t]);
                 continue;
             }
-            let l = longest_edge(tri, &nominal);
+            let l = longest_edge(tri, &self.nominal);
             for child in split(tri, &mids, l) {
                 next.push(child);
                 next_fresh.push(true);
                 next_error.push(0.0);
             }
         }
-        triangles = next;
-        fresh = next_fresh;
-        error = next_error;
+        self.triangles = next;
+        self.fresh = next_fresh;
+        self.error = next_error;
+        Ok(())
     }
-    let max_chordal_error = error.iter().copied().fold(0.0, f64::max);
-    let unresolved_triangles = error.iter().filter(|e| **e > opts.tolerance).count();
-    Ok(Refined {
-        stats: RefineStats {
-            input_triangles: mesh.triangles().len(),
-            output_triangles: triangles.len(),
-            output_vertices: nominal.len(),
-            passes,
-            max_chordal_error,
-            unresolved_triangles,
-            map_evaluations: evaluations,
-        },
-        nominal,
-        mapped,
-        triangles,
-    })
 }
 
 /// Maps `points` in parallel (as error samples when `samples`); the first failure in index
