@@ -626,7 +626,7 @@ mod tests {
                 let h = 1e-6;
                 let ap = basis.eval_all_naive(x + h);
                 let am = basis.eval_all_naive(x - h);
-                for r in 0..basis.order() {
+                for (r, &dr) in d.iter().enumerate().take(basis.order()) {
                     let i = nz.first + r;
                     let fd = (ap[i] - am[i]) / (2.0 * h);
                     // the first derivative of an order-2 basis jumps at knots: skip those
@@ -634,9 +634,8 @@ mod tests {
                         continue;
                     }
                     assert!(
-                        (fd - d[r]).abs() < 1e-6 * (1.0 + fd.abs()),
-                        "seed {seed} x={x}: {fd} vs {}",
-                        d[r]
+                        (fd - dr).abs() < 1e-6 * (1.0 + fd.abs()),
+                        "seed {seed} x={x}: {fd} vs {dr}"
                     );
                 }
             }
@@ -665,16 +664,15 @@ mod tests {
             let h = 1e-6;
             let ap = make(d + h).eval_all_naive(x);
             let am = make(d - h).eval_all_naive(x);
-            for r in 0..3 {
+            for (r, &dr) in der.iter().enumerate().take(3) {
                 let i = nz.first + r;
                 let fd = (ap[i] - am[i]) / (2.0 * h);
                 if (x - d).abs() < 1e-4 || (x - (l - d)).abs() < 1e-4 {
                     continue;
                 }
                 assert!(
-                    (fd - der[r]).abs() < 1e-6,
-                    "seed {seed} d={d} x={x} i={i}: {fd} vs {}",
-                    der[r]
+                    (fd - dr).abs() < 1e-6,
+                    "seed {seed} d={d} x={x} i={i}: {fd} vs {dr}"
                 );
             }
         }

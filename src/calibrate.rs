@@ -309,6 +309,21 @@ mod tests {
         let se_g = ((r[0] * r[0] + r[1] * r[1]) / 1.0 / 0.125f64).sqrt();
         assert!((c.factors["curling"].gain_std_error.unwrap() - se_g).abs() < 1e-12);
         assert!((c.factors["curling"].std_error.unwrap() - se_g / (g * g)).abs() < 1e-12);
+        // the README's figures, to the digits it gives them: "curling 2.174 ± 0.095, blocked
+        // shrinkage 0.696 ± 0.006, trapezoid 1.111"
+        for (e, factor, se) in [
+            ("curling", 2.174, Some(0.095)),
+            ("blocked_shrinkage", 0.696, Some(0.006)),
+            ("trapezoid", 1.111, None),
+        ] {
+            let got = &c.factors[e];
+            assert!((got.factor - factor).abs() <= 5e-4, "{e}: {}", got.factor);
+            match (got.std_error, se) {
+                (Some(g), Some(want)) => assert!((g - want).abs() <= 5e-4, "{e}: ± {g}"),
+                (None, None) => {}
+                (g, want) => panic!("{e}: standard error {g:?}, the README says {want:?}"),
+            }
+        }
         assert_eq!(c.factors["trapezoid"].rows, 1);
         assert!(c.factors["trapezoid"].std_error.is_none());
         assert!(c.factors["trapezoid"].note.is_some());

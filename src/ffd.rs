@@ -290,9 +290,9 @@ impl Ffd {
             self.bases[2].order(),
         );
         let mut u = Vector3::zeros();
-        for c in 0..kz {
-            for b in 0..ky {
-                let wyz = wy[b] * wz[c];
+        for (c, &wzc) in wz.iter().enumerate().take(kz) {
+            for (b, &wyb) in wy.iter().enumerate().take(ky) {
+                let wyz = wyb * wzc;
                 let row = nx * (first[1] + b + ny * (first[2] + c)) + first[0];
                 let mut acc = Vector3::zeros();
                 for (a, w) in wx.iter().enumerate().take(kx) {

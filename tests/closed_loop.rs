@@ -48,7 +48,17 @@ fn deviation(printed: &TriMesh, nominal: &MeshDistance) -> (f64, f64) {
     (rms, d.iter().copied().fold(0.0, f64::max))
 }
 
-fn round_trip(case: &str, scan_args: &[&str], effects: &str) {
+/// What the README's closed-loop table states for a case: the uncompensated RMS and max
+/// (mm, to ±0.0005: they depend on the truth alone) and the compensated RMS and max with the
+/// tolerance each is asserted to (a change of that size is a real one).
+struct Stated {
+    rms0: f64,
+    max0: f64,
+    rms1: (f64, f64),
+    max1: (f64, f64),
+}
+
+fn round_trip(case: &str, scan_args: &[&str], effects: &str, readme: Stated) {
     let dir = tempfile::tempdir().unwrap();
     let cad_path = scans().join(format!("{case}.stl"));
     let fit_path = dir.path().join("fit.json");
@@ -103,19 +113,44 @@ fn round_trip(case: &str, scan_args: &[&str], effects: &str) {
     );
     eprintln!("{msg}");
     assert!(rms1 <= 0.05 * rms0 && max1 <= 0.10 * max0, "{msg}");
+    let near = |got: f64, (want, tol): (f64, f64)| (got - want).abs() <= tol;
+    assert!(
+        near(rms0, (readme.rms0, 5e-4))
+            && near(max0, (readme.max0, 5e-4))
+            && near(rms1, readme.rms1)
+            && near(max1, readme.max1),
+        "{msg}: the README's table says {} / {} → {} / {} mm",
+        readme.rms0,
+        readme.max0,
+        readme.rms1.0,
+        readme.max1.0
+    );
 }
 
 #[test]
 fn fitted_curl_compensates_the_bar() {
-    round_trip("bar-curl", &["bar-curl.ply"], "curling");
+    let readme = Stated {
+        rms0: 0.067,
+        max0: 0.400,
+        rms1: (0.00003, 0.00002),
+        max1: (0.00015, 0.00008),
+    };
+    round_trip("bar-curl", &["bar-curl.ply"], "curling", readme);
 }
 
 #[test]
 fn fitted_curl_and_trapezoid_from_two_views_compensate_the_slab() {
+    let readme = Stated {
+        rms0: 0.079,
+        max0: 0.460,
+        rms1: (0.0004, 0.0002),
+        max1: (0.0006, 0.0002),
+    };
     round_trip(
         "slab-curl-trap",
         &["slab-curl-trap.top.ply", "slab-curl-trap.bottom.ply"],
         "curling,trapezoid",
+        readme,
     );
 }
 

@@ -12,6 +12,8 @@
 
 mod common;
 
+use common::{corner_error_square, quarter_turn};
+
 use indicatif::ProgressBar;
 use warpfit::effects::{effect_by_name, EffectInstance};
 use warpfit::fitting::{fit, Fit, FitOptions, View};
@@ -349,34 +351,6 @@ fn frame_blocked_shrinkage_all_round() {
         &views,
         &[],
     );
-}
-
-/// Rotation by `k` quarter turns about the vertical centre line of `bbox` (CAD frame).
-fn quarter_turn(bbox: &Cuboid, k: usize) -> Isometry3 {
-    let c = bbox.center();
-    let r = nalgebra::UnitQuaternion::from_axis_angle(
-        &Vector3::z_axis(),
-        k as f64 * std::f64::consts::FRAC_PI_2,
-    );
-    let shift = c.coords - r * c.coords;
-    Isometry3::from_parts(nalgebra::Translation3::from(shift), r)
-}
-
-/// For a part with a square footprint: the corner error allowing any quarter turn `S_k`
-/// about the vertical centre line (`truth · fitted⁻¹ ≈ S_k`), and that `k`.
-fn corner_error_square(bbox: &Cuboid, fitted: &Isometry3, truth: &Isometry3) -> (f64, usize) {
-    (0..4)
-        .map(|k| {
-            let back = quarter_turn(bbox, k).inverse();
-            let e = bbox
-                .corners()
-                .iter()
-                .map(|x| (back * (truth * (fitted.inverse() * x)) - x).norm())
-                .fold(0.0, f64::max);
-            (e, k)
-        })
-        .min_by(|a, b| a.0.total_cmp(&b.0))
-        .unwrap()
 }
 
 /// The pincushion truth seen in a fitted CAD frame that is the true one turned by `S_k`:

@@ -43,15 +43,44 @@ pub fn corner_error(cad: &Cuboid, fitted: &Isometry3, truth: &Isometry3) -> (f64
     }
 }
 
-/// The truth parameter that a fitted one corresponds to when the fitted pose is turned 180°
-/// about Z: the faces at x0 and x1 (y0 and y1) swap.
-fn turned_name(param: &str) -> &str {
-    match param {
-        "t_xneg" => "t_xpos",
-        "t_xpos" => "t_xneg",
-        "t_yneg" => "t_ypos",
-        "t_ypos" => "t_yneg",
-        p => p,
+/// Rotation by `k` quarter turns about the vertical centre line of `bbox` (CAD frame).
+pub fn quarter_turn(bbox: &Cuboid, k: usize) -> Isometry3 {
+    let c = bbox.center();
+    let r = nalgebra::UnitQuaternion::from_axis_angle(
+        &nalgebra::Vector3::z_axis(),
+        k as f64 * std::f64::consts::FRAC_PI_2,
+    );
+    let shift = c.coords - r * c.coords;
+    Isometry3::from_parts(nalgebra::Translation3::from(shift), r)
+}
+
+/// For a part with a square footprint: the corner error allowing any quarter turn `S_k`
+/// about the vertical centre line (`truth · fitted⁻¹ ≈ S_k`), and that `k`.
+pub fn corner_error_square(bbox: &Cuboid, fitted: &Isometry3, truth: &Isometry3) -> (f64, usize) {
+    (0..4)
+        .map(|k| {
+            let back = quarter_turn(bbox, k).inverse();
+            let e = bbox
+                .corners()
+                .iter()
+                .map(|x| (back * (truth * (fitted.inverse() * x)) - x).norm())
+                .fold(0.0, f64::max);
+            (e, k)
+        })
+        .min_by(|a, b| a.0.total_cmp(&b.0))
+        .unwrap()
+}
+
+/// The truth parameter that a fitted one corresponds to when the fitted CAD frame is the true
+/// one turned by `k` quarter turns about Z (`truth · fitted⁻¹ = S_k`, see
+/// [`corner_error_square`]): the fitted face with outward normal `n` is the true face with
+/// normal `S_k n` (a half turn swaps x0 with x1 and y0 with y1).
+fn turned_name(param: &str, k: usize) -> &str {
+    // the side faces in counter-clockwise order of their outward normals
+    const SIDES: [&str; 4] = ["t_xpos", "t_ypos", "t_xneg", "t_yneg"];
+    match SIDES.iter().position(|s| *s == param) {
+        Some(i) => SIDES[(i + k) % 4],
+        None => param,
     }
 }
 
@@ -67,17 +96,25 @@ pub fn check_params(
     skip: &[&str],
     turned: bool,
 ) -> Result<String, String> {
+    check_params_turned(fit, truth, unobservable, skip, if turned { 2 } else { 0 })
+}
+
+/// [`check_params`] for a fitted CAD frame that is the true one turned by `k` quarter turns
+/// about Z (a part with a square footprint, [`corner_error_square`]).
+pub fn check_params_turned(
+    fit: &Fit,
+    truth: &Recipe,
+    unobservable: &[String],
+    skip: &[&str],
+    k: usize,
+) -> Result<String, String> {
     let mut report = String::new();
     let mut failed = false;
     for (fe, te) in fit.effects.iter().zip(&truth.items) {
         let effect = fe.instance.effect();
         assert_eq!(effect.name(), te.instance.effect().name());
         for (m, spec) in effect.params().iter().enumerate() {
-            let truth_name = if turned {
-                turned_name(spec.name)
-            } else {
-                spec.name
-            };
+            let truth_name = turned_name(spec.name, k);
             let key = format!("{}.{}", effect.name(), truth_name);
             if skip.contains(&key.as_str()) {
                 continue;
