@@ -41,6 +41,7 @@ pub mod e57;
 pub mod ply;
 pub mod scan;
 pub mod stl;
+mod stl_ascii;
 pub mod xyz;
 
 pub use ply::write_ply;

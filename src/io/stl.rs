@@ -1,18 +1,20 @@
-//! STL meshes (the nominal CAD), binary and ASCII, in mm.
+//! STL meshes (the nominal CAD, or a scanned mesh), binary and ASCII, read as numpy-stl and
+//! trimesh read them.
 //!
-//! Binary or ASCII is decided by the size, not by the first word: a binary file is exactly
+//! Binary or ASCII is decided by the size, not by the first word: a binary file is
 //! `84 + 50·n` bytes for the `n` triangles its header announces, and many CAD systems begin
-//! the 80-byte header of a *binary* file with `solid`. A file is read as ASCII only when it
-//! starts with `solid` and its first kilobyte is text. ASCII files go through `stl_io`; the
-//! binary layout (80-byte header, `u32` count, per triangle 12 little-endian `f32` — normal,
-//! three corners — and a `u16` attribute) is decoded here, because `stl_io` picks its binary
-//! reader only when a file does *not* start with `solid `.
+//! the 80-byte header of a *binary* file with `solid`. A file of exactly that size is binary;
+//! otherwise one that starts with `solid` and whose first kilobyte is text is ASCII
+//! ([`super::stl_ascii`]: every solid, any case, CRLF); otherwise a file *longer* than its
+//! announced triangles is binary with trailing bytes, read with a warning. A shorter one is
+//! truncated, an error. The binary layout (80-byte header, `u32` count, per triangle 12
+//! little-endian `f32` — normal, three corners — and a `u16` attribute) is decoded here.
 //!
-//! Vertices are `f32` in the file and `f64` here (exact). Corners with bit-identical
-//! coordinates are welded ([`TriMesh::from_soup`]); degenerate triangles (collapsed or of
-//! area below [`crate::mesh::MIN_TRIANGLE_AREA`]) are dropped and counted. The file's
-//! normals are ignored: the winding defines the outside. Triangle indices in errors are
-//! 0-based, in file order.
+//! Binary vertices are `f32` in the file and `f64` here (exact); ASCII ones are parsed as
+//! `f64`. Corners with bit-identical coordinates are welded ([`TriMesh::from_soup`]);
+//! degenerate triangles (collapsed or of area below [`crate::mesh::MIN_TRIANGLE_AREA`]) are
+//! dropped and counted. The file's normals are ignored: the winding defines the outside.
+//! Triangle indices in errors are 0-based, in file order.
 
 use std::path::Path;
 
@@ -26,6 +28,9 @@ pub struct MeshRead {
     pub mesh: TriMesh,
     /// Degenerate triangles of the file that are not in `mesh`.
     pub dropped_degenerate: usize,
+    /// What was odd but readable (e.g. trailing bytes after a binary STL's triangles), one
+    /// line each, without the path; the caller reports them.
+    pub warnings: Vec<String>,
 }
 
 const HEADER_BYTES: usize = 80;
@@ -35,34 +40,45 @@ const RECORD_BYTES: usize = 50;
 /// Reads a binary or ASCII STL file and validates it (see the module doc).
 pub fn read_stl(path: &Path) -> Result<MeshRead, IoError> {
     let bytes = std::fs::read(path).map_err(|e| IoError::io(path, e))?;
-    let soup = parse_stl(&bytes).map_err(|m| IoError::format(path, m))?;
-    mesh_from_soup(&soup).map_err(|m| IoError::format(path, m))
+    let (soup, warnings) = parse_stl(&bytes).map_err(|m| IoError::format(path, m))?;
+    let mut read = mesh_from_soup(&soup).map_err(|m| IoError::format(path, m))?;
+    read.warnings = warnings;
+    Ok(read)
 }
 
-/// The triangles of an STL file in memory, as a soup; the error is the message (no path).
-fn parse_stl(bytes: &[u8]) -> Result<Vec<[Point3; 3]>, String> {
+/// The triangles of an STL file in memory, as a soup, and the warnings; the error is the
+/// message (no path).
+fn parse_stl(bytes: &[u8]) -> Result<(Vec<[Point3; 3]>, Vec<String>), String> {
     if bytes.is_empty() {
         return Err("empty file (0 bytes), not an STL mesh".into());
     }
     let announced = (bytes.len() >= PREAMBLE_BYTES).then(|| announced_triangles(bytes));
-    let binary_size_matches =
-        announced.is_some_and(|n| binary_size(n).is_some_and(|s| s == bytes.len() as u64));
-    if binary_size_matches {
-        parse_binary(bytes)
-    } else if looks_like_ascii(bytes) {
-        parse_ascii(bytes)
-    } else {
-        match announced {
-            None => Err(format!(
-                "truncated binary STL: {} bytes, shorter than the 84-byte header",
-                bytes.len()
-            )),
-            Some(n) => Err(format!(
-                "binary STL size does not match its triangle count: the header announces {n} triangles ({} bytes), the file has {} bytes",
-                binary_size(n).unwrap_or(u64::MAX),
-                bytes.len()
-            )),
+    let expected = announced.and_then(binary_size);
+    let len = bytes.len() as u64;
+    if expected == Some(len) {
+        return Ok((parse_binary(bytes)?, vec![]));
+    }
+    if looks_like_ascii(bytes) {
+        return Ok((super::stl_ascii::parse_ascii(bytes)?, vec![]));
+    }
+    match (announced, expected) {
+        (None, _) => Err(format!(
+            "truncated binary STL: {} bytes, shorter than the 84-byte header",
+            bytes.len()
+        )),
+        (Some(n), Some(size)) if size < len && n > 0 => {
+            let warning = format!(
+                "{} trailing bytes after the {n} triangles the binary header announces ({size} bytes); ignored",
+                len - size
+            );
+            let end = usize::try_from(size).unwrap_or(bytes.len());
+            Ok((parse_binary(&bytes[..end])?, vec![warning]))
         }
+        (Some(n), _) => Err(format!(
+            "binary STL size does not match its triangle count: the header announces {n} triangles ({} bytes), the file has {} bytes",
+            expected.unwrap_or(u64::MAX),
+            bytes.len()
+        )),
     }
 }
 
@@ -106,38 +122,6 @@ fn parse_binary(bytes: &[u8]) -> Result<Vec<[Point3; 3]>, String> {
     Ok(soup)
 }
 
-fn parse_ascii(bytes: &[u8]) -> Result<Vec<[Point3; 3]>, String> {
-    // stl_io insists on "solid " with a blank; "solid" alone (no name) is valid STL too.
-    let start = bytes
-        .iter()
-        .position(|b| !b.is_ascii_whitespace())
-        .unwrap_or(0);
-    let body = &bytes[start..];
-    let rest = match body.iter().position(|&b| b == b'\n') {
-        Some(nl) => &body[nl..],
-        None => &[][..],
-    };
-    let mut text = Vec::with_capacity(rest.len() + 16);
-    text.extend_from_slice(b"solid warpfit");
-    text.extend_from_slice(rest);
-    let mut cursor = std::io::Cursor::new(text);
-    let reader = stl_io::create_stl_reader(&mut cursor)
-        .map_err(|e| format!("ASCII STL: {}", one_line(&e.to_string())))?;
-    let mut soup = Vec::new();
-    for (t, tri) in reader.enumerate() {
-        let tri = tri.map_err(|e| {
-            format!(
-                "ASCII STL, triangle {t} (facet {} of the file): {}",
-                t + 1,
-                one_line(&e.to_string())
-            )
-        })?;
-        let corners = [tri.vertices[0].0, tri.vertices[1].0, tri.vertices[2].0];
-        soup.push(to_points(t, &corners)?);
-    }
-    Ok(soup)
-}
-
 fn to_points(t: usize, corners: &[[f32; 3]; 3]) -> Result<[Point3; 3], String> {
     let mut out = [Point3::origin(); 3];
     for (c, v) in corners.iter().enumerate() {
@@ -160,6 +144,7 @@ fn mesh_from_soup(soup: &[[Point3; 3]]) -> Result<MeshRead, String> {
         Ok((mesh, dropped_degenerate)) => Ok(MeshRead {
             mesh,
             dropped_degenerate,
+            warnings: vec![],
         }),
         Err(MeshError::Empty) if soup.len() == 1 => {
             Err("the only triangle of the STL is degenerate (zero area)".into())
@@ -238,7 +223,7 @@ mod tests {
 
     #[test]
     fn binary_with_a_solid_header_is_read_as_binary() {
-        let soup = parse_stl(&binary(b"solid but binary", &tetra())).unwrap();
+        let soup = parse_stl(&binary(b"solid but binary", &tetra())).unwrap().0;
         assert_eq!(soup.len(), 4);
         let m = mesh_from_soup(&soup).unwrap().mesh;
         assert!(m.is_closed());
@@ -247,9 +232,9 @@ mod tests {
 
     #[test]
     fn ascii_with_and_without_a_name_matches_binary() {
-        let b = parse_stl(&binary(b"", &tetra())).unwrap();
+        let b = parse_stl(&binary(b"", &tetra())).unwrap().0;
         for first in ["solid tetra", "solid", "  solid x y"] {
-            let a = parse_stl(&ascii(&tetra(), first)).unwrap();
+            let a = parse_stl(&ascii(&tetra(), first)).unwrap().0;
             assert_eq!(a, b, "first line {first:?}");
         }
     }
@@ -272,6 +257,37 @@ mod tests {
     }
 
     #[test]
+    fn trailing_bytes_after_a_binary_are_read_with_a_warning() {
+        let mut b = binary(b"solid looks like text", &tetra());
+        b.push(b'\n');
+        let (soup, warnings) = parse_stl(&b).unwrap();
+        assert_eq!(soup, parse_stl(&binary(b"", &tetra())).unwrap().0);
+        assert_eq!(warnings.len(), 1);
+        assert!(warnings[0].starts_with("1 trailing bytes after the 4 triangles"));
+        // shorter than announced stays an error; an announced zero with trailing junk too
+        let e = parse_stl(&b[..b.len() - 60]).unwrap_err();
+        assert!(e.contains("does not match"), "{e}");
+        let mut none = binary(b"", &[]);
+        none.extend_from_slice(&[1, 2, 3]);
+        assert!(parse_stl(&none).unwrap_err().contains("does not match"));
+    }
+
+    #[test]
+    fn several_ascii_solids_make_one_mesh() {
+        let t = tetra();
+        let shifted: Vec<[[f32; 3]; 3]> = t
+            .iter()
+            .map(|tri| tri.map(|c| [c[0] + 5.0, c[1], c[2]]))
+            .collect();
+        let mut text = ascii(&t, "solid a");
+        text.extend(ascii(&shifted, "SOLID B").to_ascii_uppercase());
+        let m = mesh_from_soup(&parse_stl(&text).unwrap().0).unwrap().mesh;
+        assert_eq!(m.triangles().len(), 8);
+        assert!(m.is_closed());
+        assert!((m.signed_volume() - 2.0 / 6.0).abs() < 1e-15);
+    }
+
+    #[test]
     fn non_finite_coordinates_name_the_triangle() {
         let mut t = tetra();
         t[2][1][2] = f32::NAN;
@@ -280,20 +296,20 @@ mod tests {
         let mut s = String::from_utf8(ascii(&tetra(), "solid t")).unwrap();
         s = s.replacen("vertex 1 0 0", "vertex 1 nan 0", 1);
         let e = parse_stl(s.as_bytes()).unwrap_err();
-        assert!(e.contains("triangle 0"), "{e}");
+        assert!(e.contains("facet 0") && e.contains("not finite"), "{e}");
     }
 
     #[test]
     fn no_triangles_and_all_degenerate_are_errors_some_degenerate_are_dropped() {
-        let soup = parse_stl(&binary(b"", &[])).unwrap();
+        let soup = parse_stl(&binary(b"", &[])).unwrap().0;
         assert!(mesh_from_soup(&soup).unwrap_err().contains("no triangles"));
         let flat = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [2.0, 0.0, 0.0]];
-        let soup = parse_stl(&binary(b"", &[flat, flat])).unwrap();
+        let soup = parse_stl(&binary(b"", &[flat, flat])).unwrap().0;
         let e = mesh_from_soup(&soup).unwrap_err();
         assert!(e.contains("all 2 triangles"), "{e}");
         let mut t = tetra();
         t.push(flat);
-        let r = mesh_from_soup(&parse_stl(&binary(b"", &t)).unwrap()).unwrap();
+        let r = mesh_from_soup(&parse_stl(&binary(b"", &t)).unwrap().0).unwrap();
         assert_eq!(r.dropped_degenerate, 1);
         assert_eq!(r.mesh.triangles().len(), 4);
         assert!(r.mesh.is_closed());
@@ -305,14 +321,14 @@ mod tests {
         let second = s.match_indices("endloop").nth(1).unwrap().0;
         let s = format!("{}endlop{}", &s[..second], &s[second + 7..]);
         let e = parse_stl(s.as_bytes()).unwrap_err();
-        assert!(e.contains("triangle 1") && !e.contains('\n'), "{e}");
+        assert!(e.contains("'endlop'") && !e.contains('\n'), "{e}");
     }
 
     #[test]
     fn write_then_read_is_exact_for_f32_coordinates() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("t.stl");
-        let m = mesh_from_soup(&parse_stl(&binary(b"", &tetra())).unwrap())
+        let m = mesh_from_soup(&parse_stl(&binary(b"", &tetra())).unwrap().0)
             .unwrap()
             .mesh;
         write_stl(&path, &m).unwrap();
