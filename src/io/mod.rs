@@ -38,10 +38,13 @@ pub fn write_atomic_with(
 }
 
 pub mod e57;
+mod lzf;
+pub mod pcd;
 pub mod ply;
 pub mod scan;
 pub mod stl;
 mod stl_ascii;
+pub mod units;
 pub mod xyz;
 
 pub use ply::write_ply;
