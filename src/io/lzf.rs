@@ -145,9 +145,15 @@ mod tests {
         assert!(decompress(&c, 22).unwrap_err().contains("more than"));
         assert!(decompress(&c, 30).unwrap_err().contains("header says 30"));
         assert!(decompress(&c[..c.len() - 1], 23).is_err());
-        assert!(decompress(&[5, 1, 2], 6).unwrap_err().contains("passes the end"));
-        assert!(decompress(&[0x20, 9], 8).unwrap_err().contains("before the start"));
-        assert!(decompress(&[0, 1, 0xe0], 10).unwrap_err().contains("end inside"));
+        assert!(decompress(&[5, 1, 2], 6)
+            .unwrap_err()
+            .contains("passes the end"));
+        assert!(decompress(&[0x20, 9], 8)
+            .unwrap_err()
+            .contains("before the start"));
+        assert!(decompress(&[0, 1, 0xe0], 10)
+            .unwrap_err()
+            .contains("end inside"));
         // every truncation and every single-byte corruption: no panic
         for n in 0..c.len() {
             let _ = decompress(&c[..n], 23);

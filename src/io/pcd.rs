@@ -271,7 +271,9 @@ fn header_from_entries(e: &Entries, data_start: usize, data_line: usize) -> Resu
             ))
         }
         (_, _, Some(p)) => p,
-        (Some(w), Some(h), None) => w.checked_mul(h).ok_or("PCD header: WIDTH × HEIGHT overflows")?,
+        (Some(w), Some(h), None) => w
+            .checked_mul(h)
+            .ok_or("PCD header: WIDTH × HEIGHT overflows")?,
         _ => return Err("PCD header: no POINTS line (and no WIDTH and HEIGHT)".into()),
     };
     let (dl, data) = get("DATA").ok_or("PCD header: no DATA line")?;
@@ -366,9 +368,13 @@ struct Record {
 }
 
 fn ascii_records(body: &[u8], h: &Header, lay: &Layout) -> Result<Vec<Record>, String> {
-    let text = std::str::from_utf8(body).map_err(|_| "ascii PCD: the data are not text".to_string())?;
+    let text =
+        std::str::from_utf8(body).map_err(|_| "ascii PCD: the data are not text".to_string())?;
     let mut out = Vec::with_capacity(h.points.min(1 << 22));
-    let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty());
+    let mut lines = text
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty());
     for i in 0..h.points {
         let Some((k, line)) = lines.next() else {
             return Err(format!(
@@ -409,7 +415,12 @@ fn ascii_records(body: &[u8], h: &Header, lay: &Layout) -> Result<Vec<Record>, S
 
 /// Records from raw bytes: interleaved (`binary`) or one field after another (`columns`,
 /// the decompressed `binary_compressed` layout).
-fn binary_records(raw: &[u8], h: &Header, lay: &Layout, columns: bool) -> Result<Vec<Record>, String> {
+fn binary_records(
+    raw: &[u8],
+    h: &Header,
+    lay: &Layout,
+    columns: bool,
+) -> Result<Vec<Record>, String> {
     let n = h.points;
     // the byte where field f of record i starts
     let column_start: Vec<usize> = lay.offsets.iter().map(|&(o, _)| o * n).collect();

@@ -18,7 +18,7 @@ const DEFS: [Def; 6] = [
 fn records() -> Vec<[f64; 4]> {
     vec![
         [0.1, 1.5, -3.0, 0.0],
-        [f64::NAN, 2.0, 4.0, 1.0],      // a pixel without a point
+        [f64::NAN, 2.0, 4.0, 1.0],         // a pixel without a point
         [1.0 / 3.0, -0.25, 7.0, f64::NAN], // no normal: dropped too
         [-2.0, 8.0, -32768.0, 0.5],
         [5.0, f64::INFINITY, 1.0, 0.0],
@@ -144,7 +144,10 @@ fn version_5_headers_and_trailing_bytes() {
     b.extend([0u8; 7]);
     let c = parse_pcd(&b).unwrap();
     assert_eq!(c.points, expected());
-    assert_eq!(c.warnings, vec!["7 bytes after the 6 points; ignored".to_string()]);
+    assert_eq!(
+        c.warnings,
+        vec!["7 bytes after the 6 points; ignored".to_string()]
+    );
 }
 
 #[test]
@@ -156,11 +159,16 @@ fn bad_files_are_one_line_errors_never_panics() {
     let s = String::from_utf8(ascii_file()).unwrap();
     let e = err(s.replace("POINTS 6", "POINTS 5").as_bytes());
     assert!(e.contains("POINTS 5 is not WIDTH × HEIGHT = 3 × 2"), "{e}");
-    let e = err(s.replace("HEIGHT 2", "HEIGHT 3").replace("POINTS 6", "POINTS 9").as_bytes());
+    let e = err(s
+        .replace("HEIGHT 2", "HEIGHT 3")
+        .replace("POINTS 6", "POINTS 9")
+        .as_bytes());
     assert!(e.contains("promises 9 points, the data end after 6"), "{e}");
     let e = err(s.replacen(" 0 0 0 0.1 ", " 0 0 0 zero ", 1).as_bytes());
     assert!(e.contains("line 12: x = 'zero'"), "{e}");
-    let e = err(s.replace("FIELDS intensity z", "FIELDS intensity w").as_bytes());
+    let e = err(s
+        .replace("FIELDS intensity z", "FIELDS intensity w")
+        .as_bytes());
     assert!(e.contains("no field 'z'"), "{e}");
     let e = err(s.replace("VERSION 0.7", "VERSION 2").as_bytes());
     assert!(e.contains("VERSION 2"), "{e}");
@@ -170,19 +178,27 @@ fn bad_files_are_one_line_errors_never_panics() {
     assert!(e.contains("SIZE has 5 entries for 6 fields"), "{e}");
     assert!(err(b"").contains("empty file"));
     assert!(err(b"hello\nworld\n").contains("no 'DATA' line"));
-    let e = err(s.replace("VIEWPOINT 0 0 0 1 0 0 0", "VIEWPOINT 0 0 0 0 0 0 0").as_bytes());
+    let e = err(s
+        .replace("VIEWPOINT 0 0 0 1 0 0 0", "VIEWPOINT 0 0 0 0 0 0 0")
+        .as_bytes());
     assert!(e.contains("no direction"), "{e}");
     let all_nan = "VERSION .7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nWIDTH 1\nHEIGHT 1\nPOINTS 1\nDATA ascii\nnan nan nan\n";
     assert!(err(all_nan.as_bytes()).contains("all 1 records are NaN"));
     let c = compressed_file();
-    let at = c.windows(22).position(|w| w == b"DATA binary_compressed").unwrap() + 23;
+    let at = c
+        .windows(22)
+        .position(|w| w == b"DATA binary_compressed")
+        .unwrap()
+        + 23;
     let mut big = c.clone();
     big[at..at + 4].copy_from_slice(&u32::MAX.to_le_bytes());
     assert!(err(&big).contains("compressed bytes announced"));
     let mut wrong = c.clone();
     wrong[at + 4..at + 8].copy_from_slice(&1000u32.to_le_bytes());
     assert!(err(&wrong).contains("decompress to 1000 bytes"));
-    let more = String::from_utf8_lossy(&c).replace("WIDTH 3", "WIDTH 300").replace("POINTS 6", "POINTS 600");
+    let more = String::from_utf8_lossy(&c)
+        .replace("WIDTH 3", "WIDTH 300")
+        .replace("POINTS 6", "POINTS 600");
     let head_len = more.find("DATA binary_compressed\n").unwrap() + 23;
     let more_b = [more.as_bytes()[..head_len].to_vec(), c[at..].to_vec()].concat();
     assert!(err(&more_b).contains("need"));

@@ -1,9 +1,12 @@
-//! PLY point clouds (scans), ASCII and binary little- or big-endian, through `ply-rs-bw`.
+//! PLY scans, ASCII and binary little- or big-endian, through `ply-rs-bw`: point clouds, and
+//! scanned meshes (a `face` element with a `vertex_indices` or `vertex_index` list).
 //!
-//! Only the `vertex` element is read, and of it only the scalar properties `x`, `y`, `z`
-//! (any numeric type; float or double in practice), in mm in the scanner's frame. Other
-//! properties (normals, colours, intensity) and other elements (faces, …) are ignored;
-//! elements declared *before* `vertex` are read and skipped, those after it are not read.
+//! Of the `vertex` element only the scalar properties `x`, `y`, `z` are read (any numeric
+//! type; float or double in practice), in the file's units, scanner frame; of the `face`
+//! element only its index list (polygons are split into fans of triangles). Other
+//! properties (normals, colours, intensity) and other elements (edges, tristrips, …) are
+//! read past and ignored, in whatever order the header declares them; reading stops once
+//! the vertices and the faces (if any) are in.
 //! The file is read element by element so that an error can say which vertex (0-based) and,
 //! for ASCII, which line (1-based) is wrong, and how many vertices a truncated file holds.
 
@@ -84,6 +87,60 @@ impl PropertyAccess for PlyVertex {
     }
 }
 
+/// One face: its vertex indices (any integer list type).
+#[derive(Clone, Debug, Default)]
+struct PlyFace {
+    indices: Vec<i64>,
+}
+
+impl PlyFace {
+    fn set(&mut self, name: &str, v: impl Iterator<Item = i64>) -> PropertyAccessResult {
+        if FACE_LISTS.contains(&name) {
+            self.indices = v.collect();
+            PropertyAccessResult::Set
+        } else {
+            PropertyAccessResult::Ignored
+        }
+    }
+}
+
+/// The names of a face's index list in the files of the tools we know.
+const FACE_LISTS: [&str; 2] = ["vertex_indices", "vertex_index"];
+
+impl PropertyAccess for PlyFace {
+    fn new() -> Self {
+        Self::default()
+    }
+    fn set_list_char(&mut self, n: &str, v: Vec<i8>) -> PropertyAccessResult {
+        self.set(n, v.into_iter().map(i64::from))
+    }
+    fn set_list_uchar(&mut self, n: &str, v: Vec<u8>) -> PropertyAccessResult {
+        self.set(n, v.into_iter().map(i64::from))
+    }
+    fn set_list_short(&mut self, n: &str, v: Vec<i16>) -> PropertyAccessResult {
+        self.set(n, v.into_iter().map(i64::from))
+    }
+    fn set_list_ushort(&mut self, n: &str, v: Vec<u16>) -> PropertyAccessResult {
+        self.set(n, v.into_iter().map(i64::from))
+    }
+    fn set_list_int(&mut self, n: &str, v: Vec<i32>) -> PropertyAccessResult {
+        self.set(n, v.into_iter().map(i64::from))
+    }
+    fn set_list_uint(&mut self, n: &str, v: Vec<u32>) -> PropertyAccessResult {
+        self.set(n, v.into_iter().map(i64::from))
+    }
+}
+
+/// What a PLY file holds: its vertices, and its faces as triangles (indices checked
+/// against the vertices; empty for a point cloud).
+#[derive(Clone, Debug, Default)]
+pub struct PlyRead {
+    pub vertices: Vec<Point3>,
+    pub triangles: Vec<[u32; 3]>,
+    /// Faces of the file (before they are split into triangles).
+    pub faces: usize,
+}
+
 /// An element we read past without keeping anything.
 struct Skipped;
 
@@ -104,11 +161,26 @@ pub fn read_ply(path: &Path) -> Result<Vec<Point3>, IoError> {
             "empty file (0 bytes), not a PLY scan",
         ));
     }
+    read_ply_from(BufReader::new(file), size)
+        .map(|r| r.vertices)
+        .map_err(|m| IoError::format(path, m))
+}
+
+/// Reads a PLY file's vertices and faces (see the module doc): a point cloud, or a mesh.
+pub fn read_ply_mesh(path: &Path) -> Result<PlyRead, IoError> {
+    let file = std::fs::File::open(path).map_err(|e| IoError::io(path, e))?;
+    let size = file.metadata().map_err(|e| IoError::io(path, e))?.len();
+    if size == 0 {
+        return Err(IoError::format(
+            path,
+            "empty file (0 bytes), not a PLY scan",
+        ));
+    }
     read_ply_from(BufReader::new(file), size).map_err(|m| IoError::format(path, m))
 }
 
 /// The reader behind [`read_ply`]; `size` (bytes) is only used in messages.
-fn read_ply_from(source: impl BufRead, size: u64) -> Result<Vec<Point3>, String> {
+fn read_ply_from(source: impl BufRead, size: u64) -> Result<PlyRead, String> {
     let mut reader = Reader::new(source);
     let header = Parser::<PlyVertex>::new()
         .read_header(&mut reader)
@@ -134,18 +206,62 @@ fn read_ply_from(source: impl BufRead, size: u64) -> Result<Vec<Point3>, String>
         })?
         .clone();
     check_coordinate_properties(&vertex_def)?;
+    let face_def = header
+        .elements
+        .get("face")
+        .filter(|d| FACE_LISTS.iter().any(|n| d.properties.contains_key(*n)));
     let mut line = reader.line();
+    let mut points = None;
+    let mut faces: Option<Vec<PlyFace>> = None;
     for def in header.elements.values() {
-        if def.name == "vertex" {
+        if points.is_some() && (faces.is_some() || face_def.is_none()) {
             break;
         }
-        skip_element(&mut reader, &header, def, &mut line, size)?;
+        if def.name == "vertex" {
+            points = Some(read_vertices(
+                &mut reader,
+                &header,
+                &vertex_def,
+                line,
+                size,
+            )?);
+            line += def.count;
+        } else if face_def.is_some_and(|f| f.name == def.name) {
+            faces = Some(read_elements(&mut reader, &header, def, &mut line, size)?);
+        } else {
+            read_elements::<Skipped, _>(&mut reader, &header, def, &mut line, size)?;
+        }
     }
-    let points = read_vertices(&mut reader, &header, &vertex_def, line, size)?;
-    if points.is_empty() {
+    let vertices = points.unwrap_or_default();
+    if vertices.is_empty() {
         return Err("the PLY scan holds no points (element vertex 0)".into());
     }
-    Ok(points)
+    let faces = faces.unwrap_or_default();
+    let triangles = fan_triangles(&faces, vertices.len())?;
+    Ok(PlyRead {
+        vertices,
+        triangles,
+        faces: faces.len(),
+    })
+}
+
+/// The faces split into fans of triangles; an index outside the vertices is an error.
+fn fan_triangles(faces: &[PlyFace], n_vertices: usize) -> Result<Vec<[u32; 3]>, String> {
+    let mut triangles = Vec::with_capacity(faces.len());
+    for (f, face) in faces.iter().enumerate() {
+        for &i in &face.indices {
+            if i < 0 || i as u64 >= n_vertices as u64 {
+                return Err(format!(
+                    "PLY face {f} refers to vertex {i}, but there are only {n_vertices} vertices"
+                ));
+            }
+        }
+        let ix = &face.indices;
+        for k in 2..ix.len() {
+            triangles.push([ix[0] as u32, ix[k - 1] as u32, ix[k] as u32]);
+        }
+    }
+    Ok(triangles)
 }
 
 fn check_coordinate_properties(def: &ElementDef) -> Result<(), String> {
@@ -183,46 +299,49 @@ fn ran_out(def: &ElementDef, got: usize, size: u64) -> String {
     )
 }
 
-fn skip_element<R: BufRead>(
+/// Reads the `def.count` elements of `def` as `E` (`Skipped` keeps nothing).
+fn read_elements<E: PropertyAccess, R: BufRead>(
     reader: &mut Reader<R>,
     header: &Header,
     def: &ElementDef,
     line: &mut usize,
     size: u64,
-) -> Result<(), String> {
-    let parser = Parser::<Skipped>::new();
+) -> Result<Vec<E>, String> {
+    let parser = Parser::<E>::new();
     let mut text = String::new();
+    let mut out = Vec::new();
     for i in 0..def.count {
         let read = match header.encoding {
             Encoding::Ascii => {
                 text.clear();
                 match reader.get_mut().read_line(&mut text) {
                     Ok(0) => return Err(ran_out(def, i, size)),
-                    Ok(_) => parser.read_ascii_element(&text, def).map(|_| ()),
+                    Ok(_) => parser.read_ascii_element(&text, def),
                     Err(e) => return Err(format!("line {line}: {e}")),
                 }
             }
-            Encoding::BinaryLittleEndian => parser
-                .read_little_endian_element(reader.get_mut(), def)
-                .map(|_| ()),
-            Encoding::BinaryBigEndian => parser
-                .read_big_endian_element(reader.get_mut(), def)
-                .map(|_| ()),
-        };
-        if let Err(e) = read {
-            if e.kind() == std::io::ErrorKind::UnexpectedEof {
-                return Err(ran_out(def, i, size));
+            Encoding::BinaryLittleEndian => {
+                parser.read_little_endian_element(reader.get_mut(), def)
             }
-            return Err(format!(
-                "PLY element '{}' {i}{}: {}",
-                def.name,
-                line_note(header, *line),
-                one_line(&e.to_string())
-            ));
+            Encoding::BinaryBigEndian => parser.read_big_endian_element(reader.get_mut(), def),
+        };
+        match read {
+            Ok(e) => out.push(e),
+            Err(e) => {
+                if e.kind() == std::io::ErrorKind::UnexpectedEof {
+                    return Err(ran_out(def, i, size));
+                }
+                return Err(format!(
+                    "PLY element '{}' {i}{}: {}",
+                    def.name,
+                    line_note(header, *line),
+                    one_line(&e.to_string())
+                ));
+            }
         }
         *line += 1;
     }
-    Ok(())
+    Ok(out)
 }
 
 fn line_note(header: &Header, line: usize) -> String {
@@ -354,7 +473,40 @@ mod tests {
     use super::*;
 
     fn read(bytes: &[u8]) -> Result<Vec<Point3>, String> {
+        read_ply_from(std::io::Cursor::new(bytes), bytes.len() as u64).map(|r| r.vertices)
+    }
+
+    fn read_mesh(bytes: &[u8]) -> Result<PlyRead, String> {
         read_ply_from(std::io::Cursor::new(bytes), bytes.len() as u64)
+    }
+
+    #[test]
+    fn faces_before_or_after_the_vertices_are_split_into_fans() {
+        let verts = "0 0 0\n1 0 0\n1 1 0\n0 1 0\n";
+        let faces = "4 0 1 2 3\n3 0 2 3\n";
+        let after = format!(
+            "ply\nformat ascii 1.0\nelement vertex 4\nproperty float x\nproperty float y\nproperty float z\nelement face 2\nproperty list uchar int vertex_indices\nelement edge 1\nproperty int a\nend_header\n{verts}{faces}oops\n"
+        );
+        let r = read_mesh(after.as_bytes()).unwrap();
+        assert_eq!(r.triangles, vec![[0, 1, 2], [0, 2, 3], [0, 2, 3]]);
+        assert_eq!((r.vertices.len(), r.faces), (4, 2));
+        let before = format!(
+            "ply\nformat ascii 1.0\nelement face 2\nproperty list uchar uint vertex_index\nelement vertex 4\nproperty double x\nproperty double y\nproperty double z\nend_header\n{faces}{verts}"
+        );
+        assert_eq!(read_mesh(before.as_bytes()).unwrap().triangles, r.triangles);
+        let bad = after.replace("3 0 2 3\n", "3 0 2 4\n");
+        let e = read_mesh(bad.as_bytes()).unwrap_err();
+        assert_eq!(
+            e,
+            "PLY face 1 refers to vertex 4, but there are only 4 vertices"
+        );
+        // a point cloud has no triangles
+        let cloud = header(
+            "ascii",
+            "property float x\nproperty float y\nproperty float z\n",
+            1,
+        ) + "1 2 3\n";
+        assert!(read_mesh(cloud.as_bytes()).unwrap().triangles.is_empty());
     }
 
     fn header(format: &str, props: &str, count: usize) -> String {

@@ -32,7 +32,9 @@ pub(crate) fn parse_ascii(bytes: &[u8]) -> Result<Vec<[Point3; 3]>, String> {
     let mut solids = 0usize;
     for (i, raw) in bytes.split(|&b| b == b'\n').enumerate() {
         let line = i + 1;
-        let mut tokens = raw.split(|b| b.is_ascii_whitespace()).filter(|t| !t.is_empty());
+        let mut tokens = raw
+            .split(|b| b.is_ascii_whitespace())
+            .filter(|t| !t.is_empty());
         let Some(first) = tokens.next() else {
             continue;
         };
@@ -65,9 +67,8 @@ pub(crate) fn parse_ascii(bytes: &[u8]) -> Result<Vec<[Point3; 3]>, String> {
             (State::Loop(k), b"vertex") if k < 3 => {
                 let mut xyz = [0.0; 3];
                 for (a, v) in xyz.iter_mut().enumerate() {
-                    *v = number(tokens.next(), line, ["x", "y", "z"][a]).map_err(|e| {
-                        format!("{e} (facet {facet}, corner {k})")
-                    })?;
+                    *v = number(tokens.next(), line, ["x", "y", "z"][a])
+                        .map_err(|e| format!("{e} (facet {facet}, corner {k})"))?;
                 }
                 corners[k] = Point3::new(xyz[0], xyz[1], xyz[2]);
                 State::Loop(k + 1)
@@ -161,7 +162,10 @@ mod tests {
 
     #[test]
     fn decimals_are_read_as_f64() {
-        let text = format!("solid\n{}", FACET.replace("vertex 1 0 0", "vertex 0.1 -2.5e-3 7"));
+        let text = format!(
+            "solid\n{}",
+            FACET.replace("vertex 1 0 0", "vertex 0.1 -2.5e-3 7")
+        );
         let soup = parse_ascii(text.as_bytes()).unwrap();
         assert_eq!(soup[0][1], Point3::new(0.1, -2.5e-3, 7.0));
     }
@@ -185,7 +189,10 @@ mod tests {
         assert!(e.contains("outside a solid"), "{e}");
         let e = parse_ascii(FACET.replace("solid", "").as_bytes()).unwrap_err();
         assert!(e.contains("line 1"), "{e}");
-        let four = format!("solid\n{}", FACET.replace("endloop", "vertex 1 1 0\nendloop"));
+        let four = format!(
+            "solid\n{}",
+            FACET.replace("endloop", "vertex 1 1 0\nendloop")
+        );
         assert!(parse_ascii(four.as_bytes())
             .unwrap_err()
             .contains("more than 3"));
@@ -199,7 +206,9 @@ mod tests {
     fn a_missing_endsolid_is_accepted_but_no_solid_is_not() {
         let soup = parse_ascii(format!("solid t\n{FACET}").as_bytes()).unwrap();
         assert_eq!(soup.len(), 1);
-        assert!(parse_ascii(b"\n\n").unwrap_err().contains("without a 'solid'"));
+        assert!(parse_ascii(b"\n\n")
+            .unwrap_err()
+            .contains("without a 'solid'"));
         assert!(parse_ascii(b"solid e\nendsolid e\n").unwrap().is_empty());
     }
 }

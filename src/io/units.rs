@@ -64,9 +64,7 @@ impl FromStr for LengthUnit {
             }
             "m" | "metre" | "meter" | "metres" | "meters" => Ok(LengthUnit::M),
             "in" | "inch" | "inches" | "\"" => Ok(LengthUnit::In),
-            other => Err(format!(
-                "unknown length unit '{other}' (known: mm, m, in)"
-            )),
+            other => Err(format!("unknown length unit '{other}' (known: mm, m, in)")),
         }
     }
 }
