@@ -38,12 +38,15 @@ pub fn write_atomic_with(
 }
 
 pub mod e57;
+pub mod grid;
 mod lzf;
+pub mod obj;
 pub mod pcd;
 pub mod ply;
 pub mod scan;
 pub mod stl;
 mod stl_ascii;
+pub mod surface;
 pub mod units;
 pub mod xyz;
 
