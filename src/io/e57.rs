@@ -1,11 +1,13 @@
 //! E57 scans (ASTM E2807, the laser-scanning exchange format), through the `e57` crate.
 //!
-//! Every point cloud of the file is read and merged, in file order. Coordinates are the
-//! Cartesian ones (spherical clouds are converted by the crate), with each cloud's pose
-//! applied (`p_file = R(q) · p_cloud + t`), so all clouds share the file's frame. E57 stores
-//! metres (E2807 §8.4); they are returned in **mm** (× 1000) like every scan of warpfit.
-//! Points flagged invalid (no coordinates, or a direction only) are skipped; a NaN or
-//! infinite coordinate is an error naming the cloud and the point (0-based).
+//! Every point cloud (`data3D`) of the file is read, in file order, each with its own pose
+//! applied (`p_file = R(q) · p_cloud + t`): the clouds then share the file's frame, as the
+//! scanner's software registered them. [`read_e57_clouds`] keeps them apart (the scan
+//! layer returns them as views, or merges them: `--e57 views|merged`). Spherical records
+//! are converted to Cartesian by the crate; records flagged invalid (no coordinates, or a
+//! direction only) are dropped and counted; a NaN or infinite coordinate is an error naming
+//! the cloud and the point (0-based). E57 stores metres (E2807 §8.4): [`read_e57_clouds`]
+//! returns the file's metres, [`read_e57`] all clouds merged in **mm**.
 
 use std::path::Path;
 
@@ -17,8 +19,29 @@ use super::stl::one_line;
 /// Millimetres per metre: E57 coordinates are metres.
 pub const MM_PER_M: f64 = 1000.0;
 
+/// One point cloud of an E57 file, in the file's frame, metres.
+#[derive(Clone, Debug)]
+pub struct E57Cloud {
+    /// The cloud's name in the file, else `data3D K` (0-based).
+    pub name: String,
+    pub points: Vec<Point3>,
+    /// Records flagged invalid (no Cartesian coordinates), dropped.
+    pub dropped_invalid: usize,
+}
+
 /// Reads all point clouds of an E57 file as one scan in mm (see the module doc).
 pub fn read_e57(path: &Path) -> Result<Vec<Point3>, IoError> {
+    let clouds = read_e57_clouds(path)?;
+    Ok(clouds
+        .into_iter()
+        .flat_map(|c| c.points)
+        .map(|p| Point3::from(p.coords * MM_PER_M))
+        .collect())
+}
+
+/// Reads every point cloud of an E57 file that holds valid points, each posed into the
+/// file's frame, in metres. An error if no cloud holds a valid point.
+pub fn read_e57_clouds(path: &Path) -> Result<Vec<E57Cloud>, IoError> {
     let size = std::fs::metadata(path)
         .map_err(|e| IoError::io(path, e))?
         .len();
@@ -34,32 +57,49 @@ pub fn read_e57(path: &Path) -> Result<Vec<Point3>, IoError> {
     if clouds.is_empty() {
         return Err(fail("the E57 file holds no point clouds".into()));
     }
-    let mut points = Vec::new();
+    let mut out = Vec::with_capacity(clouds.len());
     for (c, cloud) in clouds.iter().enumerate() {
         let mut iter = reader
             .pointcloud_simple(cloud)
             .map_err(|e| fail(format!("point cloud {c}: {}", e57_text(&e))))?;
         iter.apply_pose(true);
         iter.spherical_to_cartesian(true);
+        let mut points = Vec::new();
+        let mut dropped_invalid = 0;
         for (i, p) in iter.enumerate() {
             let p = p.map_err(|e| fail(format!("point cloud {c}, point {i}: {}", e57_text(&e))))?;
-            if let ::e57::CartesianCoordinate::Valid { x, y, z } = p.cartesian {
-                if !(x.is_finite() && y.is_finite() && z.is_finite()) {
-                    return Err(fail(format!(
-                        "point cloud {c}, point {i} has a non-finite coordinate ({x}, {y}, {z})"
-                    )));
-                }
-                points.push(Point3::new(x * MM_PER_M, y * MM_PER_M, z * MM_PER_M));
+            let ::e57::CartesianCoordinate::Valid { x, y, z } = p.cartesian else {
+                dropped_invalid += 1;
+                continue;
+            };
+            if !(x.is_finite() && y.is_finite() && z.is_finite()) {
+                return Err(fail(format!(
+                    "point cloud {c}, point {i} has a non-finite coordinate ({x}, {y}, {z})"
+                )));
             }
+            points.push(Point3::new(x, y, z));
         }
+        if points.is_empty() {
+            continue;
+        }
+        let name = cloud
+            .name
+            .clone()
+            .filter(|n| !n.trim().is_empty())
+            .unwrap_or_else(|| format!("data3D {c}"));
+        out.push(E57Cloud {
+            name,
+            points,
+            dropped_invalid,
+        });
     }
-    if points.is_empty() {
+    if out.is_empty() {
         return Err(fail(format!(
             "the E57 file holds no valid Cartesian points ({} point clouds)",
             clouds.len()
         )));
     }
-    Ok(points)
+    Ok(out)
 }
 
 /// The crate's error with its causes, on one line.
@@ -151,6 +191,11 @@ mod tests {
                 (b, vec![0, 0, 0, 0], Some(pose)),
             ],
         );
+        let clouds = read_e57_clouds(&path).unwrap();
+        assert_eq!(clouds.len(), 2);
+        assert_eq!(clouds[0].name, "cloud-0");
+        assert_eq!((clouds[0].points.len(), clouds[0].dropped_invalid), (2, 2));
+        assert_eq!((clouds[1].points.len(), clouds[1].dropped_invalid), (4, 0));
         let p = read_e57(&path).unwrap();
         let want = [
             [1.0, 2.0, 3.0],

@@ -1,5 +1,7 @@
-//! Reading and writing files: meshes (STL), scans (PLY, XYZ, E57), and the atomic write
-//! that every output goes through. Every reader validates; errors name the file and where.
+//! Reading and writing files: meshes (STL), scans (PLY, PCD, E57, XYZ text, height grids,
+//! scanned meshes as STL, PLY or OBJ), and the atomic write that every output goes
+//! through. Every reader validates; errors name the file and where. Lengths are scaled into
+//! mm as they are read ([`units::LengthUnit`]).
 
 use std::io::Write;
 use std::path::Path;
@@ -44,19 +46,38 @@ pub mod obj;
 pub mod pcd;
 pub mod ply;
 pub mod scan;
+mod scan_formats;
 pub mod stl;
 mod stl_ascii;
 pub mod surface;
 pub mod units;
 pub mod xyz;
 
+pub use grid::GridSpec;
 pub use ply::write_ply;
-pub use scan::{read_scan, scan_format, ScanFormat};
+pub use scan::{
+    read_scan, read_scan_with, scan_format, E57Mode, ScanFormat, ScanOptions, ScanRead, ScanSource,
+    ScanView,
+};
 pub use stl::{write_stl, MeshRead};
+pub use units::LengthUnit;
 
-/// Reads the nominal CAD: an STL, binary or ASCII, validated (see [`stl`]).
+/// Reads the nominal CAD: an STL, binary or ASCII, validated (see [`stl`]), in mm.
 pub fn read_mesh(path: &Path) -> Result<MeshRead, IoError> {
     stl::read_stl(path)
+}
+
+/// Reads the nominal CAD from an STL whose coordinates are in `units`, scaled into mm.
+pub fn read_mesh_in(path: &Path, units: LengthUnit) -> Result<MeshRead, IoError> {
+    let mut read = stl::read_stl(path)?;
+    let k = units.mm_per_unit();
+    if k != 1.0 {
+        read.mesh = read
+            .mesh
+            .map_vertices(|p| crate::geometry::Point3::from(p.coords * k))
+            .map_err(|e| IoError::format(path, format!("scaled from {units} to mm: {e}")))?;
+    }
+    Ok(read)
 }
 
 /// Whether `path` names a mesh (an `.stl`, any case) rather than a scan.

@@ -1,13 +1,31 @@
-//! Reading a scan of any supported format: the extension decides (`.ply`, `.e57`, `.xyz`,
-//! `.txt`, `.csv`, `.asc`, any case); a file with another extension is recognised by its
-//! first bytes (`ply` magic, the `ASTM-E57` signature, or text). Points are in mm in the
-//! scanner's frame.
+//! Reading a scan of any supported format into points in mm, scanner frame.
+//!
+//! The extension decides (`.ply`, `.e57`, `.pcd`, `.stl`, `.obj`, `.xyz`, `.txt`, `.csv`,
+//! `.asc`, any case); a file with another extension is recognised by its first bytes (`ply`
+//! magic, the `ASTM-E57` signature, a PCD header, or text). Then:
+//!
+//! - point clouds (PLY without faces, PCD, E57, XYZ text) give their points;
+//! - scanned meshes (STL, PLY with faces, OBJ) are sampled on their surface
+//!   ([`super::surface`]: area-weighted, deterministic, at the mesh's own density);
+//! - a text file is a laser-profiler height grid when [`ScanOptions::grid`] gives its
+//!   pitches ([`super::grid`]); without them, a text file of many columns is an error that
+//!   says it looks like a grid;
+//! - an E57 file with several scans gives one view per scan or one merged cloud
+//!   ([`E57Mode`]; default merged: the file's poses put the scans in one frame).
+//!
+//! Coordinates are scaled into mm from [`ScanOptions::units`], by default the format's own
+//! unit: metres for E57 (its standard), mm for every other format (they carry none).
 
-use std::io::Read;
 use std::path::Path;
+use std::str::FromStr;
 
 use crate::error::IoError;
 use crate::geometry::Point3;
+use crate::mesh::TriMesh;
+
+use super::grid::{self, GridSpec};
+use super::surface::{self, SurfaceSampling};
+use super::units::LengthUnit;
 
 /// A scan file format.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -15,6 +33,9 @@ pub enum ScanFormat {
     Ply,
     Xyz,
     E57,
+    Pcd,
+    Stl,
+    Obj,
 }
 
 impl ScanFormat {
@@ -23,7 +44,99 @@ impl ScanFormat {
             ScanFormat::Ply => "PLY",
             ScanFormat::Xyz => "XYZ text",
             ScanFormat::E57 => "E57",
+            ScanFormat::Pcd => "PCD",
+            ScanFormat::Stl => "STL",
+            ScanFormat::Obj => "OBJ",
         }
+    }
+
+    /// The unit of a file of this format when nobody says otherwise.
+    pub fn default_unit(self) -> LengthUnit {
+        match self {
+            ScanFormat::E57 => LengthUnit::M,
+            _ => LengthUnit::Mm,
+        }
+    }
+}
+
+/// How the scans of an E57 file with several point clouds are returned.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum E57Mode {
+    /// One cloud: the file's poses already put every scan in the file's frame.
+    #[default]
+    Merged,
+    /// One view per point cloud (each registered on its own by the fit).
+    Views,
+}
+
+impl FromStr for E57Mode {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "merged" | "merge" => Ok(E57Mode::Merged),
+            "views" | "view" => Ok(E57Mode::Views),
+            other => Err(format!("unknown E57 mode '{other}' (known: merged, views)")),
+        }
+    }
+}
+
+/// How to read a scan.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ScanOptions {
+    /// The unit of the file's coordinates; `None`: the format's own
+    /// ([`ScanFormat::default_unit`]).
+    pub units: Option<LengthUnit>,
+    /// Read a text file as a height grid with these pitches.
+    pub grid: Option<GridSpec>,
+    pub e57: E57Mode,
+}
+
+/// One view of a scan: points in mm, in that view's scanner frame.
+#[derive(Clone, Debug)]
+pub struct ScanView {
+    /// The file, or `FILE#NAME` for one scan of an E57 file read as views.
+    pub name: String,
+    pub points: Vec<Point3>,
+}
+
+/// What the file was, beyond its points.
+#[derive(Clone, Debug)]
+pub enum ScanSource {
+    /// A point cloud (PLY, PCD, E57, XYZ text).
+    Points,
+    /// A laser-profiler height grid of `rows` profiles by `columns` points.
+    Grid { rows: usize, columns: usize },
+    /// A scanned mesh (STL, PLY with faces, OBJ), in mm, sampled as `sampling` says.
+    Mesh {
+        mesh: TriMesh,
+        sampling: SurfaceSampling,
+        dropped_degenerate: usize,
+    },
+}
+
+/// A scan as read: its views (one unless an E57 file is read as views) and what it was.
+#[derive(Clone, Debug)]
+pub struct ScanRead {
+    pub format: ScanFormat,
+    pub views: Vec<ScanView>,
+    pub source: ScanSource,
+    /// The unit the file was read in (its coordinates were scaled from it into mm).
+    pub units: LengthUnit,
+    /// Points (or mesh vertices, or grid cells) as the file holds them, valid or not.
+    pub file_points: usize,
+    /// Records dropped as invalid (NaN, invalid state, grid sentinels).
+    pub dropped_invalid: usize,
+    /// Odd but readable things, one line each, without the path.
+    pub warnings: Vec<String>,
+}
+
+impl ScanRead {
+    /// Every view's points in one list (views in order).
+    pub fn merged_points(self) -> Vec<Point3> {
+        self.views.into_iter().flat_map(|v| v.points).collect()
+    }
+    pub fn point_count(&self) -> usize {
+        self.views.iter().map(|v| v.points.len()).sum()
     }
 }
 
@@ -39,45 +152,138 @@ pub fn scan_format(path: &Path) -> Result<ScanFormat, IoError> {
     match extension(path).as_deref() {
         Some("ply") => return Ok(ScanFormat::Ply),
         Some("e57") => return Ok(ScanFormat::E57),
+        Some("pcd") => return Ok(ScanFormat::Pcd),
+        Some("stl") => return Ok(ScanFormat::Stl),
+        Some("obj") => return Ok(ScanFormat::Obj),
         Some("xyz" | "txt" | "csv" | "asc") => return Ok(ScanFormat::Xyz),
-        Some("stl") => {
-            return Err(IoError::format(
-                path,
-                "an STL is a mesh, not a scan (scans: .ply, .e57, .xyz/.txt/.csv/.asc)",
-            ))
-        }
         _ => {}
     }
+    use std::io::Read;
     let mut head = Vec::with_capacity(512);
     std::fs::File::open(path)
         .and_then(|f| f.take(512).read_to_end(&mut head))
         .map_err(|e| IoError::io(path, e))?;
+    let text = std::str::from_utf8(&head).ok().filter(|t| {
+        !t.is_empty()
+            && t.chars()
+                .all(|c| !c.is_control() || c == '\n' || c == '\r' || c == '\t')
+    });
     if head.starts_with(b"ply\n") || head.starts_with(b"ply\r\n") {
         Ok(ScanFormat::Ply)
     } else if head.starts_with(b"ASTM-E57") {
         Ok(ScanFormat::E57)
-    } else if !head.is_empty()
-        && std::str::from_utf8(&head).is_ok_and(|t| {
-            t.chars()
-                .all(|c| !c.is_control() || c == '\n' || c == '\r' || c == '\t')
-        })
-    {
+    } else if text.is_some_and(looks_like_pcd) {
+        Ok(ScanFormat::Pcd)
+    } else if text.is_some() {
         Ok(ScanFormat::Xyz)
     } else {
         Err(IoError::format(
             path,
-            "unknown scan format: the extension is not .ply, .e57, .xyz, .txt, .csv or .asc and the content is none of these",
+            "unknown scan format: the extension is not .ply, .e57, .pcd, .stl, .obj, .xyz, .txt, .csv or .asc and the content is none of these",
         ))
     }
 }
 
-/// Reads a scan (PLY, E57 or XYZ text), validated: at least one point, all finite.
+/// A PCD header: `# .PCD` or a `VERSION` line first (after comments).
+fn looks_like_pcd(head: &str) -> bool {
+    head.lines()
+        .map(str::trim)
+        .find(|l| !l.is_empty() && !(l.starts_with('#') && !l.contains(".PCD")))
+        .is_some_and(|l| l.starts_with("# .PCD") || l.starts_with("VERSION"))
+}
+
+/// Reads a scan with default options (the format's unit, E57 clouds merged, no grid) as
+/// one list of points in mm.
 pub fn read_scan(path: &Path) -> Result<Vec<Point3>, IoError> {
-    match scan_format(path)? {
-        ScanFormat::Ply => super::ply::read_ply(path),
-        ScanFormat::Xyz => super::xyz::read_xyz(path),
-        ScanFormat::E57 => super::e57::read_e57(path),
+    Ok(read_scan_with(path, &ScanOptions::default())?.merged_points())
+}
+
+/// Reads a scan (see the module doc): views in mm, with what the file was.
+pub fn read_scan_with(path: &Path, opts: &ScanOptions) -> Result<ScanRead, IoError> {
+    let format = scan_format(path)?;
+    if opts.grid.is_some() && format != ScanFormat::Xyz {
+        return Err(IoError::format(
+            path,
+            format!(
+                "--grid-pitch reads text height grids (.csv, .txt, …); this file is {}",
+                format.name()
+            ),
+        ));
     }
+    let units = opts.units.unwrap_or(format.default_unit());
+    let mut read = super::scan_formats::read_in_file_units(path, format, opts)?;
+    read.units = units;
+    let k = units.mm_per_unit();
+    if k != 1.0 {
+        for v in &mut read.views {
+            units.to_mm(&mut v.points);
+        }
+        if let ScanSource::Mesh { mesh, sampling, .. } = &mut read.source {
+            *mesh = scaled_mesh(mesh, k);
+            sampling.mean_edge_mm *= k;
+            sampling.area_mm2 *= k * k;
+        }
+    }
+    Ok(read)
+}
+
+fn scaled_mesh(mesh: &TriMesh, k: f64) -> TriMesh {
+    // scaling by k > 0 keeps every triangle valid unless it underflows its area: then the
+    // unscaled mesh is kept for reporting (the points are scaled regardless)
+    mesh.map_vertices(|p| Point3::from(p.coords * k))
+        .unwrap_or_else(|_| mesh.clone())
+}
+
+/// A mesh as a scan: its surface sampled.
+pub(crate) fn mesh_scan(
+    name: &str,
+    format: ScanFormat,
+    mesh: TriMesh,
+    file_points: usize,
+    dropped_degenerate: usize,
+) -> ScanRead {
+    let (points, sampling) = surface::sample_mesh(&mesh);
+    ScanRead {
+        format,
+        views: vec![ScanView {
+            name: name.to_string(),
+            points,
+        }],
+        source: ScanSource::Mesh {
+            mesh,
+            sampling,
+            dropped_degenerate,
+        },
+        units: LengthUnit::Mm,
+        file_points,
+        dropped_invalid: 0,
+        warnings: vec![],
+    }
+}
+
+/// A plain point list.
+pub(crate) fn point_scan(name: &str, format: ScanFormat, points: Vec<Point3>) -> ScanRead {
+    ScanRead {
+        format,
+        file_points: points.len(),
+        views: vec![ScanView {
+            name: name.to_string(),
+            points,
+        }],
+        source: ScanSource::Points,
+        units: LengthUnit::Mm,
+        dropped_invalid: 0,
+        warnings: vec![],
+    }
+}
+
+/// The error for a text file that looks like a height grid but came without pitches.
+pub(crate) fn grid_without_pitch(text: &str) -> Option<String> {
+    grid::grid_shape(text).map(|(r, c)| {
+        format!(
+            "looks like a laser-profiler height grid of {r}×{c} ({r} profiles of {c} heights), not a point list: give --grid-pitch DX,DY[,DZ] to read it as one"
+        )
+    })
 }
 
 #[cfg(test)]
@@ -103,7 +309,18 @@ mod tests {
         );
         let upper = dir.path().join("SCAN.PLY");
         assert_eq!(scan_format(&upper).unwrap(), ScanFormat::Ply);
-        let stl = dir.path().join("part.stl");
-        assert!(scan_format(&stl).unwrap_err().to_string().contains("mesh"));
+        let pcd = dir.path().join("cloud.data");
+        std::fs::write(&pcd, "# .PCD v.7\nVERSION .7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nWIDTH 1\nHEIGHT 1\nPOINTS 1\nDATA ascii\n1 2 3\n").unwrap();
+        assert_eq!(scan_format(&pcd).unwrap(), ScanFormat::Pcd);
+        assert_eq!(read_scan(&pcd).unwrap(), vec![Point3::new(1.0, 2.0, 3.0)]);
+    }
+
+    #[test]
+    fn options_parse() {
+        assert_eq!("Views".parse::<E57Mode>().unwrap(), E57Mode::Views);
+        assert!("all"
+            .parse::<E57Mode>()
+            .unwrap_err()
+            .contains("merged, views"));
     }
 }

@@ -22,6 +22,14 @@ pub fn read_xyz(path: &Path) -> Result<Vec<Point3>, IoError> {
     })
 }
 
+/// Reads a plain-text point cloud held in memory; the error is the message.
+pub(crate) fn read_xyz_bytes(bytes: &[u8]) -> Result<Vec<Point3>, String> {
+    read_xyz_from(bytes).map_err(|m| match m {
+        XyzFailure::Io(e) => e.to_string(),
+        XyzFailure::Format(m) => m,
+    })
+}
+
 enum XyzFailure {
     Io(std::io::Error),
     Format(String),

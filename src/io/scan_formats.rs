@@ -1,0 +1,146 @@
+//! One reader per scan format, each giving a [`ScanRead`] in the file's own units (the
+//! caller, [`super::scan::read_scan_with`], scales into mm).
+
+use std::path::Path;
+
+use crate::error::IoError;
+use crate::geometry::Point3;
+use crate::mesh::{MeshError, TriMesh};
+
+use super::scan::{
+    grid_without_pitch, mesh_scan, point_scan, E57Mode, ScanFormat, ScanOptions, ScanRead,
+    ScanSource, ScanView,
+};
+use super::units::LengthUnit;
+
+pub(crate) fn read_in_file_units(
+    path: &Path,
+    format: ScanFormat,
+    opts: &ScanOptions,
+) -> Result<ScanRead, IoError> {
+    let name = path.display().to_string();
+    let fail = |m: String| IoError::format(path, m);
+    match format {
+        ScanFormat::Ply => {
+            let ply = super::ply::read_ply_mesh(path)?;
+            let file_points = ply.vertices.len();
+            if ply.triangles.is_empty() {
+                return Ok(point_scan(&name, format, ply.vertices));
+            }
+            let soup: Vec<[Point3; 3]> = ply
+                .triangles
+                .iter()
+                .map(|t| t.map(|i| ply.vertices[i as usize]))
+                .collect();
+            match TriMesh::from_soup(&soup) {
+                Ok((mesh, dropped)) => Ok(mesh_scan(&name, format, mesh, file_points, dropped)),
+                // faces that are all degenerate: the vertices are the scan
+                Err(MeshError::Empty) => {
+                    let mut r = point_scan(&name, format, ply.vertices);
+                    r.warnings.push(format!(
+                        "all {} faces are degenerate: the vertices are read as points",
+                        ply.faces
+                    ));
+                    Ok(r)
+                }
+                Err(e) => Err(fail(e.to_string())),
+            }
+        }
+        ScanFormat::Stl => {
+            let read = super::stl::read_stl(path)?;
+            let file_points = read.mesh.vertices().len();
+            let mut r = mesh_scan(
+                &name,
+                format,
+                read.mesh,
+                file_points,
+                read.dropped_degenerate,
+            );
+            r.warnings = read.warnings;
+            Ok(r)
+        }
+        ScanFormat::Obj => {
+            let bytes = std::fs::read(path).map_err(|e| IoError::io(path, e))?;
+            let obj = super::obj::parse_obj(&bytes).map_err(fail)?;
+            let file_points = obj.vertices.len();
+            if obj.triangles.is_empty() {
+                return Ok(point_scan(&name, format, obj.vertices));
+            }
+            let soup: Vec<[Point3; 3]> = obj
+                .triangles
+                .iter()
+                .map(|t| t.map(|i| obj.vertices[i as usize]))
+                .collect();
+            let (mesh, dropped) = TriMesh::from_soup(&soup).map_err(|e| match e {
+                MeshError::Empty => {
+                    fail(format!("all {} faces of the OBJ are degenerate", obj.faces))
+                }
+                e => fail(e.to_string()),
+            })?;
+            Ok(mesh_scan(&name, format, mesh, file_points, dropped))
+        }
+        ScanFormat::Pcd => {
+            let bytes = std::fs::read(path).map_err(|e| IoError::io(path, e))?;
+            let c = super::pcd::parse_pcd(&bytes).map_err(fail)?;
+            let mut r = point_scan(&name, format, c.points);
+            r.file_points = c.width * c.height;
+            r.dropped_invalid = c.dropped_invalid;
+            r.warnings = c.warnings;
+            Ok(r)
+        }
+        ScanFormat::E57 => read_e57(path, &name, opts.e57),
+        ScanFormat::Xyz => read_text(path, &name, opts),
+    }
+}
+
+fn read_e57(path: &Path, name: &str, mode: E57Mode) -> Result<ScanRead, IoError> {
+    let clouds = super::e57::read_e57_clouds(path)?;
+    let dropped: usize = clouds.iter().map(|c| c.dropped_invalid).sum();
+    let views: Vec<ScanView> = match mode {
+        E57Mode::Merged => vec![ScanView {
+            name: name.to_string(),
+            points: clouds.into_iter().flat_map(|c| c.points).collect(),
+        }],
+        E57Mode::Views => clouds
+            .into_iter()
+            .map(|c| ScanView {
+                name: format!("{name}#{}", c.name),
+                points: c.points,
+            })
+            .collect(),
+    };
+    let valid: usize = views.iter().map(|v| v.points.len()).sum();
+    Ok(ScanRead {
+        format: ScanFormat::E57,
+        views,
+        source: ScanSource::Points,
+        units: LengthUnit::M,
+        file_points: valid + dropped,
+        dropped_invalid: dropped,
+        warnings: vec![],
+    })
+}
+
+fn read_text(path: &Path, name: &str, opts: &ScanOptions) -> Result<ScanRead, IoError> {
+    let bytes = std::fs::read(path).map_err(|e| IoError::io(path, e))?;
+    let fail = |m: String| IoError::format(path, m);
+    // a text file that is not UTF-8 goes to the point-list reader, which names the line
+    let text = std::str::from_utf8(&bytes).ok();
+    if let Some(spec) = &opts.grid {
+        let text = text.ok_or_else(|| fail("a height grid must be text (invalid UTF-8)".into()))?;
+        let g = super::grid::parse_grid(text, spec).map_err(fail)?;
+        let mut r = point_scan(name, ScanFormat::Xyz, g.points);
+        r.source = ScanSource::Grid {
+            rows: g.rows,
+            columns: g.columns,
+        };
+        r.file_points = g.rows * g.columns;
+        r.dropped_invalid = g.dropped_invalid;
+        return Ok(r);
+    }
+    if let Some(message) = text.and_then(grid_without_pitch) {
+        return Err(fail(message));
+    }
+    let points = super::xyz::read_xyz_bytes(&bytes).map_err(fail)?;
+    Ok(point_scan(name, ScanFormat::Xyz, points))
+}
