@@ -18,17 +18,21 @@ pub struct Args {
     /// The mesh (STL, mm).
     #[arg(long)]
     mesh: PathBuf,
-    /// The points (PLY, XYZ, E57), in the mesh's frame, mm.
+    /// The points (any scan format; a mesh is sampled), in the mesh's frame.
     #[arg(long)]
     points: PathBuf,
+    #[command(flatten)]
+    scan_input: super::input::ScanInput,
+    #[command(flatten)]
+    cad_input: super::input::CadInput,
     /// Output CSV: signed_distance,closest_x,closest_y,closest_z,triangle.
     #[arg(short = 'o', long)]
     output: PathBuf,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let mesh = warpfit::io::read_mesh(&args.mesh)?.mesh;
-    let points = warpfit::io::read_scan(&args.points)?;
+    let mesh = args.cad_input.read(&args.mesh)?.mesh;
+    let points = args.scan_input.read_points(&args.points)?;
     let index =
         MeshDistance::new(&mesh).map_err(|e| anyhow::anyhow!("{}: {e}", args.mesh.display()))?;
     let closest = index.closest_batch(&points);

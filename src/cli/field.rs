@@ -23,9 +23,11 @@ pub struct Args {
     /// Recipe, fit or truth file; every parameter must be known.
     #[arg(long)]
     recipe: PathBuf,
-    /// Points (PLY, XYZ, E57) in the CAD frame, mm; needs -o.
+    /// Points (any scan format) in the CAD frame; needs -o.
     #[arg(long, requires = "output")]
     points: Option<PathBuf>,
+    #[command(flatten)]
+    scan_input: super::input::ScanInput,
     /// Output CSV of u at the points: ux,uy,uz (mm).
     #[arg(short = 'o', long, requires = "points")]
     output: Option<PathBuf>,
@@ -41,7 +43,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let fit = FitFile::read(&args.recipe)?;
     let recipe = Recipe::from_fit(&fit, &args.recipe)?;
     if let (Some(points_path), Some(out)) = (&args.points, &args.output) {
-        let points = warpfit::io::read_scan(points_path)?;
+        let points = args.scan_input.read_points(points_path)?;
         let u = recipe.displacement_batch(&points);
         warpfit::io::write_atomic_with(out, |w| {
             writeln!(w, "ux,uy,uz")?;

@@ -15,9 +15,18 @@ pub struct Args {
     /// Nominal CAD (STL, mm).
     #[arg(long)]
     cad: PathBuf,
-    /// A scan (PLY, XYZ, E57) in its scanner frame; repeat for several views of one part.
+    /// A scan (PLY, PCD, E57, XYZ text, a height grid, or a scanned mesh: STL, PLY with
+    /// faces, OBJ) in its scanner frame; repeat for several views of one part.
     #[arg(long, required = true)]
     scan: Vec<PathBuf>,
+    #[command(flatten)]
+    scan_input: super::input::ScanInput,
+    #[command(flatten)]
+    cad_input: super::input::CadInput,
+    /// E57 files of several scans: `merged` (one cloud, posed by the file) or `views`
+    /// (one view per scan, each registered on its own).
+    #[arg(long, value_name = "MODE", default_value = "merged")]
+    e57: warpfit::io::E57Mode,
     /// Comma-separated effects: curling, trapezoid, blocked_shrinkage, pincushion, shrinkage.
     #[arg(long, value_delimiter = ',', required = true)]
     effects: Vec<String>,
@@ -56,14 +65,21 @@ fn progress(quiet: bool) -> ProgressBar {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let cad = warpfit::io::read_mesh(&args.cad)?.mesh;
+    let cad = args.cad_input.read(&args.cad)?.mesh;
     let init = match &args.init {
         Some(p) => Some(FitFile::read(p)?),
         None => None,
     };
     let mut views = Vec::new();
-    for (i, path) in args.scan.iter().enumerate() {
-        let points = warpfit::io::read_scan(path)?;
+    let read: Vec<warpfit::io::ScanView> = args
+        .scan
+        .iter()
+        .map(|path| Ok(args.scan_input.read(path, args.e57)?.views))
+        .collect::<anyhow::Result<Vec<_>>>()?
+        .into_iter()
+        .flatten()
+        .collect();
+    for (i, view) in read.into_iter().enumerate() {
         let initial = match &init {
             Some(f) => {
                 let reg = f
@@ -80,8 +96,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             None => None,
         };
         views.push(View {
-            name: path.display().to_string(),
-            points,
+            name: view.name,
+            points: view.points,
             initial,
         });
     }

@@ -1,38 +1,38 @@
 //! `warpfit info FILE [--json]` (INTERFACE.md): what a mesh or a scan holds. A `.stl` is a
-//! mesh; anything else is read as a scan (PLY, E57, XYZ text).
+//! mesh (read with `--cad-units`); anything else is read as a scan (`--scan-units`, grids
+//! with `--grid-pitch`). A mesh also says how the scan readers sample it (`scan_sampling`),
+//! and a scanned mesh (PLY with faces, OBJ) reports the mesh and its vertices as `points`.
 
 use std::path::PathBuf;
 
 use serde_json::json;
 use warpfit::geometry::Cuboid;
-use warpfit::io::{is_mesh_path, read_mesh, read_scan, scan_format, MeshRead};
+use warpfit::io::{is_mesh_path, E57Mode, ScanRead, ScanSource};
+use warpfit::mesh::TriMesh;
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// An STL mesh, or a scan (.ply, .e57, .xyz, .txt, .csv, .asc).
+    /// An STL mesh, or a scan (.ply, .pcd, .e57, .obj, .xyz, .txt, .csv, .asc).
     file: PathBuf,
     /// Print one JSON object instead of text.
     #[arg(long)]
     json: bool,
+    #[command(flatten)]
+    scan_input: super::input::ScanInput,
+    #[command(flatten)]
+    cad_input: super::input::CadInput,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     let value = if is_mesh_path(&args.file) {
-        mesh_info(&args.file, &read_mesh(&args.file)?)
+        let read = args.cad_input.read(&args.file)?;
+        let mut v = mesh_info(&args.file, &read.mesh, read.dropped_degenerate);
+        v["units"] = json!(args.cad_input.cad_units.unwrap_or_default().name());
+        v["scan_sampling"] = sampling_json(&warpfit::io::surface::sample_mesh(&read.mesh).1);
+        v
     } else {
-        let format = scan_format(&args.file)?;
-        let points = read_scan(&args.file)?;
-        let b = Cuboid::bounding(&points)
-            .ok_or_else(|| anyhow::anyhow!("{}: no points", args.file.display()))?;
-        json!({
-            "file": args.file.display().to_string(),
-            "kind": "scan",
-            "format": format.name(),
-            "points": points.len(),
-            "min": b.min,
-            "max": b.max,
-            "size": b.extent(),
-        })
+        let read = args.scan_input.read(&args.file, E57Mode::Views)?;
+        scan_info(&args.file, &read)?
     };
     if args.json {
         println!("{}", serde_json::to_string_pretty(&value)?);
@@ -42,8 +42,58 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn mesh_info(path: &std::path::Path, read: &MeshRead) -> serde_json::Value {
-    let m = &read.mesh;
+fn sampling_json(s: &warpfit::io::surface::SurfaceSampling) -> serde_json::Value {
+    json!({
+        "method": "area-weighted systematic surface sampling (seeded), one point per vertex of the mesh's mean edge length, at least 20000, at most 2000000",
+        "points": s.points,
+        "mean_edge_mm": s.mean_edge_mm,
+    })
+}
+
+fn scan_info(path: &std::path::Path, read: &ScanRead) -> anyhow::Result<serde_json::Value> {
+    let all = read.views.iter().flat_map(|v| v.points.iter());
+    let b =
+        Cuboid::bounding(all).ok_or_else(|| anyhow::anyhow!("{}: no points", path.display()))?;
+    let mut v = match &read.source {
+        ScanSource::Mesh {
+            mesh,
+            sampling,
+            dropped_degenerate,
+        } => {
+            let mut v = mesh_info(path, mesh, *dropped_degenerate);
+            v["points"] = json!(read.file_points);
+            v["scan_sampling"] = sampling_json(sampling);
+            v
+        }
+        source => {
+            let mut v = json!({
+                "file": path.display().to_string(),
+                "kind": "scan",
+                "points": read.point_count(),
+                "min": b.min,
+                "max": b.max,
+                "size": b.extent(),
+                "dropped_invalid": read.dropped_invalid,
+            });
+            if let ScanSource::Grid { rows, columns } = source {
+                v["grid"] = json!({"rows": rows, "columns": columns});
+            }
+            if read.views.len() > 1 {
+                v["views"] = read
+                    .views
+                    .iter()
+                    .map(|w| json!({"name": w.name, "points": w.points.len()}))
+                    .collect();
+            }
+            v
+        }
+    };
+    v["format"] = json!(read.format.name());
+    v["units"] = json!(read.units.name());
+    Ok(v)
+}
+
+fn mesh_info(path: &std::path::Path, m: &TriMesh, dropped_degenerate: usize) -> serde_json::Value {
     let b = m.bounding_box();
     let closed = m.is_closed();
     json!({
@@ -60,7 +110,7 @@ fn mesh_info(path: &std::path::Path, read: &MeshRead) -> serde_json::Value {
         // the enclosed volume only means something for a closed surface
         "volume": closed.then(|| m.signed_volume()),
         "area": m.total_area(),
-        "dropped_degenerate": read.dropped_degenerate,
+        "dropped_degenerate": dropped_degenerate,
     })
 }
 
@@ -77,10 +127,11 @@ fn print_text(v: &serde_json::Value) {
         format!("({})", a.join(", "))
     };
     println!(
-        "{}: {} ({})",
+        "{}: {} ({}, read in {})",
         v["file"].as_str().unwrap_or(""),
         v["kind"].as_str().unwrap_or(""),
-        v["format"].as_str().unwrap_or("")
+        v["format"].as_str().unwrap_or(""),
+        v["units"].as_str().unwrap_or("mm")
     );
     if v["kind"] == "mesh" {
         println!("  triangles:    {}", v["triangles"]);
@@ -108,8 +159,32 @@ fn print_text(v: &serde_json::Value) {
             "  dropped degenerate triangles: {}",
             v["dropped_degenerate"]
         );
+        if let Some(n) = v["scan_sampling"]["points"].as_u64() {
+            println!(
+                "  as a scan:    {n} points sampled on the surface (area-weighted, mean edge {:.4} mm)",
+                v["scan_sampling"]["mean_edge_mm"].as_f64().unwrap_or(f64::NAN)
+            );
+        }
     } else {
         println!("  points:       {}", v["points"]);
+        if let Some(g) = v.get("grid") {
+            println!(
+                "  height grid:  {} profiles × {} points",
+                g["rows"], g["columns"]
+            );
+        }
+        if v["dropped_invalid"].as_u64().unwrap_or(0) > 0 {
+            println!("  dropped:      {} invalid", v["dropped_invalid"]);
+        }
+        if let Some(views) = v["views"].as_array() {
+            for w in views {
+                println!(
+                    "  view:         {} ({} points)",
+                    w["name"].as_str().unwrap_or(""),
+                    w["points"]
+                );
+            }
+        }
         println!(
             "  bounding box: min {} max {} mm",
             triple("min"),

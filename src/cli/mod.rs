@@ -6,6 +6,7 @@ pub mod effects;
 pub mod field;
 pub mod fit;
 pub mod info;
+pub mod input;
 pub mod part;
 pub mod register;
 pub mod regress;

@@ -20,9 +20,13 @@ pub struct Args {
     /// Nominal CAD (STL, mm).
     #[arg(long)]
     cad: PathBuf,
-    /// The scan (PLY, XYZ, E57) in its scanner frame.
+    /// The scan (any format `fit` reads; E57 scans merged) in its scanner frame.
     #[arg(long)]
     scan: PathBuf,
+    #[command(flatten)]
+    scan_input: super::input::ScanInput,
+    #[command(flatten)]
+    cad_input: super::input::CadInput,
     /// Output registration (a fit file without effects, JSON).
     #[arg(short = 'o', long)]
     output: PathBuf,
@@ -38,8 +42,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             args.max_distance
         );
     }
-    let cad = warpfit::io::read_mesh(&args.cad)?.mesh;
-    let points = warpfit::io::read_scan(&args.scan)?;
+    let cad = args.cad_input.read(&args.cad)?.mesh;
+    let points = args.scan_input.read_points(&args.scan)?;
     let target =
         MeshDistance::new(&cad).map_err(|e| anyhow::anyhow!("{}: {e}", args.cad.display()))?;
     let ranked = coarse_register(&points, &target, &cad.bounding_box())
