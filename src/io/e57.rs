@@ -22,7 +22,7 @@ pub const MM_PER_M: f64 = 1000.0;
 /// One point cloud of an E57 file, in the file's frame, metres.
 #[derive(Clone, Debug)]
 pub struct E57Cloud {
-    /// The cloud's name in the file, else `data3D K` (0-based).
+    /// The cloud's name in the file, else its GUID, else `data3D K` (0-based).
     pub name: String,
     pub points: Vec<Point3>,
     /// Records flagged invalid (no Cartesian coordinates), dropped.
@@ -82,10 +82,11 @@ pub fn read_e57_clouds(path: &Path) -> Result<Vec<E57Cloud>, IoError> {
         if points.is_empty() {
             continue;
         }
-        let name = cloud
-            .name
-            .clone()
-            .filter(|n| !n.trim().is_empty())
+        let name = [&cloud.name, &cloud.guid]
+            .into_iter()
+            .flatten()
+            .find(|n| !n.trim().is_empty())
+            .cloned()
             .unwrap_or_else(|| format!("data3D {c}"));
         out.push(E57Cloud {
             name,

@@ -1,0 +1,251 @@
+//! The readers through the CLI: units scale at read time (a scan in inches or metres
+//! registers exactly like the same scan in mm), a scanned mesh is a scan, a height grid is
+//! read only with its pitches, an E57 of several scans gives views, and odd-but-readable
+//! files warn on stderr.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use warpfit::geometry::Point3;
+
+fn warpfit(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_warpfit"))
+        .args(args)
+        .output()
+        .expect("the warpfit binary runs")
+}
+
+fn ok(args: &[&str]) -> Output {
+    let out = warpfit(args);
+    assert!(
+        out.status.success(),
+        "{args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+fn scans() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("scans")
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+fn registration(path: &Path) -> Vec<f64> {
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap();
+    let r = &v["registration"];
+    let mut out: Vec<f64> = (0..3)
+        .flat_map(|i| (0..3).map(move |j| (i, j)))
+        .map(|(i, j)| r["rotation"][i][j].as_f64().unwrap())
+        .collect();
+    out.extend((0..3).map(|k| r["translation"][k].as_f64().unwrap()));
+    out
+}
+
+#[test]
+fn a_scan_in_inches_and_a_cad_in_metres_register_as_in_mm() {
+    let dir = tempfile::tempdir().unwrap();
+    let cad = scans().join("bar-curl.stl");
+    let scan = scans().join("bar-curl.ply");
+    let points = warpfit::io::read_scan(&scan).unwrap();
+    let inches: Vec<Point3> = points
+        .iter()
+        .map(|p| Point3::from(p.coords / 25.4))
+        .collect();
+    let scan_in = dir.path().join("bar-in.xyz");
+    let text: String = inches
+        .iter()
+        .map(|p| format!("{:?} {:?} {:?}\n", p.x, p.y, p.z))
+        .collect();
+    std::fs::write(&scan_in, text).unwrap();
+    let mesh = warpfit::io::read_mesh(&cad).unwrap().mesh;
+    let metres = mesh
+        .map_vertices(|p| Point3::from(p.coords / 1000.0))
+        .unwrap();
+    let cad_m = dir.path().join("bar-m.stl");
+    warpfit::io::write_stl(&cad_m, &metres).unwrap();
+
+    let mm = dir.path().join("mm.json");
+    ok(&[
+        "register",
+        "--cad",
+        s(&cad),
+        "--scan",
+        s(&scan),
+        "-o",
+        s(&mm),
+    ]);
+    let scaled = dir.path().join("scaled.json");
+    ok(&[
+        "register",
+        "--cad",
+        s(&cad_m),
+        "--cad-units",
+        "m",
+        "--scan",
+        s(&scan_in),
+        "--scan-units",
+        "in",
+        "-o",
+        s(&scaled),
+    ]);
+    let (a, b) = (registration(&mm), registration(&scaled));
+    for k in 0..12 {
+        // the CAD went through f32 in metres: ~1e-5 mm of rounding
+        assert!(
+            (a[k] - b[k]).abs() < 1e-3,
+            "entry {k}: {} vs {}",
+            a[k],
+            b[k]
+        );
+    }
+    // without the option the inch scan is 25.4× too small: the library's check says so
+    // (the wording lives with the registration), and no file is written
+    let none = dir.path().join("none.json");
+    let out = warpfit(&[
+        "register",
+        "--cad",
+        s(&cad),
+        "--scan",
+        s(&scan_in),
+        "-o",
+        s(&none),
+    ]);
+    assert!(!out.status.success());
+    assert!(!none.exists());
+    // and info reports the scan in mm when told its unit
+    let info: serde_json::Value =
+        serde_json::from_slice(&ok(&["info", "--json", "--scan-units", "in", s(&scan_in)]).stdout)
+            .unwrap();
+    assert_eq!(info["units"], "in");
+    let direct: serde_json::Value =
+        serde_json::from_slice(&ok(&["info", "--json", s(&scan)]).stdout).unwrap();
+    for a in 0..3 {
+        let (x, y) = (
+            info["max"][a].as_f64().unwrap(),
+            direct["max"][a].as_f64().unwrap(),
+        );
+        assert!((x - y).abs() < 1e-9 * (1.0 + y.abs()), "{x} {y}");
+    }
+    let e = warpfit(&["info", "--scan-units", "ft", s(&scan)]);
+    assert!(!e.status.success());
+    assert!(String::from_utf8_lossy(&e.stderr).contains("mm, m, in"));
+}
+
+#[test]
+fn a_scanned_mesh_registers_and_distances_follow_the_units() {
+    let dir = tempfile::tempdir().unwrap();
+    let cad = scans().join("bar-curl.stl");
+    let out = dir.path().join("reg.json");
+    ok(&[
+        "register",
+        "--cad",
+        s(&cad),
+        "--scan",
+        s(&cad),
+        "-o",
+        s(&out),
+    ]);
+    let r = registration(&out);
+    let identity = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0];
+    for k in 0..12 {
+        assert!((r[k] - identity[k]).abs() < 1e-6, "entry {k}: {}", r[k]);
+    }
+    // distance: points 1 mm above the top face, given in metres, against the CAD in mm
+    let pts = dir.path().join("p.xyz");
+    std::fs::write(&pts, "0.0475 0.010 0.009\n0.010 0.005 0.009\n").unwrap();
+    let csv = dir.path().join("d.csv");
+    ok(&[
+        "distance",
+        "--mesh",
+        s(&cad),
+        "--points",
+        s(&pts),
+        "--scan-units",
+        "m",
+        "-o",
+        s(&csv),
+    ]);
+    let text = std::fs::read_to_string(&csv).unwrap();
+    for row in text.lines().skip(1) {
+        let d: f64 = row.split(',').next().unwrap().parse().unwrap();
+        assert!((d - 1.0).abs() < 1e-9, "{row}");
+    }
+}
+
+#[test]
+fn grids_need_their_pitches_and_e57_scans_can_be_views() {
+    let dir = tempfile::tempdir().unwrap();
+    let row: Vec<String> = (0..20).map(|c| format!("{}", 100 + c)).collect();
+    let grid = dir.path().join("profile.csv");
+    std::fs::write(&grid, format!("{0}\n{0}\n{0}\n", row.join(","))).unwrap();
+    let e = warpfit(&["info", s(&grid)]);
+    let err = String::from_utf8_lossy(&e.stderr);
+    assert!(!e.status.success());
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(
+        err.contains("height grid of 3×20") && err.contains("--grid-pitch"),
+        "{err}"
+    );
+    let out = ok(&["info", "--json", "--grid-pitch", "0.5,2,0.01", s(&grid)]);
+    let info: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(info["points"], 60);
+    assert_eq!(info["grid"]["columns"], 20);
+    for (a, want) in [9.5, 4.0, 119.0 * 0.01].iter().enumerate() {
+        assert_eq!(info["max"][a].as_f64().unwrap(), *want, "{info}");
+    }
+
+    use e57::{E57Writer, Record, RecordValue};
+    let path = dir.path().join("two.e57");
+    let mut w = E57Writer::from_file(&path, "readers-cli-test").unwrap();
+    for (k, n) in [(0, 30usize), (1, 12)] {
+        let proto = vec![
+            Record::CARTESIAN_X_F64,
+            Record::CARTESIAN_Y_F64,
+            Record::CARTESIAN_Z_F64,
+        ];
+        let mut pc = w.add_pointcloud(&format!("guid-{k}"), proto).unwrap();
+        pc.set_name(Some(format!("station-{k}")));
+        for i in 0..n {
+            let v = |x: f64| RecordValue::Double(x);
+            pc.add_point(vec![v(0.001 * i as f64), v(k as f64), v(0.0)])
+                .unwrap();
+        }
+        pc.finalize().unwrap();
+    }
+    w.finalize().unwrap();
+    drop(w);
+    let out = ok(&["info", "--json", s(&path)]);
+    let info: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(info["points"], 42);
+    let views = info["views"].as_array().unwrap();
+    assert_eq!(views.len(), 2);
+    assert!(views[1]["name"].as_str().unwrap().ends_with("#station-1"));
+    assert_eq!(views[1]["points"], 12);
+    let read = warpfit::io::read_scan_with(
+        &path,
+        &warpfit::io::ScanOptions {
+            e57: warpfit::io::E57Mode::Views,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert_eq!(read.views[1].points[0], Point3::new(0.0, 1000.0, 0.0));
+}
+
+#[test]
+fn odd_but_readable_files_warn_on_stderr() {
+    let corpus = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/formats");
+    let stl = corpus.join("stl/numpystl_stl_binary_HalfDonut.stl");
+    let out = ok(&["info", "--json", s(&stl)]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.starts_with("warning: ") && err.contains("1 trailing bytes"),
+        "{err}"
+    );
+    let info: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(info["triangles"], 288);
+    assert!(info["scan_sampling"]["points"].as_u64().unwrap() >= 20_000);
+}
