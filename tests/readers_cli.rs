@@ -249,3 +249,70 @@ fn odd_but_readable_files_warn_on_stderr() {
     assert_eq!(info["triangles"], 288);
     assert!(info["scan_sampling"]["points"].as_u64().unwrap() >= 20_000);
 }
+
+/// `fit --e57 views`: the two views of the slab sample, written as the two scans of one E57
+/// file (metres, no poses), are fitted as two views with their own registrations, and the
+/// curling comes out as the truth file planted it.
+#[test]
+fn an_e57_of_two_scans_fits_as_two_views() {
+    use e57::{E57Writer, Record, RecordValue};
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("slab.e57");
+    let mut w = E57Writer::from_file(&path, "readers-cli-views").unwrap();
+    for side in ["top", "bottom"] {
+        let points =
+            warpfit::io::read_scan(&scans().join(format!("slab-curl-trap.{side}.ply"))).unwrap();
+        let proto = vec![
+            Record::CARTESIAN_X_F64,
+            Record::CARTESIAN_Y_F64,
+            Record::CARTESIAN_Z_F64,
+        ];
+        let mut pc = w.add_pointcloud(side, proto).unwrap();
+        pc.set_name(Some(side.to_string()));
+        for p in points {
+            let v = |x: f64| RecordValue::Double(x / 1000.0);
+            pc.add_point(vec![v(p.x), v(p.y), v(p.z)]).unwrap();
+        }
+        pc.finalize().unwrap();
+    }
+    w.finalize().unwrap();
+    drop(w);
+    let fit = dir.path().join("fit.json");
+    ok(&[
+        "fit",
+        "--cad",
+        s(&scans().join("slab-curl-trap.stl")),
+        "--scan",
+        s(&path),
+        "--e57",
+        "views",
+        "--effects",
+        "curling,trapezoid",
+        "-o",
+        s(&fit),
+        "--no-plots",
+        "-q",
+    ]);
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&fit).unwrap()).unwrap();
+    let views = v["views"].as_array().unwrap();
+    assert_eq!(views.len(), 2, "{v}");
+    assert!(views[0]["scan"].as_str().unwrap().ends_with("#top"));
+    assert!(views[1]["scan"].as_str().unwrap().ends_with("#bottom"));
+    let truth: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(scans().join("slab-curl-trap.truth.json")).unwrap())
+            .unwrap();
+    let curl = |f: &serde_json::Value, k: &str| {
+        f["effects"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|e| e["effect"] == "curling")
+            .unwrap()["params"][k]
+            .as_f64()
+            .unwrap()
+    };
+    for k in ["h1", "h2"] {
+        let (got, want) = (curl(&v, k), curl(&truth, k));
+        assert!((got - want).abs() < 0.02, "{k}: {got} vs {want}");
+    }
+}
