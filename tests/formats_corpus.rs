@@ -188,7 +188,9 @@ fn every_file_of_the_manifest_reads_as_it_says() {
 /// their decimals as f64, hence a float32 tolerance for the ascii file and none else.
 #[test]
 fn pcd_points_agree_with_pcd_rs() {
-    let cases: [(&str, [f64; 3], [f64; 3], [f64; 3], f64); 4] = [
+    // file, first point, bounding box min and max, the sign the viewpoint gives y and z
+    type Case = (&'static str, [f64; 3], [f64; 3], [f64; 3], f64);
+    let cases: [Case; 4] = [
         (
             "pcd/pcl_bun0.pcd",
             [

@@ -124,7 +124,7 @@ mod tests {
         let mut data: Vec<u8> = b"abcabcabcabcabcabcabcabc".to_vec(); // overlapping match
         data.extend(std::iter::repeat_n(7u8, 600)); // long runs, len byte
         data.extend((0..3000).map(|_| rng.random::<u8>())); // incompressible
-        data.extend_from_slice(&data[100..900].to_vec()); // far match
+        data.extend_from_within(100..900); // far match
         for n in [0, 1, 31, 32, 33, data.len()] {
             let part = &data[..n];
             let c = compress(part);

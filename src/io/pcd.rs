@@ -349,7 +349,8 @@ fn viewpoint(
         ));
     }
     let q = nalgebra::Quaternion::new(nums[3], nums[4], nums[5], nums[6]);
-    if !(q.norm() > 1e-9) {
+    // the numbers are finite, so is the norm
+    if q.norm() <= 1e-9 {
         return Err(format!(
             "PCD header, line {l}: the VIEWPOINT quaternion ({} {} {} {}) has no direction",
             nums[3], nums[4], nums[5], nums[6]
@@ -401,8 +402,8 @@ fn ascii_records(body: &[u8], h: &Header, lay: &Layout) -> Result<Vec<Record>, S
             })
         };
         let mut xyz = [0.0; 3];
-        for a in 0..3 {
-            xyz[a] = value(lay.xyz[a])?;
+        for (v, &f) in xyz.iter_mut().zip(&lay.xyz) {
+            *v = value(f)?;
         }
         let mut normal_nan = false;
         for &f in &lay.normals {
@@ -434,11 +435,7 @@ fn binary_records(
     };
     let mut out = Vec::with_capacity(n);
     for i in 0..n {
-        let mut xyz = [0.0; 3];
-        for a in 0..3 {
-            let f = lay.xyz[a];
-            xyz[a] = scalar(&raw[at(f, i)..], &h.fields[f]);
-        }
+        let xyz = lay.xyz.map(|f| scalar(&raw[at(f, i)..], &h.fields[f]));
         let normal_nan = lay
             .normals
             .iter()

@@ -188,7 +188,7 @@ pub fn scan_format(path: &Path) -> Result<ScanFormat, IoError> {
 fn looks_like_pcd(head: &str) -> bool {
     head.lines()
         .map(str::trim)
-        .find(|l| !l.is_empty() && !(l.starts_with('#') && !l.contains(".PCD")))
+        .find(|l| !l.is_empty() && (!l.starts_with('#') || l.contains(".PCD")))
         .is_some_and(|l| l.starts_with("# .PCD") || l.starts_with("VERSION"))
 }
 
