@@ -8,6 +8,7 @@ pub mod fit;
 pub mod info;
 pub mod input;
 pub mod part;
+pub mod progress;
 pub mod register;
 pub mod regress;
 pub mod serve;
