@@ -1,86 +1,120 @@
-//! The job queue: a bounded pool of worker threads (default one per core) takes queued fits
-//! in order of submission and runs exactly what `warpfit fit` runs (read the CAD and the
-//! scans, [`crate::fitting::fit`], [`crate::report::fit_file`], the plots). The fit's
-//! progress bar is hidden but still counts, which gives the poll its progress `pos / len`.
-//! A panic inside a fit fails that job, never the server.
+//! The fit workers: a bounded pool of threads (default one per core) takes jobs from the
+//! store's queue ([`crate::serve::store::Index::claim`]: the oldest queued job, or one whose
+//! process died) and runs exactly what `warpfit fit` runs (read the CAD and the scans,
+//! [`crate::fitting::fit`], [`crate::report::fit_file`], the plots). A job is held under a
+//! lease that a renewer thread extends while the fit runs; the end is recorded only while
+//! the lease is held. The fit's progress bar is hidden but still counts, which gives the
+//! poll its progress `pos / len`. A panic inside a fit fails that job, never the server.
+//!
+//! Stopping ([`Jobs::stop`]): no new job is taken, running fits may finish within the grace
+//! time, and those still running then go back to the queue (not failed), so that the next
+//! start, or another process, runs them.
 
-use std::collections::{HashMap, VecDeque};
+use std::collections::{HashMap, HashSet};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
+use std::time::{Duration, Instant};
 
 use indicatif::{ProgressBar, ProgressDrawTarget};
 
-use super::store::{FitSummary, JobRecord, NewFit, Store};
+use super::store::{Claim, FitSummary, JobRecord, NewFit, Store, StoreError};
 use crate::fitting::{self, FitOptions, View};
 
 /// The kinds of plot a fit has, as `warpfit fit` names them.
 pub const PLOT_KINDS: [&str; 3] = ["deviation", "profile", "histogram"];
 
-/// The queue was full.
-#[derive(Debug, thiserror::Error)]
-#[error("the job queue is full ({0} fits waiting): try again later")]
-pub struct QueueFull(pub usize);
+/// A job taken this many times without ending (its processes died or were stopped each
+/// time) fails instead of being taken again.
+pub const MAX_ATTEMPTS: u32 = 3;
+
+/// How the workers run.
+#[derive(Clone, Debug)]
+pub struct JobsConfig {
+    /// Fits run at once (at least 1).
+    pub workers: usize,
+    /// Most jobs waiting before a submission gets 503.
+    pub max_queue: usize,
+    /// How long a taken job stays this process's without a renewal.
+    pub lease: Duration,
+    /// How often an idle worker looks for a job another process queued.
+    pub poll: Duration,
+}
 
 struct Inner {
     store: Arc<Store>,
-    queue: Mutex<VecDeque<String>>,
-    wake: Condvar,
-    progress: Mutex<HashMap<String, ProgressBar>>,
-    max_queue: usize,
+    owner: String,
+    config: JobsConfig,
     stop: AtomicBool,
+    /// Counts submissions; idle workers wait on it.
+    wake: (Mutex<u64>, Condvar),
+    progress: Mutex<HashMap<String, ProgressBar>>,
+    /// The jobs this process runs; `idle` is told when one ends.
+    running: Mutex<HashSet<String>>,
+    idle: Condvar,
 }
 
-/// The queue and its workers.
+/// The workers of this process.
 #[derive(Clone)]
 pub struct Jobs {
     inner: Arc<Inner>,
 }
 
+/// What [`Jobs::stop`] did.
+#[derive(Clone, Debug, Default)]
+pub struct Stopped {
+    /// Jobs still running at the end of the grace time, given back to the queue.
+    pub released: Vec<String>,
+}
+
 impl Jobs {
-    /// Starts `workers` threads (at least one) over `store`; `max_queue` bounds the waiting
-    /// jobs.
-    pub fn start(store: Arc<Store>, workers: usize, max_queue: usize) -> std::io::Result<Jobs> {
+    /// Starts the workers (at least one) and the lease renewer over `store`, as `owner`.
+    pub fn start(store: Arc<Store>, owner: String, config: JobsConfig) -> std::io::Result<Jobs> {
         let inner = Arc::new(Inner {
             store,
-            queue: Mutex::new(VecDeque::new()),
-            wake: Condvar::new(),
-            progress: Mutex::new(HashMap::new()),
-            max_queue,
+            owner,
+            config,
             stop: AtomicBool::new(false),
+            wake: (Mutex::new(0), Condvar::new()),
+            progress: Mutex::new(HashMap::new()),
+            running: Mutex::new(HashSet::new()),
+            idle: Condvar::new(),
         });
-        for w in 0..workers.max(1) {
+        for w in 0..inner.config.workers.max(1) {
             let inner = inner.clone();
             std::thread::Builder::new()
                 .name(format!("warpfit-fit-{w}"))
                 .spawn(move || worker(&inner))?;
         }
+        let renewer = inner.clone();
+        std::thread::Builder::new()
+            .name("warpfit-lease".into())
+            .spawn(move || renew(&renewer))?;
         Ok(Jobs { inner })
     }
 
-    /// Whether another job fits into the queue now.
-    pub fn has_room(&self) -> bool {
-        lock(&self.inner.queue).len() < self.inner.max_queue
+    /// This process's name as the owner of the jobs it runs.
+    pub fn owner(&self) -> &str {
+        &self.inner.owner
     }
 
-    /// Appends a job (already `queued` in the store).
-    pub fn submit(&self, id: String) -> Result<(), QueueFull> {
-        let mut q = lock(&self.inner.queue);
-        if q.len() >= self.inner.max_queue {
-            return Err(QueueFull(q.len()));
-        }
-        q.push_back(id);
-        self.inner.wake.notify_one();
-        Ok(())
+    /// The number of workers.
+    pub fn workers(&self) -> usize {
+        self.inner.config.workers.max(1)
     }
 
-    /// Appends jobs found queued at start-up (no bound: they were accepted before).
-    pub fn resume(&self, ids: Vec<String>) {
-        let mut q = lock(&self.inner.queue);
-        q.extend(ids);
-        self.inner.wake.notify_all();
+    /// The most jobs that may wait.
+    pub fn max_queue(&self) -> usize {
+        self.inner.config.max_queue
     }
 
-    /// The fraction done of a running job (0 before its first step).
+    /// Tells idle workers that a job was queued.
+    pub fn notify(&self) {
+        let (count, cv) = &self.inner.wake;
+        *lock(count) += 1;
+        cv.notify_all();
+    }
+
+    /// The fraction done of a job this process runs (0 before its first step).
     pub fn progress(&self, id: &str) -> Option<f64> {
         let p = lock(&self.inner.progress);
         let bar = p.get(id)?;
@@ -92,15 +126,47 @@ impl Jobs {
         })
     }
 
-    /// Jobs waiting.
-    pub fn queued(&self) -> usize {
-        lock(&self.inner.queue).len()
+    /// Whether the workers were told to stop.
+    pub fn stopping(&self) -> bool {
+        self.inner.stop.load(Ordering::SeqCst)
     }
 
-    /// Lets the workers finish their current fit and stop.
-    pub fn stop(&self) {
+    /// Stops taking jobs (the running fits go on).
+    pub fn halt(&self) {
         self.inner.stop.store(true, Ordering::SeqCst);
-        self.inner.wake.notify_all();
+        self.notify();
+    }
+
+    /// Stops taking jobs, waits up to `grace` for the running fits to end, and gives those
+    /// still running back to the queue.
+    pub fn stop(&self, grace: Duration) -> Stopped {
+        self.halt();
+        let deadline = Instant::now() + grace;
+        let mut running = lock(&self.inner.running);
+        while !running.is_empty() {
+            let now = Instant::now();
+            if now >= deadline {
+                break;
+            }
+            running = self
+                .inner
+                .idle
+                .wait_timeout(running, deadline - now)
+                .unwrap_or_else(|p| p.into_inner())
+                .0;
+        }
+        let mut left: Vec<String> = running.iter().cloned().collect();
+        left.sort();
+        drop(running);
+        let mut released = Vec::new();
+        for id in left {
+            match self.inner.store.index().release(&id, &self.inner.owner) {
+                Ok(true) => released.push(id),
+                Ok(false) => {}
+                Err(e) => eprintln!("warpfit serve: job {id}: {}", one_line(&e)),
+            }
+        }
+        Stopped { released }
     }
 }
 
@@ -109,33 +175,74 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
 }
 
 fn worker(inner: &Inner) {
-    loop {
-        let id = {
-            let mut q = lock(&inner.queue);
-            loop {
-                if inner.stop.load(Ordering::SeqCst) {
-                    return;
-                }
-                if let Some(id) = q.pop_front() {
-                    break id;
-                }
-                q = inner.wake.wait(q).unwrap_or_else(|p| p.into_inner());
+    let mut seen = *lock(&inner.wake.0);
+    while !inner.stop.load(Ordering::SeqCst) {
+        match inner
+            .store
+            .index()
+            .claim(&inner.owner, inner.config.lease.as_millis() as i64)
+        {
+            Ok(Some(claim)) => {
+                lock(&inner.running).insert(claim.id.clone());
+                run_one(inner, &claim);
+                lock(&inner.running).remove(&claim.id);
+                inner.idle.notify_all();
             }
-        };
-        run_one(inner, &id);
+            Ok(None) => {
+                let (count, cv) = &inner.wake;
+                let mut c = lock(count);
+                if *c == seen && !inner.stop.load(Ordering::SeqCst) {
+                    c = cv
+                        .wait_timeout(c, inner.config.poll)
+                        .unwrap_or_else(|p| p.into_inner())
+                        .0;
+                }
+                seen = *c;
+            }
+            Err(e) => {
+                eprintln!("warpfit serve: taking a job: {}", one_line(&e));
+                std::thread::sleep(inner.config.poll);
+            }
+        }
     }
 }
 
-fn run_one(inner: &Inner, id: &str) {
-    let store = &inner.store;
-    match store.set_running(id) {
-        Ok(true) => {}
-        Ok(false) => return,
-        Err(e) => {
-            eprintln!("warpfit serve: job {id}: {e}");
-            return;
+/// Extends the leases of the running jobs every third of the lease.
+fn renew(inner: &Inner) {
+    let every = inner.config.lease / 3;
+    loop {
+        std::thread::sleep(every);
+        if lock(&inner.running).is_empty() {
+            if inner.stop.load(Ordering::SeqCst) {
+                return;
+            }
+            continue;
+        }
+        if let Err(e) = inner
+            .store
+            .index()
+            .renew(&inner.owner, inner.config.lease.as_millis() as i64)
+        {
+            eprintln!("warpfit serve: renewing the leases: {}", one_line(&e));
         }
     }
+}
+
+fn run_one(inner: &Inner, claim: &Claim) {
+    let store = &inner.store;
+    let id = claim.id.as_str();
+    let owner = inner.owner.as_str();
+    if claim.attempts > MAX_ATTEMPTS {
+        let message = format!(
+            "the fit was interrupted {} times (its server stopped or died during the fit); post the scan again",
+            claim.attempts - 1
+        );
+        if let Err(e) = store.index().finish_failed(id, Some(owner), &message) {
+            eprintln!("warpfit serve: job {id}: {}", one_line(&e));
+        }
+        return;
+    }
+    let started = Instant::now();
     let bar = ProgressBar::with_draw_target(Some(0), ProgressDrawTarget::hidden());
     lock(&inner.progress).insert(id.to_string(), bar.clone());
     let outcome = match store.get(id) {
@@ -153,14 +260,25 @@ fn run_one(inner: &Inner, id: &str) {
                 })
         }
         Ok(None) => Err("the job vanished from the store".to_string()),
-        Err(e) => Err(e.to_string()),
+        Err(e) => Err(one_line(&e)),
     };
-    let recorded = match outcome {
-        Ok(fit) => store.finish_done(id, &fit),
-        Err(message) => store.finish_failed(id, &message),
+    let (recorded, what): (Result<bool, StoreError>, &str) = match outcome {
+        Ok(fit) => (store.index().finish_done(id, owner, &fit), "done"),
+        Err(message) => (
+            store.index().finish_failed(id, Some(owner), &message),
+            "failed",
+        ),
     };
-    if let Err(e) = recorded {
-        eprintln!("warpfit serve: job {id}: {e}");
+    match recorded {
+        Ok(true) => eprintln!(
+            "warpfit serve: fit {id} {what} in {:.1} s (attempt {})",
+            started.elapsed().as_secs_f64(),
+            claim.attempts
+        ),
+        Ok(false) => eprintln!(
+            "warpfit serve: fit {id}: this process lost its lease (another took the job); its result is dropped"
+        ),
+        Err(e) => eprintln!("warpfit serve: job {id}: {}", one_line(&e)),
     }
     lock(&inner.progress).remove(id);
 }

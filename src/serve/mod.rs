@@ -1,38 +1,69 @@
-//! `warpfit serve`: the fitting service of INTERFACE.md ("The service") for the shop floor.
+//! `warpfit serve`: the fitting service of INTERFACE.md ("The service"), for a plant and
+//! beyond one machine.
 //!
-//! One process: an axum HTTP server ([`http`], [`web`]) in front of a bounded pool of fit
-//! workers ([`jobs`]) and an embedded store ([`store`]: SQLite index + files). A posted scan
-//! is fitted by exactly the library calls behind `warpfit fit` (and `compensate`,
-//! `regress`, `table` for the other routes), so the service's fit file is the CLI's to the
-//! last digit; only the file names in it differ (the uploaded names instead of paths).
-//! Units mm; registrations `p_cad = R · p_scan + t` as in every fit file.
+//! One process: an axum HTTP server ([`http`] and the resources [`fits`], [`upload`],
+//! [`files`], [`study`], [`auth`], [`ops`], the pages [`web`]) in front of a pool of fit
+//! workers ([`jobs`]) over a store ([`store`]: an index, SQLite by default or PostgreSQL for
+//! several processes, and the files under `--data`). A posted scan is fitted by exactly the
+//! library calls behind `warpfit fit` (and `compensate`, `regress`, `table` for the other
+//! routes), so the service's fit file is the CLI's to the last digit; only the file names in
+//! it differ (the uploaded names instead of paths). Units mm; registrations
+//! `p_cad = R · p_scan + t` as in every fit file.
+//!
+//! On SIGTERM or SIGINT the process stops taking jobs and requests, lets running fits and
+//! requests finish for up to `--grace` seconds, gives the fits still running back to the
+//! queue, and exits.
 
+pub mod auth;
+pub mod files;
+pub mod fits;
 pub mod http;
 pub mod jobs;
+pub mod ops;
+pub mod query;
 pub mod store;
+pub mod study;
+pub mod upload;
 pub mod web;
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
 /// Defaults of `warpfit serve`.
 pub const DEFAULT_ADDR: &str = "127.0.0.1:8080";
 pub const DEFAULT_MAX_UPLOAD_MB: u64 = 512;
 pub const DEFAULT_MAX_QUEUE: usize = 1000;
+pub const DEFAULT_GRACE_SECS: u64 = 120;
+pub const DEFAULT_LEASE_SECS: f64 = 30.0;
+pub const DEFAULT_MAX_TRIANGLES: usize = 2_000_000;
+pub const DEFAULT_COMPENSATED_CACHE_MB: u64 = 1024;
 
 /// How to run the service.
 #[derive(Clone, Debug)]
 pub struct Config {
     pub addr: SocketAddr,
-    /// The data folder (database and files).
+    /// The data folder (SQLite database and files; with PostgreSQL, the shared files).
     pub data: PathBuf,
-    /// With a token, requests that write need `Authorization: Bearer TOKEN`.
+    /// `postgres://…` for a PostgreSQL index; `None`: SQLite in `data`.
+    pub store: Option<String>,
+    /// With a token, requests that write or compute need it.
     pub token: Option<String>,
     /// Fits run at once (at least 1).
     pub workers: usize,
     pub max_upload_bytes: u64,
     pub max_queue: usize,
+    /// How long running fits may go on after SIGTERM/SIGINT.
+    pub grace: Duration,
+    /// How long a taken job stays this process's without a renewal.
+    pub lease: Duration,
+    /// Done and failed jobs older than this are deleted (`None`: kept).
+    pub retention: Option<Duration>,
+    /// Most triangles of a compensated mesh.
+    pub max_triangles: usize,
+    /// Most bytes of cached compensated STLs.
+    pub compensated_cache_bytes: u64,
 }
 
 /// Errors that stop the service from starting.
@@ -52,28 +83,83 @@ pub enum ServeError {
     Serve(#[source] std::io::Error),
 }
 
-/// Runs the service until Ctrl-C or SIGTERM. Prints `listening on http://ADDR` (the bound
-/// address, so `--addr 127.0.0.1:0` tells the port) on standard output once it accepts.
-pub async fn run(config: Config) -> Result<(), ServeError> {
+/// Runs the service until SIGTERM or SIGINT, then stops gracefully. Prints `listening on
+/// http://ADDR` (the bound address, so `--addr 127.0.0.1:0` tells the port) on standard
+/// output once it accepts.
+pub fn run(config: Config) -> Result<(), ServeError> {
     std::fs::create_dir_all(&config.data).map_err(|source| store::StoreError::Io {
         path: config.data.clone(),
         source,
     })?;
-    let (store, recovery) = store::Store::open(&config.data)?;
+    let me = store::owner_name();
+    let (store, recovery) = store::Store::open(&config.data, config.store.as_deref(), &me)?;
     let store = Arc::new(store);
-    if !recovery.failed_running.is_empty() {
+    report_recovery(&recovery);
+    let jobs = jobs::Jobs::start(
+        store.clone(),
+        me,
+        jobs::JobsConfig {
+            workers: config.workers,
+            max_queue: config.max_queue,
+            lease: config.lease,
+            poll: (config.lease / 10).clamp(Duration::from_millis(100), Duration::from_secs(1)),
+        },
+    )
+    .map_err(ServeError::Workers)?;
+    if let Some(keep) = config.retention {
+        ops::start_retention(store.clone(), keep).map_err(ServeError::Workers)?;
+    }
+    let state = Arc::new(http::AppState {
+        store: store.clone(),
+        jobs: jobs.clone(),
+        token: config.token.clone(),
+        budget: http::Budget {
+            max_upload: config.max_upload_bytes,
+            max_triangles: config.max_triangles,
+            compensated_cache_bytes: config.compensated_cache_bytes,
+        },
+    });
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .map_err(ServeError::Serve)?;
+    let signalled: Arc<Mutex<Option<Instant>>> = Arc::new(Mutex::new(None));
+    let served = runtime.block_on(serve(
+        &config,
+        &store,
+        state,
+        jobs.clone(),
+        signalled.clone(),
+    ));
+    runtime.shutdown_background();
+    served?;
+    let since = signalled
+        .lock()
+        .unwrap_or_else(|p| p.into_inner())
+        .map_or(Duration::ZERO, |t| t.elapsed());
+    let stopped = jobs.stop(config.grace.saturating_sub(since));
+    if stopped.released.is_empty() {
+        eprintln!("warpfit serve: stopped");
+    } else {
         eprintln!(
-            "warpfit serve: {} fits were running when the server stopped; marked failed: {}",
-            recovery.failed_running.len(),
-            recovery.failed_running.join(", ")
+            "warpfit serve: stopped after the grace time; {} running fits go back to the queue: {}",
+            stopped.released.len(),
+            stopped.released.join(", ")
         );
     }
-    if !recovery.lost_fits.is_empty() {
+    Ok(())
+}
+
+fn report_recovery(recovery: &store::Recovery) {
+    if !recovery.freed.is_empty() {
         eprintln!(
-            "warpfit serve: {} done fits had lost their fit file; marked failed: {}",
-            recovery.lost_fits.len(),
-            recovery.lost_fits.join(", ")
+            "warpfit serve: {} fits were running when their server died; they run again: {}",
+            recovery.freed.len(),
+            recovery.freed.join(", ")
         );
+    }
+    if recovery.queued > 0 {
+        eprintln!("warpfit serve: {} queued fits resume", recovery.queued);
     }
     if recovery.removed_orphans > 0 {
         eprintln!(
@@ -81,21 +167,16 @@ pub async fn run(config: Config) -> Result<(), ServeError> {
             recovery.removed_orphans
         );
     }
-    let jobs = jobs::Jobs::start(store.clone(), config.workers, config.max_queue)
-        .map_err(ServeError::Workers)?;
-    if !recovery.queued.is_empty() {
-        eprintln!(
-            "warpfit serve: {} queued fits resume",
-            recovery.queued.len()
-        );
-        jobs.resume(recovery.queued);
-    }
-    let state = Arc::new(http::AppState {
-        store,
-        jobs: jobs.clone(),
-        token: config.token.clone(),
-        max_upload: config.max_upload_bytes,
-    });
+}
+
+/// Serves until a signal, then lets requests in flight finish within the grace time.
+async fn serve(
+    config: &Config,
+    store: &store::Store,
+    state: http::Shared,
+    jobs: jobs::Jobs,
+    signalled: Arc<Mutex<Option<Instant>>>,
+) -> Result<(), ServeError> {
     let listener = tokio::net::TcpListener::bind(config.addr)
         .await
         .map_err(|source| ServeError::Bind {
@@ -105,27 +186,44 @@ pub async fn run(config: Config) -> Result<(), ServeError> {
     let local = listener.local_addr().map_err(ServeError::Serve)?;
     println!("listening on http://{local}");
     eprintln!(
-        "warpfit serve: data {}, {} fit workers, uploads up to {} MB{}",
+        "warpfit serve: data {}, index {} ({}), {} fit workers as {}, uploads up to {} MB{}",
         config.data.display(),
+        store.index().place(),
+        store.index().kind(),
         config.workers.max(1),
+        jobs.owner(),
         config.max_upload_bytes / (1024 * 1024),
         if config.token.is_some() {
-            ", writes need the token"
+            ", writes and computations need the token"
         } else {
             ""
         }
     );
     use std::io::Write;
     let _ = std::io::stdout().flush();
-    axum::serve(listener, http::router(state))
-        .with_graceful_shutdown(shutdown())
-        .await
-        .map_err(ServeError::Serve)?;
-    jobs.stop();
+    let (tx, mut rx) = tokio::sync::watch::channel(false);
+    let stop_jobs = jobs.clone();
+    let on_signal = async move {
+        shutdown_signal().await;
+        *signalled.lock().unwrap_or_else(|p| p.into_inner()) = Some(Instant::now());
+        eprintln!("warpfit serve: stopping: no new jobs; running fits may finish");
+        stop_jobs.halt();
+        let _ = tx.send(true);
+    };
+    let server = axum::serve(listener, http::router(state)).with_graceful_shutdown(on_signal);
+    let grace = config.grace;
+    let deadline = async move {
+        let _ = rx.wait_for(|s| *s).await;
+        tokio::time::sleep(grace).await;
+    };
+    tokio::select! {
+        r = server => r.map_err(ServeError::Serve)?,
+        _ = deadline => eprintln!("warpfit serve: requests still in flight at the end of the grace time"),
+    }
     Ok(())
 }
 
-async fn shutdown() {
+async fn shutdown_signal() {
     let ctrl_c = async {
         let _ = tokio::signal::ctrl_c().await;
     };

@@ -1,18 +1,23 @@
 //! The web page: plain server-rendered HTML, no script.
 //!
 //! - `/` — the list of fits (date, part, status, effects, parameters ± standard errors, RMS
-//!   in mm), filterable by part, material and date, and a form to post a scan;
+//!   in mm), filterable by part, material and date, a page at a time (`limit`, `offset`),
+//!   and a form to post a scan (`POST /fits`, then the fit's page); with a token, the form
+//!   asks for the login first (`/login`, a cookie);
 //! - `/fits/{id}` — one fit: its parameters, factors, scans, the deviation colour maps, the
 //!   profile and residual plots, and links to the fit file and the compensated STL;
 //! - `/study` — the parameter table of the study (`warpfit table` of `warpfit regress` on the
 //!   stored fits that carry process factors), at the studied settings, with 90 % intervals.
 
-use axum::extract::{Path as UrlPath, Query, State};
-use axum::http::StatusCode;
-use axum::response::{Html, IntoResponse, Response};
+use axum::extract::{Path as UrlPath, Request, State};
+use axum::http::{HeaderMap, StatusCode};
+use axum::response::{Html, IntoResponse, Redirect, Response};
 
-use super::http::{blocking, find_job, progress_of, stored_table, ListQuery, Shared};
-use super::store::{iso_utc, FitSummary, JobRecord, Status};
+use super::fits::{find_job, progress_of};
+use super::http::{blocking, Shared};
+use super::query::Params;
+use super::store::{iso_utc, FitSummary, JobRecord, ListFilter, Page, Status};
+use super::study::table_csv;
 use crate::regression::table::format_sig;
 
 /// Escapes text for HTML content and attribute values.
@@ -36,9 +41,10 @@ td,th{border:1px solid #ccc;padding:.25em .5em;text-align:left;vertical-align:to
 td.num{text-align:right;font-variant-numeric:tabular-nums}.failed{color:#b00}.done{color:#070}\
 img{max-width:100%;border:1px solid #ddd;margin:.3em 0}form{margin:.5em 0}code{background:#f6f6f6}";
 
-fn page(title: &str, body: &str) -> Html<String> {
+/// A whole page around `body`.
+pub fn page(title: &str, body: &str) -> Html<String> {
     Html(format!(
-        "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>{}</title><style>{STYLE}</style></head>\n<body>\n<p><a href=\"/\">fits</a> · <a href=\"/study\">study table</a></p>\n{body}\n</body></html>\n",
+        "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>{}</title><style>{STYLE}</style></head>\n<body>\n<p><a href=\"/\">fits</a> · <a href=\"/study\">study table</a> · <a href=\"/login\">log in</a></p>\n{body}\n</body></html>\n",
         esc(title)
     ))
 }
@@ -113,66 +119,145 @@ fn status_html(s: &super::http::AppState, job: &JobRecord) -> String {
     }
 }
 
-/// `GET /`: the list of fits.
-pub async fn index(State(s): State<Shared>, Query(q): Query<ListQuery>) -> Response {
-    let filter = match q.filter() {
-        Ok(f) => f,
-        Err(e) => return error_page(e.0, &e.1),
-    };
-    let jobs = match s.store.list(&filter) {
-        Ok(j) => j,
-        Err(e) => return error_page(StatusCode::INTERNAL_SERVER_ERROR, &e.to_string()),
-    };
-    let v = |o: &Option<String>| esc(o.as_deref().unwrap_or(""));
-    let mut body = format!(
-        "<h1>warpfit: fits</h1>\n<form method=\"get\" action=\"/\">part <input name=\"part\" value=\"{}\"> material <input name=\"material\" value=\"{}\"> since <input name=\"since\" placeholder=\"YYYY-MM-DD\" value=\"{}\"> <button>filter</button></form>\n",
-        v(&q.part),
-        v(&q.material),
-        v(&q.since)
-    );
-    body.push_str(&format!("<p>{} fits.</p>\n", jobs.len()));
-    body.push_str("<table id=\"fits\"><tr><th>date (UTC)</th><th>part</th><th>status</th><th>effects</th><th>parameters ± standard error</th><th>RMS (mm)</th><th>factors</th></tr>\n");
-    for job in &jobs {
-        let params = job.summary.as_ref().map(params_html).unwrap_or_default();
-        let rms = job
-            .summary
-            .as_ref()
-            .and_then(|s| s.rms)
-            .map(|r| format!("{r:.4}"))
-            .unwrap_or_default();
-        let factors: Vec<String> = job
-            .factors
-            .iter()
-            .map(|(k, v)| format!("{}={}", esc(k), esc(&v.to_string().replace('"', ""))))
-            .collect();
-        body.push_str(&format!(
-            "<tr><td><a class=\"fit\" href=\"/fits/{id}\">{date}</a></td><td>{part}</td><td>{status}</td><td>{effects}</td><td>{params}</td><td class=\"num\">{rms}</td><td>{factors}</td></tr>\n",
-            id = esc(&job.id),
-            date = esc(&iso_utc(job.created)),
-            part = esc(&job.part),
-            status = status_html(&s, job),
-            effects = esc(&job.effects.join(", ")),
-            factors = factors.join("<br>"),
-        ));
+/// The query of `/` as typed into the filter form, for the page links.
+fn list_query(filter: &ListFilter, since: &str, page: Page) -> String {
+    let mut pairs: Vec<(&str, String)> = Vec::new();
+    if let Some(p) = &filter.part {
+        pairs.push(("part", p.clone()));
     }
-    body.push_str("</table>\n");
-    body.push_str(&format!(
-        "<h2>Post a scan</h2>\n<form method=\"post\" action=\"/api/fits\" enctype=\"multipart/form-data\">\
+    if let Some(m) = &filter.material {
+        pairs.push(("material", m.clone()));
+    }
+    if !since.is_empty() {
+        pairs.push(("since", since.to_string()));
+    }
+    if page.limit != Page::default().limit {
+        pairs.push(("limit", page.limit.to_string()));
+    }
+    pairs.push(("offset", page.offset.to_string()));
+    serde_urlencoded::to_string(&pairs).unwrap_or_default()
+}
+
+/// The upload form, or the login when the server has a token and the browser has not
+/// logged in.
+fn post_form(s: &Shared, headers: &HeaderMap) -> String {
+    if !super::auth::allowed(s, headers) {
+        return format!(
+            "<h2>Post a scan</h2>\n<p>This server needs its token to post a scan: log in first.</p>{}",
+            super::auth::login_form("/")
+        );
+    }
+    format!(
+        "<h2>Post a scan</h2>\n<form method=\"post\" action=\"/fits\" enctype=\"multipart/form-data\" id=\"post\">\
 CAD (STL) <input type=\"file\" name=\"cad\"> or reference part <select name=\"part\"><option value=\"\"></option>{}</select><br>\
 scan <input type=\"file\" name=\"scan\"> effects <input name=\"effects\" value=\"curling\"> factors <input name=\"factors\" placeholder=\"material=PolyPor,binder_entry_pct=15,orientation_deg=0,scale=1\" size=\"50\"> <button>fit</button></form>\n<p>API: <code>curl -F part=tensile-bar -F scan=@SCAN.ply -F effects=curling http://HOST/api/fits</code>, then <code>GET /api/fits/ID</code>.</p>\n",
         crate::parts::PART_NAMES
             .iter()
             .map(|p| format!("<option>{p}</option>"))
             .collect::<String>()
+    )
+}
+
+fn fit_row(s: &super::http::AppState, job: &JobRecord) -> String {
+    let params = job.summary.as_ref().map(params_html).unwrap_or_default();
+    let rms = job
+        .summary
+        .as_ref()
+        .and_then(|s| s.rms)
+        .map(|r| format!("{r:.4}"))
+        .unwrap_or_default();
+    let factors: Vec<String> = job
+        .factors
+        .iter()
+        .map(|(k, v)| format!("{}={}", esc(k), esc(&v.to_string().replace('"', ""))))
+        .collect();
+    format!(
+        "<tr><td><a class=\"fit\" href=\"/fits/{id}\">{date}</a></td><td>{part}</td><td>{status}</td><td>{effects}</td><td>{params}</td><td class=\"num\">{rms}</td><td>{factors}</td></tr>\n",
+        id = esc(&job.id),
+        date = esc(&iso_utc(job.created)),
+        part = esc(&job.part),
+        status = status_html(s, job),
+        effects = esc(&job.effects.join(", ")),
+        factors = factors.join("<br>"),
+    )
+}
+
+/// `GET /`: a page of the list of fits.
+pub async fn index(State(s): State<Shared>, headers: HeaderMap, mut params: Params) -> Response {
+    let parsed = (|| {
+        let since = params.text("since")?.unwrap_or_default();
+        let filter = params.filter()?;
+        let page = params.page()?;
+        Ok::<_, super::http::ApiError>((since, filter, page))
+    })();
+    let (since, filter, at) = match parsed.and_then(|p| params.finish().map(|_| p)) {
+        Ok(p) => p,
+        Err(e) => return error_page(e.status, &e.message),
+    };
+    let store = s.store.clone();
+    let f2 = filter.clone();
+    let listed = match blocking(move || Ok(store.list(&f2, at)?)).await {
+        Ok(l) => l,
+        Err(e) => return error_page(e.status, &e.message),
+    };
+    let v = |o: &Option<String>| esc(o.as_deref().unwrap_or(""));
+    let mut body = format!(
+        "<h1>warpfit: fits</h1>\n<form method=\"get\" action=\"/\">part <input name=\"part\" value=\"{}\"> material <input name=\"material\" value=\"{}\"> since <input name=\"since\" placeholder=\"YYYY-MM-DD\" value=\"{}\"> <button>filter</button></form>\n",
+        v(&filter.part),
+        v(&filter.material),
+        esc(&since)
+    );
+    let (first, last) = (at.offset + 1, at.offset + listed.jobs.len());
+    body.push_str(&format!(
+        "<p id=\"count\">{} fits{}.</p>\n",
+        listed.total,
+        if listed.jobs.is_empty() {
+            String::new()
+        } else {
+            format!("; {first} to {last} shown")
+        }
     ));
+    body.push_str("<table id=\"fits\"><tr><th>date (UTC)</th><th>part</th><th>status</th><th>effects</th><th>parameters ± standard error</th><th>RMS (mm)</th><th>factors</th></tr>\n");
+    for job in &listed.jobs {
+        body.push_str(&fit_row(&s, job));
+    }
+    body.push_str("</table>\n<p>");
+    if at.offset > 0 {
+        let prev = Page {
+            offset: at.offset.saturating_sub(at.limit),
+            ..at
+        };
+        body.push_str(&format!(
+            "<a id=\"newer\" href=\"/?{}\">newer</a> ",
+            esc(&list_query(&filter, &since, prev))
+        ));
+    }
+    if last < listed.total {
+        let next = Page { offset: last, ..at };
+        body.push_str(&format!(
+            "<a id=\"older\" href=\"/?{}\">older</a>",
+            esc(&list_query(&filter, &since, next))
+        ));
+    }
+    body.push_str("</p>\n");
+    body.push_str(&post_form(&s, &headers));
     page("warpfit: fits", &body).into_response()
+}
+
+/// `POST /fits`: the upload form; on success to the fit's page.
+pub async fn post_fit_form(State(s): State<Shared>, req: Request) -> Response {
+    match super::upload::receive(&s, req).await {
+        Ok(job) => Redirect::to(&format!("/fits/{}", job.id)).into_response(),
+        Err(e) => error_page(e.status, &e.message),
+    }
 }
 
 /// `GET /fits/{id}`: one fit.
 pub async fn fit_page(State(s): State<Shared>, UrlPath(id): UrlPath<String>) -> Response {
-    let job = match find_job(&s.store, &id) {
+    let store = s.store.clone();
+    let job = match blocking(move || find_job(&store, &id)).await {
         Ok(j) => j,
-        Err(e) => return error_page(e.0, &e.1),
+        Err(e) => return error_page(e.status, &e.message),
     };
     let mut body = format!(
         "<h1>Fit of {} <small>({})</small></h1>\n",
@@ -248,19 +333,19 @@ pub async fn fit_page(State(s): State<Shared>, UrlPath(id): UrlPath<String>) -> 
 }
 
 /// `GET /study`: the parameter table of the stored study.
-pub async fn study_page(State(s): State<Shared>, Query(q): Query<ListQuery>) -> Response {
-    let filter = match q.filter() {
+pub async fn study_page(State(s): State<Shared>, mut params: Params) -> Response {
+    let filter = match params.filter().and_then(|f| params.finish().map(|_| f)) {
         Ok(f) => f,
-        Err(e) => return error_page(e.0, &e.1),
+        Err(e) => return error_page(e.status, &e.message),
     };
     let store = s.store.clone();
-    let table = blocking(move || stored_table(&store, &filter, None)).await;
+    let table = blocking(move || table_csv(&store, &filter)).await;
     let mut body = String::from("<h1>Parameter table of the study</h1>\n<p>Each parameter regressed on the process factors over the stored fits that carry them (<code>warpfit regress</code>), predicted at the studied settings with its 90 % prediction interval (<code>warpfit table</code>). <a href=\"/api/table\">CSV</a> · <a href=\"/api/model\">model</a> · <a href=\"/api/study.csv\">study</a>.</p>\n");
     match table {
         Ok(t) => {
             let mut reader = csv::ReaderBuilder::new()
                 .has_headers(false)
-                .from_reader(t.csv.as_slice());
+                .from_reader(t.0.as_slice());
             body.push_str("<table id=\"table\">");
             for (i, rec) in reader.records().flatten().enumerate() {
                 let cell = if i == 0 { "th" } else { "td" };
@@ -272,7 +357,7 @@ pub async fn study_page(State(s): State<Shared>, Query(q): Query<ListQuery>) -> 
             }
             body.push_str("</table>\n");
         }
-        Err(e) => body.push_str(&format!("<p class=\"failed\">{}</p>\n", esc(&e.1))),
+        Err(e) => body.push_str(&format!("<p class=\"failed\">{}</p>\n", esc(&e.message))),
     }
     page("warpfit: study table", &body).into_response()
 }
