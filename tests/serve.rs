@@ -1,317 +1,30 @@
-//! `warpfit serve` through the real binary on a free port with a temporary data folder,
-//! spoken to over raw HTTP/1.1 (a curl-style multipart post):
+//! `warpfit serve` through the real binary on a free port with a temporary data folder
+//! (SQLite), spoken to over raw HTTP/1.1 (a curl-style multipart post):
 //!
 //! - a posted scan comes back as the fit file `warpfit fit` writes on the same files, byte
 //!   for byte (the upload names equal the CLI's paths, so not even a name differs), and the
-//!   compensated STL is `warpfit compensate`'s;
+//!   compensated STL is `warpfit compensate`'s, then from the cache;
 //! - 20 fits posted at once all complete, each identical to the others, and the database
-//!   rows and the stored files agree one to one;
-//! - `kill -9` during a fit, then a restart: that job is failed with the reason, the queued
-//!   one behind it runs, no file is left without a row;
-//! - oversize, malformed, unauthorised and made-up requests get 413/400/401/404 with the
-//!   CLI's message where there is one, and the server keeps answering.
+//!   rows and the stored files agree one to one; the model and table are computed once per
+//!   change of the stored fits;
+//! - `kill -9` during a fit, then a restart: that job runs again and is done, the queued one
+//!   behind it runs, no file is left without a row;
+//! - SIGTERM during a fit: the fit ends within the grace time and is `done`; with no grace it
+//!   goes back to the queue and is `done` after the restart;
+//! - oversize (announced or streamed), malformed, unauthorised, over-bound and made-up
+//!   requests get 413/400/401/404 as JSON with the CLI's message where there is one, a full
+//!   queue 503, and the server keeps answering;
+//! - the login cookie, the token from a file or the environment, DELETE, retention,
+//!   `/healthz` and the request log.
+//!
+//! PostgreSQL and two processes: `tests/serve_pg.rs`.
 
-use std::io::{BufRead, BufReader, Read, Write};
-use std::net::TcpStream;
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+mod service;
+
+use std::path::Path;
 use std::time::{Duration, Instant};
 
-const BIN: &str = env!("CARGO_BIN_EXE_warpfit");
-const TOKEN: &str = "s3cret-token";
-
-fn repo() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
-/// A running `warpfit serve`; killed (SIGKILL) when dropped.
-struct Server {
-    child: Child,
-    addr: String,
-}
-
-impl Server {
-    fn start(data: &Path, extra: &[&str]) -> Server {
-        let mut child = Command::new(BIN)
-            .args(["serve", "--addr", "127.0.0.1:0", "--data"])
-            .arg(data)
-            .args(extra)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .expect("start warpfit serve");
-        let stdout = child.stdout.take().expect("stdout");
-        let mut line = String::new();
-        BufReader::new(stdout)
-            .read_line(&mut line)
-            .expect("read the listening line");
-        let addr = line
-            .trim()
-            .strip_prefix("listening on http://")
-            .unwrap_or_else(|| panic!("unexpected first line of warpfit serve: {line:?}"))
-            .to_string();
-        Server { child, addr }
-    }
-
-    fn kill(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-
-    fn get(&self, path: &str) -> Resp {
-        http(&self.addr, "GET", path, &[], &[], false)
-    }
-
-    fn json(&self, path: &str) -> serde_json::Value {
-        let r = self.get(path);
-        assert_eq!(r.status, 200, "GET {path}: {}", r.text());
-        serde_json::from_slice(&r.body).unwrap_or_else(|e| panic!("GET {path}: {e}"))
-    }
-
-    fn post_fit(&self, fields: &[Field], token: Option<&str>) -> Resp {
-        let (ct, body) = multipart(fields);
-        let mut headers = vec![("Content-Type", ct)];
-        if let Some(t) = token {
-            headers.push(("Authorization", format!("Bearer {t}")));
-        }
-        http(&self.addr, "POST", "/api/fits", &headers, &body, true)
-    }
-
-    fn assert_up(&self) {
-        let r = self.get("/");
-        assert_eq!(r.status, 200, "the server stopped answering: {}", r.text());
-    }
-
-    /// Polls until the job leaves queued/running; returns its final object.
-    fn wait(&self, id: &str, limit: Duration) -> serde_json::Value {
-        let start = Instant::now();
-        loop {
-            let v = self.json(&format!("/api/fits/{id}"));
-            let st = v["status"].as_str().unwrap_or("").to_string();
-            if st == "done" || st == "failed" {
-                return v;
-            }
-            let p = v["progress"].as_f64().unwrap_or(-1.0);
-            assert!((0.0..=1.0).contains(&p), "progress {p} out of 0…1: {v}");
-            assert!(
-                start.elapsed() < limit,
-                "job {id} still {st} after {limit:?}"
-            );
-            std::thread::sleep(Duration::from_millis(100));
-        }
-    }
-}
-
-impl Drop for Server {
-    fn drop(&mut self) {
-        self.kill();
-    }
-}
-
-struct Resp {
-    status: u16,
-    body: Vec<u8>,
-}
-
-impl Resp {
-    fn text(&self) -> String {
-        String::from_utf8_lossy(&self.body).into_owned()
-    }
-    fn error(&self) -> String {
-        serde_json::from_slice::<serde_json::Value>(&self.body)
-            .ok()
-            .and_then(|v| v["error"].as_str().map(str::to_string))
-            .unwrap_or_else(|| panic!("no JSON error in {}", self.text()))
-    }
-}
-
-fn parse_head(head: &[u8]) -> (u16, Vec<(String, String)>) {
-    let text = String::from_utf8_lossy(head);
-    let mut lines = text.split("\r\n");
-    let status = lines
-        .next()
-        .and_then(|l| l.split(' ').nth(1))
-        .and_then(|c| c.parse().ok())
-        .unwrap_or_else(|| panic!("bad status line in {text:?}"));
-    let headers = lines
-        .filter_map(|l| l.split_once(':'))
-        .map(|(k, v)| (k.trim().to_ascii_lowercase(), v.trim().to_string()))
-        .collect();
-    (status, headers)
-}
-
-fn dechunk(mut b: &[u8]) -> Vec<u8> {
-    let mut out = Vec::new();
-    loop {
-        let Some(i) = b.windows(2).position(|w| w == b"\r\n") else {
-            return out;
-        };
-        let size = usize::from_str_radix(
-            String::from_utf8_lossy(&b[..i])
-                .split(';')
-                .next()
-                .unwrap_or("")
-                .trim(),
-            16,
-        )
-        .unwrap_or(0);
-        if size == 0 {
-            return out;
-        }
-        out.extend_from_slice(&b[i + 2..i + 2 + size]);
-        b = &b[i + 2 + size + 2..];
-    }
-}
-
-fn read_head(s: &mut TcpStream) -> Vec<u8> {
-    let mut head = Vec::new();
-    let mut byte = [0u8; 1];
-    while !head.ends_with(b"\r\n\r\n") {
-        match s.read(&mut byte) {
-            Ok(1) => head.push(byte[0]),
-            _ => break,
-        }
-    }
-    head
-}
-
-/// One HTTP/1.1 request on a fresh connection. With `expect`, sends the body only after
-/// `100 Continue`, as curl does for large posts.
-fn http(
-    addr: &str,
-    method: &str,
-    path: &str,
-    headers: &[(&str, String)],
-    body: &[u8],
-    expect: bool,
-) -> Resp {
-    let mut s = TcpStream::connect(addr).unwrap_or_else(|e| panic!("connect {addr}: {e}"));
-    s.set_read_timeout(Some(Duration::from_secs(120))).unwrap();
-    let mut req = format!(
-        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nContent-Length: {}\r\n",
-        body.len()
-    );
-    for (k, v) in headers {
-        req.push_str(&format!("{k}: {v}\r\n"));
-    }
-    if expect {
-        req.push_str("Expect: 100-continue\r\n");
-    }
-    req.push_str("\r\n");
-    s.write_all(req.as_bytes()).unwrap();
-    let mut head = Vec::new();
-    if expect {
-        head = read_head(&mut s);
-        if parse_head(&head).0 == 100 {
-            head.clear();
-            s.write_all(body).unwrap();
-        }
-    } else {
-        // a server may answer before reading the body; the answer still comes
-        let _ = s.write_all(body);
-    }
-    let mut rest = Vec::new();
-    let _ = s.read_to_end(&mut rest);
-    head.extend_from_slice(&rest);
-    let split = head
-        .windows(4)
-        .position(|w| w == b"\r\n\r\n")
-        .unwrap_or_else(|| {
-            panic!(
-                "{method} {path}: no HTTP answer: {:?}",
-                String::from_utf8_lossy(&head)
-            )
-        });
-    let (status, hs) = parse_head(&head[..split]);
-    let raw = &head[split + 4..];
-    let chunked = hs
-        .iter()
-        .any(|(k, v)| k == "transfer-encoding" && v.contains("chunked"));
-    Resp {
-        status,
-        body: if chunked { dechunk(raw) } else { raw.to_vec() },
-    }
-}
-
-enum Field {
-    Text(&'static str, String),
-    File(&'static str, String, Vec<u8>),
-}
-
-fn multipart(fields: &[Field]) -> (String, Vec<u8>) {
-    let boundary = "----warpfit-test-7MA4YWxkTrZu0gW";
-    let mut b = Vec::new();
-    for f in fields {
-        b.extend_from_slice(format!("--{boundary}\r\n").as_bytes());
-        match f {
-            Field::Text(name, value) => {
-                b.extend_from_slice(
-                    format!("Content-Disposition: form-data; name=\"{name}\"\r\n\r\n{value}\r\n")
-                        .as_bytes(),
-                );
-            }
-            Field::File(name, file, bytes) => {
-                b.extend_from_slice(
-                    format!("Content-Disposition: form-data; name=\"{name}\"; filename=\"{file}\"\r\nContent-Type: application/octet-stream\r\n\r\n").as_bytes(),
-                );
-                b.extend_from_slice(bytes);
-                b.extend_from_slice(b"\r\n");
-            }
-        }
-    }
-    b.extend_from_slice(format!("--{boundary}--\r\n").as_bytes());
-    (format!("multipart/form-data; boundary={boundary}"), b)
-}
-
-/// A work folder with `bar.stl` (the bar-curl CAD) and `scan.xyz` (every fifth point of the
-/// 50 000-point text sample: 10 000 points all round, a fit of about a second).
-fn work() -> tempfile::TempDir {
-    let dir = tempfile::tempdir().unwrap();
-    std::fs::copy(
-        repo().join("scans/bar-curl.stl"),
-        dir.path().join("bar.stl"),
-    )
-    .unwrap();
-    let text = std::fs::read_to_string(repo().join("scans/bar-curl.xyz")).unwrap();
-    let small: String = text
-        .lines()
-        .enumerate()
-        .filter(|(i, _)| i % 5 == 0)
-        .map(|(_, l)| format!("{l}\n"))
-        .collect();
-    std::fs::write(dir.path().join("scan.xyz"), small).unwrap();
-    dir
-}
-
-fn read(dir: &Path, name: &str) -> Vec<u8> {
-    std::fs::read(dir.join(name)).unwrap_or_else(|e| panic!("{name}: {e}"))
-}
-
-const FACTORS: &str = "material=PolyPor,binder_entry_pct=15,orientation_deg=0,scale=1";
-
-fn bar_fields(dir: &Path) -> Vec<Field> {
-    vec![
-        Field::File("cad", "bar.stl".into(), read(dir, "bar.stl")),
-        Field::File("scan", "scan.xyz".into(), read(dir, "scan.xyz")),
-        Field::Text("effects", "curling".into()),
-        Field::Text("factors", FACTORS.into()),
-    ]
-}
-
-fn cli(dir: &Path, args: &[&str]) -> std::process::Output {
-    Command::new(BIN)
-        .current_dir(dir)
-        .args(args)
-        .output()
-        .expect("run warpfit")
-}
-
-fn accepted(r: &Resp) -> String {
-    assert_eq!(r.status, 202, "POST /api/fits: {}", r.text());
-    let v: serde_json::Value = serde_json::from_slice(&r.body).unwrap();
-    assert_eq!(v["status"], "queued", "{v}");
-    v["id"].as_str().expect("id").to_string()
-}
+use service::*;
 
 #[test]
 fn a_posted_scan_fits_to_the_last_digit_as_warpfit_fit() {
@@ -401,6 +114,14 @@ fn a_posted_scan_fits_to_the_last_digit_as_warpfit_fit() {
         comp.body == read(dir, "comp.stl"),
         "compensated STL differs"
     );
+    assert_eq!(
+        comp.header("cache-status"),
+        Some("warpfit; fwd=miss; stored")
+    );
+    // the same parameter set again: from the cache, the same bytes
+    let again = server.get(&format!("/api/fits/{id}/compensated.stl"));
+    assert_eq!(again.header("cache-status"), Some("warpfit; hit"));
+    assert!(again.body == comp.body);
     // a reference part by name: the CLI on `warpfit part`'s STL, only the CAD's name differs
     let out = cli(dir, &["part", "tensile-bar", "-o", "tb.stl"]);
     assert!(out.status.success());
@@ -439,6 +160,19 @@ fn a_posted_scan_fits_to_the_last_digit_as_warpfit_fit() {
     let all = server.json("/api/fits");
     assert_eq!(all.as_array().map(Vec::len), Some(2), "{all}");
     assert!(all[0].get("fit").is_none(), "the list carries no fit");
+    // pages: one at a time, the total in a header
+    let first = server.get("/api/fits?limit=1");
+    assert_eq!(first.header("x-total-count"), Some("2"));
+    let first: serde_json::Value = serde_json::from_slice(&first.body).unwrap();
+    let second = server.json("/api/fits?limit=1&offset=1");
+    assert_eq!(first.as_array().map(Vec::len), Some(1));
+    assert_eq!(second.as_array().map(Vec::len), Some(1));
+    assert_eq!(first[0]["id"], all[0]["id"]);
+    assert_eq!(second[0]["id"], all[1]["id"]);
+    assert_eq!(
+        server.json("/api/fits?offset=2").as_array().map(Vec::len),
+        Some(0)
+    );
     let by_material = server.json("/api/fits?material=PolyPor");
     assert_eq!(by_material.as_array().map(Vec::len), Some(1));
     assert_eq!(by_material[0]["id"], id.as_str());
@@ -654,11 +388,30 @@ fn twenty_fits_posted_at_once_all_complete_and_the_store_agrees() {
     assert_eq!(t.text(), String::from_utf8(read(dir, "table.csv")).unwrap());
     let study = server.get("/study").text();
     assert!(study.contains("curling.h2_hi"), "{study}");
+    // the model and table: computed once per change of the stored fits
+    let m1 = server.get("/api/model");
+    assert_eq!(m1.status, 200, "{}", m1.text());
+    let m2 = server.get("/api/model");
+    assert_eq!(m2.header("cache-status"), Some("warpfit; hit"));
+    assert!(m1.body == m2.body);
+    // (the study page above computed the table)
+    assert_eq!(
+        server.get("/api/table").header("cache-status"),
+        Some("warpfit; hit")
+    );
+    let id = accepted(&server.post_fit(&bar_fields(dir), None));
+    assert_eq!(server.wait(&id, Duration::from_secs(120))["status"], "done");
+    let m3 = server.get("/api/model");
+    assert_eq!(m3.header("cache-status"), Some("warpfit; fwd=miss; stored"));
+    assert_eq!(
+        server.get("/api/model").header("cache-status"),
+        Some("warpfit; hit")
+    );
     server.assert_up();
 }
 
 #[test]
-fn kill_9_during_a_fit_then_restart_fails_it_and_runs_the_queued_one() {
+fn kill_9_during_a_fit_then_restart_runs_it_again_and_the_queued_one() {
     let w = work();
     let dir = w.path();
     let data = tempfile::tempdir().unwrap();
@@ -701,23 +454,17 @@ fn kill_9_during_a_fit_then_restart_fails_it_and_runs_the_queued_one() {
     drop(server);
     check_store(data.path());
 
+    // the killed process's job is taken again at once (its process is gone), then the queued
     let server = Server::start(data.path(), &["--workers", "1"]);
-    let v = server.json(&format!("/api/fits/{long}"));
-    assert_eq!(v["status"], "failed", "{v}");
-    assert!(
-        v["error"]
-            .as_str()
-            .unwrap_or("")
-            .contains("stopped during the fit"),
-        "{v}"
-    );
+    let v = server.wait(&long, Duration::from_secs(240));
+    assert_eq!(v["status"], "done", "{v}");
+    assert_eq!(v["attempts"], 2, "{v}");
     let v = server.wait(&short, Duration::from_secs(120));
     assert_eq!(v["status"], "done", "the queued job was lost: {v}");
+    assert_eq!(v["attempts"], 1, "{v}");
     let jobs = check_store(data.path());
     assert_eq!(jobs.len(), 2);
     assert!(count_files(&data.path().join("store/tmp")).is_empty());
-    let r = server.get(&format!("/api/fits/{long}/fit.json"));
-    assert_eq!(r.status, 409, "{}", r.text());
     server.assert_up();
 }
 
@@ -746,6 +493,25 @@ fn bad_requests_get_their_status_and_the_server_stays_up() {
             Field::Text("effects", "curling".into()),
         ],
         Some(TOKEN),
+    );
+    assert_eq!(r.status, 413, "{}", r.text());
+    assert!(r.error().contains("size limit"), "{}", r.error());
+    server.assert_up();
+    // … or found while streaming a body of unknown length (chunked, no Content-Length)
+    let (ct, body) = multipart(&[
+        Field::Text("part", "tensile-bar".into()),
+        Field::File("scan", "big.xyz".into(), big.clone()),
+        Field::Text("effects", "curling".into()),
+    ]);
+    let chunks: Vec<&[u8]> = body.chunks(64 * 1024).collect();
+    let r = http_chunked(
+        &server.addr,
+        "/api/fits",
+        &[
+            ("Content-Type", ct),
+            ("Authorization", format!("Bearer {TOKEN}")),
+        ],
+        &chunks,
     );
     assert_eq!(r.status, 413, "{}", r.text());
     assert!(r.error().contains("size limit"), "{}", r.error());
@@ -909,5 +675,354 @@ fn bad_requests_get_their_status_and_the_server_stays_up() {
         404
     );
     assert_eq!(server.wait(&id, Duration::from_secs(120))["status"], "done");
+
+    // what computes needs the token; reading stays open
+    let comp = format!("/api/fits/{id}/compensated.stl");
+    for path in [comp.as_str(), "/api/model", "/api/table"] {
+        let r = server.get(path);
+        assert_eq!(r.status, 401, "{path}: {}", r.text());
+        assert!(r.error().contains("Bearer"), "{}", r.error());
+    }
+    let r = server.get("/study");
+    assert_eq!(r.status, 401);
+    assert!(r.text().contains("action=\"/login\""), "{}", r.text());
+    assert_eq!(server.get(&format!("/api/fits/{id}/fit.json")).status, 200);
+    assert_eq!(
+        server.get(&format!("/api/fits/{id}/profile.png")).status,
+        200
+    );
+    assert_eq!(server.get("/api/study.csv").status, 200);
+    // bounds, and malformed query strings: JSON 400 naming the parameter
+    let bearer = [("Authorization", format!("Bearer {TOKEN}"))];
+    for (query, field) in [
+        ("tolerance=1e-6", "tolerance"),
+        ("tolerance=abc", "tolerance"),
+        ("factor=curling=50", "factor"),
+        ("method=guess", "method"),
+        ("colour=red", "colour"),
+    ] {
+        let r = http(
+            &server.addr,
+            "GET",
+            &format!("{comp}?{query}"),
+            &bearer,
+            &[],
+            false,
+        );
+        assert_eq!(r.status, 400, "{query}: {}", r.text());
+        let v: serde_json::Value = serde_json::from_slice(&r.body).expect("a JSON error");
+        assert_eq!(v["field"], field, "{query}: {v}");
+    }
+    for (query, field) in [
+        ("limit=abc", "limit"),
+        ("limit=0", "limit"),
+        ("offset=-3", "offset"),
+        ("since=yesterday", "since"),
+        ("status=sleeping", "status"),
+        ("part=a&part=b", "part"),
+    ] {
+        let r = server.get(&format!("/api/fits?{query}"));
+        assert_eq!(r.status, 400, "{query}: {}", r.text());
+        let v: serde_json::Value = serde_json::from_slice(&r.body).expect("a JSON error");
+        assert_eq!(v["field"], field, "{query}: {v}");
+    }
+    assert!(count_files(&data.path().join("store/compensated")).is_empty());
+    let r = http(&server.addr, "GET", &comp, &bearer, &[], false);
+    assert_eq!(r.status, 200, "{}", r.text());
     server.assert_up();
+}
+
+#[test]
+fn the_triangle_budget_bounds_the_compensated_mesh() {
+    let w = work();
+    let data = tempfile::tempdir().unwrap();
+    let server = Server::start(data.path(), &["--max-triangles", "100"]);
+    let id = accepted(&server.post_fit(&bar_fields(w.path()), None));
+    assert_eq!(server.wait(&id, Duration::from_secs(120))["status"], "done");
+    let r = server.get(&format!("/api/fits/{id}/compensated.stl"));
+    assert_eq!(r.status, 400, "{}", r.text());
+    let v: serde_json::Value = serde_json::from_slice(&r.body).unwrap();
+    assert_eq!(v["field"], "tolerance", "{v}");
+    assert!(r.error().contains("100 triangles"), "{}", r.error());
+    server.assert_up();
+}
+
+/// Polls until the job runs; panics after a minute.
+fn wait_running(server: &Server, id: &str) {
+    let start = Instant::now();
+    loop {
+        let v = server.json(&format!("/api/fits/{id}"));
+        if v["status"] == "running" {
+            return;
+        }
+        assert_eq!(v["status"], "queued", "{v}");
+        assert!(start.elapsed() < Duration::from_secs(60), "never started");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn long_fields(dir: &Path) -> Vec<Field> {
+    vec![
+        Field::File("cad", "bar.stl".into(), read(dir, "bar.stl")),
+        Field::File(
+            "scan",
+            "bar-curl.ply".into(),
+            std::fs::read(repo().join("scans/bar-curl.ply")).unwrap(),
+        ),
+        Field::Text("effects", "curling".into()),
+    ]
+}
+
+#[test]
+fn a_full_queue_gets_503() {
+    let w = work();
+    let dir = w.path();
+    let data = tempfile::tempdir().unwrap();
+    let server = Server::start(data.path(), &["--workers", "1", "--max-queue", "1"]);
+    let long = accepted(&server.post_fit(&long_fields(dir), None));
+    wait_running(&server, &long);
+    let queued = accepted(&server.post_fit(&bar_fields(dir), None));
+    let r = server.post_fit(&bar_fields(dir), None);
+    assert_eq!(r.status, 503, "{}", r.text());
+    assert!(r.error().contains("queue is full"), "{}", r.error());
+    assert_eq!(
+        server.json(&format!("/api/fits/{queued}"))["status"],
+        "queued"
+    );
+    assert_eq!(server.json("/api/fits").as_array().map(Vec::len), Some(2));
+    server.assert_up();
+}
+
+#[test]
+fn sigterm_lets_the_running_fit_finish_and_without_grace_it_runs_after_the_restart() {
+    let w = work();
+    let dir = w.path();
+    let data = tempfile::tempdir().unwrap();
+    let logs = tempfile::tempdir().unwrap();
+    let log = logs.path().join("serve.err");
+    let mut server = Server::start_with(data.path(), &["--workers", "1"], &[], Some(&log));
+    let long = accepted(&server.post_fit(&long_fields(dir), None));
+    let queued = accepted(&server.post_fit(&bar_fields(dir), None));
+    wait_running(&server, &long);
+    server.signal("TERM");
+    let st = server.wait_exit(Duration::from_secs(150));
+    assert!(
+        st.is_some_and(|s| s.success()),
+        "{st:?}: {}",
+        server.log_text()
+    );
+    let text = server.log_text();
+    assert!(text.contains(&format!("fit {long} done")), "{text}");
+    assert!(text.contains("warpfit serve: stopped\n"), "{text}");
+    drop(server);
+
+    // after the restart: the fit running at SIGTERM is done, the queued one runs now
+    let mut server = Server::start_with(
+        data.path(),
+        &["--workers", "1", "--grace", "0"],
+        &[],
+        Some(&log),
+    );
+    let v = server.json(&format!("/api/fits/{long}"));
+    assert_eq!(
+        (v["status"].as_str(), v["attempts"].as_u64()),
+        (Some("done"), Some(1)),
+        "{v}"
+    );
+    assert_eq!(
+        server.wait(&queued, Duration::from_secs(120))["status"],
+        "done"
+    );
+    // no grace: the running fit goes back to the queue, not failed
+    let again = accepted(&server.post_fit(&long_fields(dir), None));
+    wait_running(&server, &again);
+    server.signal("TERM");
+    let st = server.wait_exit(Duration::from_secs(20));
+    assert!(
+        st.is_some_and(|s| s.success()),
+        "{st:?}: {}",
+        server.log_text()
+    );
+    assert!(
+        server.log_text().contains("go back to the queue"),
+        "{}",
+        server.log_text()
+    );
+    drop(server);
+    let server = Server::start(data.path(), &["--workers", "1"]);
+    let v = server.wait(&again, Duration::from_secs(240));
+    assert_eq!(
+        (v["status"].as_str(), v["attempts"].as_u64()),
+        (Some("done"), Some(1)),
+        "{v}"
+    );
+}
+
+fn set_cookie(r: &Resp) -> String {
+    r.header("set-cookie").unwrap_or("").to_string()
+}
+
+#[test]
+fn the_login_cookie_the_token_sources_delete_retention_health_and_the_log() {
+    let w = work();
+    let dir = w.path();
+    let data = tempfile::tempdir().unwrap();
+    let logs = tempfile::tempdir().unwrap();
+    let log = logs.path().join("serve.err");
+    let token_file = logs.path().join("token");
+    std::fs::write(&token_file, format!("{TOKEN}\n")).unwrap();
+    let server = Server::start_with(
+        data.path(),
+        &["--token-file", token_file.to_str().unwrap()],
+        &[],
+        Some(&log),
+    );
+    let health = server.json("/healthz");
+    assert_eq!(
+        (health["status"].as_str(), health["store"].as_str()),
+        (Some("ok"), Some("sqlite"))
+    );
+    // the page asks for the login before its upload form
+    let index = server.get("/").text();
+    assert!(
+        index.contains("action=\"/login\"") && !index.contains("id=\"post\""),
+        "{index}"
+    );
+    let form = |t: &str| {
+        http(
+            &server.addr,
+            "POST",
+            "/login",
+            &[("Content-Type", "application/x-www-form-urlencoded".into())],
+            format!("token={t}&next=%2F").as_bytes(),
+            false,
+        )
+    };
+    let r = form("wrong");
+    assert_eq!(r.status, 401);
+    assert!(set_cookie(&r).is_empty());
+    let r = form(TOKEN);
+    assert_eq!(r.status, 303, "{}", r.text());
+    let cookie = set_cookie(&r);
+    for attr in ["HttpOnly", "SameSite=Strict", "Path=/"] {
+        assert!(cookie.contains(attr), "{cookie}");
+    }
+    assert!(
+        !cookie.contains(TOKEN),
+        "the cookie shows the token as typed: {cookie}"
+    );
+    let pair = cookie.split(';').next().unwrap().to_string();
+    let with_cookie = |extra: &[(&'static str, String)]| -> Vec<(&'static str, String)> {
+        let mut h = vec![("Cookie", pair.clone())];
+        h.extend(extra.iter().cloned());
+        h
+    };
+    let index = http(&server.addr, "GET", "/", &with_cookie(&[]), &[], false).text();
+    assert!(index.contains("id=\"post\""), "{index}");
+    // the page's form posts with the cookie and goes to the fit's page
+    let (ct, body) = multipart(&bar_fields(dir));
+    let r = http(
+        &server.addr,
+        "POST",
+        "/fits",
+        &with_cookie(&[("Content-Type", ct.clone())]),
+        &body,
+        false,
+    );
+    assert_eq!(r.status, 303, "{}", r.text());
+    let id = r
+        .header("location")
+        .and_then(|l| l.strip_prefix("/fits/"))
+        .expect("Location /fits/ID")
+        .to_string();
+    // the cookie from another site's page: refused
+    let r = http(
+        &server.addr,
+        "POST",
+        "/api/fits",
+        &with_cookie(&[
+            ("Content-Type", ct),
+            ("Origin", "http://evil.example".into()),
+        ]),
+        &body,
+        false,
+    );
+    assert_eq!(r.status, 403, "{}", r.text());
+    assert_eq!(server.wait(&id, Duration::from_secs(120))["status"], "done");
+    let study = http(&server.addr, "GET", "/study", &with_cookie(&[]), &[], false);
+    assert_eq!(study.status, 200);
+
+    // DELETE: the token, then rows and files are gone
+    let path = format!("/api/fits/{id}");
+    assert_eq!(
+        http(&server.addr, "DELETE", &path, &[], &[], false).status,
+        401
+    );
+    let r = http(
+        &server.addr,
+        "DELETE",
+        &path,
+        &[("Authorization", format!("Bearer {TOKEN}"))],
+        &[],
+        false,
+    );
+    assert_eq!(r.status, 204, "{}", r.text());
+    assert_eq!(server.get(&path).status, 404);
+    assert!(check_store(data.path()).is_empty());
+    let r = http(
+        &server.addr,
+        "DELETE",
+        &path,
+        &[("Authorization", format!("Bearer {TOKEN}"))],
+        &[],
+        false,
+    );
+    assert_eq!(r.status, 404);
+    // one log line per request: method, path, status, time
+    let text = server.log_text();
+    for line in [
+        "warpfit serve: GET /healthz 200 ",
+        "warpfit serve: POST /login 401 ",
+        "warpfit serve: POST /login 303 ",
+        "warpfit serve: POST /fits 303 ",
+        "warpfit serve: POST /api/fits 403 ",
+        &format!("warpfit serve: DELETE /api/fits/{id} 204 "),
+    ] {
+        assert!(text.contains(line), "no '{line}' in the log:\n{text}");
+    }
+    assert!(
+        text.lines()
+            .any(|l| l.starts_with("warpfit serve: GET /healthz 200 ") && l.ends_with(" ms")),
+        "{text}"
+    );
+    drop(server);
+
+    // the token from the environment; --token with --token-file is refused
+    let server = Server::start_with(data.path(), &[], &[("WARPFIT_TOKEN", "from-env")], None);
+    assert_eq!(server.post_fit(&bar_fields(dir), None).status, 401);
+    assert_eq!(server.post_fit(&bar_fields(dir), Some(TOKEN)).status, 401);
+    let kept = accepted(&server.post_fit(&bar_fields(dir), Some("from-env")));
+    assert_eq!(
+        server.wait(&kept, Duration::from_secs(120))["status"],
+        "done"
+    );
+    drop(server);
+    let out = std::process::Command::new(BIN)
+        .args(["serve", "--token", "a", "--token-file"])
+        .arg(&token_file)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+
+    // retention: a fit done longer ago than --retention-days is deleted with its files
+    let server = Server::start(data.path(), &["--retention-days", "0.00003"]);
+    let start = Instant::now();
+    while server.get(&format!("/api/fits/{kept}")).status != 404 {
+        assert!(
+            start.elapsed() < Duration::from_secs(20),
+            "retention did not delete {kept}"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    assert!(check_store(data.path()).is_empty());
 }

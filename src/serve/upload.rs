@@ -134,7 +134,10 @@ async fn read_upload(s: &AppState, req: Request) -> Result<Upload, ApiError> {
                 };
                 if name == "cad" {
                     if up.cad.is_some() {
-                        return Err(ApiError::bad("field 'cad' is given twice: one CAD per fit"));
+                        return Err(ApiError::bad_field(
+                            "cad",
+                            "field 'cad' is given twice: one CAD per fit",
+                        ));
                     }
                     up.cad = Some(file);
                 } else {
@@ -146,27 +149,35 @@ async fn read_upload(s: &AppState, req: Request) -> Result<Upload, ApiError> {
                 while let Some(chunk) = field.chunk().await.map_err(|e| multipart_error(e, max))? {
                     text.extend_from_slice(&chunk);
                     if text.len() > MAX_TEXT_FIELD {
-                        return Err(ApiError::bad(format!(
-                            "field '{name}' is longer than {MAX_TEXT_FIELD} bytes"
-                        )));
+                        return Err(ApiError::bad_field(
+                            &name,
+                            format!("field '{name}' is longer than {MAX_TEXT_FIELD} bytes"),
+                        ));
                     }
                 }
-                let text = String::from_utf8(text)
-                    .map_err(|_| ApiError::bad(format!("field '{name}' is not UTF-8 text")))?;
+                let text = String::from_utf8(text).map_err(|_| {
+                    ApiError::bad_field(&name, format!("field '{name}' is not UTF-8 text"))
+                })?;
                 let slot = match name.as_str() {
                     "part" => &mut up.part,
                     "effects" => &mut up.effects,
                     _ => &mut up.factors,
                 };
                 if slot.replace(text).is_some() {
-                    return Err(ApiError::bad(format!("field '{name}' is given twice")));
+                    return Err(ApiError::bad_field(
+                        &name,
+                        format!("field '{name}' is given twice"),
+                    ));
                 }
             }
             other => {
-                return Err(ApiError::bad(format!(
-                    "unknown field '{}' (expected cad or part, scan, effects, factors)",
-                    clip(other)
-                )))
+                return Err(ApiError::bad_field(
+                    &clip(other),
+                    format!(
+                        "unknown field '{}' (expected cad or part, scan, effects, factors)",
+                        clip(other)
+                    ),
+                ))
             }
         }
     }
@@ -181,14 +192,17 @@ fn parse_effects(text: &str) -> Result<Vec<String>, ApiError> {
         .filter(|s| !s.is_empty())
         .collect();
     if names.is_empty() {
-        return Err(ApiError::bad(
+        return Err(ApiError::bad_field(
+            "effects",
             crate::fitting::FitError::NoEffects.to_string(),
         ));
     }
     for (i, n) in names.iter().enumerate() {
-        crate::effects::effect_by_name(n).map_err(|e| ApiError::bad(e.to_string()))?;
+        crate::effects::effect_by_name(n)
+            .map_err(|e| ApiError::bad_field("effects", e.to_string()))?;
         if names[..i].contains(n) {
-            return Err(ApiError::bad(
+            return Err(ApiError::bad_field(
+                "effects",
                 crate::fitting::FitError::DuplicateEffect(n.clone()).to_string(),
             ));
         }
@@ -200,12 +214,11 @@ fn parse_effects(text: &str) -> Result<Vec<String>, ApiError> {
 /// `store/`, then the job row.
 fn accept(store: &Store, up: Upload) -> Result<NewJob, ApiError> {
     let effects = parse_effects(up.effects.as_deref().ok_or_else(|| {
-        ApiError::bad("field 'effects' is missing (comma list of curling, trapezoid, blocked_shrinkage, pincushion, shrinkage)")
+        ApiError::bad_field("effects", "field 'effects' is missing (comma list of curling, trapezoid, blocked_shrinkage, pincushion, shrinkage)")
     })?)?;
     let factors = match &up.factors {
-        Some(t) => {
-            crate::report::parse_factors(t, "factors").map_err(|e| ApiError::bad(e.to_string()))?
-        }
+        Some(t) => crate::report::parse_factors(t, "factors")
+            .map_err(|e| ApiError::bad_field("factors", e.to_string()))?,
         None => IndexMap::new(),
     };
     let named = |f: &UploadedFile| (f.tmp.path().display().to_string(), f.name.clone());
@@ -222,23 +235,26 @@ fn accept(store: &Store, up: Upload) -> Result<NewJob, ApiError> {
             )))
         }
         (Some(f), None) => {
-            crate::io::read_mesh(f.tmp.path())
-                .map_err(|e| ApiError::bad(client_message(&one_line(&e), &[named(f)])))?;
+            crate::io::read_mesh(f.tmp.path()).map_err(|e| {
+                ApiError::bad_field("cad", client_message(&one_line(&e), &[named(f)]))
+            })?;
             None
         }
-        (None, Some(p)) => {
-            Some(crate::parts::reference_part(p.trim()).map_err(|e| ApiError::bad(e.to_string()))?)
-        }
+        (None, Some(p)) => Some(
+            crate::parts::reference_part(p.trim())
+                .map_err(|e| ApiError::bad_field("part", e.to_string()))?,
+        ),
     };
     if up.scans.is_empty() {
-        return Err(ApiError::bad(
+        return Err(ApiError::bad_field(
+            "scan",
             "field 'scan' is missing (a PLY, E57 or XYZ file)",
         ));
     }
     let mut points = Vec::new();
     for f in &up.scans {
         let n = crate::io::read_scan(f.tmp.path())
-            .map_err(|e| ApiError::bad(client_message(&one_line(&e), &[named(f)])))?
+            .map_err(|e| ApiError::bad_field("scan", client_message(&one_line(&e), &[named(f)])))?
             .len();
         points.push(n);
     }

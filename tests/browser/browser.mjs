@@ -1,44 +1,25 @@
 // The web page of `warpfit serve` in a real browser (Debian's chromium, driven by
-// playwright-core): post a fit over the API, wait for it, load the list, open the fit, check
-// that its plots loaded (naturalWidth > 0) and save screenshots. Exits non-zero on failure.
+// playwright-core), on a server started with a token: the upload form asks for the login;
+// log in with the token (an HttpOnly, SameSite=Strict cookie), post a scan through the
+// page's form, follow the fit's page until it is done, check that its plots loaded
+// (naturalWidth > 0), find it in the list and open the study page. Screenshots go to
+// OUT_DIR. Exits non-zero on failure.
 //
-// usage: node browser.mjs URL CAD.stl SCAN.xyz OUT_DIR
+// usage: node browser.mjs URL CAD.stl SCAN.xyz OUT_DIR TOKEN
 import { chromium } from 'playwright-core';
-import { mkdtempSync, readFileSync, rmSync } from 'node:fs';
+import { mkdtempSync, rmSync } from 'node:fs';
 import { tmpdir } from 'node:os';
-import { basename, join } from 'node:path';
+import { join } from 'node:path';
 
-const [url, cadPath, scanPath, outDir] = process.argv.slice(2);
-if (!outDir) {
-  console.error('usage: node browser.mjs URL CAD.stl SCAN.xyz OUT_DIR');
+const [url, cadPath, scanPath, outDir, token] = process.argv.slice(2);
+if (!token) {
+  console.error('usage: node browser.mjs URL CAD.stl SCAN.xyz OUT_DIR TOKEN');
   process.exit(2);
 }
 
 function check(ok, what) {
   if (!ok) throw new Error(what);
 }
-
-async function postFit() {
-  const form = new FormData();
-  form.append('cad', new Blob([readFileSync(cadPath)]), basename(cadPath));
-  form.append('scan', new Blob([readFileSync(scanPath)]), basename(scanPath));
-  form.append('effects', 'curling');
-  form.append('factors', 'material=PolyPor,binder_entry_pct=15,orientation_deg=0,scale=1');
-  const r = await fetch(`${url}/api/fits`, { method: 'POST', body: form });
-  const body = await r.json();
-  check(r.status === 202 && body.status === 'queued', `POST /api/fits: ${r.status} ${JSON.stringify(body)}`);
-  const deadline = Date.now() + 180_000;
-  for (;;) {
-    const v = await (await fetch(`${url}/api/fits/${body.id}`)).json();
-    if (v.status === 'done') return body.id;
-    check(v.status !== 'failed', `the fit failed: ${v.error}`);
-    check(Date.now() < deadline, `the fit is still ${v.status} after 180 s`);
-    await new Promise((res) => setTimeout(res, 200));
-  }
-}
-
-const id = await postFit();
-console.log(`fit ${id} done`);
 
 const profile = mkdtempSync(join(tmpdir(), 'warpfit-chromium-'));
 const context = await chromium.launchPersistentContext(profile, {
@@ -55,15 +36,44 @@ try {
   const errors = [];
   page.on('pageerror', (e) => errors.push(String(e)));
 
-  const list = await page.goto(`${url}/`);
-  check(list && list.status() === 200, `GET / answered ${list && list.status()}`);
-  const row = page.locator(`a.fit[href="/fits/${id}"]`);
-  check((await row.count()) === 1, 'the list does not link the posted fit');
-  const listText = await page.locator('table#fits').innerText();
-  check(listText.includes('curling') && listText.includes('±'), `the list shows no parameters ± errors:\n${listText}`);
-  await page.screenshot({ path: join(outDir, 'list.png'), fullPage: true });
+  // without the login the page offers the login, not the upload form
+  const first = await page.goto(`${url}/`);
+  check(first && first.status() === 200, `GET / answered ${first && first.status()}`);
+  check((await page.locator('form#post').count()) === 0, 'the upload form shows before the login');
+  check((await page.locator('form#login').count()) === 1, 'no login form on the list');
 
-  await Promise.all([page.waitForURL(`${url}/fits/${id}`), row.click()]);
+  // a wrong token: 401, no cookie
+  await page.fill('form#login input[name=token]', 'wrong');
+  const wrong = await Promise.all([page.waitForNavigation(), page.click('form#login button')]);
+  check(wrong[0] && wrong[0].status() === 401, `a wrong token answered ${wrong[0] && wrong[0].status()}`);
+
+  await page.fill('form#login input[name=token]', token);
+  await Promise.all([page.waitForURL(`${url}/`), page.click('form#login button')]);
+  const cookies = await context.cookies(url);
+  const c = cookies.find((k) => k.name === 'warpfit_token');
+  check(c && c.httpOnly && c.sameSite === 'Strict', `the login cookie: ${JSON.stringify(cookies)}`);
+  check(!(await page.evaluate(() => document.cookie)).includes('warpfit_token'), 'a script can read the cookie');
+
+  // post a scan through the page
+  check((await page.locator('form#post').count()) === 1, 'no upload form after the login');
+  await page.setInputFiles('form#post input[name=cad]', cadPath);
+  await page.setInputFiles('form#post input[name=scan]', scanPath);
+  await page.fill('form#post input[name=effects]', 'curling');
+  await page.fill('form#post input[name=factors]', 'material=PolyPor,binder_entry_pct=15,orientation_deg=0,scale=1');
+  await Promise.all([page.waitForURL(/\/fits\/[0-9a-f]{32}$/), page.click('form#post button')]);
+  const id = page.url().split('/').pop();
+  console.log(`posted fit ${id} through the page`);
+
+  // the fit's page refreshes itself until the fit is done
+  const deadline = Date.now() + 180_000;
+  for (;;) {
+    const status = (await page.locator('#status').innerText()).trim();
+    if (status === 'done') break;
+    check(status !== 'failed', `the fit failed: ${await page.locator('p.failed').innerText().catch(() => '')}`);
+    check(Date.now() < deadline, `the fit is still ${status} after 180 s`);
+    await page.waitForTimeout(500);
+    await page.reload();
+  }
   await page.waitForLoadState('load');
   const plots = await page.$$eval('img.plot', (imgs) =>
     imgs.map((i) => ({ id: i.id, complete: i.complete, width: i.naturalWidth, height: i.naturalHeight })));
@@ -73,6 +83,14 @@ try {
     check(p.complete && p.width > 0 && p.height > 0, `plot ${p.id} did not load (naturalWidth ${p.width})`);
   }
   await page.screenshot({ path: join(outDir, 'fit.png'), fullPage: true });
+
+  const list = await page.goto(`${url}/`);
+  check(list && list.status() === 200, `GET / answered ${list && list.status()}`);
+  const row = page.locator(`a.fit[href="/fits/${id}"]`);
+  check((await row.count()) === 1, 'the list does not link the posted fit');
+  const listText = await page.locator('table#fits').innerText();
+  check(listText.includes('curling') && listText.includes('±'), `the list shows no parameters ± errors:\n${listText}`);
+  await page.screenshot({ path: join(outDir, 'list.png'), fullPage: true });
 
   const study = await page.goto(`${url}/study`);
   check(study && study.status() === 200, `GET /study answered ${study && study.status()}`);
