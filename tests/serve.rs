@@ -919,8 +919,12 @@ fn the_login_cookie_the_token_sources_delete_retention_health_and_the_log() {
     };
     let index = http(&server.addr, "GET", "/", &with_cookie(&[]), &[], false).text();
     assert!(index.contains("id=\"post\""), "{index}");
-    // the page's form posts with the cookie and goes to the fit's page
-    let (ct, body) = multipart(&bar_fields(dir));
+    // the page's form posts with the cookie and goes to the fit's page; as a browser sends
+    // it, with the reference-part choice empty and an empty file input for a second view
+    let mut fields = bar_fields(dir);
+    fields.push(Field::Text("part", String::new()));
+    fields.push(Field::File("scan", String::new(), Vec::new()));
+    let (ct, body) = multipart(&fields);
     let r = http(
         &server.addr,
         "POST",

@@ -103,6 +103,8 @@ async fn read_upload(s: &AppState, req: Request) -> Result<Upload, ApiError> {
         match name.as_str() {
             "cad" | "scan" => {
                 let fallback = if name == "cad" { "cad.stl" } else { "scan" };
+                // a browser sends an empty file without a name for a file input left empty
+                let unnamed = field.file_name().is_some_and(|n| n.trim().is_empty());
                 let given = display_name(field.file_name(), fallback);
                 let ext = if name == "cad" {
                     "stl".to_string()
@@ -126,6 +128,9 @@ async fn read_upload(s: &AppState, req: Request) -> Result<Upload, ApiError> {
                 }
                 tmp.flush()
                     .map_err(|e| ApiError::internal(format!("storing {given}: {e}")))?;
+                if unnamed && bytes == 0 {
+                    continue;
+                }
                 let file = UploadedFile {
                     tmp,
                     name: given,
@@ -158,6 +163,10 @@ async fn read_upload(s: &AppState, req: Request) -> Result<Upload, ApiError> {
                 let text = String::from_utf8(text).map_err(|_| {
                     ApiError::bad_field(&name, format!("field '{name}' is not UTF-8 text"))
                 })?;
+                // the page's form sends an empty part and factors when they are not chosen
+                if name != "effects" && text.trim().is_empty() {
+                    continue;
+                }
                 let slot = match name.as_str() {
                     "part" => &mut up.part,
                     "effects" => &mut up.effects,

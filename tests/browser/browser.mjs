@@ -60,7 +60,9 @@ try {
   await page.setInputFiles('form#post input[name=scan]', scanPath);
   await page.fill('form#post input[name=effects]', 'curling');
   await page.fill('form#post input[name=factors]', 'material=PolyPor,binder_entry_pct=15,orientation_deg=0,scale=1');
-  await Promise.all([page.waitForURL(/\/fits\/[0-9a-f]{32}$/), page.click('form#post button')]);
+  const [posted] = await Promise.all([page.waitForNavigation(), page.click('form#post button')]);
+  check(posted && /\/fits\/[0-9a-f]{32}$/.test(page.url()),
+    `posting the form answered ${posted && posted.status()} at ${page.url()}: ${await page.locator('body').innerText()}`);
   const id = page.url().split('/').pop();
   console.log(`posted fit ${id} through the page`);
 
