@@ -16,10 +16,11 @@ use indexmap::IndexMap;
 
 use super::fits::{find_job, not_done};
 use super::http::{blocking, clip, ApiError, Budget, Shared};
-use super::jobs::{client_message, one_line, PLOT_KINDS};
+use super::jobs::{client_message, PLOT_KINDS};
 use super::query::Params;
 use super::store::{JobRecord, Status, Store};
 use crate::compensation::{Method, DEFAULT_TOLERANCE};
+use crate::error::one_line;
 
 /// The finest chordal tolerance the service refines to, mm.
 pub const MIN_TOLERANCE: f64 = 0.001;

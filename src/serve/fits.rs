@@ -10,9 +10,10 @@ use indexmap::IndexMap;
 use serde::Serialize;
 
 use super::http::{blocking, clip, ApiError, AppState, Shared};
-use super::jobs::{one_line, Jobs};
+use super::jobs::Jobs;
 use super::query::Params;
 use super::store::{iso_utc, valid_id, Deleted, FitSummary, JobRecord, ScanRecord, Status, Store};
+use crate::error::one_line;
 use crate::fitfile::FitFile;
 
 /// A job as the API shows it.

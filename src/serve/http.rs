@@ -28,9 +28,10 @@ use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use axum::{Json, Router};
 
-use super::jobs::{one_line, Jobs};
+use super::jobs::Jobs;
 use super::store::Store;
 use super::{auth, files, fits, ops, study, upload, web};
+use crate::error::one_line;
 
 /// Limits on what a request may make the service compute.
 #[derive(Clone, Debug)]

@@ -18,6 +18,7 @@ use std::time::{Duration, Instant};
 use indicatif::{ProgressBar, ProgressDrawTarget};
 
 use super::store::{Claim, FitSummary, JobRecord, NewFit, Store, StoreError};
+use crate::error::one_line;
 use crate::fitting::{self, FitOptions, View};
 
 /// The kinds of plot a fit has, as `warpfit fit` names them.
@@ -282,9 +283,6 @@ fn run_one(inner: &Inner, claim: &Claim) {
     }
     lock(&inner.progress).remove(id);
 }
-
-/// One line of an error and its sources, as `warpfit` prints it.
-pub use crate::error::one_line;
 
 /// Replaces the store's own file paths in a message by the names the client gave.
 pub fn client_message(message: &str, names: &[(String, String)]) -> String {

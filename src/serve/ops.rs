@@ -11,8 +11,8 @@ use axum::response::{IntoResponse, Response};
 use axum::Json;
 
 use super::http::{blocking, Shared};
-use super::jobs::one_line;
 use super::store::{now_unix, Store};
+use crate::error::one_line;
 
 /// `GET /healthz`: `{"status": "ok", "store", "queued", "running", "workers", "worker"}`.
 pub async fn healthz(State(s): State<Shared>) -> Response {

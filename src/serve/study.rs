@@ -14,9 +14,10 @@ use axum::response::Response;
 
 use super::files::{file_response, with_cache_status};
 use super::http::{blocking, ApiError, Shared};
-use super::jobs::{client_message, one_line};
+use super::jobs::client_message;
 use super::query::Params;
 use super::store::{ListFilter, Status, Store};
+use crate::error::one_line;
 use crate::fitfile::FitFile;
 
 /// The most rows of a posted grid.

@@ -14,8 +14,9 @@ use axum::Json;
 use indexmap::IndexMap;
 
 use super::http::{blocking, clip, ApiError, AppState, Shared};
-use super::jobs::{client_message, one_line};
+use super::jobs::client_message;
 use super::store::{new_id, NewJob, ScanRecord, Store};
+use crate::error::one_line;
 
 /// File extensions kept from an upload's name (they decide the scan format, as for the CLI).
 const SCAN_EXTENSIONS: [&str; 7] = ["ply", "e57", "xyz", "txt", "csv", "asc", "stl"];
