@@ -3,8 +3,8 @@
 //! process died) and runs exactly what `warpfit fit` runs (read the CAD and the scans,
 //! [`crate::fitting::fit`], [`crate::report::fit_file`], the plots). A job is held under a
 //! lease that a renewer thread extends while the fit runs; the end is recorded only while
-//! the lease is held. The fit's progress bar is hidden but still counts, which gives the
-//! poll its progress `pos / len`. A panic inside a fit fails that job, never the server.
+//! the lease is held. The fit's progress goes to a [`Counter`], which gives the poll its
+//! progress `pos / len`. A panic inside a fit fails that job, never the server.
 //!
 //! Stopping ([`Jobs::stop`]): no new job is taken, running fits may finish within the grace
 //! time, and those still running then go back to the queue (not failed), so that the next
@@ -15,11 +15,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 
-use indicatif::{ProgressBar, ProgressDrawTarget};
-
 use super::store::{Claim, FitSummary, JobRecord, NewFit, Store, StoreError};
 use crate::error::one_line;
 use crate::fitting::{self, FitOptions, View};
+use crate::progress::Counter;
 
 /// The kinds of plot a fit has, as `warpfit fit` names them.
 pub const PLOT_KINDS: [&str; 3] = ["deviation", "profile", "histogram"];
@@ -48,7 +47,7 @@ struct Inner {
     stop: AtomicBool,
     /// Counts submissions; idle workers wait on it.
     wake: (Mutex<u64>, Condvar),
-    progress: Mutex<HashMap<String, ProgressBar>>,
+    progress: Mutex<HashMap<String, Arc<Counter>>>,
     /// The jobs this process runs; `idle` is told when one ends.
     running: Mutex<HashSet<String>>,
     idle: Condvar,
@@ -118,13 +117,7 @@ impl Jobs {
     /// The fraction done of a job this process runs (0 before its first step).
     pub fn progress(&self, id: &str) -> Option<f64> {
         let p = lock(&self.inner.progress);
-        let bar = p.get(id)?;
-        let len = bar.length().unwrap_or(0);
-        Some(if len == 0 {
-            0.0
-        } else {
-            (bar.position() as f64 / len as f64).clamp(0.0, 1.0)
-        })
+        Some(p.get(id)?.fraction())
     }
 
     /// Whether the workers were told to stop.
@@ -244,7 +237,7 @@ fn run_one(inner: &Inner, claim: &Claim) {
         return;
     }
     let started = Instant::now();
-    let bar = ProgressBar::with_draw_target(Some(0), ProgressDrawTarget::hidden());
+    let bar = Arc::new(Counter::new());
     lock(&inner.progress).insert(id.to_string(), bar.clone());
     let outcome = match store.get(id) {
         Ok(Some(job)) => {
@@ -295,7 +288,7 @@ pub fn client_message(message: &str, names: &[(String, String)]) -> String {
 
 /// What `warpfit fit --cad CAD --scan SCAN… --effects LIST --factors F -o ID.json` does,
 /// on the stored files.
-fn execute(store: &Store, job: &JobRecord, bar: &ProgressBar) -> Result<NewFit, String> {
+fn execute(store: &Store, job: &JobRecord, bar: &Counter) -> Result<NewFit, String> {
     let mut names: Vec<(String, String)> = Vec::new();
     let cad_path = store.path(&job.cad_file);
     names.push((cad_path.display().to_string(), job.cad_name.clone()));
