@@ -78,6 +78,12 @@ impl Registration {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EffectRecord {
     pub effect: String,
+    /// The name of the region of a regions file the effect acts on.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub name: Option<String>,
+    /// The body of the CAD it acts on (INTERFACE.md, "Regions").
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub body: Option<usize>,
     pub region: Cuboid,
     /// Parameter values by the names of EFFECTS.md; `null` where the scan cannot tell.
     pub params: IndexMap<String, Option<f64>>,
@@ -93,6 +99,9 @@ pub struct EffectRecord {
     pub frame: Frame,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub margin: Option<f64>,
+    /// Anything else the effect carries (a recipe's intervals and sources, …).
+    #[serde(default, skip_serializing_if = "IndexMap::is_empty", flatten)]
+    pub extra: IndexMap<String, serde_json::Value>,
 }
 
 fn is_cad_frame(f: &Frame) -> bool {
@@ -111,6 +120,8 @@ impl EffectRecord {
             .collect();
         EffectRecord {
             effect: inst.effect().name().to_string(),
+            name: None,
+            body: None,
             region: *inst.region(),
             params,
             std_error: IndexMap::new(),
@@ -118,6 +129,7 @@ impl EffectRecord {
             factor: None,
             frame: inst.frame(),
             margin: (inst.margin() != DEFAULT_MARGIN).then_some(inst.margin()),
+            extra: IndexMap::new(),
         }
     }
 

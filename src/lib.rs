@@ -17,6 +17,7 @@
 pub mod bspline;
 pub mod calibrate;
 pub mod compensation;
+pub mod composites;
 pub mod distance;
 pub mod effects;
 pub mod error;
@@ -28,7 +29,9 @@ pub mod io;
 pub mod mesh;
 pub mod parts;
 pub mod plot;
+pub mod production;
 pub mod recipe;
+pub mod regions;
 pub mod registration;
 pub mod regression;
 pub mod report;

@@ -1,0 +1,1 @@
+//! Production recipes (placeholder while written).
