@@ -145,4 +145,7 @@ impl Effect for BlockedShrinkage {
         let l = c.extent()[0];
         vec![0.29, 0.125 * l, 0.26 * l, 0.39]
     }
+    fn reference_part(&self) -> Option<(&'static str, f64)> {
+        Some(("frame", 60.0))
+    }
 }

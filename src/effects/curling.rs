@@ -97,4 +97,7 @@ impl Effect for Curling {
     fn example(&self, c: &Cuboid) -> Vec<f64> {
         vec![0.29 * c.extent()[0], 0.42, 0.24]
     }
+    fn reference_part(&self) -> Option<(&'static str, f64)> {
+        Some(("tensile-bar", 95.0))
+    }
 }

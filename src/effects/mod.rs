@@ -134,6 +134,16 @@ pub trait Effect: Send + Sync + std::fmt::Debug {
     /// Parameters for a plausible, valid instance on `c` (used by the catalogue, tests and
     /// as a fit's first guess).
     fn example(&self, c: &Cuboid) -> Vec<f64>;
+    /// The reference part the influence-factor study measured this effect on, and its
+    /// longest side (mm): a production region's `scale` is its longest side over this one.
+    fn reference_part(&self) -> Option<(&'static str, f64)> {
+        None
+    }
+    /// For a parameter a study does not report, the reported parameter that stands for it
+    /// (a tie the paper states), if any.
+    fn stand_in(&self, _param: &str) -> Option<&'static str> {
+        None
+    }
 }
 
 /// The effect catalogue, in the order of EFFECTS.md.

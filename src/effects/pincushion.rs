@@ -115,4 +115,16 @@ impl Effect for Pincushion {
         let m = e[0].min(e[1]).min(e[2]);
         vec![0.28 * m, 0.29, 0.29, 0.29, 0.29, 0.14, 0.14]
     }
+    fn reference_part(&self) -> Option<(&'static str, f64)> {
+        Some(("cube", 50.0))
+    }
+    /// EFFECTS.md §4: the side faces sink alike (about twice the top and bottom), so one
+    /// side face stands for the others, and the top for the bottom.
+    fn stand_in(&self, param: &str) -> Option<&'static str> {
+        match param {
+            "t_xneg" | "t_xpos" | "t_yneg" | "t_ypos" => Some("t_ypos"),
+            "t_zneg" | "t_zpos" => Some("t_zpos"),
+            _ => None,
+        }
+    }
 }

@@ -112,4 +112,7 @@ impl Effect for Trapezoid {
         let h = 0.65 * c.extent()[2].min(c.extent()[0] / 2.0);
         vec![0.066 * h, h]
     }
+    fn reference_part(&self) -> Option<(&'static str, f64)> {
+        Some(("trapezoid-box", 100.0))
+    }
 }

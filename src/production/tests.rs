@@ -1,0 +1,223 @@
+use super::*;
+use crate::composites::union_of_boxes;
+use crate::geometry::Cuboid;
+use crate::regression::synth::{generate, trends, Design, MATERIALS};
+use crate::regression::{regress, Setting};
+
+fn c(min: [f64; 3], max: [f64; 3]) -> Cuboid {
+    Cuboid { min, max }
+}
+
+#[test]
+fn settings_parse_and_bad_ones_say_what_is_wrong() {
+    let s = Settings::parse("material=PolyDens, binder_entry_pct=17.5,orientation_deg=3").unwrap();
+    assert_eq!(s.material, "PolyDens");
+    assert_eq!(
+        (s.binder_entry_pct, s.orientation_deg, s.scale),
+        (17.5, 3.0, None)
+    );
+    let s =
+        Settings::parse("material=PolyPor,binder_entry_pct=15,orientation_deg=0,scale=2").unwrap();
+    assert_eq!(s.scale, Some(2.0));
+    for (text, want) in [
+        (
+            "binder_entry_pct=15,orientation_deg=0",
+            "material is missing",
+        ),
+        (
+            "material=PolyPor,orientation_deg=0",
+            "binder_entry_pct is missing",
+        ),
+        (
+            "material=PolyPor,binder_entry_pct=x,orientation_deg=0",
+            "'x' is not a finite number",
+        ),
+        (
+            "material=PolyPor,binder_entry_pct=15,orientation_deg=0,speed=3",
+            "unknown factor 'speed'",
+        ),
+        ("material=PolyPor,material=PolyDens", "given twice"),
+        (
+            "material=PolyPor,binder_entry_pct=15,orientation_deg=0,scale=0",
+            "must be positive",
+        ),
+        ("material", "is not NAME=VALUE"),
+    ] {
+        let e = Settings::parse(text).unwrap_err().to_string();
+        assert!(e.contains(want), "{text}: {e}");
+    }
+}
+
+/// The production parts of the oracle: a long bar, a big cube and a wide frame, one body
+/// each, at sizes the study never printed.
+fn parts() -> TriMesh {
+    union_of_boxes(&[
+        c([0.0; 3], [150.0, 25.0, 10.0]),
+        c([200.0, 0.0, 0.0], [270.0, 70.0, 70.0]),
+        // a frame 90 × 32 × 12 with 3 mm walls
+        c([300.0, 0.0, 0.0], [390.0, 3.0, 12.0]),
+        c([300.0, 29.0, 0.0], [390.0, 32.0, 12.0]),
+        c([300.0, 3.0, 0.0], [303.0, 29.0, 12.0]),
+        c([387.0, 3.0, 0.0], [390.0, 29.0, 12.0]),
+    ])
+    .unwrap()
+}
+
+/// A recipe at unstudied settings and sizes lies within 10 % of the trend that made the
+/// study (the truth of `regression::synth`), for every parameter the model predicts.
+#[test]
+fn a_recipe_at_an_unstudied_setting_and_size_follows_the_planted_trend() {
+    let seed = 20_251;
+    let trends = trends();
+    let model = regress(&generate(&Design::sample(), &trends, seed)).unwrap();
+    let cad = parts();
+    let mut checked = 0;
+    let mut worst: f64 = 0.0;
+    // binder entry or orientation off the study's levels, and every size: within 10 %;
+    // all three off at once (the product model's weak spot): within 15 %
+    for (material, b, o, limit) in [
+        ("PolyPor", 18.3, 0.0, 0.10),
+        ("PolyDens", 22.7, 0.0, 0.10),
+        ("PolyPor", 12.1, 0.0, 0.10),
+        ("PolyPor", 15.0, 37.0, 0.10),
+        ("PolyDens", 15.0, 62.0, 0.10),
+        ("PolyDens", 22.7, 37.0, 0.15),
+        ("PolyPor", 12.1, 52.0, 0.15),
+    ] {
+        let settings = Settings {
+            material: material.into(),
+            binder_entry_pct: b,
+            orientation_deg: o,
+            scale: None,
+        };
+        let r = production_recipe(&model, &cad, None, &settings, None).unwrap();
+        assert!(!r.extrapolated, "{:?}", r.warnings);
+        let m = MATERIALS.iter().position(|x| *x == material).unwrap();
+        for e in &r.fit.effects {
+            let scale = e.extra["scale"].as_f64().unwrap();
+            let longest = e.region.extent().iter().cloned().fold(0.0, f64::max);
+            let reference = crate::effects::effect_by_name(&e.effect)
+                .unwrap()
+                .reference_part();
+            if let Some((_, l)) = reference {
+                assert!(
+                    (scale - longest / l).abs() < 1e-12,
+                    "{}: scale {scale}",
+                    e.effect
+                );
+            }
+            assert!(e.name.is_some() && e.body.is_some());
+            for (p, v) in &e.params {
+                let src = e.extra["source"][p].as_str().unwrap();
+                let stood = crate::effects::effect_by_name(&e.effect)
+                    .unwrap()
+                    .stand_in(p);
+                let param = if src == "model" {
+                    p.as_str()
+                } else if src.starts_with("model,") {
+                    stood.unwrap()
+                } else {
+                    continue;
+                };
+                let t = trends
+                    .iter()
+                    .find(|t| t.effect == e.effect && t.param == param)
+                    .unwrap();
+                let truth = t
+                    .value(&Setting {
+                        material: material.into(),
+                        binder_entry_pct: b,
+                        orientation_deg: o,
+                        scale,
+                    })
+                    .unwrap();
+                let v = v.unwrap();
+                let err = (v - truth).abs() / truth.abs().max(0.1 * t.base[m].abs());
+                if limit == 0.10 {
+                    worst = worst.max(err);
+                }
+                assert!(err <= limit, "seed {seed}: {} {}.{p} at {material} {b} % {o}° scale {scale:.3}: {v} vs trend {truth} ({:.1} %)", e.name.as_deref().unwrap_or(""), e.effect, 100.0 * err);
+                let iv = e.extra["interval_90"][p].as_array().unwrap();
+                assert!(iv[0].as_f64().unwrap() <= v && v <= iv[1].as_f64().unwrap());
+                checked += 1;
+            }
+        }
+    }
+    eprintln!("{checked} parameters; worst with one factor and the size off the study: {:.1} % from the trend", 100.0 * worst);
+    assert!(checked >= 30, "{checked}");
+}
+
+#[test]
+fn extrapolation_clamping_calibration_and_unknown_effects_are_reported() {
+    let model = regress(&generate(&Design::sample(), &trends(), 7)).unwrap();
+    let cad = union_of_boxes(&[c([0.0; 3], [95.0, 20.0, 8.0])]).unwrap();
+    let text = r#"{"regions": [
+        {"name": "bar", "effects": ["curling", "shrinkage"]},
+        {"name": "end", "min": [0, 0, 0], "max": [20, 20, 8], "effects": ["curling"]}
+    ]}"#;
+    let regions = Regions::parse(std::path::Path::new("R.json"), text).unwrap();
+    let calib: Calibration = serde_json::from_str(
+        r#"{"factors": {"curling": {"factor": 2.2, "std_error": 0.1, "gain": 0.45, "gain_std_error": 0.02, "rows": 2}}}"#,
+    )
+    .unwrap();
+    let settings = Settings {
+        material: "PolyPor".into(),
+        binder_entry_pct: 15.0,
+        orientation_deg: 0.0,
+        scale: Some(8.0),
+    };
+    let r = production_recipe(&model, &cad, Some(&regions), &settings, Some(&calib)).unwrap();
+    assert!(r.extrapolated);
+    assert!(
+        r.warnings[0].starts_with("extrapolated: scale = 8"),
+        "{:?}",
+        r.warnings
+    );
+    assert!(
+        r.warnings
+            .iter()
+            .any(|w| w.contains("'bar': shrinkage: the model has no study")),
+        "{:?}",
+        r.warnings
+    );
+    assert_eq!(r.fit.effects.len(), 2);
+    assert!(r
+        .fit
+        .effects
+        .iter()
+        .all(|e| e.factor == Some(2.2) && e.effect == "curling"));
+    // scale 8 makes d ≈ 70 mm: more than half of either region, so brought inside
+    let end = &r.fit.effects[1];
+    assert_eq!(end.name.as_deref(), Some("end"));
+    let d = end.params["d"].unwrap();
+    assert!(d < 10.0 && d > 9.0, "{d}");
+    assert!(
+        end.reasons["d"].contains("outside its valid range"),
+        "{:?}",
+        end.reasons
+    );
+    assert_eq!(r.fit.extra["recipe"]["extrapolated"], true);
+    // the recipe is a fit file: it reads back and becomes instances
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("recipe.json");
+    r.fit.write(&path).unwrap();
+    let back = FitFile::read(&path).unwrap();
+    assert_eq!(back, r.fit);
+    let recipe = crate::recipe::Recipe::from_fit(&back, &path).unwrap();
+    assert_eq!(recipe.items.len(), 2);
+    assert_eq!(recipe.items[0].factor, 2.2);
+    // a material the model does not know is an error
+    let e = production_recipe(
+        &model,
+        &cad,
+        Some(&regions),
+        &Settings {
+            material: "Gold".into(),
+            ..settings
+        },
+        None,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("unknown material 'Gold'"), "{e}");
+}
