@@ -38,6 +38,10 @@ enum Command {
     Regress(cli::regress::Args),
     /// Predict parameters (with 90 % intervals) on a grid of process settings.
     Table(cli::table::Args),
+    /// Propose regions (bodies and features, with their effects) from the CAD alone.
+    Regions(cli::regions::Args),
+    /// A production recipe: each region's effects predicted by the model at the settings.
+    Recipe(cli::recipe::Args),
     /// The fitting service: HTTP API, job queue, fits store and web page.
     Serve(cli::serve::Args),
     /// Rigid registration alone (coarse search + robust ICP), no warpage model.
@@ -62,6 +66,8 @@ fn main() -> ExitCode {
         Command::Calibrate(a) => cli::calibrate::run(a),
         Command::Regress(a) => cli::regress::run(a),
         Command::Table(a) => cli::table::run(a),
+        Command::Regions(a) => cli::regions::run(a),
+        Command::Recipe(a) => cli::recipe::run(a),
         Command::Serve(a) => cli::serve::run(a),
         Command::Register(a) => cli::register::run(a),
         Command::Distance(a) => cli::distance::run(a),

@@ -13,8 +13,9 @@ use serde_json::json;
 use warpfit::compensation::plan::read_fits;
 use warpfit::compensation::plot::plot_profile;
 use warpfit::compensation::{
-    compensate, parse_factor_list, plan, predict, CompensateOptions, CompensationError, Method,
-    PlanOptions, PredictOptions, DEFAULT_MAX_TRIANGLES, DEFAULT_TOLERANCE,
+    check_regions, compensate, parse_factor_list, plan, predict, predict_regions,
+    CompensateOptions, CompensationError, Method, PlanOptions, PredictOptions,
+    DEFAULT_MAX_TRIANGLES, DEFAULT_TOLERANCE,
 };
 
 #[derive(clap::Args)]
@@ -76,6 +77,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let read = warpfit::io::read_mesh(&args.cad)?;
     let cad = read.mesh;
     let fits = read_fits(&args.fits)?;
+    let regions = check_regions(&cad, &fits)?;
     let plan = plan(
         &fits,
         &PlanOptions {
@@ -94,6 +96,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let compensate_s = started.elapsed().as_secs_f64();
     let started = Instant::now();
     let pred = predict(&cad, &comp, &plan.forward, &PredictOptions::default())?;
+    let per_region = predict_regions(
+        &cad,
+        &comp,
+        &plan.forward,
+        &regions,
+        &PredictOptions::default(),
+    )?;
     let predict_s = started.elapsed().as_secs_f64();
     let (rms_ratio, max_ratio) = pred.ratios();
 
@@ -129,6 +138,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             "after": pred.after,
             "ratio": { "rms": rms_ratio, "max": max_ratio },
             "profile_x": pred.profile,
+            "regions": per_region,
         },
         "plot": plot_path.display().to_string(),
     });
@@ -233,6 +243,22 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         100.0 * rms_ratio,
         100.0 * max_ratio
     );
+    if per_region.len() > 1 {
+        for r in &per_region {
+            let (rr, rm) = r.ratios();
+            println!(
+                "  region {} ({}): RMS {:.4} → {:.4} mm, max {:.4} → {:.4} mm ({:.1} %, {:.1} %)",
+                r.name,
+                r.effects.join(", "),
+                r.before.rms,
+                r.after.rms,
+                r.before.max,
+                r.after.max,
+                100.0 * rr,
+                100.0 * rm
+            );
+        }
+    }
     if plan
         .effects
         .iter()

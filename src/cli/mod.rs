@@ -7,6 +7,8 @@ pub mod field;
 pub mod fit;
 pub mod info;
 pub mod part;
+pub mod recipe;
+pub mod regions;
 pub mod register;
 pub mod regress;
 pub mod serve;

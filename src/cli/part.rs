@@ -3,12 +3,14 @@
 
 use std::path::PathBuf;
 
+use warpfit::composites::{composite_description, composite_part, COMPOSITE_NAMES};
 use warpfit::parts::{part_description, reference_part, PART_NAMES};
 
 #[derive(clap::Args)]
 #[command(after_help = parts_help())]
 pub struct Args {
-    /// The part: tensile-bar, frame, cube, trapezoid-box or slab.
+    /// The part: tensile-bar, frame, cube, trapezoid-box or slab; or a composite:
+    /// bar-with-tower, l-bracket, benchmark.
     name: String,
     /// Output STL (binary).
     #[arg(short, long)]
@@ -23,17 +25,27 @@ fn parts_help() -> String {
             part_description(name).unwrap_or("")
         ));
     }
+    s.push_str("Composite parts (for `warpfit regions` and `warpfit recipe`):\n");
+    for name in COMPOSITE_NAMES {
+        s.push_str(&format!(
+            "  {name:<14} {}\n",
+            composite_description(name).unwrap_or("")
+        ));
+    }
     s
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let mesh = reference_part(&args.name)?;
+    let (mesh, description) = match composite_part(&args.name) {
+        Some(m) => (m?, composite_description(&args.name)),
+        None => (reference_part(&args.name)?, part_description(&args.name)),
+    };
     warpfit::io::write_stl(&args.output, &mesh)?;
     println!(
         "{}: {} ({}, {} triangles)",
         args.output.display(),
         args.name,
-        part_description(&args.name).unwrap_or(""),
+        description.unwrap_or(""),
         mesh.triangles().len()
     );
     Ok(())

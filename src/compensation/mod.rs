@@ -20,6 +20,7 @@
 //! compensated mesh through the fitted forward model — a simulated print — and says how far
 //! it is predicted to deviate from the nominal, before and after.
 
+pub mod composite;
 pub mod plan;
 pub mod plot;
 pub mod predict;
@@ -34,6 +35,7 @@ use crate::geometry::Point3;
 use crate::mesh::{MeshError, TriMesh};
 use crate::recipe::Recipe;
 
+pub use composite::{check_regions, predict_regions, NamedRegion, RegionPrediction};
 pub use plan::{parse_factor_list, plan, Plan, PlanOptions, PlannedEffect, Uncompensated};
 pub use predict::{predict, Deviation, DeviationStats, PredictOptions, Prediction, ProfileBin};
 pub use refine::{refine, PointMap, RefineOptions, RefineStats, Refined};
@@ -115,6 +117,11 @@ impl FromStr for Method {
     }
 }
 
+/// Fixed-point steps of `invert` where Newton's method fails, and how closely (mm) their
+/// best iterate must solve the equation to be kept.
+const FALLBACK_FIXED_POINT_STEPS: usize = 200;
+const FALLBACK_ACCURACY: f64 = 1e-6;
+
 /// Fixed-point steps tried for an error sample of `invert` before falling back to Newton.
 const SAMPLE_FIXED_POINT_STEPS: usize = 12;
 
@@ -145,10 +152,44 @@ impl<'a> CompensationMap<'a> {
     }
 
     /// The pre-deformed position of the nominal point `x` (CAD frame, mm).
+    ///
+    /// Where regions meet, the superposed field can jump (an effect applies within its
+    /// cuboid grown by a margin, and nowhere else: EFFECTS.md "Conventions"), and Newton's
+    /// method may fail, or `x` may have no pre-image at all (it lies in the gap the jump
+    /// opens). `invert` then tries the fixed-point iteration `y ← x − Σ f u(y)` and keeps its
+    /// best iterate when that solves the equation to 1e-6 mm; failing that, `x` takes the
+    /// paper's `negate` position `x − Σ f u(x)`. Such points lie within a jump's height of a
+    /// margin's edge; the predicted print shows what they cost.
     pub fn compensate_point(&self, x: &Point3) -> Result<Point3, ModelError> {
         match self.method {
             Method::Negate => Ok(x - self.recipe.displacement(x)),
-            Method::Invert => self.recipe.inverse(x, &self.inverse),
+            Method::Invert => match self.recipe.inverse(x, &self.inverse) {
+                Ok(y) => Ok(y),
+                Err(ModelError::InverseNoConvergence { .. }) => Ok(self.fixed_point_or_negate(x)),
+                Err(e) => Err(e),
+            },
+        }
+    }
+
+    /// See [`CompensationMap::compensate_point`].
+    fn fixed_point_or_negate(&self, x: &Point3) -> Point3 {
+        let negate = x - self.recipe.displacement(x);
+        let residual = |y: &Point3| (y + self.recipe.displacement(y) - x).norm();
+        let (mut y, mut best, mut best_r) = (negate, negate, residual(&negate));
+        for _ in 0..FALLBACK_FIXED_POINT_STEPS {
+            y = x - self.recipe.displacement(&y);
+            let r = residual(&y);
+            if r < best_r {
+                (best, best_r) = (y, r);
+            }
+            if best_r <= self.inverse.tolerance {
+                break;
+            }
+        }
+        if best_r <= FALLBACK_ACCURACY {
+            best
+        } else {
+            negate
         }
     }
 }

@@ -3,6 +3,7 @@
 //! temporary file next to the target, then renamed.
 
 pub mod fit;
+pub mod regions;
 pub mod regression;
 
 use std::path::{Path, PathBuf};

@@ -11,10 +11,16 @@
 //! | plate | `H ≤ short / 2` | `curling` along `long` (the slab), and `trapezoid` as for a bar |
 //! | wall | otherwise (thin across X or Y, standing) | none of its own; it shrinks with its body |
 //!
+//! The trapezoid across an axis is left out where one of the box's faces on that axis
+//! continues a touching neighbour's face (a tower flush with the bar it stands on): its
+//! margin would dent the neighbour's face.
+//!
 //! A cavity (loose powder enclosed within a layer, [`super::decompose`]) makes a **frame**:
 //! the bounding box of the boxes around it carries `blocked_shrinkage` (§2: "enclosed powder
 //! causes a resistance against the contraction"), turned when the cavity is longer across Y
-//! than across X (EFFECTS.md §3 bulges the walls along X). Every body carries `shrinkage` on
+//! than across X (EFFECTS.md §3 bulges the walls along X), and `curling` when that box is a
+//! bar or a plate (the paper's benchmark rods curl; joined into a frame they curl together).
+//! The boxes around a cavity get no regions of their own. Every body carries `shrinkage` on
 //! its bounding box ("part of every real scan"). The rules are a proposal: the user edits
 //! the file.
 
@@ -75,8 +81,22 @@ fn fmt(v: f64) -> String {
     s.trim_end_matches('0').trim_end_matches('.').to_string()
 }
 
-/// Classifies one box of a part.
-pub fn classify_box(c: &Cuboid) -> Feature {
+/// Whether the box's faces across X (0) and Y (1) are its own: a face that continues a
+/// touching neighbour's face (same plane, same side) is not, and a trapezoid there would
+/// dent the neighbour's face within its margin.
+pub fn own_faces(c: &Cuboid, others: &[Cuboid]) -> [bool; 2] {
+    let touches = |o: &Cuboid| (0..3).all(|a| o.min[a] <= c.max[a] && o.max[a] >= c.min[a]);
+    [0, 1].map(|a| {
+        !others
+            .iter()
+            .filter(|o| *o != c && touches(o))
+            .any(|o| o.min[a] == c.min[a] || o.max[a] == c.max[a])
+    })
+}
+
+/// Classifies one box of a part; `others` are the body's other boxes.
+pub fn classify_box(c: &Cuboid, others: &[Cuboid]) -> Feature {
+    let own = own_faces(c, others);
     let [l, w, h] = c.extent();
     let (long, short) = (l.max(w), l.min(w));
     let along = if l >= w {
@@ -97,24 +117,33 @@ pub fn classify_box(c: &Cuboid) -> Feature {
         why,
     };
     if big <= 2.0 * small {
+        let mut first = one(
+            RegionFrame::Cad,
+            vec!["pincushion"],
+            format!("block {size} (longest side ≤ 2 × shortest): massive, so pincushion"),
+        );
+        if own[0] {
+            first.effects.push("trapezoid");
+            first
+                .why
+                .push_str("; voluminous, so trapezoid on the faces across X");
+        }
+        let mut suggestions = vec![first];
+        if own[1] {
+            suggestions.push(one(
+                RegionFrame::Turned,
+                vec!["trapezoid"],
+                "the block's trapezoid on the faces across Y (frame turned 90° about Z)".into(),
+            ));
+        }
         return Feature {
             kind: FeatureKind::Block,
             cuboid: *c,
-            suggestions: vec![
-                one(
-                    RegionFrame::Cad,
-                    vec!["pincushion", "trapezoid"],
-                    format!("block {size} (longest side ≤ 2 × shortest): massive, so pincushion; voluminous, so trapezoid on the faces across X"),
-                ),
-                one(
-                    RegionFrame::Turned,
-                    vec!["trapezoid"],
-                    "the block's trapezoid on the faces across Y (frame turned 90° about Z)".into(),
-                ),
-            ],
+            suggestions,
         };
     }
-    let trapezoid = h >= TRAPEZOID_MIN_SIDE && short >= TRAPEZOID_MIN_SIDE;
+    let trapezoid =
+        h >= TRAPEZOID_MIN_SIDE && short >= TRAPEZOID_MIN_SIDE && own[if l >= w { 0 } else { 1 }];
     let slender = |kind: FeatureKind, what: &str| {
         let mut effects = vec!["curling"];
         let mut why = format!("{what} {size}: curling along {axis}");
@@ -150,7 +179,9 @@ pub fn classify_box(c: &Cuboid) -> Feature {
     }
 }
 
-/// The frame around a cavity: the bounds of the boxes that wall it in.
+/// The frame around a cavity: the bounds of the boxes that wall it in. It carries blocked
+/// shrinkage, and curling when its bounds are those of a bar or a plate: the walls curl
+/// together (a curl region per wall would stop short at the joints).
 pub fn frame_feature(cavity: &Cavity, boxes: &[Cuboid]) -> Feature {
     let mut bounds = cavity.bounds;
     for &b in &cavity.walls {
@@ -172,19 +203,39 @@ pub fn frame_feature(cavity: &Cavity, boxes: &[Cuboid]) -> Feature {
     } else {
         "enclosed cavity"
     };
+    let mut suggestions = vec![Suggestion {
+        frame,
+        effects: vec!["blocked_shrinkage"],
+        why: format!(
+            "{what} {} × {} × {} mm of loose powder: blocked shrinkage, the walls along {along} bulge",
+            fmt(e[0]),
+            fmt(e[1]),
+            fmt(e[2])
+        ),
+    }];
+    let whole = classify_box(&bounds, &[]);
+    if matches!(whole.kind, FeatureKind::Bar | FeatureKind::Plate) {
+        if let Some(s) = whole.suggestions.into_iter().next() {
+            let curl = Suggestion {
+                frame: s.frame,
+                effects: vec!["curling"],
+                why: format!(
+                    "the frame as a whole is a {}: its walls curl together",
+                    whole.kind.name()
+                ),
+            };
+            if curl.frame == frame {
+                suggestions[0].effects.push("curling");
+                suggestions[0].why.push_str(&format!("; {}", curl.why));
+            } else {
+                suggestions.push(curl);
+            }
+        }
+    }
     Feature {
         kind: FeatureKind::Frame,
         cuboid: bounds,
-        suggestions: vec![Suggestion {
-            frame,
-            effects: vec!["blocked_shrinkage"],
-            why: format!(
-                "{what} {} × {} × {} mm of loose powder: blocked shrinkage, the walls along {along} bulge",
-                fmt(e[0]),
-                fmt(e[1]),
-                fmt(e[2])
-            ),
-        }],
+        suggestions,
     }
 }
 
@@ -193,10 +244,13 @@ mod tests {
     use super::*;
 
     fn kind(e: [f64; 3]) -> (FeatureKind, Vec<Vec<&'static str>>, Vec<RegionFrame>) {
-        let f = classify_box(&Cuboid {
-            min: [0.0; 3],
-            max: e,
-        });
+        let f = classify_box(
+            &Cuboid {
+                min: [0.0; 3],
+                max: e,
+            },
+            &[],
+        );
         (
             f.kind,
             f.suggestions.iter().map(|s| s.effects.clone()).collect(),

@@ -83,7 +83,12 @@ pub fn propose(cad: &TriMesh) -> Proposal {
                     .iter()
                     .map(|c| frame_feature(c, &d.boxes))
                     .collect();
-                f.extend(d.boxes.iter().map(classify_box));
+                let walls: Vec<usize> = d.cavities.iter().flat_map(|c| c.walls.clone()).collect();
+                for (b, c) in d.boxes.iter().enumerate() {
+                    if !walls.contains(&b) {
+                        f.push(classify_box(c, &d.boxes));
+                    }
+                }
                 f
             }
             Err(why) => {
@@ -92,7 +97,7 @@ pub fn propose(cad: &TriMesh) -> Proposal {
                     fmt3(body.bounds.min),
                     fmt3(body.bounds.max)
                 ));
-                vec![classify_box(&body.bounds)]
+                vec![classify_box(&body.bounds, &[])]
             }
         };
         let mut counts: Vec<(FeatureKind, usize)> = Vec::new();

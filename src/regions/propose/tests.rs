@@ -39,7 +39,7 @@ fn a_bar_with_a_tower_gets_the_bar_and_the_tower_within_half_a_millimetre() {
     let cad = composite_part("bar-with-tower").unwrap().unwrap();
     let p = propose(&cad);
     check_valid(&p, &cad);
-    assert_eq!(names(&p), ["part", "bar1", "block1", "block1.y"]);
+    assert_eq!(names(&p), ["part", "bar1", "block1"]);
     assert_eq!(region(&p, "part").effects, ["shrinkage"]);
     let bar = region(&p, "bar1");
     assert!(
@@ -49,10 +49,8 @@ fn a_bar_with_a_tower_gets_the_bar_and_the_tower_within_half_a_millimetre() {
     let tower = region(&p, "block1");
     assert!(close(tower.min.unwrap(), [25.0, 0.0, 8.0], 0.5));
     assert!(close(tower.max.unwrap(), [50.0, 20.0, 30.0], 0.5));
+    // its faces across Y continue the bar's: no trapezoid there
     assert_eq!(tower.effects, ["pincushion", "trapezoid"]);
-    let turned = region(&p, "block1.y");
-    assert_eq!(turned.frame, RegionFrame::Turned);
-    assert_eq!(turned.effects, ["trapezoid"]);
     assert!(p.notes.is_empty(), "{:?}", p.notes);
 }
 
@@ -66,17 +64,10 @@ fn the_frame_and_the_benchmark_part_get_their_frames() {
         (f.min.unwrap(), f.max.unwrap()),
         ([0.0; 3], [60.0, 24.0, 10.0])
     );
-    assert_eq!(f.effects, ["blocked_shrinkage"]);
+    // 60 × 24 × 10 is a plate: the walls curl together; they get no regions of their own
+    assert_eq!(f.effects, ["blocked_shrinkage", "curling"]);
     assert_eq!(f.frame, RegionFrame::Cad);
-    // the long walls are bars; the short ones have no effect of their own, and say so
-    assert_eq!(region(&p, "bar1").effects, ["curling"]);
-    assert_eq!(region(&p, "bar2").effects, ["curling"]);
-    assert_eq!(p.notes.len(), 2, "{:?}", p.notes);
-    assert!(
-        p.notes[0].contains("wall1") && p.notes[0].contains("no effect"),
-        "{:?}",
-        p.notes
-    );
+    assert_eq!(names(&p), ["part", "frame1"]);
 
     let bench = composite_part("benchmark").unwrap().unwrap();
     let p = propose(&bench);
@@ -86,23 +77,17 @@ fn the_frame_and_the_benchmark_part_get_their_frames() {
         (f.min.unwrap(), f.max.unwrap()),
         ([0.0; 3], [100.0, 40.0, 8.0])
     );
-    // rods 1 and 2 curl; cuboid 3 takes the trapezoid and the pincushion (paper §6)
-    let rods: Vec<&RegionSpec> = p
-        .regions
-        .regions
-        .iter()
-        .filter(|r| r.feature.as_deref() == Some("bar"))
-        .collect();
-    assert_eq!(rods.len(), 2);
-    assert!(rods
-        .iter()
-        .all(|r| r.effects == ["curling"] && r.max.unwrap()[0] == 100.0));
+    // rods 1 and 2 curl and block, as one frame; cuboid 3 takes the trapezoid and the
+    // pincushion (paper §6)
+    assert_eq!(f.effects, ["blocked_shrinkage", "curling"]);
+    assert_eq!(names(&p), ["part", "frame1", "block1", "block1.y"]);
     let cube = region(&p, "block1");
     assert_eq!(
         (cube.min.unwrap(), cube.max.unwrap()),
         ([100.0, 5.0, 0.0], [130.0, 35.0, 30.0])
     );
     assert_eq!(cube.effects, ["pincushion", "trapezoid"]);
+    assert_eq!(region(&p, "block1.y").frame, RegionFrame::Turned);
 }
 
 #[test]
