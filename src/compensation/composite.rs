@@ -178,9 +178,9 @@ pub fn predict_regions(
                         let a = &mut acc[r];
                         a.0 += w;
                         a.3 += 1;
-                        for k in 0..2 {
-                            a.1[k] += w * d[k] * d[k];
-                            a.2[k] = a.2[k].max(d[k].abs());
+                        for (k, dk) in d.iter().enumerate() {
+                            a.1[k] += w * dk * dk;
+                            a.2[k] = a.2[k].max(dk.abs());
                         }
                     }
                 }

@@ -170,9 +170,9 @@ fn grid(body: &TriMesh) -> Result<Grid, NotBoxes> {
 /// otherwise count twice or not at all).
 const PROBES: [(f64, f64); 4] = [
     (0.5123457, 0.5377219),
-    (0.3141593, 0.6718282),
-    (0.7071068, 0.2236068),
-    (0.4142136, 0.1732051),
+    (0.3119, 0.6791),
+    (0.6952, 0.2241),
+    (0.4187, 0.1733),
 ];
 
 /// Marks the material cells: per column of cells, the signed crossings of the Z faces above
