@@ -9,6 +9,7 @@ pub mod info;
 pub mod part;
 pub mod recipe;
 pub mod regions;
+pub mod progress;
 pub mod register;
 pub mod regress;
 pub mod serve;
