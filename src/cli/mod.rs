@@ -8,6 +8,8 @@ pub mod fit;
 pub mod info;
 pub mod input;
 pub mod part;
+pub mod recipe;
+pub mod regions;
 pub mod progress;
 pub mod register;
 pub mod regress;

@@ -167,4 +167,7 @@ impl Effect for BlockedShrinkage {
         let l = c.extent()[0];
         vec![0.3, 0.1 * l, 0.25 * l, 0.5]
     }
+    fn reference_part(&self) -> Option<(&'static str, f64)> {
+        Some(("frame", 60.0))
+    }
 }
