@@ -309,7 +309,7 @@ fn print_prediction(plan: &Plan, pred: &Prediction, per_region: &[RegionPredicti
         100.0 * max_ratio
     );
     if per_region.len() > 1 {
-        for r in &per_region {
+        for r in per_region {
             let (rr, rm) = r.ratios();
             println!(
                 "  region {} ({}): RMS {:.4} → {:.4} mm, max {:.4} → {:.4} mm ({:.1} %, {:.1} %)",
