@@ -32,5 +32,6 @@ pub mod recipe;
 pub mod registration;
 pub mod regression;
 pub mod report;
+pub mod segment;
 pub mod serve;
 pub mod simulate;

@@ -1,0 +1,442 @@
+//! Table planes: seeded RANSAC plane hypotheses on the voxel representatives of the scan,
+//! a least-squares refit on the inliers, and the test that tells the table from the part's
+//! own flat faces (scan frame, mm).
+//!
+//! A hypothesis through three representatives is scored by its inliers (`|n·p − d| ≤ tol`)
+//! among a fixed subsample; the best is refitted (smallest principal axis of its inliers'
+//! covariance, twice). Its inliers are then split into connected patches on an in-plane grid
+//! (a top face of the part and the top of a block beside it are coplanar but not connected),
+//! and a patch is **table** when no face of the part could be that large: its in-plane
+//! extent exceeds the part's diagonal (`1.05 × diagonal + 2 mm`), or its area exceeds
+//! `0.6 ×` the part's surface area (a face of a closed body is at most half of its area). A
+//! table must also have the rest of the cloud on one side of it (at most
+//! [`PlaneOptions::max_other_side`] of the remaining representatives beyond the tolerance on
+//! the other side); those few are left out with it as "below the table plane".
+
+use nalgebra::{Matrix3, SymmetricEigen};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use super::voxel::CellMap;
+use crate::geometry::{Point3, Vector3};
+
+/// A plane `n · p = offset` (unit normal `n`, scan frame) with the patch found on it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TablePlane {
+    /// Unit normal, pointing to the side where the rest of the scene lies.
+    pub normal: Vector3,
+    pub offset: f64,
+    /// In-plane extents of the patch along its principal directions, mm (larger first).
+    pub extent_mm: [f64; 2],
+    /// Area covered by the patch, mm² (occupied cells of the in-plane grid).
+    pub area_mm2: f64,
+}
+
+impl TablePlane {
+    /// Signed distance of `p` from the plane, positive on the scene's side, mm.
+    pub fn signed_distance(&self, p: &Point3) -> f64 {
+        self.normal.dot(&p.coords) - self.offset
+    }
+}
+
+/// Options of the plane search.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PlaneOptions {
+    /// Inlier tolerance, mm.
+    pub tolerance: f64,
+    /// Hypotheses per plane.
+    pub iterations: usize,
+    /// Representatives that score a hypothesis.
+    pub score_sample: usize,
+    /// Planes tried (table or not) before the search stops.
+    pub max_planes: usize,
+    /// Share of the other representatives that may lie beyond the table.
+    pub max_other_side: f64,
+    pub seed: u64,
+}
+
+impl Default for PlaneOptions {
+    fn default() -> Self {
+        PlaneOptions {
+            tolerance: 0.4,
+            iterations: 250,
+            score_sample: 4000,
+            max_planes: 6,
+            max_other_side: 0.05,
+            seed: 0x7AB1E,
+        }
+    }
+}
+
+/// What the part's size allows a face of it to be.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FaceLimits {
+    /// Longest in-plane extent a face can have, mm.
+    pub max_extent: f64,
+    /// Largest area a face can have, mm².
+    pub max_area: f64,
+}
+
+impl FaceLimits {
+    /// From the largest body's diagonal (mm) and surface area (mm²).
+    pub fn of_part(diagonal: f64, surface_area: f64) -> FaceLimits {
+        FaceLimits {
+            max_extent: 1.05 * diagonal + 2.0,
+            max_area: 0.6 * surface_area,
+        }
+    }
+}
+
+/// The least-squares plane of `pts` (centroid, unit normal), or None when degenerate.
+pub fn fit_plane(pts: &[Point3]) -> Option<(Point3, Vector3)> {
+    if pts.len() < 3 {
+        return None;
+    }
+    let n = pts.len() as f64;
+    let c = pts.iter().fold(Vector3::zeros(), |a, p| a + p.coords) / n;
+    let mut cov = Matrix3::zeros();
+    for p in pts {
+        let d = p.coords - c;
+        cov += d * d.transpose();
+    }
+    let eig = SymmetricEigen::new(cov / n);
+    let (k, _) = eig
+        .eigenvalues
+        .iter()
+        .enumerate()
+        .min_by(|a, b| a.1.total_cmp(b.1))?;
+    let normal = eig.eigenvectors.column(k).into_owned();
+    let norm = normal.norm();
+    (norm.is_finite() && norm > 0.5).then(|| (Point3::from(c), normal / norm))
+}
+
+/// Best plane through the `active` representatives by RANSAC + refit: (normal, offset).
+fn ransac(
+    reps: &[Point3],
+    active: &[usize],
+    opts: &PlaneOptions,
+    round: u64,
+) -> Option<(Vector3, f64)> {
+    if active.len() < 3 {
+        return None;
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
+    rng.set_stream(round);
+    let sample: Vec<usize> = if active.len() <= opts.score_sample {
+        active.to_vec()
+    } else {
+        rand::seq::index::sample(&mut rng, active.len(), opts.score_sample)
+            .into_iter()
+            .map(|k| active[k])
+            .collect()
+    };
+    let tol = opts.tolerance;
+    let mut best: Option<(usize, Vector3, f64)> = None;
+    for _ in 0..opts.iterations {
+        let a = reps[sample[rng.random_range(0..sample.len())]];
+        let b = reps[sample[rng.random_range(0..sample.len())]];
+        let c = reps[sample[rng.random_range(0..sample.len())]];
+        let n = (b - a).cross(&(c - a));
+        let len = n.norm();
+        if !(len > 1e-6) {
+            continue;
+        }
+        let n = n / len;
+        let d = n.dot(&a.coords);
+        let score = sample
+            .iter()
+            .filter(|&&i| (n.dot(&reps[i].coords) - d).abs() <= tol)
+            .count();
+        if best.as_ref().is_none_or(|b| score > b.0) {
+            best = Some((score, n, d));
+        }
+    }
+    let (_, mut n, mut d) = best?;
+    for _ in 0..2 {
+        let inl: Vec<Point3> = active
+            .iter()
+            .map(|&i| reps[i])
+            .filter(|p| (n.dot(&p.coords) - d).abs() <= tol)
+            .collect();
+        let (c, m) = fit_plane(&inl)?;
+        n = m;
+        d = n.dot(&c.coords);
+    }
+    Some((n, d))
+}
+
+/// Connected patches of in-plane points (cells of edge `cell` mm, 8-neighbourhood), each a
+/// list of indices into `uv`, in the order of their first point.
+fn patches(uv: &[[f64; 2]], cell: f64) -> Vec<Vec<usize>> {
+    let key = |p: &[f64; 2]| {
+        let i = (p[0] / cell).floor() as i64;
+        let j = (p[1] / cell).floor() as i64;
+        (i, j)
+    };
+    let pack = |(i, j): (i64, i64)| {
+        ((i + (1 << 31)) as u64) << 32 | ((j + (1 << 31)) as u64 & 0xFFFF_FFFF)
+    };
+    let mut cells: CellMap<Vec<usize>> = CellMap::default();
+    let mut order: Vec<(i64, i64)> = Vec::new();
+    for (k, p) in uv.iter().enumerate() {
+        let c = key(p);
+        let e = cells.entry(pack(c)).or_default();
+        if e.is_empty() {
+            order.push(c);
+        }
+        e.push(k);
+    }
+    let mut seen: CellMap<()> = CellMap::default();
+    let mut out = Vec::new();
+    for &start in &order {
+        if seen.contains_key(&pack(start)) {
+            continue;
+        }
+        seen.insert(pack(start), ());
+        let mut stack = vec![start];
+        let mut members = Vec::new();
+        while let Some((i, j)) = stack.pop() {
+            if let Some(m) = cells.get(&pack((i, j))) {
+                members.extend_from_slice(m);
+            }
+            for di in -1..=1 {
+                for dj in -1..=1 {
+                    let nb = (i + di, j + dj);
+                    if cells.contains_key(&pack(nb)) && !seen.contains_key(&pack(nb)) {
+                        seen.insert(pack(nb), ());
+                        stack.push(nb);
+                    }
+                }
+            }
+        }
+        members.sort_unstable();
+        out.push(members);
+    }
+    out
+}
+
+/// In-plane principal extents of 2D points (larger first).
+fn extents_2d(uv: &[[f64; 2]]) -> [f64; 2] {
+    let n = uv.len().max(1) as f64;
+    let (mu, mv) = uv.iter().fold((0.0, 0.0), |a, p| (a.0 + p[0], a.1 + p[1]));
+    let (mu, mv) = (mu / n, mv / n);
+    let (mut suu, mut suv, mut svv) = (0.0, 0.0, 0.0);
+    for p in uv {
+        let (a, b) = (p[0] - mu, p[1] - mv);
+        suu += a * a;
+        suv += a * b;
+        svv += b * b;
+    }
+    let theta = 0.5 * (2.0 * suv).atan2(suu - svv);
+    let (c, s) = (theta.cos(), theta.sin());
+    let mut lo = [f64::INFINITY; 2];
+    let mut hi = [f64::NEG_INFINITY; 2];
+    for p in uv {
+        let a = c * p[0] + s * p[1];
+        let b = -s * p[0] + c * p[1];
+        lo[0] = lo[0].min(a);
+        hi[0] = hi[0].max(a);
+        lo[1] = lo[1].min(b);
+        hi[1] = hi[1].max(b);
+    }
+    let e = [(hi[0] - lo[0]).max(0.0), (hi[1] - lo[1]).max(0.0)];
+    if e[0] >= e[1] {
+        e
+    } else {
+        [e[1], e[0]]
+    }
+}
+
+/// Two unit vectors spanning the plane of normal `n`.
+fn plane_basis(n: &Vector3) -> (Vector3, Vector3) {
+    let helper = if n.x.abs() < 0.9 {
+        Vector3::x()
+    } else {
+        Vector3::y()
+    };
+    let u = n.cross(&helper).normalize();
+    (u, n.cross(&u))
+}
+
+/// The table planes among the representatives `reps` of cell edge `cell` mm: each plane,
+/// and per representative the index of the plane whose table patch holds it (or that it
+/// lies beyond), else None.
+pub fn find_tables(
+    reps: &[Point3],
+    cell: f64,
+    limits: &FaceLimits,
+    opts: &PlaneOptions,
+) -> (Vec<TablePlane>, Vec<Option<usize>>) {
+    let mut owner: Vec<Option<usize>> = vec![None; reps.len()];
+    // representatives still open to hypotheses (tables and rejected planes leave)
+    let mut open = vec![true; reps.len()];
+    let mut tables = Vec::new();
+    let tol = opts.tolerance;
+    for round in 0..opts.max_planes {
+        let active: Vec<usize> = (0..reps.len()).filter(|&i| open[i]).collect();
+        let Some((n, d)) = ransac(reps, &active, opts, round as u64) else {
+            break;
+        };
+        let inl: Vec<usize> = active
+            .iter()
+            .copied()
+            .filter(|&i| (n.dot(&reps[i].coords) - d).abs() <= tol)
+            .collect();
+        if inl.len() < 3 {
+            break;
+        }
+        let (u, v) = plane_basis(&n);
+        let uv: Vec<[f64; 2]> = inl
+            .iter()
+            .map(|&i| [u.dot(&reps[i].coords), v.dot(&reps[i].coords)])
+            .collect();
+        for patch in patches(&uv, 2.0 * cell) {
+            let puv: Vec<[f64; 2]> = patch.iter().map(|&k| uv[k]).collect();
+            let extent = extents_2d(&puv);
+            let area = {
+                let mut occ: CellMap<()> = CellMap::default();
+                for p in &puv {
+                    let k = ((p[0] / cell).floor() as i64 + (1 << 31)) as u64
+                        | (((p[1] / cell).floor() as i64 + (1 << 31)) as u64) << 32;
+                    occ.insert(k, ());
+                }
+                occ.len() as f64 * cell * cell
+            };
+            let members: Vec<usize> = patch.iter().map(|&k| inl[k]).collect();
+            for &i in &members {
+                open[i] = false;
+            }
+            if extent[0] <= limits.max_extent && area <= limits.max_area {
+                continue; // could be a face of the part
+            }
+            // the rest of the scene must lie on one side of a table
+            let (mut above, mut below) = (0usize, 0usize);
+            for (i, p) in reps.iter().enumerate() {
+                if owner[i].is_some() {
+                    continue;
+                }
+                let s = n.dot(&p.coords) - d;
+                if s > tol {
+                    above += 1;
+                } else if s < -tol {
+                    below += 1;
+                }
+            }
+            let (sign, other) = if above >= below {
+                (1.0, below)
+            } else {
+                (-1.0, above)
+            };
+            if other as f64 > opts.max_other_side * (above + below).max(1) as f64 {
+                continue;
+            }
+            let k = tables.len();
+            let plane = TablePlane {
+                normal: n * sign,
+                offset: d * sign,
+                extent_mm: extent,
+                area_mm2: area,
+            };
+            for &i in &members {
+                owner[i] = Some(k);
+            }
+            for (i, p) in reps.iter().enumerate() {
+                if owner[i].is_none() && plane.signed_distance(p) < -tol {
+                    owner[i] = Some(k);
+                    open[i] = false;
+                }
+            }
+            tables.push(plane);
+        }
+    }
+    (tables, owner)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand_distr::{Distribution, Normal};
+
+    /// A noisy table z = 0 of 200×150 mm and a 95×20×8 box surface on it (top and sides),
+    /// tilted by a known rotation; seed 11.
+    fn scene(rot: &nalgebra::Rotation3<f64>) -> (Vec<Point3>, usize) {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let noise = Normal::new(0.0, 0.03).unwrap();
+        let mut pts = Vec::new();
+        let step = 1.0;
+        let mut x: f64 = -100.0;
+        while x < 100.0 {
+            let mut y: f64 = -75.0;
+            while y < 75.0 {
+                if !(x.abs() < 48.0 && y.abs() < 11.0) {
+                    pts.push(Point3::new(x, y, noise.sample(&mut rng)));
+                }
+                y += step;
+            }
+            x += step;
+        }
+        let n_table = pts.len();
+        let mut x = -47.5;
+        while x <= 47.5 {
+            let mut y = -10.0;
+            while y <= 10.0 {
+                pts.push(Point3::new(x, y, 8.0 + noise.sample(&mut rng)));
+                y += step * 0.5;
+            }
+            let mut z = 0.5;
+            while z <= 8.0 {
+                pts.push(Point3::new(x, -10.0 + noise.sample(&mut rng), z));
+                pts.push(Point3::new(x, 10.0 + noise.sample(&mut rng), z));
+                z += 0.5;
+            }
+            x += step * 0.5;
+        }
+        (pts.iter().map(|p| rot * p).collect(), n_table)
+    }
+
+    #[test]
+    fn the_table_is_found_and_the_top_face_is_not_taken_for_it() {
+        let rot = nalgebra::Rotation3::from_euler_angles(0.3, -0.2, 0.7);
+        let (pts, n_table) = scene(&rot);
+        // the box's area: 2·(95·20 + 95·8 + 20·8), diagonal √(95²+20²+8²)
+        let limits = FaceLimits::of_part(97.4, 2.0 * (1900.0 + 760.0 + 160.0));
+        let (tables, owner) = find_tables(&pts, 1.0, &limits, &PlaneOptions::default());
+        assert_eq!(tables.len(), 1, "{tables:?}");
+        let up = rot * Vector3::z();
+        assert!(tables[0].normal.dot(&up) > 0.9999, "{:?}", tables[0].normal);
+        assert!(tables[0].offset.abs() < 0.02);
+        let table_hits = owner[..n_table].iter().filter(|o| o.is_some()).count();
+        let part_hits = owner[n_table..].iter().filter(|o| o.is_some()).count();
+        assert_eq!(table_hits, n_table);
+        // only the side walls' lowest points (z = 0.5 > tolerance 0.4) may be taken: none
+        assert_eq!(part_hits, 0);
+    }
+
+    #[test]
+    fn a_lone_part_has_no_table() {
+        let rot = nalgebra::Rotation3::identity();
+        let (pts, n_table) = scene(&rot);
+        let part = &pts[n_table..];
+        let limits = FaceLimits::of_part(97.4, 5640.0);
+        let (tables, owner) = find_tables(part, 1.0, &limits, &PlaneOptions::default());
+        assert!(tables.is_empty(), "{tables:?}");
+        assert!(owner.iter().all(Option::is_none));
+    }
+
+    #[test]
+    fn fit_plane_recovers_a_planted_plane() {
+        let n = Vector3::new(1.0, -2.0, 3.0).normalize();
+        let (u, v) = plane_basis(&n);
+        let pts: Vec<Point3> = (0..50)
+            .map(|k| {
+                let a = (k % 7) as f64 - 3.0;
+                let b = (k / 7) as f64 - 3.0;
+                Point3::from(n * 4.0 + u * a + v * b)
+            })
+            .collect();
+        let (c, m) = fit_plane(&pts).unwrap();
+        assert!(m.dot(&n).abs() > 1.0 - 1e-12);
+        assert!((m.dot(&c.coords).abs() - 4.0).abs() < 1e-9);
+        assert!(fit_plane(&pts[..2]).is_none());
+    }
+}
