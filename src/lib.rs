@@ -32,6 +32,7 @@ pub mod recipe;
 pub mod registration;
 pub mod regression;
 pub mod report;
+pub mod scene;
 pub mod segment;
 pub mod serve;
 pub mod simulate;

@@ -4,6 +4,7 @@
 
 pub mod fit;
 pub mod regression;
+pub mod scene;
 
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;

@@ -7,8 +7,9 @@
 //!    for the points in the searches below, so their cost does not grow with the point count.
 //! 2. [`plane`] — seeded RANSAC planes with a refit on the inliers; a plane patch is the table
 //!    when no face of the part could be that large and the rest of the scene lies on one side.
-//!    A point is left out as table when its cell belongs to a table patch and it lies within
-//!    the tolerance of the plane, or when it lies beyond a table (below it).
+//!    A point is left out as table when it lies within the tolerance of the plane and its
+//!    cell belongs to a table patch or lies at the foot of an object standing on it (centroid
+//!    within two cells of the plane), and as "below the table" when it lies beyond a table.
 //! 3. [`cluster`] — Euclidean clustering of the remaining cells on a kiddo k-d tree.
 //! 4. [`select`] — the clusters that match each body's size (partial views allowed); the
 //!    others are left out with their sizes, specks (fewer than `min_cluster_cells` cells) as
@@ -20,6 +21,7 @@
 //! (seeded RANSAC, cells numbered in input order, clusters by their first cell).
 
 pub mod cluster;
+pub mod condition;
 pub mod plane;
 pub mod select;
 pub mod voxel;
@@ -161,14 +163,18 @@ impl Segmentation {
 
     /// What was found, for messages: "a table plane (N points), clusters of …".
     pub fn found_text(&self) -> String {
+        let n: usize = self
+            .left_out
+            .iter()
+            .filter(|l| matches!(l.reason, Reason::TablePlane { .. }))
+            .map(|l| l.points)
+            .sum();
+        self.found_text_with(n)
+    }
+
+    fn found_text_with(&self, n: usize) -> String {
         let mut parts: Vec<String> = Vec::new();
         if !self.tables.is_empty() {
-            let n: usize = self
-                .left_out
-                .iter()
-                .filter(|l| matches!(l.reason, Reason::TablePlane { .. }))
-                .map(|l| l.points)
-                .sum();
             parts.push(format!("{} table plane(s) ({n} points)", self.tables.len()));
         }
         let mut sizeable: Vec<&Cluster> = self.clusters.iter().collect();
@@ -238,6 +244,15 @@ pub fn segment(
                     continue;
                 }
             }
+            // a cell at the foot of an object holds table points too: its centroid is
+            // raised by the object's points, so the cell did not join the patch
+            let centroid = &coarse.centroids[c as usize];
+            if let Some(k) = tables.iter().position(|t| {
+                t.signed_distance(p).abs() <= tol && t.signed_distance(centroid) <= 2.0 * cell
+            }) {
+                class[i] = Some(PointClass::Table(k as u16));
+                continue;
+            }
             if tables.iter().any(|t| t.signed_distance(p) < -tol) {
                 class[i] = Some(PointClass::BelowTable);
             }
@@ -272,6 +287,16 @@ pub fn segment(
         })
         .collect();
     // 4. which clusters are the bodies
+    if plane::debug_on() {
+        for (c, m) in members.iter().enumerate().filter(|(c, _)| eligible[*c]) {
+            eprintln!(
+                "segment: cluster {c}: {} cells, {} points, {:.1?} mm",
+                m.len(),
+                counts[c],
+                extents[c]
+            );
+        }
+    }
     let of_body = select::assign(
         &members,
         &eligible,
@@ -321,7 +346,12 @@ pub fn segment(
                 format!("body {b}")
             },
             extent: bodies[b].extent_mm,
-            found: seg.found_text(),
+            found: seg.found_text_with(
+                class
+                    .iter()
+                    .filter(|c| matches!(c, Some(PointClass::Table(_))))
+                    .count(),
+            ),
         });
     }
     let clutter =

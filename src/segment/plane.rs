@@ -50,8 +50,11 @@ pub struct PlaneOptions {
     pub score_sample: usize,
     /// Planes tried (table or not) before the search stops.
     pub max_planes: usize,
-    /// Share of the other representatives that may lie beyond the table.
+    /// Representatives beyond the table (farther than `edge_mm`), as a share of those in
+    /// front of it, that a table allows.
     pub max_other_side: f64,
+    /// Depth of the table's own edge faces, which a scanner may see below its top, mm.
+    pub edge_mm: f64,
     pub seed: u64,
 }
 
@@ -62,7 +65,8 @@ impl Default for PlaneOptions {
             iterations: 250,
             score_sample: 4000,
             max_planes: 6,
-            max_other_side: 0.05,
+            max_other_side: 0.2,
+            edge_mm: 5.0,
             seed: 0x7AB1E,
         }
     }
@@ -85,6 +89,10 @@ impl FaceLimits {
             max_area: 0.6 * surface_area,
         }
     }
+}
+
+pub(crate) fn debug_on() -> bool {
+    std::env::var_os("WARPFIT_DEBUG").is_some()
 }
 
 /// The least-squares plane of `pts` (centroid, unit normal), or None when degenerate.
@@ -307,10 +315,15 @@ pub fn find_tables(
                 open[i] = false;
             }
             if extent[0] <= limits.max_extent && area <= limits.max_area {
+                if debug_on() && members.len() > 50 {
+                    eprintln!("segment: plane patch of {} reps, extent {extent:.1?} mm, area {area:.0} mm²: a face of the part", members.len());
+                }
                 continue; // could be a face of the part
             }
             // the rest of the scene must lie on one side of a table
-            let (mut above, mut below) = (0usize, 0usize);
+            // (the table's own edge, seen within its thickness, does not count)
+            let (mut above, mut below, mut far_above, mut far_below) = (0usize, 0, 0, 0);
+            let far = (3.0 * tol).max(opts.edge_mm);
             for (i, p) in reps.iter().enumerate() {
                 if owner[i].is_some() {
                     continue;
@@ -318,16 +331,24 @@ pub fn find_tables(
                 let s = n.dot(&p.coords) - d;
                 if s > tol {
                     above += 1;
+                    far_above += usize::from(s > far);
                 } else if s < -tol {
                     below += 1;
+                    far_below += usize::from(s < -far);
                 }
             }
-            let (sign, other) = if above >= below {
-                (1.0, below)
+            let (sign, mine, other) = if above >= below {
+                (1.0, above, far_below)
             } else {
-                (-1.0, above)
+                (-1.0, below, far_above)
             };
-            if other as f64 > opts.max_other_side * (above + below).max(1) as f64 {
+            if debug_on() {
+                eprintln!(
+                    "segment: plane n {n:.4?} d {d:.3}: patch {} reps, extent {extent:.1?} mm, area {area:.0} mm², {mine} reps on its side, {other} beyond",
+                    members.len()
+                );
+            }
+            if other as f64 > opts.max_other_side * mine.max(1) as f64 {
                 continue;
             }
             let k = tables.len();

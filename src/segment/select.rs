@@ -101,14 +101,19 @@ pub fn box_extents(pts: &[Point3], up: Option<&Vector3>) -> [f64; 3] {
     sorted_desc(best)
 }
 
+/// Extent of `pts` along `d`, without the 0.5 % most extreme on either side (outliers at
+/// the rim of a cluster do not make it larger).
 fn extent_along(pts: &[Point3], d: &Vector3) -> f64 {
-    let (lo, hi) = pts
-        .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
-            let s = d.dot(&p.coords);
-            (lo.min(s), hi.max(s))
-        });
-    hi - lo
+    let mut s: Vec<f64> = pts.iter().map(|p| d.dot(&p.coords)).collect();
+    let n = s.len();
+    if n == 0 {
+        return 0.0;
+    }
+    let k = n / 200;
+    let (_, lo, _) = s.select_nth_unstable_by(k, f64::total_cmp);
+    let lo = *lo;
+    let (_, hi, _) = s.select_nth_unstable_by(n - 1 - k, f64::total_cmp);
+    *hi - lo
 }
 
 fn principal_axes(pts: &[Point3]) -> Vec<Vector3> {

@@ -1,0 +1,152 @@
+//! The scene plot: the scan seen from above and from the side, each point coloured by what
+//! segmentation made of it (kept for the part; table; other clusters; outliers), with the
+//! counts in the legend. With a table, "above" is along the table's normal (scan frame
+//! otherwise), mm.
+
+use std::path::Path;
+
+use plotters::prelude::*;
+
+use super::{write_png_atomic, PlotError, FONT};
+use crate::geometry::{Point3, Vector3};
+use crate::segment::{PointClass, Segmentation};
+
+/// Points drawn at most (every k-th, so the picture is the same for the same input).
+const MAX_DRAWN: usize = 150_000;
+
+const KEPT: RGBColor = RGBColor(31, 119, 180);
+const TABLE: RGBColor = RGBColor(170, 170, 170);
+const OTHER: RGBColor = RGBColor(255, 127, 14);
+const OUTLIER: RGBColor = RGBColor(214, 39, 40);
+
+fn colour(c: Option<&PointClass>) -> (RGBColor, usize) {
+    match c {
+        None | Some(PointClass::Body(_)) => (KEPT, 0),
+        Some(PointClass::Table(_)) | Some(PointClass::BelowTable) => (TABLE, 1),
+        Some(PointClass::Other(_)) => (OTHER, 2),
+        Some(PointClass::Outlier) => (OUTLIER, 3),
+    }
+}
+
+/// Writes the scene plot of one view (`points` as segmented into `seg`) to `path` (PNG).
+pub fn write_scene_plot(
+    path: &Path,
+    points: &[Point3],
+    seg: &Segmentation,
+    title: &str,
+) -> Result<(), PlotError> {
+    let up = seg
+        .tables
+        .first()
+        .map(|t| t.normal)
+        .unwrap_or_else(Vector3::z);
+    let helper = if up.x.abs() < 0.9 {
+        Vector3::x()
+    } else {
+        Vector3::y()
+    };
+    let u = up.cross(&helper).normalize();
+    let v = up.cross(&u);
+    let (u, v) = if up == Vector3::z() {
+        (Vector3::x(), Vector3::y())
+    } else {
+        (u, v)
+    };
+    let step = points.len().div_ceil(MAX_DRAWN).max(1);
+    let drawn: Vec<([f64; 3], usize, RGBColor)> = points
+        .iter()
+        .enumerate()
+        .step_by(step)
+        .map(|(i, p)| {
+            let (col, k) = colour(seg.class.get(i));
+            (
+                [u.dot(&p.coords), v.dot(&p.coords), up.dot(&p.coords)],
+                k,
+                col,
+            )
+        })
+        .collect();
+    let mut counts = [0usize; 4];
+    if seg.class.is_empty() {
+        counts[0] = points.len();
+    } else {
+        for c in &seg.class {
+            counts[colour(Some(c)).1] += 1;
+        }
+    }
+    let range = |k: usize| {
+        let (lo, hi) = drawn
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), d| {
+                (lo.min(d.0[k]), hi.max(d.0[k]))
+            });
+        if lo.is_finite() {
+            (lo - 1.0, hi + 1.0)
+        } else {
+            (0.0, 1.0)
+        }
+    };
+    let (ru, rv, rw) = (range(0), range(1), range(2));
+    write_png_atomic(path, (1000, 900), |root| {
+        let root = root.titled(title, (FONT, 20)).map_err(|e| e.to_string())?;
+        let (top, side) = root.split_vertically(560);
+        let labels = [
+            "kept (the part)",
+            "table plane",
+            "other objects",
+            "outliers",
+        ];
+        let panel = |area: &DrawingArea<BitMapBackend, plotters::coord::Shift>,
+                     caption: &str,
+                     axes: (usize, usize),
+                     ranges: ((f64, f64), (f64, f64)),
+                     legend: bool|
+         -> Result<(), String> {
+            let mut chart = ChartBuilder::on(area)
+                .caption(caption, (FONT, 15))
+                .margin(8)
+                .x_label_area_size(30)
+                .y_label_area_size(45)
+                .build_cartesian_2d(ranges.0 .0..ranges.0 .1, ranges.1 .0..ranges.1 .1)
+                .map_err(|e| e.to_string())?;
+            chart
+                .configure_mesh()
+                .x_desc("mm")
+                .y_desc("mm")
+                .label_style((FONT, 12))
+                .draw()
+                .map_err(|e| e.to_string())?;
+            // table first, the part last, so the part is not hidden
+            for k in [1usize, 3, 2, 0] {
+                let s = chart
+                    .draw_series(
+                        drawn
+                            .iter()
+                            .filter(|d| d.1 == k)
+                            .map(|d| Pixel::new((d.0[axes.0], d.0[axes.1]), d.2)),
+                    )
+                    .map_err(|e| e.to_string())?;
+                if legend {
+                    let col = [KEPT, TABLE, OTHER, OUTLIER][k];
+                    s.label(format!("{}: {} points", labels[k], counts[k]))
+                        .legend(move |(x, y)| {
+                            Rectangle::new([(x, y - 4), (x + 10, y + 4)], col.filled())
+                        });
+                }
+            }
+            if legend {
+                chart
+                    .configure_series_labels()
+                    .background_style(WHITE.mix(0.85))
+                    .border_style(BLACK)
+                    .label_font((FONT, 13))
+                    .draw()
+                    .map_err(|e| e.to_string())?;
+            }
+            Ok(())
+        };
+        panel(&top, "from above", (0, 1), (ru, rv), true)?;
+        panel(&side, "from the side", (0, 2), (ru, rw), false)?;
+        Ok(())
+    })
+}
