@@ -36,3 +36,4 @@ pub mod scene;
 pub mod segment;
 pub mod serve;
 pub mod simulate;
+pub mod stats;
