@@ -9,6 +9,9 @@ use indexmap::IndexMap;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use warpfit::fitfile::FitFile;
 use warpfit::fitting::{self, FitOptions, View};
+use warpfit::plot::scene::write_scene_plot;
+use warpfit::segment::condition::condition_view;
+use warpfit::segment::SegmentOptions;
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -37,6 +40,9 @@ pub struct Args {
     /// Do not write plots.
     #[arg(long)]
     no_plots: bool,
+    /// Keep every point: no search for the table, fixtures and other objects.
+    #[arg(long)]
+    keep_clutter: bool,
     /// No summary on the terminal.
     #[arg(long, short = 'q')]
     quiet: bool,
@@ -62,8 +68,22 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         None => None,
     };
     let mut views = Vec::new();
+    let mut conditioned = Vec::new();
+    let mut scenes = Vec::new();
     for (i, path) in args.scan.iter().enumerate() {
-        let points = warpfit::io::read_scan(path)?;
+        let mut points = warpfit::io::read_scan(path)?;
+        if !args.keep_clutter {
+            let mut cond = condition_view(
+                &path.display().to_string(),
+                &points,
+                &cad,
+                &SegmentOptions::default(),
+            )?;
+            if let Some(kept) = cond.kept.take() {
+                scenes.push((i, std::mem::replace(&mut points, kept)));
+            }
+            conditioned.push(cond);
+        }
         let initial = match &init {
             Some(f) => {
                 let reg = f
@@ -92,7 +112,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let bar = progress(args.quiet);
     let fit = fitting::fit(&cad, &views, &args.effects, &FitOptions::default(), &bar)?;
     bar.finish_and_clear();
-    let file = warpfit::report::fit_file(&fit, &args.cad.display().to_string(), factors);
+    let mut file = warpfit::report::fit_file(&fit, &args.cad.display().to_string(), factors);
+    if !conditioned.is_empty() {
+        file.extra
+            .insert("input".into(), warpfit::segment::condition::input_record(&conditioned));
+    }
     file.write(&args.output)?;
     if !args.no_plots {
         let dir = args.plots.clone().unwrap_or_else(|| {
@@ -106,7 +130,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .file_stem()
             .map(|s| s.to_string_lossy().to_string())
             .unwrap_or_else(|| "fit".into());
-        let written = warpfit::plot::fit::write_fit_plots(&fit, &cad, &dir, &stem)?;
+        let mut written = warpfit::plot::fit::write_fit_plots(&fit, &cad, &dir, &stem)?;
+        for (i, all) in &scenes {
+            let path = dir.join(format!("{stem}_scene{i}.png"));
+            let title = format!("{}: what was kept and left out", args.scan[*i].display());
+            write_scene_plot(&path, all, &conditioned[*i].segmentation, &title)?;
+            written.push(path);
+        }
         if !args.quiet {
             for w in written {
                 eprintln!("plot: {}", w.display());

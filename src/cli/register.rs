@@ -14,6 +14,8 @@ use serde_json::json;
 use warpfit::distance::MeshDistance;
 use warpfit::fitfile::{FitFile, Registration, ViewRecord};
 use warpfit::registration::{coarse_register, icp_point_to_plane, IcpOptions};
+use warpfit::segment::condition::condition_view;
+use warpfit::segment::SegmentOptions;
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -29,6 +31,9 @@ pub struct Args {
     /// Maximum correspondence distance of the final ICP, mm.
     #[arg(long, default_value_t = 1.0)]
     max_distance: f64,
+    /// Keep every point: no search for the table, fixtures and other objects.
+    #[arg(long)]
+    keep_clutter: bool,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
@@ -39,7 +44,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         );
     }
     let cad = warpfit::io::read_mesh(&args.cad)?.mesh;
-    let points = warpfit::io::read_scan(&args.scan)?;
+    let mut points = warpfit::io::read_scan(&args.scan)?;
+    let conditioned = if args.keep_clutter {
+        None
+    } else {
+        let mut cond = condition_view(
+            &args.scan.display().to_string(),
+            &points,
+            &cad,
+            &SegmentOptions::default(),
+        )?;
+        if let Some(kept) = cond.kept.take() {
+            points = kept;
+        }
+        Some(cond)
+    };
     let target =
         MeshDistance::new(&cad).map_err(|e| anyhow::anyhow!("{}: {e}", args.cad.display()))?;
     let ranked = coarse_register(&points, &target, &cad.bounding_box())
@@ -83,6 +102,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     ];
     for (k, v) in extra {
         file.extra.insert(k.to_string(), v);
+    }
+    if let Some(c) = &conditioned {
+        file.extra.insert(
+            "input".into(),
+            warpfit::segment::condition::input_record(std::slice::from_ref(c)),
+        );
     }
     file.write(&args.output)?;
     println!(

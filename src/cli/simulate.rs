@@ -16,53 +16,88 @@ use warpfit::simulate::{simulate_scan_with_progress, ScanOptions, SensorModel, T
 pub struct Args {
     /// Nominal CAD (STL, mm).
     #[arg(long)]
-    cad: PathBuf,
+    pub(super) cad: PathBuf,
     /// Recipe or fit file whose effects warp the part (a truth file of the sample scans works).
     #[arg(long)]
-    recipe: PathBuf,
+    pub(super) recipe: PathBuf,
     /// Output scan (binary little-endian PLY, float x y z).
     #[arg(short, long)]
-    output: PathBuf,
+    pub(super) output: PathBuf,
     /// σ of the Gaussian noise along the laser ray, mm.
     #[arg(long, default_value_t = 0.015, allow_negative_numbers = true)]
-    noise: f64,
+    pub(super) noise: f64,
     /// Fraction of the output points that are outliers.
     #[arg(long, default_value_t = 0.005, allow_negative_numbers = true)]
-    outliers: f64,
+    pub(super) outliers: f64,
     /// Seed of the noise and outliers: the same seed gives the same file.
     #[arg(long, default_value_t = 0)]
-    seed: u64,
+    pub(super) seed: u64,
     /// Profile spacing along the scanner's axis of motion (X), mm.
     #[arg(long, default_value_t = 0.1, allow_negative_numbers = true)]
-    spacing: f64,
+    pub(super) spacing: f64,
     /// Longest edge of the refined mesh that carries the warp, mm.
     #[arg(long, default_value_t = 0.5, allow_negative_numbers = true)]
-    max_edge: f64,
+    pub(super) max_edge: f64,
     /// Pitch of the sensor about Y for the two sweeps, degrees (0: one vertical sweep, which
     /// leaves the end faces unseen).
     #[arg(long, default_value_t = 20.0, allow_negative_numbers = true)]
-    pitch_deg: f64,
+    pub(super) pitch_deg: f64,
     /// Pose: turn of the part about the scanner's Z axis, degrees.
     #[arg(long, allow_negative_numbers = true)]
-    turn_deg: Option<f64>,
+    pub(super) turn_deg: Option<f64>,
     /// Pose: tilt about the scanner's X axis, or X,Y, degrees.
     #[arg(long, value_delimiter = ',', num_args = 1, allow_hyphen_values = true)]
-    tilt_deg: Option<Vec<f64>>,
+    pub(super) tilt_deg: Option<Vec<f64>>,
     /// Pose: shift X,Y,Z in the scanner frame after laying the part down, mm.
     #[arg(long, value_delimiter = ',', num_args = 1, allow_hyphen_values = true)]
-    offset: Option<Vec<f64>>,
+    pub(super) offset: Option<Vec<f64>>,
     /// Pose: the part turned over 180° about X (the view of the down skin).
     #[arg(long)]
-    upside_down: bool,
+    pub(super) upside_down: bool,
     /// Also write the truth: the recipe and the true registration (`p_cad = R·p_scan + t`).
     #[arg(long)]
-    truth: Option<PathBuf>,
+    pub(super) truth: Option<PathBuf>,
+    /// Scene: the part lies on a table plate (30 mm beyond the objects), scanned with it.
+    #[arg(long)]
+    pub(super) table: bool,
+    /// Scene: a 30×30×20 mm clamp block beside the part.
+    #[arg(long)]
+    pub(super) clamp: bool,
+    /// Scene: another object beside the part (a reference-part name or an STL); repeatable.
+    #[arg(long)]
+    pub(super) other_part: Vec<String>,
+    /// Scene: the face the part lies on: flat, upside-down, side (90° about X), end (90°
+    /// about Y).
+    #[arg(long)]
+    pub(super) rest: Option<String>,
+    /// Scene: every body of the CAD is a part of a build job, each laid loose on the table
+    /// (turned by a further 25° each); the truth lists each body's pose.
+    #[arg(long)]
+    pub(super) bodies: bool,
+    /// A handheld scan, no table: the part turned by these X,Y,Z Euler angles (degrees),
+    /// seen from one side and, cropped to half, from the opposite side.
+    #[arg(long, value_delimiter = ',', num_args = 1, allow_hyphen_values = true)]
+    pub(super) handheld: Option<Vec<f64>>,
+}
+
+impl Args {
+    fn scene_given(&self) -> bool {
+        self.table
+            || self.clamp
+            || !self.other_part.is_empty()
+            || self.rest.is_some()
+            || self.bodies
+            || self.handheld.is_some()
+    }
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     let cad = warpfit::io::read_mesh(&args.cad)?.mesh;
     let fit = FitFile::read(&args.recipe)?;
     let recipe = Recipe::from_fit(&fit, &args.recipe)?;
+    if args.scene_given() {
+        return super::simulate_scene::run(&args, &cad, &recipe);
+    }
     let pose_given = args.turn_deg.is_some()
         || args.tilt_deg.is_some()
         || args.offset.is_some()

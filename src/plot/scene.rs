@@ -40,18 +40,15 @@ pub fn write_scene_plot(
         .first()
         .map(|t| t.normal)
         .unwrap_or_else(Vector3::z);
-    let helper = if up.x.abs() < 0.9 {
-        Vector3::x()
+    // the scan's X laid into the table plane, so the picture keeps the scanner's axes
+    let x_in_plane = Vector3::x() - up * up.x;
+    let u = if x_in_plane.norm() > 0.1 {
+        x_in_plane.normalize()
     } else {
-        Vector3::y()
-    };
-    let u = up.cross(&helper).normalize();
+        Vector3::y() - up * up.y
+    }
+    .normalize();
     let v = up.cross(&u);
-    let (u, v) = if up == Vector3::z() {
-        (Vector3::x(), Vector3::y())
-    } else {
-        (u, v)
-    };
     let step = points.len().div_ceil(MAX_DRAWN).max(1);
     let drawn: Vec<([f64; 3], usize, RGBColor)> = points
         .iter()

@@ -17,35 +17,44 @@ pub struct ConditionError {
     pub source: SegmentError,
 }
 
-/// One conditioned view: its points for the fit and what was left out.
+/// One conditioned view: what was left out, and the part's points when some were.
 #[derive(Clone, Debug)]
 pub struct ConditionedView {
     pub scan: String,
-    pub points: Vec<Point3>,
+    /// The part's points; None when nothing was left out (the scan's points are the part's).
+    pub kept: Option<Vec<Point3>>,
     pub segmentation: Segmentation,
 }
 
-/// Segments the scan `points` of file `scan` against the single body `cad` and returns the
-/// part's points (all of them, unmoved, when nothing was left out).
+impl ConditionedView {
+    /// Points kept for the fit.
+    pub fn kept_count(&self) -> usize {
+        let seg = &self.segmentation;
+        if seg.unchanged {
+            seg.points_in
+        } else {
+            seg.kept.iter().sum()
+        }
+    }
+}
+
+/// Segments the scan `points` of file `scan` against the single body `cad`.
 pub fn condition_view(
     scan: &str,
-    points: Vec<Point3>,
+    points: &[Point3],
     cad: &TriMesh,
     opts: &SegmentOptions,
 ) -> Result<ConditionedView, ConditionError> {
-    let seg =
-        segment(&points, &[BodySize::of_mesh(cad)], opts).map_err(|source| ConditionError {
+    let seg = segment(points, &[BodySize::of_mesh(cad)], opts).map_err(|source| {
+        ConditionError {
             scan: scan.to_string(),
             source,
-        })?;
-    let kept = if seg.unchanged {
-        points
-    } else {
-        seg.body_points(&points, 0)
-    };
+        }
+    })?;
+    let kept = (!seg.unchanged).then(|| seg.body_points(points, 0));
     Ok(ConditionedView {
         scan: scan.to_string(),
-        points: kept,
+        kept,
         segmentation: seg,
     })
 }
@@ -74,6 +83,6 @@ pub fn input_record(views: &[ConditionedView]) -> Value {
         }
     }
     let points: usize = views.iter().map(|v| v.segmentation.points_in).sum();
-    let kept: usize = views.iter().map(|v| v.points.len()).sum();
+    let kept: usize = views.iter().map(ConditionedView::kept_count).sum();
     json!({"points": points, "kept": kept, "left_out": left_out, "tables": tables})
 }

@@ -42,7 +42,8 @@ pub struct SegmentOptions {
     pub plane_cell_mm: Option<f64>,
     /// Objects closer than this (mm) are one cluster; a part's scan must have no hole wider.
     pub cluster_gap_mm: f64,
-    /// Clusters of fewer cells (of edge gap/3) are outliers, not objects.
+    /// Clusters of fewer cells (of edge gap/3), or of fewer than two points per cell, are
+    /// outliers, not objects.
     pub min_cluster_cells: usize,
     pub plane: PlaneOptions,
     pub select: SelectOptions,
@@ -270,9 +271,11 @@ pub fn segment(
         members[l as usize].push(fine.centroids[c]);
         counts[l as usize] += fine.counts[c] as usize;
     }
+    // a speck: too few cells, or cells of one or two points (scattered outliers)
     let eligible: Vec<bool> = members
         .iter()
-        .map(|m| m.len() >= opts.min_cluster_cells)
+        .zip(&counts)
+        .map(|(m, &n)| m.len() >= opts.min_cluster_cells && n >= 2 * m.len())
         .collect();
     let up: Option<Vector3> = tables.first().map(|t| t.normal);
     let extents: Vec<[f64; 3]> = members

@@ -1,0 +1,172 @@
+//! `warpfit simulate … --table | --clamp | --other-part P | --rest FACE | --bodies |
+//! --handheld RX,RY,RZ`: a scene rather than the part alone (see `warpfit::scene`). Writes
+//! the scan (scene frame, table top at z = 0) and, with `--truth`, each part's true
+//! registration (`parts`, the first also as `registration`) and the scene's objects.
+
+use anyhow::Context;
+use indicatif::ProgressBar;
+use serde_json::json;
+use warpfit::fitfile::{EffectRecord, FitFile, Registration, ViewRecord};
+use warpfit::mesh::TriMesh;
+use warpfit::recipe::Recipe;
+use warpfit::scene::{
+    bodies, simulate_handheld, simulate_scene, Rest, SceneLabel, SceneOptions, ScenePart,
+};
+use warpfit::simulate::{ScanOptions, SensorModel};
+
+use super::simulate::Args;
+
+fn other_object(name: &str) -> anyhow::Result<TriMesh> {
+    if name.to_ascii_lowercase().ends_with(".stl") {
+        Ok(warpfit::io::read_mesh(std::path::Path::new(name))?.mesh)
+    } else {
+        warpfit::parts::reference_part(name)
+            .with_context(|| format!("--other-part {name}: not an STL file nor a reference part"))
+    }
+}
+
+pub fn run(args: &Args, cad: &TriMesh, recipe: &Recipe) -> anyhow::Result<()> {
+    if args.tilt_deg.is_some() || args.offset.is_some() || args.upside_down {
+        anyhow::bail!(
+            "--tilt-deg, --offset and --upside-down are for a part alone; in a scene use --rest (flat, upside-down, side, end) and --turn-deg"
+        );
+    }
+    let rest = match &args.rest {
+        Some(r) => Rest::parse(r).with_context(|| {
+            format!("--rest {r}: not one of flat, upside-down, side, end")
+        })?,
+        None => Rest::Flat,
+    };
+    let scan = ScanOptions {
+        noise_sigma: args.noise,
+        outlier_fraction: args.outliers,
+        seed: args.seed,
+        spacing: args.spacing,
+        max_edge: args.max_edge,
+        sensor: SensorModel {
+            pitch_deg: args.pitch_deg,
+            ..SensorModel::default()
+        },
+        ..ScanOptions::default()
+    };
+    let turn = args.turn_deg.unwrap_or(0.0);
+    let bodies_of_cad = if args.bodies { bodies(cad) } else { vec![cad.clone()] };
+    let parts: Vec<ScenePart> = bodies_of_cad
+        .into_iter()
+        .enumerate()
+        .map(|(i, b)| ScenePart {
+            cad: b,
+            recipe: recipe.clone(),
+            rotation: rest.rotation(),
+            turn_deg: turn + 25.0 * i as f64,
+        })
+        .collect();
+    let bar = ProgressBar::new_spinner();
+    bar.set_message("simulating the scene");
+    let scene = match &args.handheld {
+        Some(angles) => {
+            if angles.len() != 3 || args.table || args.clamp || !args.other_part.is_empty() {
+                anyhow::bail!(
+                    "--handheld takes X,Y,Z Euler angles in degrees (3 values) and has no table, clamp or other parts"
+                );
+            }
+            let r = |k: usize| angles[k].to_radians();
+            let part = ScenePart {
+                rotation: nalgebra::UnitQuaternion::from_euler_angles(r(0), r(1), r(2)),
+                ..parts[0].clone()
+            };
+            simulate_handheld(&part, &scan)?
+        }
+        None => {
+            let others = args
+                .other_part
+                .iter()
+                .map(|n| other_object(n))
+                .collect::<anyhow::Result<Vec<_>>>()?;
+            let opts = SceneOptions {
+                scan,
+                table_margin_mm: args.table.then_some(30.0),
+                clamp_mm: args.clamp.then_some([30.0, 30.0, 20.0]),
+                others,
+                ..SceneOptions::default()
+            };
+            simulate_scene(&parts, &opts)?
+        }
+    };
+    bar.finish_and_clear();
+    warpfit::io::write_ply(&args.output, &scene.points, true)?;
+    let registration = Registration::from_isometry(&scene.scan_to_cad[0]);
+    if let Some(path) = &args.truth {
+        let effects = recipe
+            .items
+            .iter()
+            .map(|item| {
+                let mut rec = EffectRecord::from_instance(&item.instance);
+                rec.factor = (item.factor != 1.0).then_some(item.factor);
+                rec
+            })
+            .collect();
+        let mut truth = FitFile::new(effects);
+        truth.registration = registration;
+        let scan_name = args
+            .output
+            .file_name()
+            .map(|n| n.to_string_lossy().to_string())
+            .unwrap_or_default();
+        truth.views = vec![ViewRecord {
+            scan: scan_name.clone(),
+            registration,
+            n_points: Some(scene.points.len()),
+            n_inliers: None,
+            rms: None,
+        }];
+        let count = |l: SceneLabel| scene.label.iter().filter(|x| **x == l).count();
+        let parts_json: Vec<_> = scene
+            .scan_to_cad
+            .iter()
+            .enumerate()
+            .map(|(i, iso)| {
+                json!({
+                    "body": i,
+                    "registration": Registration::from_isometry(iso),
+                    "points": count(SceneLabel::Part(i as u16)),
+                })
+            })
+            .collect();
+        let objects: Vec<_> = scene
+            .objects
+            .iter()
+            .map(|(l, b)| json!({"object": format!("{l:?}"), "bounds": b, "points": count(*l)}))
+            .collect();
+        let extra = [
+            ("cad", json!(args.cad.display().to_string())),
+            ("scan", json!(scan_name)),
+            ("points", json!(scene.points.len())),
+            ("table_points", json!(count(SceneLabel::Table))),
+            ("outliers", json!(count(SceneLabel::Outlier))),
+            ("rest", json!(args.rest.clone().unwrap_or_else(|| "flat".into()))),
+            ("handheld_euler_deg", json!(args.handheld)),
+            ("noise_sigma", json!(args.noise)),
+            ("outlier_fraction", json!(args.outliers)),
+            ("seed", json!(args.seed)),
+            ("spacing", json!(args.spacing)),
+            ("parts", json!(parts_json)),
+            ("scene", json!(objects)),
+        ];
+        for (k, v) in extra {
+            truth.extra.insert(k.to_string(), v);
+        }
+        truth.write(path)?;
+    }
+    println!(
+        "{}: {} points ({} on the part(s), {} on the table, {} outliers), scene frame (table top z = 0)",
+        args.output.display(),
+        scene.points.len(),
+        (0..scene.scan_to_cad.len())
+            .map(|i| scene.label.iter().filter(|l| **l == SceneLabel::Part(i as u16)).count())
+            .sum::<usize>(),
+        scene.label.iter().filter(|l| **l == SceneLabel::Table).count(),
+        scene.label.iter().filter(|l| **l == SceneLabel::Outlier).count(),
+    );
+    Ok(())
+}
