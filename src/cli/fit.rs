@@ -114,8 +114,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     bar.finish_and_clear();
     let mut file = warpfit::report::fit_file(&fit, &args.cad.display().to_string(), factors);
     if !conditioned.is_empty() {
-        file.extra
-            .insert("input".into(), warpfit::segment::condition::input_record(&conditioned));
+        file.extra.insert(
+            "input".into(),
+            warpfit::segment::condition::input_record(&conditioned),
+        );
     }
     file.write(&args.output)?;
     if !args.no_plots {

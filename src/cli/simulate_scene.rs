@@ -32,9 +32,8 @@ pub fn run(args: &Args, cad: &TriMesh, recipe: &Recipe) -> anyhow::Result<()> {
         );
     }
     let rest = match &args.rest {
-        Some(r) => Rest::parse(r).with_context(|| {
-            format!("--rest {r}: not one of flat, upside-down, side, end")
-        })?,
+        Some(r) => Rest::parse(r)
+            .with_context(|| format!("--rest {r}: not one of flat, upside-down, side, end"))?,
         None => Rest::Flat,
     };
     let scan = ScanOptions {
@@ -50,7 +49,11 @@ pub fn run(args: &Args, cad: &TriMesh, recipe: &Recipe) -> anyhow::Result<()> {
         ..ScanOptions::default()
     };
     let turn = args.turn_deg.unwrap_or(0.0);
-    let bodies_of_cad = if args.bodies { bodies(cad) } else { vec![cad.clone()] };
+    let bodies_of_cad = if args.bodies {
+        bodies(cad)
+    } else {
+        vec![cad.clone()]
+    };
     let parts: Vec<ScenePart> = bodies_of_cad
         .into_iter()
         .enumerate()
@@ -144,7 +147,10 @@ pub fn run(args: &Args, cad: &TriMesh, recipe: &Recipe) -> anyhow::Result<()> {
             ("points", json!(scene.points.len())),
             ("table_points", json!(count(SceneLabel::Table))),
             ("outliers", json!(count(SceneLabel::Outlier))),
-            ("rest", json!(args.rest.clone().unwrap_or_else(|| "flat".into()))),
+            (
+                "rest",
+                json!(args.rest.clone().unwrap_or_else(|| "flat".into())),
+            ),
             ("handheld_euler_deg", json!(args.handheld)),
             ("noise_sigma", json!(args.noise)),
             ("outlier_fraction", json!(args.outliers)),

@@ -45,12 +45,11 @@ pub fn condition_view(
     cad: &TriMesh,
     opts: &SegmentOptions,
 ) -> Result<ConditionedView, ConditionError> {
-    let seg = segment(points, &[BodySize::of_mesh(cad)], opts).map_err(|source| {
-        ConditionError {
+    let seg =
+        segment(points, &[BodySize::of_mesh(cad)], opts).map_err(|source| ConditionError {
             scan: scan.to_string(),
             source,
-        }
-    })?;
+        })?;
     let kept = (!seg.unchanged).then(|| seg.body_points(points, 0));
     Ok(ConditionedView {
         scan: scan.to_string(),
