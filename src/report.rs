@@ -128,6 +128,23 @@ pub fn fit_file(
             }))
             .collect::<Vec<_>>()),
     );
+    // input conditioning: what each view lost before the fit (table, other objects, …)
+    if fit.views.iter().any(|v| !v.left_out.is_empty()) {
+        let left_out: Vec<serde_json::Value> = fit
+            .views
+            .iter()
+            .flat_map(|v| {
+                v.left_out.iter().map(move |l| {
+                    serde_json::json!({"scan": v.name, "reason": l.reason, "points": l.count})
+                })
+            })
+            .collect();
+        let lost: usize = fit.views.iter().flat_map(|v| &v.left_out).map(|l| l.count).sum();
+        file.extra.insert(
+            "input".into(),
+            serde_json::json!({"points": fit.n_points + lost, "kept": fit.n_points, "left_out": left_out}),
+        );
+    }
     file.extra.insert(
         "warpfit_version".into(),
         serde_json::json!(env!("CARGO_PKG_VERSION")),

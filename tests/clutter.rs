@@ -282,3 +282,25 @@ fn two_parts_of_a_build_job_get_one_cluster_each() {
     check_kept(&scene, &seg, 0, 0.97);
     check_kept(&scene, &seg, 1, 0.97);
 }
+
+/// Every sample scan is a clean scan of its part: segmentation must pass it unchanged, so
+/// that the samples' fits stay what they were.
+#[test]
+fn the_sample_scans_pass_unchanged() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scans");
+    let cases = [
+        ("bar-curl-shrink", "bar-curl-shrink.ply"),
+        ("bar-curl", "bar-curl.ply"),
+        ("box-trapezoid", "box-trapezoid.ply"),
+        ("cube-pincushion", "cube-pincushion.ply"),
+        ("frame-blocked", "frame-blocked.ply"),
+        ("slab-curl-trap", "slab-curl-trap.bottom.ply"),
+        ("slab-curl-trap", "slab-curl-trap.top.ply"),
+    ];
+    for (stl, scan) in cases {
+        let cad = warpfit::io::read_mesh(&dir.join(format!("{stl}.stl"))).unwrap().mesh;
+        let points = warpfit::io::read_scan(&dir.join(scan)).unwrap();
+        let seg = segment(&points, &[BodySize::of_mesh(&cad)], &SegmentOptions::default()).unwrap();
+        assert!(seg.unchanged, "{scan}: {:?} tables {:?}", seg.left_out, seg.tables);
+    }
+}

@@ -4,14 +4,14 @@
 
 use std::path::{Path, PathBuf};
 
+use super::progress::Bar;
 use anyhow::Context;
 use indexmap::IndexMap;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use warpfit::fitfile::FitFile;
 use warpfit::fitting::{self, FitOptions, View};
 use warpfit::plot::scene::write_scene_plot;
-use warpfit::segment::condition::condition_view;
-use warpfit::segment::SegmentOptions;
+use warpfit::segment::{BodySize, SegmentOptions};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -48,7 +48,7 @@ pub struct Args {
     quiet: bool,
 }
 
-fn progress(quiet: bool) -> ProgressBar {
+fn progress(quiet: bool) -> Bar {
     let bar = ProgressBar::with_draw_target(Some(0), ProgressDrawTarget::stderr());
     if quiet {
         bar.set_draw_target(ProgressDrawTarget::hidden());
@@ -58,7 +58,7 @@ fn progress(quiet: bool) -> ProgressBar {
             .unwrap_or_else(|_| ProgressStyle::default_bar())
             .progress_chars("=> "),
     );
-    bar
+    Bar(bar)
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
@@ -68,22 +68,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         None => None,
     };
     let mut views = Vec::new();
-    let mut conditioned = Vec::new();
-    let mut scenes = Vec::new();
     for (i, path) in args.scan.iter().enumerate() {
-        let mut points = warpfit::io::read_scan(path)?;
-        if !args.keep_clutter {
-            let mut cond = condition_view(
-                &path.display().to_string(),
-                &points,
-                &cad,
-                &SegmentOptions::default(),
-            )?;
-            if let Some(kept) = cond.kept.take() {
-                scenes.push((i, std::mem::replace(&mut points, kept)));
-            }
-            conditioned.push(cond);
-        }
+        let points = warpfit::io::read_scan(path)?;
         let initial = match &init {
             Some(f) => {
                 let reg = f
@@ -110,15 +96,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         None => IndexMap::new(),
     };
     let bar = progress(args.quiet);
-    let fit = fitting::fit(&cad, &views, &args.effects, &FitOptions::default(), &bar)?;
-    bar.finish_and_clear();
-    let mut file = warpfit::report::fit_file(&fit, &args.cad.display().to_string(), factors);
-    if !conditioned.is_empty() {
-        file.extra.insert(
-            "input".into(),
-            warpfit::segment::condition::input_record(&conditioned),
-        );
-    }
+    let opts = FitOptions {
+        segment: (!args.keep_clutter).then(SegmentOptions::default),
+        ..FitOptions::default()
+    };
+    let fit = fitting::fit(&cad, &views, &args.effects, &opts, &bar)?;
+    bar.0.finish_and_clear();
+    let file = warpfit::report::fit_file(&fit, &args.cad.display().to_string(), factors);
     file.write(&args.output)?;
     if !args.no_plots {
         let dir = args.plots.clone().unwrap_or_else(|| {
@@ -133,11 +117,25 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .map(|s| s.to_string_lossy().to_string())
             .unwrap_or_else(|| "fit".into());
         let mut written = warpfit::plot::fit::write_fit_plots(&fit, &cad, &dir, &stem)?;
-        for (i, all) in &scenes {
-            let path = dir.join(format!("{stem}_scene{i}.png"));
-            let title = format!("{}: what was kept and left out", args.scan[*i].display());
-            write_scene_plot(&path, all, &conditioned[*i].segmentation, &title)?;
-            written.push(path);
+        // the scene of each view that lost points to clutter: its segmentation again (the
+        // same points give the same result)
+        if let Some(seg_opts) = &opts.segment {
+            for (i, (view, vf)) in views.iter().zip(&fit.views).enumerate() {
+                if vf.left_out.is_empty() {
+                    continue;
+                }
+                let finite: Vec<_> = view
+                    .points
+                    .iter()
+                    .filter(|p| p.iter().all(|c| c.is_finite()))
+                    .copied()
+                    .collect();
+                let seg = warpfit::segment::segment(&finite, &[BodySize::of_mesh(&cad)], seg_opts)?;
+                let path = dir.join(format!("{stem}_scene{i}.png"));
+                let title = format!("{}: what was kept and left out", view.name);
+                write_scene_plot(&path, &finite, &seg, &title)?;
+                written.push(path);
+            }
         }
         if !args.quiet {
             for w in written {
