@@ -13,7 +13,10 @@
 //! 2. [`bspline`], [`ffd`] — B-spline bases in the paper's convention and the FFD of eq. (1).
 //! 3. [`effects`] — the five effect models of `EFFECTS.md` behind one trait, and
 //!    [`recipe`] — several effect instances superposed.
-//! 4. [`parts`], [`simulate`] — reference parts and a laser-line scanner simulator.
+//! 4. [`parts`], [`simulate`] — reference parts and a laser-line scanner simulator;
+//!    [`scene`] — simulated scenes (table, fixtures, other parts, any pose, handheld).
+//! 5. [`segment`] — input conditioning of a scan: the table, other objects and the part's
+//!    cluster(s), before [`registration`] and the [`fitting`].
 pub mod bspline;
 pub mod calibrate;
 pub mod compensation;

@@ -139,7 +139,12 @@ pub fn fit_file(
                 })
             })
             .collect();
-        let lost: usize = fit.views.iter().flat_map(|v| &v.left_out).map(|l| l.count).sum();
+        let lost: usize = fit
+            .views
+            .iter()
+            .flat_map(|v| &v.left_out)
+            .map(|l| l.count)
+            .sum();
         file.extra.insert(
             "input".into(),
             serde_json::json!({"points": fit.n_points + lost, "kept": fit.n_points, "left_out": left_out}),

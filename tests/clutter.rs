@@ -298,9 +298,20 @@ fn the_sample_scans_pass_unchanged() {
         ("slab-curl-trap", "slab-curl-trap.top.ply"),
     ];
     for (stl, scan) in cases {
-        let cad = warpfit::io::read_mesh(&dir.join(format!("{stl}.stl"))).unwrap().mesh;
+        let cad = warpfit::io::read_mesh(&dir.join(format!("{stl}.stl")))
+            .unwrap()
+            .mesh;
         let points = warpfit::io::read_scan(&dir.join(scan)).unwrap();
-        let seg = segment(&points, &[BodySize::of_mesh(&cad)], &SegmentOptions::default()).unwrap();
-        assert!(seg.unchanged, "{scan}: {:?} tables {:?}", seg.left_out, seg.tables);
+        let seg = segment(
+            &points,
+            &[BodySize::of_mesh(&cad)],
+            &SegmentOptions::default(),
+        )
+        .unwrap();
+        assert!(
+            seg.unchanged,
+            "{scan}: {:?} tables {:?}",
+            seg.left_out, seg.tables
+        );
     }
 }

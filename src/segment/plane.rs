@@ -7,7 +7,7 @@
 //! covariance, twice). Its inliers are then split into connected patches on an in-plane grid
 //! (a top face of the part and the top of a block beside it are coplanar but not connected),
 //! and a patch is **table** when no face of the part could be that large: its in-plane
-//! extent exceeds the part's diagonal (`1.05 × diagonal + 2 mm`), or its area exceeds
+//! extent (0.5 % trimmed at either end) exceeds the part's diagonal (`1.1 × diagonal + 3 mm`), or its area exceeds
 //! `0.6 ×` the part's surface area (a face of a closed body is at most half of its area). A
 //! table must also have the rest of the cloud on one side of it (at most
 //! [`PlaneOptions::max_other_side`] of the remaining representatives beyond the tolerance on
@@ -85,7 +85,7 @@ impl FaceLimits {
     /// From the largest body's diagonal (mm) and surface area (mm²).
     pub fn of_part(diagonal: f64, surface_area: f64) -> FaceLimits {
         FaceLimits {
-            max_extent: 1.05 * diagonal + 2.0,
+            max_extent: 1.1 * diagonal + 3.0,
             max_area: 0.6 * surface_area,
         }
     }
@@ -237,16 +237,20 @@ fn extents_2d(uv: &[[f64; 2]]) -> [f64; 2] {
     }
     let theta = 0.5 * (2.0 * suv).atan2(suu - svv);
     let (c, s) = (theta.cos(), theta.sin());
-    let mut lo = [f64::INFINITY; 2];
-    let mut hi = [f64::NEG_INFINITY; 2];
-    for p in uv {
-        let a = c * p[0] + s * p[1];
-        let b = -s * p[0] + c * p[1];
-        lo[0] = lo[0].min(a);
-        hi[0] = hi[0].max(a);
-        lo[1] = lo[1].min(b);
-        hi[1] = hi[1].max(b);
-    }
+    // ranges without the 0.5 % most extreme at either end (stray points near the plane)
+    let trimmed = |mut v: Vec<f64>| -> (f64, f64) {
+        let n = v.len();
+        if n == 0 {
+            return (0.0, 0.0);
+        }
+        let k = n / 200;
+        let lo = *v.select_nth_unstable_by(k, f64::total_cmp).1;
+        let hi = *v.select_nth_unstable_by(n - 1 - k, f64::total_cmp).1;
+        (lo, hi)
+    };
+    let (lo0, hi0) = trimmed(uv.iter().map(|p| c * p[0] + s * p[1]).collect());
+    let (lo1, hi1) = trimmed(uv.iter().map(|p| -s * p[0] + c * p[1]).collect());
+    let (lo, hi) = ([lo0, lo1], [hi0, hi1]);
     let e = [(hi[0] - lo[0]).max(0.0), (hi[1] - lo[1]).max(0.0)];
     if e[0] >= e[1] {
         e
