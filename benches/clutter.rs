@@ -21,7 +21,7 @@ use warpfit::simulate::{simulate_scan, ScanOptions, TablePose};
 
 const SEED: u64 = 2026;
 /// Profile spacing of the clean scan (about 10⁶ points), mm.
-const SPACING: f64 = 0.25;
+const SPACING: f64 = 0.2;
 
 fn peak_rss_mb() -> f64 {
     let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
@@ -73,7 +73,7 @@ fn main() {
         }],
         &SceneOptions {
             scan: scan(SPACING / 3.0),
-            table_margin_mm: Some(12.0),
+            table_margin_mm: Some(9.0),
             ..SceneOptions::default()
         },
     )

@@ -179,7 +179,7 @@ impl Segmentation {
             parts.push(format!("{} table plane(s) ({n} points)", self.tables.len()));
         }
         let mut sizeable: Vec<&Cluster> = self.clusters.iter().collect();
-        sizeable.sort_by(|a, b| b.points.cmp(&a.points));
+        sizeable.sort_by_key(|c| std::cmp::Reverse(c.points));
         if sizeable.is_empty() {
             parts.push("no cluster".into());
         }
@@ -229,7 +229,13 @@ pub fn segment(
         .unwrap_or_else(|| (largest.diagonal() / 100.0).clamp(0.5, 2.0));
     let coarse = VoxelGrid::new(points, cell, finite);
     let limits = plane::FaceLimits::of_part(largest.diagonal(), largest.area_mm2);
-    let (tables, owner) = plane::find_tables(&coarse.centroids, cell, &limits, &opts.plane);
+    let (tables, owner) = plane::find_tables(
+        &coarse.centroids,
+        &coarse.counts,
+        cell,
+        &limits,
+        &opts.plane,
+    );
     let tol = opts.plane.tolerance;
     let mut class: Vec<Option<PointClass>> = vec![None; points.len()];
     if !tables.is_empty() {

@@ -146,7 +146,7 @@ fn ransac(
         let c = reps[sample[rng.random_range(0..sample.len())]];
         let n = (b - a).cross(&(c - a));
         let len = n.norm();
-        if !(len > 1e-6) {
+        if len.is_nan() || len <= 1e-6 {
             continue;
         }
         let n = n / len;
@@ -259,6 +259,22 @@ fn extents_2d(uv: &[[f64; 2]]) -> [f64; 2] {
     }
 }
 
+/// Points a cell needs to count as surface: a quarter of the median cell's, when cells hold
+/// several points (a sparse scan of one point per cell keeps every cell).
+fn min_support(counts: &[u32]) -> u32 {
+    if counts.is_empty() {
+        return 1;
+    }
+    let mut c = counts.to_vec();
+    let mid = c.len() / 2;
+    let median = *c.select_nth_unstable(mid).1;
+    if median < 8 {
+        1
+    } else {
+        median / 4
+    }
+}
+
 /// Two unit vectors spanning the plane of normal `n`.
 fn plane_basis(n: &Vector3) -> (Vector3, Vector3) {
     let helper = if n.x.abs() < 0.9 {
@@ -275,13 +291,17 @@ fn plane_basis(n: &Vector3) -> (Vector3, Vector3) {
 /// lies beyond), else None.
 pub fn find_tables(
     reps: &[Point3],
+    counts: &[u32],
     cell: f64,
     limits: &FaceLimits,
     opts: &PlaneOptions,
 ) -> (Vec<TablePlane>, Vec<Option<usize>>) {
     let mut owner: Vec<Option<usize>> = vec![None; reps.len()];
-    // representatives still open to hypotheses (tables and rejected planes leave)
-    let mut open = vec![true; reps.len()];
+    // representatives still open to hypotheses (tables and rejected planes leave); cells of
+    // scattered outliers (far fewer points than a surface's cells) never are: a carpet of
+    // them would join a face to the whole scene in the patch search
+    let support = min_support(counts);
+    let mut open: Vec<bool> = counts.iter().map(|&n| n >= support).collect();
     let mut tables = Vec::new();
     let tol = opts.tolerance;
     for round in 0..opts.max_planes {
@@ -329,7 +349,7 @@ pub fn find_tables(
             let (mut above, mut below, mut far_above, mut far_below) = (0usize, 0, 0, 0);
             let far = (3.0 * tol).max(opts.edge_mm);
             for (i, p) in reps.iter().enumerate() {
-                if owner[i].is_some() {
+                if owner[i].is_some() || counts[i] < support {
                     continue;
                 }
                 let s = n.dot(&p.coords) - d;
@@ -425,7 +445,13 @@ mod tests {
         let (pts, n_table) = scene(&rot);
         // the box's area: 2·(95·20 + 95·8 + 20·8), diagonal √(95²+20²+8²)
         let limits = FaceLimits::of_part(97.4, 2.0 * (1900.0 + 760.0 + 160.0));
-        let (tables, owner) = find_tables(&pts, 1.0, &limits, &PlaneOptions::default());
+        let (tables, owner) = find_tables(
+            &pts,
+            &vec![1; pts.len()],
+            1.0,
+            &limits,
+            &PlaneOptions::default(),
+        );
         assert_eq!(tables.len(), 1, "{tables:?}");
         let up = rot * Vector3::z();
         assert!(tables[0].normal.dot(&up) > 0.9999, "{:?}", tables[0].normal);
@@ -437,13 +463,76 @@ mod tests {
         assert_eq!(part_hits, 0);
     }
 
+    /// A dense scan with a carpet of outliers (0.2 per mm³ over the scene, as 0.5 % of a
+    /// 10⁷-point scan): the outlier cells must not join the bar's top face to the whole
+    /// scene and make it a "table" (a failure seen at that scale).
+    #[test]
+    fn an_outlier_carpet_does_not_make_the_top_face_a_table() {
+        let rot = nalgebra::Rotation3::identity();
+        let (mut pts, n_table) = scene(&rot);
+        // the surface ten times denser: each point repeated with jitter
+        let mut rng = ChaCha8Rng::seed_from_u64(12);
+        let dense: Vec<Point3> = pts
+            .iter()
+            .flat_map(|p| {
+                let p = *p;
+                (0..10)
+                    .map(|_| {
+                        p + Vector3::new(
+                            rng.random_range(-0.5..0.5),
+                            rng.random_range(-0.5..0.5),
+                            0.0,
+                        )
+                    })
+                    .collect::<Vec<_>>()
+            })
+            .collect();
+        let n_surface = dense.len();
+        pts = dense;
+        for _ in 0..(0.2 * 200.0 * 150.0 * 13.0) as usize {
+            pts.push(Point3::new(
+                rng.random_range(-100.0..100.0),
+                rng.random_range(-75.0..75.0),
+                rng.random_range(-3.0..10.0),
+            ));
+        }
+        let grid = super::super::voxel::VoxelGrid::new(&pts, 1.0, |_| true);
+        let limits = FaceLimits::of_part(97.4, 5640.0);
+        let (tables, owner) = find_tables(
+            &grid.centroids,
+            &grid.counts,
+            1.0,
+            &limits,
+            &PlaneOptions::default(),
+        );
+        assert_eq!(tables.len(), 1, "{tables:?}");
+        assert!(tables[0].normal.z > 0.999);
+        // no cell of the bar's top (z = 8) belongs to the table
+        let top_owned = grid
+            .centroids
+            .iter()
+            .zip(&owner)
+            .filter(|(c, o)| {
+                o.is_some() && (c.z - 8.0).abs() < 0.3 && c.x.abs() < 45.0 && c.y.abs() < 9.0
+            })
+            .count();
+        assert_eq!(top_owned, 0);
+        let _ = (n_table, n_surface);
+    }
+
     #[test]
     fn a_lone_part_has_no_table() {
         let rot = nalgebra::Rotation3::identity();
         let (pts, n_table) = scene(&rot);
         let part = &pts[n_table..];
         let limits = FaceLimits::of_part(97.4, 5640.0);
-        let (tables, owner) = find_tables(part, 1.0, &limits, &PlaneOptions::default());
+        let (tables, owner) = find_tables(
+            part,
+            &vec![1; part.len()],
+            1.0,
+            &limits,
+            &PlaneOptions::default(),
+        );
         assert!(tables.is_empty(), "{tables:?}");
         assert!(owner.iter().all(Option::is_none));
     }

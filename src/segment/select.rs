@@ -237,7 +237,7 @@ mod tests {
         for (k, rot) in [
             Rotation3::from_euler_angles(0.0, 0.0, 0.6),
             Rotation3::from_euler_angles(0.4, 1.1, -0.3),
-            Rotation3::from_euler_angles(1.5707963, 0.0, 2.0),
+            Rotation3::from_euler_angles(std::f64::consts::FRAC_PI_2, 0.0, 2.0),
         ]
         .iter()
         .enumerate()
