@@ -20,6 +20,7 @@
 pub mod bspline;
 pub mod calibrate;
 pub mod compensation;
+pub mod composites;
 pub mod distance;
 pub mod effects;
 pub mod error;
@@ -31,8 +32,10 @@ pub mod io;
 pub mod mesh;
 pub mod parts;
 pub mod plot;
+pub mod production;
 pub mod progress;
 pub mod recipe;
+pub mod regions;
 pub mod registration;
 pub mod regression;
 pub mod report;

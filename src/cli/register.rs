@@ -22,9 +22,13 @@ pub struct Args {
     /// Nominal CAD (STL, mm).
     #[arg(long)]
     cad: PathBuf,
-    /// The scan (PLY, XYZ, E57) in its scanner frame.
+    /// The scan (any format `fit` reads; E57 scans merged) in its scanner frame.
     #[arg(long)]
     scan: PathBuf,
+    #[command(flatten)]
+    scan_input: super::input::ScanInput,
+    #[command(flatten)]
+    cad_input: super::input::CadInput,
     /// Output registration (a fit file without effects, JSON).
     #[arg(short = 'o', long)]
     output: PathBuf,
@@ -43,8 +47,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             args.max_distance
         );
     }
-    let cad = warpfit::io::read_mesh(&args.cad)?.mesh;
-    let mut points = warpfit::io::read_scan(&args.scan)?;
+    let cad = args.cad_input.read(&args.cad)?.mesh;
+    let mut points = args.scan_input.read_points(&args.scan)?;
     let conditioned = if args.keep_clutter {
         None
     } else {
