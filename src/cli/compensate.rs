@@ -10,9 +10,9 @@ use std::time::Instant;
 
 use anyhow::Context;
 use serde_json::json;
+use warpfit::compensation::composite::RegionPrediction;
 use warpfit::compensation::plan::{read_fits, FactorSource, Plan};
 use warpfit::compensation::plot::plot_profile;
-use warpfit::compensation::composite::RegionPrediction;
 use warpfit::compensation::predict::Prediction;
 use warpfit::compensation::{
     check_regions, compensate, parse_factor_list, plan, predict, predict_regions,

@@ -10,6 +10,8 @@ use indexmap::IndexMap;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use warpfit::fitfile::FitFile;
 use warpfit::fitting::{self, FitOptions, View};
+use warpfit::plot::scene::write_scene_plot;
+use warpfit::segment::{BodySize, SegmentOptions};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -47,6 +49,9 @@ pub struct Args {
     /// Do not write plots.
     #[arg(long)]
     no_plots: bool,
+    /// Keep every point: no search for the table, fixtures and other objects.
+    #[arg(long)]
+    keep_clutter: bool,
     /// No summary on the terminal.
     #[arg(long, short = 'q')]
     quiet: bool,
@@ -107,7 +112,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         None => IndexMap::new(),
     };
     let bar = progress(args.quiet);
-    let fit = fitting::fit(&cad, &views, &args.effects, &FitOptions::default(), &bar)?;
+    let opts = FitOptions {
+        segment: (!args.keep_clutter).then(SegmentOptions::default),
+        ..FitOptions::default()
+    };
+    let fit = fitting::fit(&cad, &views, &args.effects, &opts, &bar)?;
     bar.0.finish_and_clear();
     let file = warpfit::report::fit_file(&fit, &args.cad.display().to_string(), factors);
     file.write(&args.output)?;
@@ -123,7 +132,27 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .file_stem()
             .map(|s| s.to_string_lossy().to_string())
             .unwrap_or_else(|| "fit".into());
-        let written = warpfit::plot::fit::write_fit_plots(&fit, &cad, &dir, &stem)?;
+        let mut written = warpfit::plot::fit::write_fit_plots(&fit, &cad, &dir, &stem)?;
+        // the scene of each view that lost points to clutter: its segmentation again (the
+        // same points give the same result)
+        if let Some(seg_opts) = &opts.segment {
+            for (i, (view, vf)) in views.iter().zip(&fit.views).enumerate() {
+                if vf.left_out.is_empty() {
+                    continue;
+                }
+                let finite: Vec<_> = view
+                    .points
+                    .iter()
+                    .filter(|p| p.iter().all(|c| c.is_finite()))
+                    .copied()
+                    .collect();
+                let seg = warpfit::segment::segment(&finite, &[BodySize::of_mesh(&cad)], seg_opts)?;
+                let path = dir.join(format!("{stem}_scene{i}.png"));
+                let title = format!("{}: what was kept and left out", view.name);
+                write_scene_plot(&path, &finite, &seg, &title)?;
+                written.push(path);
+            }
+        }
         if !args.quiet {
             for w in written {
                 eprintln!("plot: {}", w.display());

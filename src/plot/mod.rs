@@ -5,6 +5,7 @@
 pub mod fit;
 pub mod regions;
 pub mod regression;
+pub mod scene;
 
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
