@@ -60,6 +60,7 @@ fn synthetic_fit(inst: EffectInstance, per_face: [usize; 6], seed: u64) -> Fit {
             n_inliers: n,
             rms: NOISE,
             face_coverage: per_face,
+            left_out: vec![],
         }],
         param_names: inst
             .effect()
