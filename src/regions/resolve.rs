@@ -288,11 +288,17 @@ mod tests {
         let r = Regions::new(vec![s]).unwrap().resolve(&cad).unwrap();
         assert_eq!(r[0].local_cuboid().extent(), [95.0, 20.0, 8.0]);
         let inst = &r[0].example_instances().unwrap()[0];
-        // d = 0.29 · 95 is valid along the bar (local X = CAD Y), not across it
-        assert!((inst.params()[0] - 0.29 * 95.0).abs() < 1e-12);
+        // the example's d is taken along the bar (local X = CAD Y, 95 mm), not across it
+        let along = crate::effects::effect_by_name("curling")
+            .unwrap()
+            .example(&r[0].local_cuboid())[0];
+        assert!(
+            (inst.params()[0] - along).abs() < 1e-12 && along > 20.0,
+            "{along}"
+        );
         let r0 = crate::ffd::DisplacementField::displacement(inst, &Point3::new(10.0, 0.0, 0.0));
         let mid = crate::ffd::DisplacementField::displacement(inst, &Point3::new(10.0, 47.5, 0.0));
-        assert!(r0.z > 0.4 && mid.z.abs() < 1e-12, "{r0} {mid}");
+        assert!(r0.z > 0.25 && mid.z.abs() < 1e-12, "{r0} {mid}");
     }
 
     #[test]

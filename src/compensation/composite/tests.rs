@@ -30,7 +30,7 @@ fn truth(cad: &TriMesh) -> (Recipe, FitFile) {
 /// The benchmark part meets the RMS limit over the whole part only: there the frame's curl (margin 2 mm) reaches
 /// the cuboid's bottom face, and the cuboid's trapezoid the end block's face, across their
 /// normals, so the planted field itself has a step of up to 0.5 mm on those faces, which no
-/// continuous mesh prints away (max 69 % of the uncompensated).
+/// continuous mesh prints away (max 70 % of the uncompensated).
 #[test]
 fn compensated_composites_print_within_five_percent_rms_and_ten_percent_max() {
     let two_bodies = crate::composites::union_of_boxes(&[
