@@ -347,6 +347,14 @@ pub fn segment(
         kept: vec![0; bodies.len()],
         left_out: vec![],
     };
+    // one object and no table: there is nothing to separate, and whether the object is the
+    // part is the registration's to judge (a dense or noisy view can fail the size test)
+    let objects = (0..n_clusters).filter(|&c| eligible[c]).count();
+    if bodies.len() == 1 && seg.tables.is_empty() && objects <= 1 {
+        seg.unchanged = true;
+        seg.kept = vec![points.len()];
+        return Ok(seg);
+    }
     if let Some(b) = of_body.iter().position(Vec::is_empty) {
         return Err(SegmentError::PartNotFound {
             what: if bodies.len() == 1 {
