@@ -154,26 +154,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     warpfit::io::write_ply(&args.output, &scan.points, true)?;
     let registration = Registration::from_isometry(&scan.scan_to_cad);
     if let Some(path) = &args.truth {
-        let mut effects = Vec::new();
-        for item in &recipe.items {
-            let mut rec = EffectRecord::from_instance(&item.instance);
-            rec.factor = (item.factor != 1.0).then_some(item.factor);
-            effects.push(rec);
-        }
-        let mut truth = FitFile::new(effects);
-        truth.registration = registration;
-        let scan_name = args
-            .output
-            .file_name()
-            .map(|n| n.to_string_lossy().to_string())
-            .unwrap_or_default();
-        truth.views = vec![ViewRecord {
-            scan: scan_name.clone(),
-            registration,
-            n_points: Some(scan.points.len()),
-            n_inliers: None,
-            rms: None,
-        }];
+        let (mut truth, scan_name) =
+            truth_file(&recipe, registration, &args.output, scan.points.len());
         let view = if args.upside_down { "bottom" } else { "top" };
         let extra = [
             ("cad", json!(args.cad.display().to_string())),
@@ -232,4 +214,37 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         println!("CAD frame (no pose given)");
     }
     Ok(())
+}
+
+/// The truth file of a simulated scan: the recipe's effects (with their factors) as a fit
+/// file, `registration` for the scan and its one view, and the scan's file name.
+pub(super) fn truth_file(
+    recipe: &Recipe,
+    registration: Registration,
+    output: &std::path::Path,
+    n_points: usize,
+) -> (FitFile, String) {
+    let effects = recipe
+        .items
+        .iter()
+        .map(|item| {
+            let mut rec = EffectRecord::from_instance(&item.instance);
+            rec.factor = (item.factor != 1.0).then_some(item.factor);
+            rec
+        })
+        .collect();
+    let mut truth = FitFile::new(effects);
+    truth.registration = registration;
+    let scan_name = output
+        .file_name()
+        .map(|n| n.to_string_lossy().to_string())
+        .unwrap_or_default();
+    truth.views = vec![ViewRecord {
+        scan: scan_name.clone(),
+        registration,
+        n_points: Some(n_points),
+        n_inliers: None,
+        rms: None,
+    }];
+    (truth, scan_name)
 }

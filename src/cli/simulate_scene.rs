@@ -6,7 +6,7 @@
 use anyhow::Context;
 use indicatif::ProgressBar;
 use serde_json::json;
-use warpfit::fitfile::{EffectRecord, FitFile, Registration, ViewRecord};
+use warpfit::fitfile::Registration;
 use warpfit::mesh::TriMesh;
 use warpfit::recipe::Recipe;
 use warpfit::scene::{
@@ -100,29 +100,8 @@ pub fn run(args: &Args, cad: &TriMesh, recipe: &Recipe) -> anyhow::Result<()> {
     warpfit::io::write_ply(&args.output, &scene.points, true)?;
     let registration = Registration::from_isometry(&scene.scan_to_cad[0]);
     if let Some(path) = &args.truth {
-        let effects = recipe
-            .items
-            .iter()
-            .map(|item| {
-                let mut rec = EffectRecord::from_instance(&item.instance);
-                rec.factor = (item.factor != 1.0).then_some(item.factor);
-                rec
-            })
-            .collect();
-        let mut truth = FitFile::new(effects);
-        truth.registration = registration;
-        let scan_name = args
-            .output
-            .file_name()
-            .map(|n| n.to_string_lossy().to_string())
-            .unwrap_or_default();
-        truth.views = vec![ViewRecord {
-            scan: scan_name.clone(),
-            registration,
-            n_points: Some(scene.points.len()),
-            n_inliers: None,
-            rms: None,
-        }];
+        let (mut truth, scan_name) =
+            super::simulate::truth_file(recipe, registration, &args.output, scene.points.len());
         let count = |l: SceneLabel| scene.label.iter().filter(|x| **x == l).count();
         let parts_json: Vec<_> = scene
             .scan_to_cad
