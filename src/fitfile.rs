@@ -78,10 +78,10 @@ impl Registration {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EffectRecord {
     pub effect: String,
-    /// The name of the region (regions file) the effect acts on.
+    /// The name of the region of a regions file the effect acts on.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub name: Option<String>,
-    /// The body of the CAD that region lies in, where the regions file names one.
+    /// The body of the CAD it acts on (INTERFACE.md, "Regions").
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub body: Option<usize>,
     pub region: Cuboid,
@@ -99,6 +99,9 @@ pub struct EffectRecord {
     pub frame: Frame,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub margin: Option<f64>,
+    /// Anything else the effect carries (a recipe's intervals and sources, …).
+    #[serde(default, skip_serializing_if = "IndexMap::is_empty", flatten)]
+    pub extra: IndexMap<String, serde_json::Value>,
 }
 
 fn is_cad_frame(f: &Frame) -> bool {
@@ -126,6 +129,7 @@ impl EffectRecord {
             factor: None,
             frame: inst.frame(),
             margin: (inst.margin() != DEFAULT_MARGIN).then_some(inst.margin()),
+            extra: IndexMap::new(),
         }
     }
 

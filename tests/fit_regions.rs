@@ -7,12 +7,12 @@
 mod common;
 
 use warpfit::effects::{effect_by_name, EffectInstance, Frame};
-use warpfit::fitting::{fit_effects, FitOptions, View};
+use warpfit::fitting::{fit_effects, EffectSpec, FitOptions, View};
 use warpfit::geometry::{Cuboid, Point3, Vector3};
 use warpfit::mesh::TriMesh;
 use warpfit::progress::NoProgress;
 use warpfit::recipe::Recipe;
-use warpfit::regions::RegionsFile;
+use warpfit::regions::Regions;
 use warpfit::simulate::{simulate_scan, ScanOptions, TablePose};
 
 const REGIONS: &str = r#"{ "regions": [
@@ -60,6 +60,13 @@ fn bar_with_tower() -> TriMesh {
     TriMesh::new(v, t).unwrap()
 }
 
+/// The fit's specifications of a regions file's text, placed on `cad` as `warpfit fit
+/// --regions` places them (main's regions file and resolver).
+fn specs_of(text: &str, cad: &TriMesh) -> Vec<EffectSpec> {
+    let regions = Regions::parse(std::path::Path::new("regions.json"), text).unwrap();
+    warpfit::fitting::spec::on_regions(&regions.resolve(cad).unwrap())
+}
+
 fn scan(cad: &TriMesh, truth: &Recipe, pose: TablePose, seed: u64) -> View {
     let opts = ScanOptions {
         noise_sigma: 0.025,
@@ -80,14 +87,20 @@ fn scan(cad: &TriMesh, truth: &Recipe, pose: TablePose, seed: u64) -> View {
 
 /// The planted truth on the regions of [`REGIONS`]: curling (d, h1, h2) on the bar and
 /// trapezoid (b, h) on the tower, the numbers of issue 12.
-fn truth_on(specs: &[warpfit::fitting::EffectSpec]) -> Recipe {
-    let truth_params = [vec![27.5, 0.42, 0.245], vec![0.12, 6.0]];
+fn truth_on(specs: &[EffectSpec]) -> Recipe {
+    planted(specs, &[vec![27.5, 0.42, 0.245], vec![0.12, 6.0]])
+}
+
+/// The recipe of `params` on the specifications' cuboids, frames and margins.
+fn planted(specs: &[EffectSpec], params: &[Vec<f64>]) -> Recipe {
+    assert_eq!(specs.len(), params.len());
     Recipe::new(
         specs
             .iter()
-            .zip(&truth_params)
+            .zip(params)
             .map(|(s, p)| {
-                EffectInstance::new(effect_by_name(&s.effect).unwrap(), s.cuboid, p.clone())
+                let e = effect_by_name(&s.effect).unwrap();
+                EffectInstance::with_frame(e, s.cuboid, s.frame, s.margin, p.clone())
             })
             .collect::<Result<Vec<_>, _>>()
             .unwrap(),
@@ -115,25 +128,8 @@ fn the_bar_with_tower_is_a_closed_mesh() {
 fn bar_with_tower_curling_on_the_bar_trapezoid_on_the_tower_two_views() {
     const SEED: u64 = 71;
     let cad = bar_with_tower();
-    let regions = RegionsFile::parse(REGIONS).unwrap();
-    let specs = regions.effect_specs(&cad.bounding_box()).unwrap();
-    let truth_params = [vec![27.5, 0.42, 0.245], vec![0.12, 6.0]];
-    let truth = Recipe::new(
-        specs
-            .iter()
-            .zip(&truth_params)
-            .map(|(s, p)| {
-                EffectInstance::new(effect_by_name(&s.effect).unwrap(), s.cuboid, p.clone())
-            })
-            .collect::<Result<Vec<_>, _>>()
-            .unwrap(),
-    );
-    let pose = |turn_deg: f64, tilt_deg: [f64; 2], offset: [f64; 3], upside_down: bool| TablePose {
-        turn_deg,
-        tilt_deg,
-        offset: Vector3::new(offset[0], offset[1], offset[2]),
-        upside_down,
-    };
+    let specs = specs_of(REGIONS, &cad);
+    let truth = truth_on(&specs);
     let truths = [
         pose(131.0, [1.2, -0.5], [-110.0, 30.0, 3.0], false),
         pose(-55.0, [-0.7, 0.4], [50.0, -80.0, 1.0], true),
@@ -189,10 +185,7 @@ fn bar_with_tower_curling_on_the_bar_trapezoid_on_the_tower_two_views() {
 fn an_unseen_down_skin_nulls_the_bars_h1_only() {
     const SEED: u64 = 83;
     let cad = bar_with_tower();
-    let specs = RegionsFile::parse(REGIONS)
-        .unwrap()
-        .effect_specs(&cad.bounding_box())
-        .unwrap();
+    let specs = specs_of(REGIONS, &cad);
     let truth = truth_on(&specs);
     let mut view = scan(
         &cad,
@@ -232,10 +225,7 @@ fn cli_fit_with_a_regions_file() {
     warpfit::io::write_stl(&stl, &cad).unwrap();
     let regions = dir.join("regions.json");
     std::fs::write(&regions, REGIONS).unwrap();
-    let specs = RegionsFile::read(&regions)
-        .unwrap()
-        .effect_specs(&cad.bounding_box())
-        .unwrap();
+    let specs = specs_of(REGIONS, &cad);
     let truth = truth_on(&specs);
     let mut scans = Vec::new();
     for (i, p) in [

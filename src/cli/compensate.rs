@@ -10,13 +10,14 @@ use std::time::Instant;
 
 use anyhow::Context;
 use serde_json::json;
+use warpfit::compensation::composite::RegionPrediction;
 use warpfit::compensation::plan::{read_fits, FactorSource, Plan};
 use warpfit::compensation::plot::plot_profile;
 use warpfit::compensation::predict::Prediction;
 use warpfit::compensation::{
-    compensate, parse_factor_list, plan, predict, CompensateOptions, Compensated,
-    CompensationError, Method, PlanOptions, PredictOptions, DEFAULT_MAX_TRIANGLES,
-    DEFAULT_TOLERANCE,
+    check_regions, compensate, parse_factor_list, plan, predict, predict_regions,
+    CompensateOptions, Compensated, CompensationError, Method, PlanOptions, PredictOptions,
+    DEFAULT_MAX_TRIANGLES, DEFAULT_TOLERANCE,
 };
 use warpfit::io::MeshRead;
 
@@ -71,6 +72,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let factors = factor_options(&args.factors)?;
     let read = warpfit::io::read_mesh(&args.cad)?;
     let fits = read_fits(&args.fits)?;
+    let regions = check_regions(&read.mesh, &fits)?;
     let plan = plan(
         &fits,
         &PlanOptions {
@@ -89,6 +91,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let compensate_s = started.elapsed().as_secs_f64();
     let started = Instant::now();
     let pred = predict(&read.mesh, &comp, &plan.forward, &PredictOptions::default())?;
+    let per_region = predict_regions(
+        &read.mesh,
+        &comp,
+        &plan.forward,
+        &regions,
+        &PredictOptions::default(),
+    )?;
     let predict_s = started.elapsed().as_secs_f64();
 
     let outputs = Outputs {
@@ -101,13 +110,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .clone()
             .unwrap_or_else(|| beside(&args.output, ".deviation.png")),
     };
-    let report = report_json(&args, &read, &plan, &comp, &pred, &outputs);
+    let report = report_json(&args, &read, &plan, &comp, &pred, &per_region, &outputs);
     let text = serde_json::to_string_pretty(&report)?;
     write_outputs(&args, &comp, &pred, &text, &outputs)?;
 
     print_refinement(&args, &comp, compensate_s);
     print_plan(&plan);
-    print_prediction(&plan, &pred, predict_s);
+    print_prediction(&plan, &pred, &per_region, predict_s);
     println!(
         "report: {}, plot: {}",
         outputs.report.display(),
@@ -143,6 +152,7 @@ fn report_json(
     plan: &Plan,
     comp: &Compensated,
     pred: &Prediction,
+    per_region: &[RegionPrediction],
     outputs: &Outputs,
 ) -> serde_json::Value {
     let (rms_ratio, max_ratio) = pred.ratios();
@@ -171,6 +181,7 @@ fn report_json(
             "after": pred.after,
             "ratio": { "rms": rms_ratio, "max": max_ratio },
             "profile_x": pred.profile,
+            "regions": per_region,
         },
         "plot": outputs.plot.display().to_string(),
     })
@@ -280,7 +291,7 @@ fn print_plan(plan: &Plan) {
 }
 
 /// The predicted deviation of a print before and after compensation.
-fn print_prediction(plan: &Plan, pred: &Prediction, seconds: f64) {
+fn print_prediction(plan: &Plan, pred: &Prediction, per_region: &[RegionPrediction], seconds: f64) {
     let (rms_ratio, max_ratio) = pred.ratios();
     println!(
         "predicted by the fitted forward model (a simulated print, {} samples, {:.2} s):",
@@ -297,6 +308,22 @@ fn print_prediction(plan: &Plan, pred: &Prediction, seconds: f64) {
         100.0 * rms_ratio,
         100.0 * max_ratio
     );
+    if per_region.len() > 1 {
+        for r in per_region {
+            let (rr, rm) = r.ratios();
+            println!(
+                "  region {} ({}): RMS {:.4} → {:.4} mm, max {:.4} → {:.4} mm ({:.1} %, {:.1} %)",
+                r.name,
+                r.effects.join(", "),
+                r.before.rms,
+                r.after.rms,
+                r.before.max,
+                r.after.max,
+                100.0 * rr,
+                100.0 * rm
+            );
+        }
+    }
     if plan
         .effects
         .iter()

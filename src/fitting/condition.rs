@@ -1,12 +1,14 @@
 //! Input conditioning (scan frame, mm): which points of each view the fit uses, and a record
-//! of what it left out and why. Today it leaves out points with a non-finite coordinate;
-//! clutter removal (table planes, clusters, picking the part) belongs here too, each step
-//! adding its [`LeftOut`] record.
+//! of what it left out and why: points with a non-finite coordinate, then clutter — table
+//! planes, fixtures and other objects, outliers — by [`crate::segment`] against the CAD's
+//! size ([`condition_scene`]). A clean scan passes unchanged.
 
 use serde::Serialize;
 
-use super::View;
+use super::{FitError, View};
 use crate::geometry::{Isometry3, Point3};
+use crate::mesh::TriMesh;
+use crate::segment::{BodySize, SegmentOptions};
 
 /// Points of a view the fit left out, and why.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -25,9 +27,40 @@ pub struct ConditionedView {
     pub left_out: Vec<LeftOut>,
 }
 
-/// Conditions every view (see the module doc).
+/// Conditions every view: non-finite points only (see the module doc).
 pub fn condition(views: &[View]) -> Vec<ConditionedView> {
     views.iter().map(condition_view).collect()
+}
+
+/// Conditions every view and, with `segment`, leaves out the clutter around the part `cad`
+/// (one body); fails when a view holds no cluster the size of the part.
+pub fn condition_scene(
+    views: &[View],
+    cad: &TriMesh,
+    segment: Option<&SegmentOptions>,
+) -> Result<Vec<ConditionedView>, FitError> {
+    let mut out = condition(views);
+    let Some(opts) = segment else {
+        return Ok(out);
+    };
+    let body = BodySize::of_mesh(cad);
+    for v in &mut out {
+        let seg = crate::segment::segment(&v.points, &[body], opts).map_err(|source| {
+            FitError::Clutter {
+                view: v.name.clone(),
+                source,
+            }
+        })?;
+        if seg.unchanged {
+            continue;
+        }
+        v.points = seg.body_points(&v.points, 0);
+        v.left_out.extend(seg.left_out.iter().map(|l| LeftOut {
+            count: l.points,
+            reason: l.reason_text(),
+        }));
+    }
+    Ok(out)
 }
 
 fn condition_view(view: &View) -> ConditionedView {

@@ -6,6 +6,7 @@
 use super::FitError;
 use crate::effects::{effect_by_name, EffectInstance, Frame, DEFAULT_MARGIN};
 use crate::geometry::Cuboid;
+use crate::regions::ResolvedRegion;
 
 /// One effect to fit.
 #[derive(Clone, Debug, PartialEq)]
@@ -17,9 +18,11 @@ pub struct EffectSpec {
     pub frame: Frame,
     /// The region it covers, where the fit has regions.
     pub region: Option<String>,
-    /// The body (connected component of the CAD) the region lies in, where the regions
-    /// file names one.
+    /// The body (connected component of the CAD) the region lies in, where the fit has
+    /// regions.
     pub body: Option<usize>,
+    /// mm around the cuboid within which the effect applies.
+    pub margin: f64,
 }
 
 impl EffectSpec {
@@ -31,8 +34,28 @@ impl EffectSpec {
             frame: Frame::Cad,
             region: None,
             body: None,
+            margin: DEFAULT_MARGIN,
         }
     }
+}
+
+/// One specification per effect of each region placed on the CAD
+/// ([`crate::regions::Regions::resolve`]): on its cuboid, in its frame, with its margin,
+/// named after it and its body.
+pub fn on_regions(regions: &[ResolvedRegion]) -> Vec<EffectSpec> {
+    regions
+        .iter()
+        .flat_map(|r| {
+            r.effects.iter().map(move |e| EffectSpec {
+                effect: e.name().to_string(),
+                cuboid: r.cuboid,
+                frame: r.frame,
+                region: Some(r.name.clone()),
+                body: Some(r.body),
+                margin: r.margin,
+            })
+        })
+        .collect()
 }
 
 /// Every listed effect on `bbox` (the CAD's bounding box), in the CAD frame.
@@ -60,11 +83,7 @@ pub fn start_instances(specs: &[EffectSpec]) -> Result<Vec<EffectInstance>, FitE
         let e = effect_by_name(&s.effect)?;
         let p = e.start(&s.frame.local_cuboid(&s.cuboid));
         out.push(EffectInstance::with_frame(
-            e,
-            s.cuboid,
-            s.frame,
-            DEFAULT_MARGIN,
-            p,
+            e, s.cuboid, s.frame, s.margin, p,
         )?);
     }
     Ok(out)

@@ -3,7 +3,9 @@
 //! temporary file next to the target, then renamed.
 
 pub mod fit;
+pub mod regions;
 pub mod regression;
+pub mod scene;
 
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;

@@ -1,143 +1,215 @@
-//! The regions file (JSON, INTERFACE.md "Regions"): a list of regions, each a cuboid of the
-//! CAD frame (mm; without `min`/`max` the bounding box of its body), the effects that act on
-//! it, optionally `"frame": "turned"` (90° about Z, EFFECTS.md §2) and the `body` it lies in.
-//! [`RegionsFile::effect_specs`] turns it into what the fit takes: one
-//! [`EffectSpec`] per effect of each region, named after the region.
+//! The regions file of INTERFACE.md ("Regions"), validated on load. CAD frame, mm.
+//!
+//! ```json
+//! { "regions": [
+//!     { "name": "bar",   "min": [0, 0, 0],  "max": [95, 20, 8],  "effects": ["curling"] },
+//!     { "name": "tower", "min": [25, 0, 8], "max": [50, 20, 30], "effects": ["trapezoid"] },
+//!     { "name": "part",  "effects": ["shrinkage"] },
+//!     { "name": "cube",  "body": 2, "effects": ["pincushion"] }
+//! ] }
+//! ```
+//!
+//! A region is a definition cuboid (`min`, `max`) and the effects that act on it. Without
+//! `min`/`max` it is the bounding box of its body; without `body` it lies in the body that
+//! holds it (or the only one). `"frame": "turned"` turns the region's frame 90° about Z
+//! (EFFECTS.md §2). Beyond the contract: `margin` (mm, default 2: how far around the cuboid
+//! its effects apply, EFFECTS.md "Conventions"), and the proposer's notes `feature` and
+//! `why`, which are kept but mean nothing to the fit.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
 use crate::effects::{effect_by_name, Frame};
 use crate::error::IoError;
-use crate::fitting::EffectSpec;
-use crate::geometry::Cuboid;
+use crate::geometry::{axis_name, Cuboid};
 
-/// One region of the file, as written.
+/// The orientation of a region's frame, as the file spells it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RegionFrame {
+    /// The CAD frame.
+    #[default]
+    Cad,
+    /// Turned +90° about Z ([`Frame::TurnedZ90`]).
+    Turned,
+}
+
+impl RegionFrame {
+    pub fn to_frame(self) -> Frame {
+        match self {
+            RegionFrame::Cad => Frame::Cad,
+            RegionFrame::Turned => Frame::TurnedZ90,
+        }
+    }
+    pub fn from_frame(f: Frame) -> Self {
+        match f {
+            Frame::Cad => RegionFrame::Cad,
+            Frame::TurnedZ90 => RegionFrame::Turned,
+        }
+    }
+    fn is_cad(&self) -> bool {
+        *self == RegionFrame::Cad
+    }
+}
+
+/// One region as written in the file.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Region {
+pub struct RegionSpec {
     pub name: String,
-    /// Lower corner in the CAD frame (mm); with `max`, or neither (the body's bounding box).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub body: Option<usize>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub min: Option<[f64; 3]>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub max: Option<[f64; 3]>,
-    /// The body (connected component of the CAD, from 0) the region lies in.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub body: Option<usize>,
-    /// Effect names of INTERFACE.md.
     pub effects: Vec<String>,
-    /// `cad` (default) or `turned` (90° about Z; `turned_z90` is accepted too).
+    #[serde(default, skip_serializing_if = "RegionFrame::is_cad")]
+    pub frame: RegionFrame,
+    /// mm around the cuboid within which its effects apply (default 2).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub frame: Option<String>,
+    pub margin: Option<f64>,
+    /// What the proposer took the region for (bar, wall, block, frame, body).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub feature: Option<String>,
+    /// Why the proposer chose these effects.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub why: Option<String>,
 }
 
-/// A regions file.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct RegionsFile {
-    pub regions: Vec<Region>,
-}
-
-impl Region {
-    /// The region's frame; an unknown name is an error naming it.
-    pub fn frame(&self) -> Result<Frame, String> {
-        match self.frame.as_deref() {
-            None | Some("cad") => Ok(Frame::Cad),
-            Some("turned") | Some("turned_z90") => Ok(Frame::TurnedZ90),
-            Some(f) => Err(format!("frame '{f}' is neither 'cad' nor 'turned'")),
-        }
-    }
-
-    /// The region's cuboid: its `min`/`max`, or `body_box` where it has neither.
-    pub fn cuboid(&self, body_box: &Cuboid) -> Result<Cuboid, String> {
+impl RegionSpec {
+    /// The explicit cuboid, if `min` and `max` are given.
+    pub fn cuboid(&self) -> Option<Cuboid> {
         match (self.min, self.max) {
-            (Some(min), Some(max)) => Cuboid::new(min, max).map_err(|e| e.to_string()),
-            (None, None) => Ok(*body_box),
-            _ => Err("give both 'min' and 'max', or neither (the body's bounding box)".into()),
+            (Some(min), Some(max)) => Some(Cuboid { min, max }),
+            _ => None,
         }
     }
-}
 
-impl RegionsFile {
-    /// Parses the text of a regions file; errors say what is wrong (not where it came from).
-    pub fn parse(text: &str) -> Result<RegionsFile, String> {
-        let file: RegionsFile = serde_json::from_str(text).map_err(|e| {
-            format!(
-                "not a regions file: {e} (line {}, column {})",
-                e.line(),
-                e.column()
-            )
-        })?;
-        file.validate()?;
-        Ok(file)
-    }
-
-    /// Reads a regions file; errors name the file and what is wrong.
-    pub fn read(path: &Path) -> Result<RegionsFile, IoError> {
-        let text = std::fs::read_to_string(path).map_err(|e| IoError::io(path, e))?;
-        RegionsFile::parse(&text).map_err(|m| IoError::format(path, m))
-    }
-
-    /// Names unique and non-empty, effects known and listed once per region, frames known,
-    /// cuboids valid where given.
-    pub fn validate(&self) -> Result<(), String> {
-        if self.regions.is_empty() {
-            return Err("the regions list is empty: give at least one region".into());
+    /// The problems of this region on its own (not against a CAD), as one message.
+    fn check(&self) -> Result<(), String> {
+        if self.name.trim().is_empty() {
+            return Err("has an empty name".into());
         }
-        for (i, r) in self.regions.iter().enumerate() {
-            let at = |m: String| format!("region {i} ('{}'): {m}", r.name);
-            if r.name.trim().is_empty() {
-                return Err(format!("region {i}: the name is empty"));
-            }
-            if self.regions[..i].iter().any(|o| o.name == r.name) {
-                return Err(at("the name is used twice".into()));
-            }
-            if r.effects.is_empty() {
-                return Err(at("no effects listed".into()));
-            }
-            for (k, e) in r.effects.iter().enumerate() {
-                effect_by_name(e).map_err(|err| at(err.to_string()))?;
-                if r.effects[..k].contains(e) {
-                    return Err(at(format!("effect '{e}' is listed twice")));
+        match (self.min, self.max) {
+            (Some(_), None) => return Err("has `min` but no `max`".into()),
+            (None, Some(_)) => return Err("has `max` but no `min`".into()),
+            _ => {}
+        }
+        if let Some(c) = self.cuboid() {
+            for a in 0..3 {
+                if !(c.min[a].is_finite() && c.max[a].is_finite()) {
+                    return Err(format!("has a non-finite bound along {}", axis_name(a)));
+                }
+                if c.max[a] <= c.min[a] {
+                    return Err(format!(
+                        "is empty along {}: min {} ≥ max {}",
+                        axis_name(a),
+                        c.min[a],
+                        c.max[a]
+                    ));
                 }
             }
-            r.frame().map_err(at)?;
-            if r.min.is_some() || r.max.is_some() {
-                let unit = Cuboid::new([0.0; 3], [1.0; 3]).map_err(|e| e.to_string())?;
-                r.cuboid(&unit).map_err(at)?;
+        }
+        if let Some(m) = self.margin {
+            if !(m.is_finite() && m >= 0.0) {
+                return Err(format!(
+                    "margin {m} must be a finite, non-negative length (mm)"
+                ));
+            }
+        }
+        if self.effects.is_empty() {
+            return Err("lists no effects".into());
+        }
+        for (i, e) in self.effects.iter().enumerate() {
+            effect_by_name(e).map_err(|err| format!("effect {}: {err}", i + 1))?;
+            if self.effects[..i].contains(e) {
+                return Err(format!("lists the effect '{e}' twice"));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A regions file: validated regions, in file order, and where they came from.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Regions {
+    pub regions: Vec<RegionSpec>,
+    /// The file the regions were read from (for messages); not written.
+    #[serde(skip)]
+    pub source: Option<PathBuf>,
+}
+
+impl Regions {
+    /// Validated regions: at least one, names unique, effects known and not repeated within
+    /// a region, cuboids non-empty, margins non-negative.
+    pub fn new(regions: Vec<RegionSpec>) -> Result<Regions, String> {
+        let r = Regions {
+            regions,
+            source: None,
+        };
+        r.validate()?;
+        Ok(r)
+    }
+
+    fn validate(&self) -> Result<(), String> {
+        if self.regions.is_empty() {
+            return Err("the file lists no regions".into());
+        }
+        for (i, r) in self.regions.iter().enumerate() {
+            r.check()
+                .map_err(|m| format!("region {} ('{}'): {m}", i + 1, r.name))?;
+            if self.regions[..i].iter().any(|o| o.name == r.name) {
+                return Err(format!(
+                    "region {} ('{}'): the name is used twice",
+                    i + 1,
+                    r.name
+                ));
             }
         }
         Ok(())
     }
 
-    /// The fit's effect specifications for a CAD of one body whose bounding box is
-    /// `cad_box`: each region's effects on its cuboid, in its frame, named after it. A
-    /// region on another body than 0 is an error (the single-part fit has one body).
-    pub fn effect_specs(&self, cad_box: &Cuboid) -> Result<Vec<EffectSpec>, String> {
-        self.validate()?;
-        let mut out = Vec::new();
-        for (i, r) in self.regions.iter().enumerate() {
-            if let Some(b) = r.body.filter(|b| *b != 0) {
-                return Err(format!(
-                    "region {i} ('{}'): body {b}, but this fit takes one rigid part (body 0)",
-                    r.name
-                ));
-            }
-            let cuboid = r
-                .cuboid(cad_box)
-                .map_err(|m| format!("region '{}': {m}", r.name))?;
-            let frame = r.frame()?;
-            for e in &r.effects {
-                let mut s = EffectSpec::on(e, &cuboid);
-                s.frame = frame;
-                s.region = Some(r.name.clone());
-                s.body = r.body;
-                out.push(s);
-            }
-        }
-        Ok(out)
+    /// Reads and validates a regions file; errors name the file and the region.
+    pub fn load(path: &Path) -> Result<Regions, IoError> {
+        let text = std::fs::read_to_string(path).map_err(|e| IoError::io(path, e))?;
+        Self::parse(path, &text)
+    }
+
+    /// Parses regions JSON (`path` only names it in errors).
+    pub fn parse(path: &Path, text: &str) -> Result<Regions, IoError> {
+        let mut r: Regions = serde_json::from_str(text).map_err(|e| {
+            IoError::format(
+                path,
+                format!(
+                    "not a warpfit regions file: {e} (line {}, column {})",
+                    e.line(),
+                    e.column()
+                ),
+            )
+        })?;
+        r.validate().map_err(|m| IoError::format(path, m))?;
+        r.source = Some(path.to_path_buf());
+        Ok(r)
+    }
+
+    /// The JSON text of the file.
+    pub fn to_json(&self) -> String {
+        // a Vec of plain structs always serialises
+        serde_json::to_string_pretty(self).unwrap_or_default() + "\n"
+    }
+
+    /// Writes atomically.
+    pub fn write(&self, path: &Path) -> Result<(), IoError> {
+        crate::io::write_atomic(path, self.to_json().as_bytes())
+    }
+
+    /// How messages name the file.
+    pub fn source_name(&self) -> String {
+        self.source
+            .as_ref()
+            .map(|p| p.display().to_string())
+            .unwrap_or_else(|| "regions".into())
     }
 }
 
@@ -145,100 +217,83 @@ impl RegionsFile {
 mod tests {
     use super::*;
 
-    const EXAMPLE: &str = r#"{ "regions": [
-        { "name": "bar",   "min": [0, 0, 0],  "max": [95, 20, 8],  "effects": ["curling"] },
-        { "name": "tower", "min": [25, 0, 8], "max": [50, 20, 30], "effects": ["trapezoid"],
-          "frame": "turned" },
-        { "name": "part",  "effects": ["shrinkage"] }
-    ] }"#;
-
-    fn cad_box() -> Cuboid {
-        Cuboid::new([0.0; 3], [95.0, 20.0, 30.0]).unwrap()
+    fn parse(text: &str) -> Result<Regions, String> {
+        Regions::parse(Path::new("R.json"), text).map_err(|e| e.to_string())
     }
 
-    /// The example of INTERFACE.md: one spec per effect, on its cuboid (the bounding box
-    /// where none is given), in its frame, named after its region.
     #[test]
-    fn the_interface_example_gives_named_specs() {
-        let f = RegionsFile::parse(EXAMPLE).unwrap();
-        let s = f.effect_specs(&cad_box()).unwrap();
-        assert_eq!(s.len(), 3);
-        assert_eq!(s[0].effect, "curling");
-        assert_eq!(s[0].region.as_deref(), Some("bar"));
-        assert_eq!(s[0].cuboid.max, [95.0, 20.0, 8.0]);
-        assert_eq!(s[0].frame, Frame::Cad);
-        assert_eq!(s[1].cuboid.min, [25.0, 0.0, 8.0]);
-        assert_eq!(s[1].frame, Frame::TurnedZ90);
-        assert_eq!(s[2].cuboid, cad_box());
-        assert_eq!(s[2].region.as_deref(), Some("part"));
+    fn the_interface_example_parses_and_round_trips() {
+        let text = r#"{ "regions": [
+            { "name": "bar",   "min": [0, 0, 0],  "max": [95, 20, 8],  "effects": ["curling"] },
+            { "name": "tower", "min": [25, 0, 8], "max": [50, 20, 30], "effects": ["trapezoid"], "frame": "turned" },
+            { "name": "part",  "effects": ["shrinkage"] },
+            { "name": "cube",  "body": 2, "effects": ["pincushion"], "margin": 0 }
+        ] }"#;
+        let r = parse(text).unwrap();
+        assert_eq!(r.regions.len(), 4);
+        assert_eq!(r.regions[1].frame, RegionFrame::Turned);
+        assert_eq!(r.regions[1].frame.to_frame(), Frame::TurnedZ90);
+        assert_eq!(r.regions[3].body, Some(2));
+        assert_eq!(r.regions[3].margin, Some(0.0));
+        assert_eq!(r.regions[2].cuboid(), None);
+        assert_eq!(
+            r.regions[0].cuboid(),
+            Some(Cuboid {
+                min: [0.0; 3],
+                max: [95.0, 20.0, 8.0]
+            })
+        );
+        let again = parse(&r.to_json()).unwrap();
+        assert_eq!(again.regions, r.regions);
     }
 
-    /// Each mistake is an error that says which region and what is wrong.
     #[test]
-    fn bad_files_are_rejected_with_the_region_named() {
+    fn errors_name_the_file_and_the_region() {
         let cases = [
-            (r#"{"regions": []}"#, "empty"),
+            (r#"{"regions": []}"#, "lists no regions"),
             (
-                r#"{"regions": [{"name": "a", "effects": []}]}"#,
-                "'a'): no effects",
+                r#"{"regions": [{"name": "a", "min": [0,0,0], "effects": ["curling"]}]}"#,
+                "region 1 ('a'): has `min` but no `max`",
+            ),
+            (
+                r#"{"regions": [{"name": "a", "min": [0,0,5], "max": [1,1,5], "effects": ["curling"]}]}"#,
+                "region 1 ('a'): is empty along Z",
             ),
             (
                 r#"{"regions": [{"name": "a", "effects": ["curl"]}]}"#,
-                "curl",
+                "region 1 ('a'): effect 1: unknown effect 'curl'",
+            ),
+            (
+                r#"{"regions": [{"name": "a", "effects": []}]}"#,
+                "lists no effects",
             ),
             (
                 r#"{"regions": [{"name": "a", "effects": ["curling", "curling"]}]}"#,
-                "'curling' is listed twice",
+                "lists the effect 'curling' twice",
             ),
             (
-                r#"{"regions": [{"name": "a", "effects": ["curling"]}, {"name": "a", "effects": ["trapezoid"]}]}"#,
-                "used twice",
+                r#"{"regions": [{"name": "a", "effects": ["curling"]}, {"name": "a", "effects": ["shrinkage"]}]}"#,
+                "region 2 ('a'): the name is used twice",
             ),
             (
-                r#"{"regions": [{"name": "a", "min": [0,0,0], "effects": ["curling"]}]}"#,
-                "both 'min' and 'max'",
+                r#"{"regions": [{"name": " ", "effects": ["curling"]}]}"#,
+                "has an empty name",
             ),
             (
-                r#"{"regions": [{"name": "a", "min": [0,0,0], "max": [1,0,1], "effects": ["curling"]}]}"#,
-                "'a')",
+                r#"{"regions": [{"name": "a", "effects": ["curling"], "margin": -1}]}"#,
+                "margin -1",
             ),
             (
-                r#"{"regions": [{"name": "a", "frame": "sideways", "effects": ["curling"]}]}"#,
-                "sideways",
+                r#"{"regions": [{"name": "a", "effects": ["curling"], "frame": "sideways"}]}"#,
+                "not a warpfit regions file",
             ),
-            (
-                r#"{"regions": [{"name": "", "effects": ["curling"]}]}"#,
-                "name is empty",
-            ),
-            (r#"{"regions": [{"nom": "a"}]}"#, "not a regions file"),
-            ("", "not a regions file"),
+            (r#"{"regions": [{"name": "a""#, "line 1"),
         ];
         for (text, want) in cases {
-            let e = RegionsFile::parse(text).unwrap_err();
+            let e = parse(text).unwrap_err();
+            assert!(e.starts_with("R.json: "), "{e}");
             assert!(e.contains(want), "{text}: {e}");
+            assert!(!e.contains('\n'), "{e}");
         }
-        let other_body = RegionsFile::parse(
-            r#"{"regions": [{"name": "c", "body": 2, "effects": ["pincushion"]}]}"#,
-        )
-        .unwrap();
-        let e = other_body.effect_specs(&cad_box()).unwrap_err();
-        assert!(e.contains("body 2"), "{e}");
-    }
-
-    /// Reading names the file.
-    #[test]
-    fn read_errors_name_the_file() {
-        let dir = std::env::temp_dir().join(format!("warpfit-regions-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let p = dir.join("bad.json");
-        std::fs::write(&p, "{").unwrap();
-        let e = RegionsFile::read(&p).unwrap_err().to_string();
-        assert!(
-            e.contains("bad.json") && e.contains("not a regions file"),
-            "{e}"
-        );
-        std::fs::write(&p, EXAMPLE).unwrap();
-        assert_eq!(RegionsFile::read(&p).unwrap().regions.len(), 3);
-        std::fs::remove_dir_all(&dir).ok();
     }
 }
