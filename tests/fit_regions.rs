@@ -206,6 +206,136 @@ fn an_unseen_down_skin_nulls_the_bars_h1_only() {
     );
 }
 
+/// The bar with the tower and a second trapezoid on the tower in the turned frame of
+/// EFFECTS.md §2 (its end faces are the tower's ±Y faces), with curling on the bar.
+const TURNED: &str = r#"{ "regions": [
+    { "name": "bar",     "min": [0, 0, 0],  "max": [95, 20, 8],  "effects": ["curling"] },
+    { "name": "tower",   "min": [25, 0, 8], "max": [50, 20, 30], "effects": ["trapezoid"] },
+    { "name": "tower_y", "min": [25, 0, 8], "max": [50, 20, 30], "effects": ["trapezoid"],
+      "frame": "turned" }
+] }"#;
+
+/// Every fitted parameter within the tolerances of issue 3 of its truth, except those listed
+/// in `nulls` (effect index, parameter), which must be null with a reason.
+fn check_by_region(
+    fit: &warpfit::fitting::Fit,
+    truth: &Recipe,
+    nulls: &[(usize, &str)],
+) -> Result<String, String> {
+    let mut report = String::new();
+    let mut failed = false;
+    for (k, (fe, te)) in fit.effects.iter().zip(&truth.items).enumerate() {
+        let region = fe.region_name.as_deref().unwrap_or("-");
+        for (m, spec) in fe.instance.effect().params().iter().enumerate() {
+            let (v, t) = (fe.instance.params()[m], te.instance.params()[m]);
+            let null = fe.null_reason[m].is_some();
+            let ok = if nulls.contains(&(k, spec.name)) {
+                null
+            } else {
+                let tol = common::tolerance(fe.instance.effect().name(), spec.name, spec.kind);
+                !null && (v - t).abs() <= tol
+            };
+            failed |= !ok;
+            report.push_str(&format!(
+                "{region}: {}.{} truth {t:.5} fitted {} {}{}\n",
+                fe.instance.effect().name(),
+                spec.name,
+                if null {
+                    "null".into()
+                } else {
+                    format!("{v:.5}")
+                },
+                fe.null_reason[m].as_deref().unwrap_or(""),
+                if ok { "" } else { "   <-- FAIL" }
+            ));
+        }
+    }
+    if failed {
+        Err(report)
+    } else {
+        Ok(report)
+    }
+}
+
+/// The two table views of the bar with the tower (upright, upside down), registrations to
+/// be found by the fit.
+fn two_views(
+    cad: &TriMesh,
+    truth: &Recipe,
+    seed: u64,
+) -> (Vec<View>, Vec<warpfit::geometry::Isometry3>) {
+    let mut views: Vec<View> = [
+        pose(131.0, [1.2, -0.5], [-110.0, 30.0, 3.0], false),
+        pose(-55.0, [-0.7, 0.4], [50.0, -80.0, 1.0], true),
+    ]
+    .into_iter()
+    .enumerate()
+    .map(|(i, p)| scan(cad, truth, p, seed + i as u64))
+    .collect();
+    let poses = views
+        .iter_mut()
+        .map(|v| v.initial.take().unwrap())
+        .collect();
+    (views, poses)
+}
+
+/// A region in the turned frame: with both views whole, the turned trapezoid on the tower
+/// (its end faces the tower's ±Y faces) is fitted beside the CAD-frame one and the bar's
+/// curling; with the tower's ±Y faces cropped out of both views, its `b` and `h` are null
+/// with reasons that name those faces of its region, while the other regions stay fitted.
+#[test]
+fn a_turned_region_is_fitted_where_seen_and_null_where_its_faces_are_not() {
+    const SEED: u64 = 101;
+    let cad = bar_with_tower();
+    let specs = specs_of(TURNED, &cad);
+    assert_eq!(specs[2].frame, Frame::TurnedZ90);
+    let truth = planted(
+        &specs,
+        &[vec![27.5, 0.42, 0.245], vec![0.12, 6.0], vec![0.09, 5.0]],
+    );
+    let (views, poses) = two_views(&cad, &truth, SEED);
+    let fit = fit_effects(&cad, &views, &specs, &FitOptions::default(), &NoProgress).unwrap();
+    let report = check_by_region(&fit, &truth, &[]).unwrap_or_else(|r| panic!("whole views:\n{r}"));
+    eprintln!("whole views:\n{report}");
+    for (vf, t) in fit.views.iter().zip(&poses) {
+        let (e, turned) = common::corner_error(&cad.bounding_box(), &vf.scan_to_cad, t);
+        assert!(
+            e <= 0.02 && !turned,
+            "corner error {e} turned {turned}\n{report}"
+        );
+    }
+
+    // a crop: no point of the tower's ±Y faces, nor of the bar's in the margin (2 mm) of
+    // the tower's region, where its effects still act
+    let cropped: Vec<View> = views
+        .iter()
+        .zip(&poses)
+        .map(|(v, t)| View {
+            points: v
+                .points
+                .iter()
+                .filter(|p| {
+                    let q = t * *p;
+                    !((q.y < 1.0 || q.y > 19.0) && q.z > 5.5 && q.x > 22.0 && q.x < 53.0)
+                })
+                .copied()
+                .collect(),
+            ..v.clone()
+        })
+        .collect();
+    let fit = fit_effects(&cad, &cropped, &specs, &FitOptions::default(), &NoProgress).unwrap();
+    let report = check_by_region(&fit, &truth, &[(2, "b"), (2, "h")])
+        .unwrap_or_else(|r| panic!("cropped views:\n{r}"));
+    eprintln!("cropped views:\n{report}");
+    for reason in fit.effects[2].null_reason.iter().flatten() {
+        // the region's down skin lies on the bar, inside the part: not asked for
+        assert!(
+            reason.contains("did not see the −Y side face, +Y side face;"),
+            "{reason}\n{report}"
+        );
+    }
+}
+
 fn warpfit(args: &[&str]) -> std::process::Output {
     std::process::Command::new(env!("CARGO_BIN_EXE_warpfit"))
         .args(args)
@@ -213,19 +343,54 @@ fn warpfit(args: &[&str]) -> std::process::Output {
         .unwrap()
 }
 
-/// `warpfit fit --regions` end to end: the fit file names each effect's region and carries
-/// the planted parameters; a bad regions file, or `--regions` with `--effects`, is a one-line
-/// error naming the file (or the clash) and nothing is written.
+fn ok(args: &[&str]) -> String {
+    let res = warpfit(args);
+    assert!(
+        res.status.success(),
+        "warpfit {}: {}",
+        args.join(" "),
+        String::from_utf8_lossy(&res.stderr)
+    );
+    String::from_utf8_lossy(&res.stdout).into_owned()
+}
+
+/// The command-line round trip of a regions file: `warpfit part` and `warpfit regions --cad`
+/// propose it, the user edits it (drops the body's shrinkage and the block's pincushion),
+/// `fit --regions` reads it as written and names each effect after its region in the fit
+/// file, with the planted parameters, and `compensate` takes that fit as a composite recipe
+/// (per-region prediction, closed output). A bad regions file, or `--regions` with
+/// `--effects`, is a one-line error naming the file (or the clash) and nothing is written.
 #[test]
-fn cli_fit_with_a_regions_file() {
-    let dir = std::env::temp_dir().join(format!("warpfit-fit-regions-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let cad = bar_with_tower();
-    let stl = dir.join("bar-tower.stl");
-    warpfit::io::write_stl(&stl, &cad).unwrap();
-    let regions = dir.join("regions.json");
-    std::fs::write(&regions, REGIONS).unwrap();
-    let specs = specs_of(REGIONS, &cad);
+fn cli_regions_fit_compensate_round_trip() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = |n: &str| dir.path().join(n).display().to_string();
+    ok(&["part", "bar-with-tower", "-o", &d("part.stl")]);
+    ok(&[
+        "regions",
+        "--cad",
+        &d("part.stl"),
+        "-o",
+        &d("proposed.json"),
+        "--no-plot",
+    ]);
+    // the user's edit: curling on the bar, the trapezoid alone on the block
+    let mut r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d("proposed.json")).unwrap()).unwrap();
+    let list = r["regions"].as_array_mut().unwrap();
+    list.retain(|x| x["name"] != "part");
+    let names: Vec<_> = list
+        .iter()
+        .map(|x| x["name"].as_str().unwrap().to_string())
+        .collect();
+    assert_eq!(names, ["bar1", "block1"], "{r}");
+    list[1]["effects"] = serde_json::json!(["trapezoid"]);
+    std::fs::write(d("regions.json"), serde_json::to_string_pretty(&r).unwrap()).unwrap();
+
+    let cad = warpfit::io::read_mesh(std::path::Path::new(&d("part.stl")))
+        .unwrap()
+        .mesh;
+    let regions = Regions::load(std::path::Path::new(&d("regions.json"))).unwrap();
+    let specs = warpfit::fitting::spec::on_regions(&regions.resolve(&cad).unwrap());
     let truth = truth_on(&specs);
     let mut scans = Vec::new();
     for (i, p) in [
@@ -236,60 +401,61 @@ fn cli_fit_with_a_regions_file() {
     .enumerate()
     {
         let v = scan(&cad, &truth, p, 91 + i as u64);
-        let path = dir.join(format!("view{i}.ply"));
-        warpfit::io::write_ply(&path, &v.points, true).unwrap();
-        scans.push(path.display().to_string());
+        let path = d(&format!("view{i}.ply"));
+        warpfit::io::write_ply(std::path::Path::new(&path), &v.points, true).unwrap();
+        scans.push(path);
     }
-    let out = dir.join("fit.json");
-    let (s, r, o) = (
-        stl.display().to_string(),
-        regions.display().to_string(),
-        out.display().to_string(),
-    );
+    let (stl, fit) = (d("part.stl"), d("fit.json"));
     let base = [
         "fit",
         "--cad",
-        &s,
+        &stl,
         "--scan",
         &scans[0],
         "--scan",
         &scans[1],
         "-o",
-        &o,
+        &fit,
         "--no-plots",
         "-q",
     ];
 
-    let bad = dir.join("bad-regions.json");
     std::fs::write(
-        &bad,
+        d("bad-regions.json"),
         r#"{"regions": [{"name": "bar", "effects": ["curl"]}]}"#,
     )
     .unwrap();
-    let b = bad.display().to_string();
-    let res = warpfit(&[&base[..], &["--regions", &b]].concat());
+    let res = warpfit(&[&base[..], &["--regions", &d("bad-regions.json")]].concat());
     let err = String::from_utf8_lossy(&res.stderr);
     assert!(
-        !res.status.success() && err.contains("bad-regions.json") && err.contains("curl"),
+        !res.status.success()
+            && err.contains("bad-regions.json")
+            && err.contains("'bar'")
+            && err.contains("curl")
+            && err.trim().lines().count() == 1,
         "{err}"
     );
-    assert!(!out.exists());
-    let res = warpfit(&[&base[..], &["--regions", &r, "--effects", "curling"]].concat());
+    assert!(!std::path::Path::new(&fit).exists());
+    let res = warpfit(
+        &[
+            &base[..],
+            &["--regions", &d("regions.json"), "--effects", "curling"],
+        ]
+        .concat(),
+    );
     assert!(!res.status.success());
     assert!(String::from_utf8_lossy(&res.stderr).contains("--effects"));
 
-    let res = warpfit(&[&base[..], &["--regions", &r]].concat());
-    assert!(
-        res.status.success(),
-        "{}",
-        String::from_utf8_lossy(&res.stderr)
-    );
-    let file = warpfit::fitfile::FitFile::read(&out).unwrap();
-    let names: Vec<_> = file.effects.iter().map(|e| e.name.as_deref()).collect();
-    assert_eq!(names, [Some("bar"), Some("tower")]);
-    let text = std::fs::read_to_string(&out).unwrap();
-    assert!(text.contains("\"name\": \"tower\""), "{text}");
+    ok(&[&base[..], &["--regions", &d("regions.json")]].concat());
+    let file = warpfit::fitfile::FitFile::read(std::path::Path::new(&fit)).unwrap();
+    let names: Vec<_> = file
+        .effects
+        .iter()
+        .map(|e| (e.name.as_deref(), e.body))
+        .collect();
+    assert_eq!(names, [(Some("bar1"), Some(0)), (Some("block1"), Some(0))]);
     for (rec, t) in file.effects.iter().zip(&truth.items) {
+        assert_eq!(&rec.region, t.instance.region());
         for (spec, tv) in t.instance.effect().params().iter().zip(t.instance.params()) {
             let v = rec.params[spec.name].unwrap();
             let tol = common::tolerance(&rec.effect, spec.name, spec.kind);
@@ -301,5 +467,27 @@ fn cli_fit_with_a_regions_file() {
             );
         }
     }
-    std::fs::remove_dir_all(&dir).ok();
+
+    let out = ok(&[
+        "compensate",
+        "--cad",
+        &stl,
+        "--fit",
+        &fit,
+        "-o",
+        &d("out.stl"),
+    ]);
+    assert!(
+        out.contains("region bar1 (curling)") && out.contains("region block1 (trapezoid)"),
+        "{out}"
+    );
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d("out.report.json")).unwrap()).unwrap();
+    assert_eq!(report["closed"]["output"], true, "{report}");
+    let per = report["predicted"]["regions"].as_array().unwrap();
+    assert_eq!(per.len(), 2, "{report}");
+    let mesh = warpfit::io::read_mesh(std::path::Path::new(&d("out.stl")))
+        .unwrap()
+        .mesh;
+    assert!(mesh.is_closed());
 }

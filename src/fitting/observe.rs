@@ -262,6 +262,32 @@ fn freeze(eng: &mut Engine, e: usize, m: usize) -> Result<(), FitError> {
     Ok(())
 }
 
+/// Which of the six faces of `region` (−X, +X, −Y, +Y, −Z, +Z, CAD frame) could be scanned:
+/// not those whose probe grid lies wholly inside the solid, more than 0.5 mm deep. A
+/// region's face inside the part (a tower's down skin on the bar it stands on) is no face a
+/// scan could see, so a reason must not ask for it.
+fn region_faces(eng: &Engine, region: &crate::geometry::Cuboid) -> [bool; 6] {
+    const N: usize = 7;
+    let mut out = [false; 6];
+    for (f, has) in out.iter_mut().enumerate() {
+        let (a, low) = (f / 2, f % 2 == 0);
+        let (b, c) = ((a + 1) % 3, (a + 2) % 3);
+        let at = |k: usize, i: usize| {
+            let t = (k as f64 + 0.5) / N as f64;
+            region.min[i] + t * (region.max[i] - region.min[i])
+        };
+        *has = (0..N * N).any(|k| {
+            let mut p = crate::geometry::Point3::origin();
+            p[a] = if low { region.min[a] } else { region.max[a] };
+            p[b] = at(k / N, b);
+            p[c] = at(k % N, c);
+            let d = eng.target.closest(&p).signed_distance;
+            d.is_nan() || d >= -0.5
+        });
+    }
+    out
+}
+
 /// Why parameter `m` of effect `e` is not determined, with advice.
 fn null_reason(
     eng: &Engine,
@@ -294,11 +320,13 @@ fn null_reason(
         "top face (+Z)",
     ];
     let total: usize = faces.iter().sum();
+    let present = region_faces(eng, inst.region());
     let unseen: Vec<&str> = faces
         .iter()
         .zip(names)
-        .filter(|(n, _)| (**n as f64) < 0.002 * total as f64)
-        .map(|(_, s)| s)
+        .zip(present)
+        .filter(|((n, _), has)| *has && (**n as f64) < 0.002 * total as f64)
+        .map(|((_, s), _)| s)
         .collect();
     let what = match support {
         Some(n) if n < min_support => format!(
