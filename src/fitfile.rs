@@ -213,6 +213,23 @@ pub struct ViewRecord {
     pub rms: Option<f64>,
 }
 
+/// One body of a build job's fit file (INTERFACE.md): its index and bounding box (CAD frame,
+/// mm), its own registration (that of its first view) and views, its effects and residual.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BodyRecord {
+    pub index: usize,
+    pub bounds: Cuboid,
+    pub registration: Registration,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub views: Vec<ViewRecord>,
+    pub effects: Vec<EffectRecord>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub residual: Option<ResidualSummary>,
+    /// The body's solver, correlation, coverage and left-out records, as a fit file has them.
+    #[serde(default, skip_serializing_if = "IndexMap::is_empty", flatten)]
+    pub extra: IndexMap<String, serde_json::Value>,
+}
+
 /// A fit file (INTERFACE.md). Keys beyond the normative ones are the project's own.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct FitFile {
@@ -225,6 +242,10 @@ pub struct FitFile {
     pub effects: Vec<EffectRecord>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub residual: Option<ResidualSummary>,
+    /// With several bodies (a build job): one record per body, in body order (INTERFACE.md);
+    /// the top-level `effects` then list every body's effects.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub bodies: Vec<BodyRecord>,
     /// Process factors of the print (material, binder_entry_pct, orientation_deg, scale, …).
     #[serde(default, skip_serializing_if = "IndexMap::is_empty")]
     pub factors: IndexMap<String, serde_json::Value>,
@@ -245,6 +266,7 @@ impl FitFile {
             views: vec![],
             effects,
             residual: None,
+            bodies: vec![],
             factors: IndexMap::new(),
             extra: IndexMap::new(),
         }

@@ -9,7 +9,7 @@ use anyhow::Context;
 use indexmap::IndexMap;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use warpfit::fitfile::FitFile;
-use warpfit::fitting::{self, FitOptions, View};
+use warpfit::fitting::{self, bodies::BodiesFit, FitOptions, View};
 use warpfit::plot::scene::write_scene_plot;
 use warpfit::segment::{BodySize, SegmentOptions};
 
@@ -36,6 +36,8 @@ pub struct Args {
     effects: Vec<String>,
     /// A regions file (JSON, INTERFACE.md "Regions"): effects on sub-cuboids of the part,
     /// fitted jointly, each named after its region in the fit file. Instead of --effects.
+    /// With a CAD of several bodies (a build job), each body is found in the scans,
+    /// registered and fitted on its own; the fit file lists `bodies`.
     #[arg(long, conflicts_with = "effects")]
     regions: Option<PathBuf>,
     /// Output fit file (JSON).
@@ -121,16 +123,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         segment: (!args.keep_clutter).then(SegmentOptions::default),
         ..FitOptions::default()
     };
-    let specs = match &args.regions {
+    // a regions file places effects on regions, and a CAD of several bodies is a build job
+    // whose parts are found, registered and fitted each on its own
+    let job = match &args.regions {
         Some(path) => {
             let regions = warpfit::regions::Regions::load(path)?.resolve(&cad)?;
-            fitting::spec::on_regions(&regions)
+            fitting::bodies::fit_bodies(&cad, &views, &regions, &opts, &bar)?
         }
-        None => fitting::on_bounding_box(&args.effects, &cad.bounding_box()),
+        None => BodiesFit::single(
+            &cad,
+            fitting::fit(&cad, &views, &args.effects, &opts, &bar)?,
+        ),
     };
-    let fit = fitting::fit_effects(&cad, &views, &specs, &opts, &bar)?;
     bar.0.finish_and_clear();
-    let file = warpfit::report::fit_file(&fit, &args.cad.display().to_string(), factors);
+    let file = job.fit_file(&args.cad.display().to_string(), factors);
     file.write(&args.output)?;
     if !args.no_plots {
         let dir = args.plots.clone().unwrap_or_else(|| {
@@ -144,11 +150,25 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .file_stem()
             .map(|s| s.to_string_lossy().to_string())
             .unwrap_or_else(|| "fit".into());
-        let mut written = warpfit::plot::fit::write_fit_plots(&fit, &cad, &dir, &stem)?;
+        let mut written = Vec::new();
+        for b in &job.bodies {
+            let name = match job.bodies.len() {
+                1 => stem.clone(),
+                _ => format!("{stem}_body{}", b.index),
+            };
+            written.extend(warpfit::plot::fit::write_fit_plots(
+                &b.fit, &b.mesh, &dir, &name,
+            )?);
+        }
+        let sizes: Vec<BodySize> = job
+            .bodies
+            .iter()
+            .map(|b| BodySize::of_mesh(&b.mesh))
+            .collect();
         // the scene of each view that lost points to clutter: its segmentation again (the
         // same points give the same result)
         if let Some(seg_opts) = &opts.segment {
-            for (i, (view, vf)) in views.iter().zip(&fit.views).enumerate() {
+            for (i, (view, vf)) in views.iter().zip(&job.bodies[0].fit.views).enumerate() {
                 if vf.left_out.is_empty() {
                     continue;
                 }
@@ -158,7 +178,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     .filter(|p| p.iter().all(|c| c.is_finite()))
                     .copied()
                     .collect();
-                let seg = warpfit::segment::segment(&finite, &[BodySize::of_mesh(&cad)], seg_opts)?;
+                let seg = warpfit::segment::segment(&finite, &sizes, seg_opts)?;
                 let path = dir.join(format!("{stem}_scene{i}.png"));
                 let title = format!("{}: what was kept and left out", view.name);
                 write_scene_plot(&path, &finite, &seg, &title)?;
@@ -172,7 +192,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
     }
     if !args.quiet {
-        print!("{}", warpfit::report::summary(&fit, &args.output));
+        print!("{}", job.summary(&args.output));
     }
     Ok(())
 }

@@ -22,6 +22,7 @@
 //! What to fit is a list of [`EffectSpec`]s (an effect on a cuboid of the CAD frame); [`fit`]
 //! takes effect names and places each on the CAD's bounding box.
 
+pub mod bodies;
 pub mod coarse;
 pub mod condition;
 pub mod edges;
@@ -75,6 +76,14 @@ pub enum FitError {
     DuplicateEffect(String),
     #[error("effect '{effect}' is listed twice on region '{region}'")]
     DuplicateEffectOnRegion { effect: String, region: String },
+    #[error("body {body}: {source}")]
+    Body {
+        body: usize,
+        #[source]
+        source: Box<FitError>,
+    },
+    #[error("{0}")]
+    Bodies(String),
     #[error("solver: {0}")]
     Solver(String),
     #[error("view {view}: only {inliers} of {points} points lie on the part after the fit ({pct:.1} %): the scan does not match the CAD (wrong part, or mostly outliers)")]
