@@ -174,9 +174,13 @@ fn a_build_job_of_three_loose_parts_is_fitted_body_by_body_and_compensated_as_on
         &d("regions.json"),
         "-o",
         &fit,
-        "--no-plots",
     ]);
     assert!(out.contains("body 2 ("), "{out}");
+    // each body's plots, and each scene with what was kept and left out
+    for k in 0..3 {
+        assert!(Path::new(&d(&format!("fit_body{k}.deviation.png"))).exists());
+    }
+    assert!(Path::new(&d("fit_scene1.png")).exists());
     let file = warpfit::fitfile::FitFile::read(Path::new(&fit)).unwrap();
 
     // the top level is one recipe for the job, in the regions file's order
@@ -287,7 +291,7 @@ fn a_job_without_a_region_for_every_body_or_without_segmentation_is_refused() {
     );
     let e = fit_bodies(
         &cad,
-        &[view.clone()],
+        std::slice::from_ref(&view),
         &two,
         &FitOptions::default(),
         &NoProgress,
@@ -303,7 +307,7 @@ fn a_job_without_a_region_for_every_body_or_without_segmentation_is_refused() {
         segment: None,
         ..FitOptions::default()
     };
-    let e = fit_bodies(&cad, &[view.clone()], &all, &off, &NoProgress).unwrap_err();
+    let e = fit_bodies(&cad, std::slice::from_ref(&view), &all, &off, &NoProgress).unwrap_err();
     assert!(e.to_string().contains("segmentation, which is off"), "{e}");
     let posed = View {
         initial: Some(Isometry3::identity()),

@@ -263,9 +263,10 @@ fn freeze(eng: &mut Engine, e: usize, m: usize) -> Result<(), FitError> {
 }
 
 /// Which of the six faces of `region` (−X, +X, −Y, +Y, −Z, +Z, CAD frame) could be scanned:
-/// not those whose probe grid lies wholly inside the solid, more than 0.5 mm deep. A
-/// region's face inside the part (a tower's down skin on the bar it stands on) is no face a
-/// scan could see, so a reason must not ask for it.
+/// not those of whose 7 × 7 probe grid four fifths lie inside the solid, more than 0.5 mm
+/// deep (the rest: the rim, where the face meets the part's surface). A region's face inside
+/// the part (a tower's down skin on the bar it stands on) is no face a scan could see, so a
+/// reason must not ask for it.
 fn region_faces(eng: &Engine, region: &crate::geometry::Cuboid) -> [bool; 6] {
     const N: usize = 7;
     let mut out = [false; 6];
@@ -276,7 +277,7 @@ fn region_faces(eng: &Engine, region: &crate::geometry::Cuboid) -> [bool; 6] {
             let t = (k as f64 + 0.5) / N as f64;
             region.min[i] + t * (region.max[i] - region.min[i])
         };
-        *has = (0..N * N).any(|k| {
+        let outside = (0..N * N).filter(|k| {
             let mut p = crate::geometry::Point3::origin();
             p[a] = if low { region.min[a] } else { region.max[a] };
             p[b] = at(k / N, b);
@@ -284,6 +285,7 @@ fn region_faces(eng: &Engine, region: &crate::geometry::Cuboid) -> [bool; 6] {
             let d = eng.target.closest(&p).signed_distance;
             d.is_nan() || d >= -0.5
         });
+        *has = 5 * outside.count() >= N * N;
     }
     out
 }
@@ -428,6 +430,25 @@ mod tests {
         freeze(&mut eng, 1, 0).unwrap();
         assert_eq!(eng.effects[1].params(), &[1e-6 * 5.0, 5.0]);
         assert_eq!(eng.free, vec![vec![true, true, false], vec![false, true]]);
+    }
+
+    /// The faces of a region a scan could see: all of the part's own box; none of a cuboid
+    /// deep inside it; of a cuboid in the bar's upper −X half, those on the bar's surface
+    /// (−X, ±Y, +Z) but not those inside it (+X at x = 40, −Z at z = 4).
+    #[test]
+    fn region_faces_inside_the_part_are_not_faces() {
+        let c = bar();
+        let eng = engine(&c, vec![], vec![], Isometry3::identity());
+        assert_eq!(region_faces(&eng, &c), [true; 6]);
+        let inner = crate::geometry::Cuboid::new([10.0, 5.0, 2.0], [80.0, 15.0, 6.0]).unwrap();
+        assert_eq!(region_faces(&eng, &inner), [false; 6]);
+        let upper = crate::geometry::Cuboid::new([0.0, 0.0, 4.0], [40.0, 20.0, 8.0]).unwrap();
+        assert_eq!(
+            region_faces(&eng, &upper),
+            [true, false, true, true, false, true]
+        );
+        // a region reaching beyond the part: its faces are outside, so scannable
+        assert_eq!(region_faces(&eng, &c.grown(3.0)), [true; 6]);
     }
 
     #[test]
