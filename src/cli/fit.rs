@@ -139,60 +139,72 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let file = job.fit_file(&args.cad.display().to_string(), factors);
     file.write(&args.output)?;
     if !args.no_plots {
-        let dir = args.plots.clone().unwrap_or_else(|| {
-            args.output
-                .parent()
-                .map(Path::to_path_buf)
-                .unwrap_or_default()
-        });
-        let stem = args
-            .output
-            .file_stem()
-            .map(|s| s.to_string_lossy().to_string())
-            .unwrap_or_else(|| "fit".into());
-        let mut written = Vec::new();
-        for b in &job.bodies {
-            let name = match job.bodies.len() {
-                1 => stem.clone(),
-                _ => format!("{stem}_body{}", b.index),
-            };
-            written.extend(warpfit::plot::fit::write_fit_plots(
-                &b.fit, &b.mesh, &dir, &name,
-            )?);
-        }
-        let sizes: Vec<BodySize> = job
-            .bodies
-            .iter()
-            .map(|b| BodySize::of_mesh(&b.mesh))
-            .collect();
-        // the scene of each view that lost points to clutter: its segmentation again (the
-        // same points give the same result)
-        if let Some(seg_opts) = &opts.segment {
-            for (i, (view, vf)) in views.iter().zip(&job.bodies[0].fit.views).enumerate() {
-                if vf.left_out.is_empty() {
-                    continue;
-                }
-                let finite: Vec<_> = view
-                    .points
-                    .iter()
-                    .filter(|p| p.iter().all(|c| c.is_finite()))
-                    .copied()
-                    .collect();
-                let seg = warpfit::segment::segment(&finite, &sizes, seg_opts)?;
-                let path = dir.join(format!("{stem}_scene{i}.png"));
-                let title = format!("{}: what was kept and left out", view.name);
-                write_scene_plot(&path, &finite, &seg, &title)?;
-                written.push(path);
-            }
-        }
-        if !args.quiet {
-            for w in written {
-                eprintln!("plot: {}", w.display());
-            }
-        }
+        write_plots(&args, &job, &views, opts.segment.as_ref())?;
     }
     if !args.quiet {
         print!("{}", job.summary(&args.output));
+    }
+    Ok(())
+}
+
+/// The plots of each body's fit (named after the body when the CAD has several) and of each
+/// view that lost points to clutter.
+fn write_plots(
+    args: &Args,
+    job: &BodiesFit,
+    views: &[View],
+    segment: Option<&SegmentOptions>,
+) -> anyhow::Result<()> {
+    let dir = args.plots.clone().unwrap_or_else(|| {
+        args.output
+            .parent()
+            .map(Path::to_path_buf)
+            .unwrap_or_default()
+    });
+    let stem = args
+        .output
+        .file_stem()
+        .map(|s| s.to_string_lossy().to_string())
+        .unwrap_or_else(|| "fit".into());
+    let mut written = Vec::new();
+    for b in &job.bodies {
+        let name = match job.bodies.len() {
+            1 => stem.clone(),
+            _ => format!("{stem}_body{}", b.index),
+        };
+        written.extend(warpfit::plot::fit::write_fit_plots(
+            &b.fit, &b.mesh, &dir, &name,
+        )?);
+    }
+    let sizes: Vec<BodySize> = job
+        .bodies
+        .iter()
+        .map(|b| BodySize::of_mesh(&b.mesh))
+        .collect();
+    // the scene of each view that lost points to clutter: its segmentation again (the
+    // same points give the same result)
+    if let Some(seg_opts) = segment {
+        for (i, (view, vf)) in views.iter().zip(&job.bodies[0].fit.views).enumerate() {
+            if vf.left_out.is_empty() {
+                continue;
+            }
+            let finite: Vec<_> = view
+                .points
+                .iter()
+                .filter(|p| p.iter().all(|c| c.is_finite()))
+                .copied()
+                .collect();
+            let seg = warpfit::segment::segment(&finite, &sizes, seg_opts)?;
+            let path = dir.join(format!("{stem}_scene{i}.png"));
+            let title = format!("{}: what was kept and left out", view.name);
+            write_scene_plot(&path, &finite, &seg, &title)?;
+            written.push(path);
+        }
+    }
+    if !args.quiet {
+        for w in written {
+            eprintln!("plot: {}", w.display());
+        }
     }
     Ok(())
 }
