@@ -192,6 +192,31 @@ fn a_build_job_of_three_loose_parts_is_fitted_body_by_body_and_compensated_as_on
     assert_eq!(names, [("bar", 0), ("box", 1), ("block", 2)]);
     assert_eq!(file.bodies.len(), 3);
     assert_eq!(file.registration, file.bodies[0].registration);
+    assert_eq!(file.views, file.bodies[0].views);
+    // the residual over all bodies: counts summed, the RMS over all inliers between theirs
+    let (all, each): (_, Vec<_>) = (
+        file.residual.clone().unwrap(),
+        file.bodies
+            .iter()
+            .map(|b| b.residual.clone().unwrap())
+            .collect(),
+    );
+    assert_eq!(all.n_points, each.iter().map(|r| r.n_points).sum::<usize>());
+    assert_eq!(
+        all.n_inliers,
+        each.iter().map(|r| r.n_inliers).sum::<usize>()
+    );
+    let want = (each
+        .iter()
+        .map(|r| r.rms * r.rms * r.n_inliers as f64)
+        .sum::<f64>()
+        / all.n_inliers as f64)
+        .sqrt();
+    assert!(
+        (all.rms - want).abs() <= 1e-12 * want,
+        "{} vs {want}",
+        all.rms
+    );
     let mut report = String::new();
     let mut failed = false;
     for (k, ((cb, effect, truth), body)) in job().iter().zip(&file.bodies).enumerate() {

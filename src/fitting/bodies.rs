@@ -358,3 +358,30 @@ fn joint_residual(bodies: &[BodyFit]) -> ResidualSummary {
         rms_before: Some(mean_sq(&|f| f.rms_rigid)),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::progress::Counter;
+
+    /// Each body's fit advances its own slice of the bar: whatever length it sets, its end
+    /// is `SLICE` steps on, and overshooting its length moves nothing further.
+    #[test]
+    fn a_body_advances_its_slice_of_the_bar() {
+        let bar = Counter::new();
+        bar.set_length(2 * SLICE);
+        for len in [7u64, 1234] {
+            let s = Slice {
+                inner: &bar,
+                len: 1.into(),
+                done: 0.into(),
+            };
+            s.set_length(len);
+            for _ in 0..len + 5 {
+                s.inc(1);
+            }
+        }
+        assert_eq!(bar.position(), 2 * SLICE);
+        assert_eq!(bar.fraction(), 1.0);
+    }
+}
