@@ -157,28 +157,19 @@ fn check_job<'a>(
 ) -> Result<&'a SegmentOptions, FitError> {
     for b in found {
         if !specs.iter().any(|s| s.body == Some(b.index)) {
-            let (lo, hi) = (b.bounds.min, b.bounds.max);
-            return Err(FitError::Bodies(format!(
-                "the CAD has {} bodies and body {} ([{:.1}, {:.1}, {:.1}]–[{:.1}, {:.1}, {:.1}] mm) has no region: give it one (`\"body\": {}` and its effects)",
-                found.len(),
-                b.index,
-                lo[0], lo[1], lo[2], hi[0], hi[1], hi[2],
-                b.index
-            )));
+            return Err(FitError::BodyWithoutRegion {
+                bodies: found.len(),
+                body: b.index,
+                bounds: crate::regions::resolve::describe(&b.bounds),
+            });
         }
     }
     if views.iter().any(|v| v.initial.is_some()) {
-        return Err(FitError::Bodies(format!(
-            "the CAD has {} bodies, each lying in its own pose: an initial registration of the views does not apply (each body's is searched)",
-            found.len()
-        )));
+        return Err(FitError::BodiesWithInitialPose(found.len()));
     }
-    opts.segment.as_ref().ok_or_else(|| {
-        FitError::Bodies(format!(
-            "the CAD has {} bodies: each is found in the scan by the segmentation, which is off (do not keep the clutter)",
-            found.len()
-        ))
-    })
+    opts.segment
+        .as_ref()
+        .ok_or(FitError::BodiesNeedSegmentation(found.len()))
 }
 
 /// A view split into the bodies' points, with what was left out.
@@ -235,11 +226,10 @@ fn split_view(
         })?;
     if seg.unchanged {
         // nothing to separate: the bodies' points cannot be told apart
-        return Err(FitError::Bodies(format!(
-            "view {}: the segmentation found no separate cluster for each of the {} bodies",
-            view.name,
-            sizes.len()
-        )));
+        return Err(FitError::BodiesNotSeparated {
+            view: view.name.clone(),
+            bodies: sizes.len(),
+        });
     }
     let points = (0..sizes.len())
         .map(|b| seg.body_points(&finite, b))

@@ -82,8 +82,21 @@ pub enum FitError {
         #[source]
         source: Box<FitError>,
     },
-    #[error("{0}")]
-    Bodies(String),
+    #[error("the CAD has {bodies} bodies and body {body} ({bounds}) has no region: give it one (`\"body\": {body}` and its effects)")]
+    BodyWithoutRegion {
+        bodies: usize,
+        body: usize,
+        /// Its bounding box, `[min]–[max]` mm.
+        bounds: String,
+    },
+    #[error("the CAD has {0} bodies, each found in the scan by the segmentation, which is off (do not keep the clutter)")]
+    BodiesNeedSegmentation(usize),
+    #[error("the CAD has {0} bodies, each lying in its own pose: an initial registration of the views does not apply (each body's is searched)")]
+    BodiesWithInitialPose(usize),
+    #[error(
+        "view {view}: the segmentation found no separate cluster for each of the {bodies} bodies"
+    )]
+    BodiesNotSeparated { view: String, bodies: usize },
     #[error("solver: {0}")]
     Solver(String),
     #[error("view {view}: only {inliers} of {points} points lie on the part after the fit ({pct:.1} %): the scan does not match the CAD (wrong part, or mostly outliers)")]
