@@ -15,7 +15,7 @@ use warpfit::compensation::plan::{read_fits, FactorSource, Plan};
 use warpfit::compensation::plot::plot_profile;
 use warpfit::compensation::predict::Prediction;
 use warpfit::compensation::{
-    check_regions, compensate, parse_factor_list, plan, predict, predict_regions,
+    blend_plan, check_regions, compensate, parse_factor_list, plan, predict, predict_regions,
     CompensateOptions, Compensated, CompensationError, Method, PlanOptions, PredictOptions,
     DEFAULT_MAX_TRIANGLES, DEFAULT_TOLERANCE,
 };
@@ -73,13 +73,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let read = warpfit::io::read_mesh(&args.cad)?;
     let fits = read_fits(&args.fits)?;
     let regions = check_regions(&read.mesh, &fits)?;
-    let plan = plan(
-        &fits,
-        &PlanOptions {
-            factors,
-            drop: args.drop.clone(),
-        },
-    )?;
+    let plan = blend_plan(
+        &read.mesh,
+        plan(
+            &fits,
+            &PlanOptions {
+                factors,
+                drop: args.drop.clone(),
+            },
+        )?,
+    );
     let opts = CompensateOptions {
         method: args.method,
         tolerance: args.tolerance,

@@ -9,11 +9,16 @@
 //!   print (the same simulated print as [`super::predict`]: area-systematic samples of the
 //!   refined nominal surface, printed through the forward model) over the samples whose
 //!   nominal point lies in each region's cuboid.
+//! - [`blend_plan`]: both recipes of a plan blended into the CAD's material
+//!   ([`crate::effects::blend`]: where an effect's margin reaches into a neighbouring
+//!   feature, its field fades out over the margin), so that the warped and the compensated
+//!   composite stay whole.
 
 use std::path::PathBuf;
 
 use rayon::prelude::*;
 
+use super::plan::Plan;
 use super::predict::{sub_centroids, DeviationStats, PredictOptions};
 use super::{Compensated, CompensationError};
 use crate::distance::MeshDistance;
@@ -23,7 +28,15 @@ use crate::geometry::{Cuboid, Point3};
 use crate::mesh::TriMesh;
 use crate::recipe::Recipe;
 use crate::regions::resolve::{describe, holding_body, overreach};
-use crate::regions::{bodies, REGION_TOLERANCE};
+use crate::regions::{blend_recipe, bodies, REGION_TOLERANCE};
+
+/// `plan` with its compensation and forward recipes blended into the material of `cad`
+/// ([`blend_recipe`]; a part of one feature is unchanged).
+pub fn blend_plan(cad: &TriMesh, mut plan: Plan) -> Plan {
+    plan.compensation = blend_recipe(cad, &plan.compensation);
+    plan.forward = blend_recipe(cad, &plan.forward);
+    plan
+}
 
 /// A region of the compensated part: its name and cuboid (CAD frame, mm).
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]

@@ -35,7 +35,7 @@ use crate::geometry::Point3;
 use crate::mesh::{MeshError, TriMesh};
 use crate::recipe::Recipe;
 
-pub use composite::{check_regions, predict_regions, NamedRegion, RegionPrediction};
+pub use composite::{blend_plan, check_regions, predict_regions, NamedRegion, RegionPrediction};
 pub use plan::{parse_factor_list, plan, Plan, PlanOptions, PlannedEffect, Uncompensated};
 pub use predict::{predict, Deviation, DeviationStats, PredictOptions, Prediction, ProfileBin};
 pub use refine::{refine, PointMap, RefineOptions, RefineStats, Refined};

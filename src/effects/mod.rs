@@ -12,12 +12,14 @@
 //! Adding an effect is adding one file that implements [`Effect`] and one line in
 //! [`catalogue`].
 
+pub mod blend;
 mod blocked_shrinkage;
 mod curling;
 mod pincushion;
 mod shrinkage;
 mod trapezoid;
 
+pub use blend::Blend;
 pub use blocked_shrinkage::BlockedShrinkage;
 pub use curling::Curling;
 pub use pincushion::Pincushion;
@@ -271,6 +273,8 @@ pub struct EffectInstance {
     /// it is non-zero: where none is, the field and all its parameter derivatives vanish
     /// (a curled bar's flat middle).
     active_cells: Vec<bool>,
+    /// Where the margin reaches into other material, the fade over it ([`blend`]).
+    blend: Option<std::sync::Arc<Blend>>,
 }
 
 impl EffectInstance {
@@ -313,12 +317,34 @@ impl EffectInstance {
             rates,
             applies: region.grown(margin),
             active_cells,
+            blend: None,
         })
     }
 
-    /// The same instance with other parameter values.
+    /// The same instance with other parameter values (and the same blend).
     pub fn with_params(&self, params: Vec<f64>) -> Result<Self, ModelError> {
-        Self::with_frame(self.effect, self.region, self.frame, self.margin, params)
+        let mut out = Self::with_frame(self.effect, self.region, self.frame, self.margin, params)?;
+        out.blend = self.blend.clone();
+        Ok(out)
+    }
+
+    /// The same instance fading out over its margin where that reaches into `material`
+    /// (boxes, CAD frame; [`blend`]); unchanged where no material outside the cuboid lies
+    /// within reach.
+    pub fn blended_into(mut self, material: &[Cuboid]) -> Self {
+        self.blend = Blend::new(&self.region, self.margin, material).map(std::sync::Arc::new);
+        self
+    }
+
+    /// The blend, if the instance has one.
+    pub fn blend(&self) -> Option<&Blend> {
+        self.blend.as_deref()
+    }
+
+    /// The blend's weight at `p` and its gradient (1 and 0 without a blend).
+    #[inline(always)]
+    fn weight(&self, p: &Point3) -> Option<(f64, Vector3)> {
+        self.blend.as_ref().map(|b| b.weight(&self.region, p))
     }
 
     pub fn effect(&self) -> &'static dyn Effect {
@@ -361,11 +387,18 @@ impl EffectInstance {
         }
         let q = self.frame.to_local(p);
         let b = self.ffd.bases();
-        crate::ffd::dispatch_orders!(
+        let u = crate::ffd::dispatch_orders!(
             [b[0].order(), b[1].order(), b[2].order()],
             self.rates_fixed(&q, rates),
             self.rates_any_order(&q, rates)
-        )
+        );
+        match self.weight(p) {
+            None => u,
+            Some((w, _)) => {
+                rates.iter_mut().for_each(|r| *r *= w);
+                u * w
+            }
+        }
     }
 
     /// Whether the knot cell whose first non-zero functions are `first` holds any
@@ -509,12 +542,16 @@ impl EffectInstance {
         }
         let q = self.frame.to_local(p);
         let (u, j) = self.ffd.displacement_and_jacobian(&q);
-        match self.frame {
+        let (u, j) = match self.frame {
             Frame::Cad => (u, j),
             _ => {
                 let r = self.frame.rotation();
                 (self.frame.to_cad(&u), r * j * r.transpose())
             }
+        };
+        match self.weight(p) {
+            None => (u, j),
+            Some((w, g)) => (u * w, j * w + u * g.transpose()),
         }
     }
 
@@ -531,8 +568,9 @@ impl EffectInstance {
             q.y.clamp(local.min[1], local.max[1]),
             q.z.clamp(local.min[2], local.max[2]),
         );
+        let w = self.weight(p).map_or(1.0, |(w, _)| w);
         closed_forms::field(self.effect.name(), &local, &self.params, &clamped)
-            .map(|u| self.frame.to_cad(&u))
+            .map(|u| self.frame.to_cad(&u) * w)
     }
 }
 
@@ -543,7 +581,11 @@ impl DisplacementField for EffectInstance {
             return Vector3::zeros();
         }
         let q = self.frame.to_local(p);
-        self.frame.to_cad(&self.ffd.displacement(&q))
+        let u = self.frame.to_cad(&self.ffd.displacement(&q));
+        match self.weight(p) {
+            None => u,
+            Some((w, _)) => u * w,
+        }
     }
 
     fn displacement_jacobian(&self, p: &Point3) -> Matrix3 {

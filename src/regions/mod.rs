@@ -8,16 +8,20 @@
 //! - [`decompose`]: a body built from axis-aligned boxes as those boxes, and its cavities;
 //! - [`features`]: each box classified (bar, wall, block) and each cavity's frame, with the
 //!   effects the paper ties to that shape;
-//! - [`propose`]: the proposed regions file of a CAD.
+//! - [`propose`]: the proposed regions file of a CAD;
+//! - [`material`]: the CAD's material as boxes, and recipes blended into it where an
+//!   effect's margin reaches into a neighbouring feature.
 
 pub mod bodies;
 pub mod decompose;
 pub mod features;
 pub mod file;
+pub mod material;
 pub mod propose;
 pub mod resolve;
 
 pub use bodies::{bodies, Body};
 pub use file::{RegionFrame, RegionSpec, Regions};
+pub use material::{blend_recipe, material_boxes};
 pub use propose::{propose, Proposal};
 pub use resolve::{RegionsError, ResolvedRegion, REGION_TOLERANCE};

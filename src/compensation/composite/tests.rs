@@ -20,45 +20,46 @@ fn truth(cad: &TriMesh) -> (Recipe, FitFile) {
             });
         }
     }
-    (Recipe { items }, FitFile::new(records))
+    (
+        crate::regions::blend_recipe(cad, &Recipe { items }),
+        FitFile::new(records),
+    )
 }
 
-/// Planted truth on the bar with a tower and on two bodies in one file: the compensated
-/// composite, printed through the true warpage, deviates by at most 5 % RMS and 10 % max of
-/// the uncompensated print, over the part and over each region; the output is closed.
-///
-/// The benchmark part meets the RMS limit over the whole part only: there the frame's curl (margin 2 mm) reaches
-/// the cuboid's bottom face, and the cuboid's trapezoid the end block's face, across their
-/// normals, so the planted field itself has a step of up to 0.5 mm on those faces, which no
-/// continuous mesh prints away (max 70 % of the uncompensated).
+/// Planted truth on the three composites, two bodies in one file and a held-out part (a
+/// frame with a rib and a block on its end, which the proposer and the blend were not tuned
+/// on): the compensated composite, printed through the true warpage, deviates by at most 5 %
+/// RMS and 10 % max of the uncompensated print, over the part and over each region; the
+/// output is closed. The truth is blended into the material (effects fade out over their
+/// margin where it reaches into a neighbouring feature), as `compensate` models it.
 #[test]
 fn compensated_composites_print_within_five_percent_rms_and_ten_percent_max() {
-    let two_bodies = crate::composites::union_of_boxes(&[
-        Cuboid {
-            min: [0.0; 3],
-            max: [95.0, 20.0, 8.0],
-        },
-        Cuboid {
-            min: [120.0, 0.0, 0.0],
-            max: [170.0, 50.0, 50.0],
-        },
-    ])
-    .unwrap();
-    for (name, cad, max_limit) in [
-        (
-            "bar-with-tower",
-            composite_part("bar-with-tower").unwrap().unwrap(),
-            0.10,
-        ),
-        ("two bodies", two_bodies, 0.10),
-        (
-            "benchmark",
-            composite_part("benchmark").unwrap().unwrap(),
-            1.0,
-        ),
+    let b = |min: [f64; 3], max: [f64; 3]| Cuboid { min, max };
+    let union = |boxes: &[Cuboid]| crate::composites::union_of_boxes(boxes).unwrap();
+    let two_bodies = union(&[
+        b([0.0; 3], [95.0, 20.0, 8.0]),
+        b([120.0, 0.0, 0.0], [170.0, 50.0, 50.0]),
+    ]);
+    // held out: a frame 110 × 50 × 8 with walls 8 mm, a rib across its middle, and a block
+    // 25 × 30 × 25 on its end
+    let held_out = union(&[
+        b([0.0; 3], [110.0, 8.0, 8.0]),
+        b([0.0, 42.0, 0.0], [110.0, 50.0, 8.0]),
+        b([0.0, 8.0, 0.0], [8.0, 42.0, 8.0]),
+        b([102.0, 8.0, 0.0], [110.0, 42.0, 8.0]),
+        b([51.0, 8.0, 0.0], [59.0, 42.0, 8.0]),
+        b([110.0, 10.0, 0.0], [135.0, 40.0, 25.0]),
+    ]);
+    let named = |n: &str| composite_part(n).unwrap().unwrap();
+    for (name, cad) in [
+        ("bar-with-tower", named("bar-with-tower")),
+        ("l-bracket", named("l-bracket")),
+        ("benchmark", named("benchmark")),
+        ("two bodies", two_bodies),
+        ("frame with a rib and a block", held_out),
     ] {
         let (recipe, fit) = truth(&cad);
-        assert!(recipe.items.len() >= 4, "{name}");
+        assert!(recipe.items.len() >= 2, "{name}");
         let fits = vec![(PathBuf::from(format!("{name}.json")), fit)];
         let regions = check_regions(&cad, &fits).unwrap();
         let comp = compensate(
@@ -83,8 +84,7 @@ fn compensated_composites_print_within_five_percent_rms_and_ten_percent_max() {
             100.0 * rms,
             100.0 * max
         );
-        assert!(rms <= 0.05 && max <= max_limit, "{name}: {rms} {max}");
-        let strict = max_limit <= 0.10;
+        assert!(rms <= 0.05 && max <= 0.10, "{name}: {rms} {max}");
         let per = predict_regions(&cad, &comp, &recipe, &regions, &opts).unwrap();
         assert_eq!(per.len(), regions.len());
         for r in &per {
@@ -95,12 +95,7 @@ fn compensated_composites_print_within_five_percent_rms_and_ten_percent_max() {
             );
             assert!(r.samples > 100, "{name} {}", r.name);
             assert!(r.before.max > 0.0);
-            // the benchmark's regions next to the steps are shown, not judged
-            assert!(
-                !strict || (rms <= 0.05 && max <= max_limit),
-                "{name} {}: {rms} {max}",
-                r.name
-            );
+            assert!(rms <= 0.05 && max <= 0.10, "{name} {}: {rms} {max}", r.name);
         }
     }
 }
