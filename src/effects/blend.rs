@@ -12,15 +12,25 @@
 //! less `C`), `r` the distance from `C` and `δ` that from `O`, and `s(t) = 3t² − 2t³` on
 //! `[0, 1]`:
 //!
-//! `w(x) = 1 − s(r/m) · (1 − s(δ/m))`,  `u_blended(x) = w(x) · u(x)`.
+//! `w(x) = 1 − s(r/m) · (1 − s((δ/m − n)/(1 − n)))`,  `u_blended(x) = w(x) · u(x)`.
 //!
 //! `w` is 1 in `C` and wherever `O` is farther than the margin (every part of one feature,
 //! and the free space around a composite's own faces, keep EFFECTS.md's field bit for bit),
-//! falls to 0 at the grown cuboid's edge inside `O` (continuous with "no others"), and is
-//! continuous everywhere in between. Its leftover step at the grown edge in free space near
-//! `O` is `s(1 − δ/m)` of the field, nought on the material.
+//! falls to 0 at the grown cuboid's edge in and near `O` (continuous with "no others"), and
+//! is continuous everywhere in between. `n = NEAR` (½): the neighbour's warped and
+//! pre-deformed surfaces lie within `n·m` of it, where the fade reaches nought at the grown
+//! edge; only between `n·m` and `m` from `O`, in free space, a step `1 − s(…)` is left at that
+//! edge.
 
 use crate::geometry::{Cuboid, Point3, Vector3};
+
+/// Within this fraction of the margin from the other material, the field is nought at the
+/// margin's edge (the warped and pre-deformed surfaces of the neighbour lie there).
+pub const NEAR: f64 = 0.5;
+
+/// Pieces of material thinner than this (mm) are rounding between a region and its body's
+/// bounds (a region given to 0.1 mm), not a neighbour.
+pub const MIN_PIECE: f64 = 0.1;
 
 /// The other material near an instance's cuboid, and its margin.
 #[derive(Clone, Debug, PartialEq)]
@@ -96,7 +106,7 @@ impl Blend {
             .flat_map(|m| difference(m, region))
             .filter(|piece| {
                 (0..3).all(|k| piece.max[k] >= reach.min[k] && piece.min[k] <= reach.max[k])
-                    && (0..3).all(|k| piece.max[k] > piece.min[k])
+                    && (0..3).all(|k| piece.max[k] - piece.min[k] > MIN_PIECE)
             })
             .collect();
         (!neighbours.is_empty()).then_some(Blend { neighbours, margin })
@@ -116,7 +126,8 @@ impl Blend {
                 (delta, dd) = (d, g);
             }
         }
-        let (sd, sd1) = smoothstep(delta / m);
+        let (sd, sd1) = smoothstep((delta / m - NEAR) / (1.0 - NEAR));
+        let sd1 = sd1 / (1.0 - NEAR);
         let inside = 1.0 - sd;
         if inside == 0.0 {
             return (1.0, Vector3::zeros());
@@ -181,9 +192,14 @@ mod tests {
         assert!((w(11.0, 5.0, 2.0) - 0.5).abs() < 1e-12);
         assert!(w(12.0, 5.0, 2.0).abs() < 1e-12);
         assert!(w(10.0, 5.0, 5.9).abs() < 0.01);
+        // near the neighbour, in free space: nought at the grown edge too
+        assert!(w(12.0, -0.9, 2.0).abs() < 1e-12);
+        assert!(w(12.0, -1.5, 2.0) > 0.1 && w(12.0, -1.5, 2.0) < 1.0);
         // no neighbour within reach: no blend
         assert!(Blend::new(&region, 2.0, &[region]).is_none());
         assert!(Blend::new(&region, 0.0, &material).is_none());
+        // a region short of its body by rounding has no neighbour
+        assert!(Blend::new(&c([0.0; 3], [10.0, 10.0, 3.95]), 2.0, &[region]).is_none());
     }
 
     /// `∇w` against central differences, and `w` continuous (no step larger than its

@@ -78,11 +78,15 @@ pub fn propose(cad: &TriMesh) -> Proposal {
         };
         let features: Vec<Feature> = match &decomposition {
             Ok(d) => {
-                let mut f: Vec<Feature> = d
-                    .cavities
-                    .iter()
-                    .map(|c| frame_feature(c, &d.boxes))
-                    .collect();
+                let mut f: Vec<Feature> = Vec::new();
+                for c in &d.cavities {
+                    // cavities walled in by the same boxes' bounds (a frame with a rib) are
+                    // one frame: its effects act once
+                    let frame = frame_feature(c, &d.boxes);
+                    if !f.iter().any(|g| g.cuboid == frame.cuboid) {
+                        f.push(frame);
+                    }
+                }
                 let walls: Vec<usize> = d.cavities.iter().flat_map(|c| c.walls.clone()).collect();
                 for (b, c) in d.boxes.iter().enumerate() {
                     if !walls.contains(&b) {

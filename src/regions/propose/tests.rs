@@ -88,6 +88,25 @@ fn the_frame_and_the_benchmark_part_get_their_frames() {
     );
     assert_eq!(cube.effects, ["pincushion", "trapezoid"]);
     assert_eq!(region(&p, "block1.y").frame, RegionFrame::Turned);
+
+    // a frame with a rib: two cavities walled in by the same bounds are one frame (its
+    // effects act once, not twice)
+    let c = |min: [f64; 3], max: [f64; 3]| crate::geometry::Cuboid { min, max };
+    let ribbed = union_of_boxes(&[
+        c([0.0; 3], [110.0, 8.0, 8.0]),
+        c([0.0, 42.0, 0.0], [110.0, 50.0, 8.0]),
+        c([0.0, 8.0, 0.0], [8.0, 42.0, 8.0]),
+        c([102.0, 8.0, 0.0], [110.0, 42.0, 8.0]),
+        c([51.0, 8.0, 0.0], [59.0, 42.0, 8.0]),
+    ])
+    .unwrap();
+    let p = propose(&ribbed);
+    check_valid(&p, &ribbed);
+    assert_eq!(
+        p.bodies[0].decomposition.as_ref().unwrap().cavities.len(),
+        2
+    );
+    assert_eq!(names(&p), ["part", "frame1"]);
 }
 
 #[test]
