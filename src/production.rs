@@ -250,21 +250,65 @@ fn region_effect(
         orientation_deg: settings.orientation_deg,
         scale,
     };
+    let mut p = predict_params(model, region, effect, &setting, flagged)?;
+    let reasons = bring_inside(region, effect, &mut p.values, &mut p.warnings);
+    if let Err(e) = validate_params(effect, &local, &p.values) {
+        return Ok(Err(e.to_string()));
+    }
+    let inst = match region.instance(effect, p.values) {
+        Ok(i) => i,
+        Err(e) => return Ok(Err(e.to_string())),
+    };
+    let mut record = region.record(&inst);
+    record.reasons = reasons;
+    record.factor = calibration
+        .and_then(|c| c.factors.get(effect.name()))
+        .map(|f| f.factor);
+    record.extra.insert("scale".into(), json!(scale));
+    record
+        .extra
+        .insert("interval_90".into(), json!(p.intervals));
+    record.extra.insert("source".into(), json!(p.sources));
+    Ok(Ok((record, p.warnings)))
+}
+
+/// The parameters of one region's effect at a setting, before they are made valid.
+struct Predicted {
+    values: Vec<f64>,
+    /// The 90 % prediction interval per parameter (null where the model has none).
+    intervals: IndexMap<String, serde_json::Value>,
+    /// Where each value came from ([`source_text`]).
+    sources: IndexMap<String, serde_json::Value>,
+    warnings: Vec<String>,
+}
+
+/// Each parameter of `effect` on `region` at `setting`: the model's prediction, else its
+/// stand-in's, else the catalogue's example (break-points) or 0 (heights). Extrapolated
+/// settings join `flagged`, once each.
+fn predict_params(
+    model: &ModelFile,
+    region: &ResolvedRegion,
+    effect: &'static dyn Effect,
+    setting: &Setting,
+    flagged: &mut Vec<String>,
+) -> Result<Predicted, UnknownMaterial> {
     let predict = |param: &str| -> Result<Option<crate::regression::Prediction>, UnknownMaterial> {
         match model
             .models
             .iter()
             .find(|m| m.effect == effect.name() && m.param == param)
         {
-            Some(m) => m.predict(&setting).map(Some),
+            Some(m) => m.predict(setting).map(Some),
             None => Ok(None),
         }
     };
-    let example = effect.example(&local);
-    let mut values = Vec::new();
-    let mut intervals = IndexMap::new();
-    let mut sources = IndexMap::new();
-    let mut warnings = Vec::new();
+    let example = effect.example(&region.local_cuboid());
+    let mut out = Predicted {
+        values: Vec::new(),
+        intervals: IndexMap::new(),
+        sources: IndexMap::new(),
+        warnings: Vec::new(),
+    };
     for (i, spec) in effect.params().iter().enumerate() {
         let (pred, source) = match predict(spec.name)? {
             Some(p) => (Some(p), Source::Model),
@@ -285,18 +329,20 @@ fn region_effect(
                         format_sig(x.value),
                         format_sig(x.range[0]),
                         format_sig(x.range[1]),
-                        settings.material
+                        setting.material
                     );
                     if !flagged.contains(&msg) {
                         flagged.push(msg);
                     }
                 }
-                intervals.insert(spec.name.to_string(), json!([p.lo, p.hi]));
+                out.intervals
+                    .insert(spec.name.to_string(), json!([p.lo, p.hi]));
                 p.value
             }
             (None, Source::Zero) => {
-                intervals.insert(spec.name.to_string(), serde_json::Value::Null);
-                warnings.push(format!(
+                out.intervals
+                    .insert(spec.name.to_string(), serde_json::Value::Null);
+                out.warnings.push(format!(
                     "region '{}': {}.{}: not in the model: taken as 0 (left uncompensated)",
                     region.name,
                     effect.name(),
@@ -305,18 +351,31 @@ fn region_effect(
                 0.0
             }
             (None, _) => {
-                intervals.insert(spec.name.to_string(), serde_json::Value::Null);
+                out.intervals
+                    .insert(spec.name.to_string(), serde_json::Value::Null);
                 example[i]
             }
         };
-        sources.insert(spec.name.to_string(), json!(source_text(&source)));
-        values.push(v);
+        out.sources
+            .insert(spec.name.to_string(), json!(source_text(&source)));
+        out.values.push(v);
     }
+    Ok(out)
+}
+
+/// Brings every value outside its valid range on `region` inside it, with a warning; the
+/// reasons by parameter, for the fit file.
+fn bring_inside(
+    region: &ResolvedRegion,
+    effect: &'static dyn Effect,
+    values: &mut [f64],
+    warnings: &mut Vec<String>,
+) -> IndexMap<String, String> {
     let mut reasons = IndexMap::new();
     for ((spec, range), v) in effect
         .params()
         .iter()
-        .zip(effect.ranges(&local))
+        .zip(effect.ranges(&region.local_cuboid()))
         .zip(values.iter_mut())
     {
         if range.contains(*v) {
@@ -338,22 +397,7 @@ fn region_effect(
         reasons.insert(spec.name.to_string(), why);
         *v = inside;
     }
-    if let Err(e) = validate_params(effect, &local, &values) {
-        return Ok(Err(e.to_string()));
-    }
-    let inst = match region.instance(effect, values) {
-        Ok(i) => i,
-        Err(e) => return Ok(Err(e.to_string())),
-    };
-    let mut record = region.record(&inst);
-    record.reasons = reasons;
-    record.factor = calibration
-        .and_then(|c| c.factors.get(effect.name()))
-        .map(|f| f.factor);
-    record.extra.insert("scale".into(), json!(scale));
-    record.extra.insert("interval_90".into(), json!(intervals));
-    record.extra.insert("source".into(), json!(sources));
-    Ok(Ok((record, warnings)))
+    reasons
 }
 
 /// A value inside the open interval `(lo, hi)` near the end `v` overshot.

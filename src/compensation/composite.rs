@@ -19,7 +19,7 @@ use std::path::PathBuf;
 use rayon::prelude::*;
 
 use super::plan::Plan;
-use super::predict::{sub_centroids, DeviationStats, PredictOptions};
+use super::predict::{samples_per_triangle, sub_centroids, DeviationStats, PredictOptions};
 use super::{Compensated, CompensationError};
 use crate::distance::MeshDistance;
 use crate::ffd::DisplacementField;
@@ -148,15 +148,7 @@ pub fn predict_regions(
 ) -> Result<Vec<RegionPrediction>, CompensationError> {
     let index = MeshDistance::new(cad)?;
     let nominal = &c.nominal;
-    let sample_area = nominal.total_area() / opts.target_samples.max(1) as f64;
-    let mut per_triangle = Vec::with_capacity(nominal.triangles().len());
-    let (mut cumulative, mut before_count) = (0.0f64, 0u64);
-    for t in 0..nominal.triangles().len() {
-        cumulative += nominal.area(t);
-        let count = (cumulative / sample_area).floor() as u64;
-        per_triangle.push((count - before_count.min(count)) as usize);
-        before_count = count;
-    }
+    let (sample_area, per_triangle) = samples_per_triangle(nominal, opts.target_samples);
     let n = regions.len();
     let partial: Vec<Acc> = (0..nominal.triangles().len())
         .collect::<Vec<_>>()

@@ -164,16 +164,7 @@ pub fn predict(
         ((f * bins as f64).floor().max(0.0) as usize).min(bins - 1)
     };
     let target = opts.target_samples.max(1);
-    let sample_area = nominal.total_area() / target as f64;
-    // systematic area sampling: samples per triangle from the cumulative area
-    let mut per_triangle = Vec::with_capacity(nominal.triangles().len());
-    let (mut cumulative, mut before_count) = (0.0f64, 0u64);
-    for t in 0..nominal.triangles().len() {
-        cumulative += nominal.area(t);
-        let count = (cumulative / sample_area).floor() as u64;
-        per_triangle.push((count - before_count.min(count)) as usize);
-        before_count = count;
-    }
+    let (sample_area, per_triangle) = samples_per_triangle(nominal, target);
     let with_vertices = nominal.vertices().len() <= target;
     // the four measures of one material point x printed at `before` and `after`
     let measure = |x: &Point3, before: &Point3, after: &Point3| -> [f64; 4] {
@@ -221,19 +212,7 @@ pub fn predict(
                     let yp =
                         Point3::from(y[0].coords * w[0] + y[1].coords * w[1] + y[2].coords * w[2]);
                     let vals = measure(&xp, &forward.map(&xp), &forward.map(&yp));
-                    acc.weight += w_sample;
-                    acc.samples += 1;
-                    for (k, val) in vals.iter().enumerate() {
-                        acc.sq[k] += w_sample * val * val;
-                        acc.max[k] = acc.max[k].max(val.abs());
-                    }
-                    let b = bin_of(xp.x);
-                    acc.bin_weight[b] += w_sample;
-                    acc.bin_samples[b] += 1;
-                    for (j, val) in [vals[0], vals[2]].iter().enumerate() {
-                        acc.bin_sq[b][j] += w_sample * val * val;
-                        acc.bin_max[b][j] = acc.bin_max[b][j].max(val.abs());
-                    }
+                    acc.add(w_sample, bin_of(xp.x), &vals);
                 }
             }
             acc
@@ -243,35 +222,75 @@ pub fn predict(
     for p in &partial {
         total.merge(p);
     }
-    let rms = |sq: f64, w: f64| if w > 0.0 { (sq / w).sqrt() } else { 0.0 };
-    let stats = |k: usize| DeviationStats {
-        rms: rms(total.sq[k], total.weight),
-        max: total.max[k],
-    };
-    let width = (x1 - x0) / bins as f64;
-    let profile = (0..bins)
-        .map(|b| ProfileBin {
-            x_min: x0 + b as f64 * width,
-            x_max: x0 + (b + 1) as f64 * width,
-            before_max: total.bin_max[b][0],
-            after_max: total.bin_max[b][1],
-            before_rms: rms(total.bin_sq[b][0], total.bin_weight[b]),
-            after_rms: rms(total.bin_sq[b][1], total.bin_weight[b]),
-            samples: total.bin_samples[b],
-        })
-        .collect();
-    Ok(Prediction {
-        before: Deviation {
-            surface: stats(0),
-            material: stats(1),
-        },
-        after: Deviation {
-            surface: stats(2),
-            material: stats(3),
-        },
-        samples: total.samples,
-        profile,
-    })
+    Ok(total.prediction(x0, x1))
+}
+
+/// Systematic area sampling of `mesh` with about `target` samples: the area per sample, and
+/// the samples of each triangle (from the cumulative area, so they add up to the target).
+pub fn samples_per_triangle(mesh: &TriMesh, target: usize) -> (f64, Vec<usize>) {
+    let sample_area = mesh.total_area() / target.max(1) as f64;
+    let mut per_triangle = Vec::with_capacity(mesh.triangles().len());
+    let (mut cumulative, mut before_count) = (0.0f64, 0u64);
+    for t in 0..mesh.triangles().len() {
+        cumulative += mesh.area(t);
+        let count = (cumulative / sample_area).floor() as u64;
+        per_triangle.push((count - before_count.min(count)) as usize);
+        before_count = count;
+    }
+    (sample_area, per_triangle)
+}
+
+impl Acc {
+    /// One sample of weight `w` in profile bin `b` with the four measures of [`predict`].
+    fn add(&mut self, w: f64, b: usize, vals: &[f64; 4]) {
+        self.weight += w;
+        self.samples += 1;
+        for (k, val) in vals.iter().enumerate() {
+            self.sq[k] += w * val * val;
+            self.max[k] = self.max[k].max(val.abs());
+        }
+        self.bin_weight[b] += w;
+        self.bin_samples[b] += 1;
+        for (j, val) in [vals[0], vals[2]].iter().enumerate() {
+            self.bin_sq[b][j] += w * val * val;
+            self.bin_max[b][j] = self.bin_max[b][j].max(val.abs());
+        }
+    }
+
+    /// The prediction from the summed samples, the profile over `[x0, x1]` in X.
+    fn prediction(&self, x0: f64, x1: f64) -> Prediction {
+        let total = self;
+        let bins = total.bin_weight.len();
+        let rms = |sq: f64, w: f64| if w > 0.0 { (sq / w).sqrt() } else { 0.0 };
+        let stats = |k: usize| DeviationStats {
+            rms: rms(total.sq[k], total.weight),
+            max: total.max[k],
+        };
+        let width = (x1 - x0) / bins as f64;
+        let profile = (0..bins)
+            .map(|b| ProfileBin {
+                x_min: x0 + b as f64 * width,
+                x_max: x0 + (b + 1) as f64 * width,
+                before_max: total.bin_max[b][0],
+                after_max: total.bin_max[b][1],
+                before_rms: rms(total.bin_sq[b][0], total.bin_weight[b]),
+                after_rms: rms(total.bin_sq[b][1], total.bin_weight[b]),
+                samples: total.bin_samples[b],
+            })
+            .collect();
+        Prediction {
+            before: Deviation {
+                surface: stats(0),
+                material: stats(1),
+            },
+            after: Deviation {
+                surface: stats(2),
+                material: stats(3),
+            },
+            samples: total.samples,
+            profile,
+        }
+    }
 }
 
 /// Barycentric weights of the centroids of the `n²` equal sub-triangles of a triangle.
