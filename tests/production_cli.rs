@@ -110,6 +110,15 @@ fn cad_and_settings_to_a_compensated_stl_in_two_commands() {
             r["after"]["rms"].as_f64().unwrap(),
         );
         assert!(b > 0.0 && a <= 0.05 * b, "{r}");
+        let (b, a) = (
+            r["before"]["max"].as_f64().unwrap(),
+            r["after"]["max"].as_f64().unwrap(),
+        );
+        assert!(b > 0.0 && a <= 0.10 * b, "{r}");
+        assert!(
+            r["name"].is_string() && r["samples"].as_u64().unwrap() > 100,
+            "{r}"
+        );
     }
     let mesh = warpfit::io::read_mesh(&d("out.stl")).unwrap().mesh;
     assert!(mesh.is_closed());

@@ -221,3 +221,119 @@ fn extrapolation_clamping_calibration_and_unknown_effects_are_reported() {
     .to_string();
     assert!(e.contains("unknown material 'Gold'"), "{e}");
 }
+
+/// Why a recipe with all three factors off the study is not within 10 % of the trend, and
+/// why the abrupt loss of curl between 0° and 5° is not followed (README, "What `warpfit
+/// recipe` predicts"):
+///
+/// - the model is a product `A · F_b · F_o · F_s` and so is the trend, with no interaction
+///   (checked here to 1e-9): the error of a setting off on every factor is exactly the
+///   product of the one-factor errors, `(1+e_b)(1+e_o)(1+e_s)/(1+e_0)² − 1`. Interaction
+///   terms would fit nothing that is there (and the study has three mixed settings to fit
+///   them from); the compound error is that of the one-factor curves between their levels;
+/// - the study has no setting between 0° and 5°: `F_o` is a straight line there, while the
+///   trend has lost most of its drop by 3°. A hinge placed inside the gap would be placed
+///   from the oracle, not from the data.
+#[test]
+fn off_study_errors_compound_from_the_one_factor_curves_and_the_gap_at_five_degrees_is_unseen() {
+    let seed = 20_251;
+    let trends = trends();
+    let model = regress(&generate(&Design::sample(), &trends, seed)).unwrap();
+    let at = |material: &str, b: f64, o: f64, s: f64| Setting {
+        material: material.into(),
+        binder_entry_pct: b,
+        orientation_deg: o,
+        scale: s,
+    };
+    let mut worst = (0.0f64, String::new());
+    let mut checked = 0;
+    for (material, b, o, s) in [
+        ("PolyDens", 22.7, 37.0, 1.579),
+        ("PolyPor", 12.1, 52.0, 1.4),
+    ] {
+        let m = MATERIALS.iter().position(|x| *x == material).unwrap();
+        for pm in &model.models {
+            let Some(t) = trends
+                .iter()
+                .find(|t| t.effect == pm.effect && t.param == pm.param)
+            else {
+                continue;
+            };
+            let p = |x: &Setting| pm.predict(x).unwrap().value;
+            let truth = |x: &Setting| t.value(x).unwrap();
+            let (all, base) = (at(material, b, o, s), at(material, 15.0, 0.0, 1.0));
+            let one = [
+                at(material, b, 0.0, 1.0),
+                at(material, 15.0, o, 1.0),
+                at(material, 15.0, 0.0, s),
+            ];
+            if [&all, &base, &one[0], &one[1], &one[2]]
+                .iter()
+                .any(|x| truth(x).abs() < 0.1 * t.base[m].abs())
+            {
+                continue; // near a zero crossing relative errors say nothing
+            }
+            // the model has no interaction: its value off on all three is the product
+            let product = p(&one[0]) * p(&one[1]) * p(&one[2]) / (p(&base) * p(&base));
+            assert!(
+                (p(&all) - product).abs() <= 1e-9 * p(&all).abs(),
+                "{}.{}: {} vs {product}",
+                pm.effect,
+                pm.param,
+                p(&all)
+            );
+            let e = |x: &Setting| p(x) / truth(x) - 1.0;
+            let compound = (1.0 + e(&one[0])) * (1.0 + e(&one[1])) * (1.0 + e(&one[2]))
+                / (1.0 + e(&base)).powi(2)
+                - 1.0;
+            assert!((compound - e(&all)).abs() < 1e-9, "{compound} {}", e(&all));
+            if e(&all).abs() > worst.0 {
+                worst = (
+                    e(&all).abs(),
+                    format!(
+                        "{}.{} at {material} {b} % {o}° scale {s}: {:+.1} % = binder {:+.1} %, orientation {:+.1} %, size {:+.1} %, base {:+.1} %",
+                        pm.effect,
+                        pm.param,
+                        100.0 * e(&all),
+                        100.0 * e(&one[0]),
+                        100.0 * e(&one[1]),
+                        100.0 * e(&one[2]),
+                        100.0 * e(&base)
+                    ),
+                );
+            }
+            checked += 1;
+        }
+    }
+    eprintln!("worst compound: {}", worst.1);
+    assert!(checked >= 8, "{checked}");
+    // every one-factor error within 10 %, their compound beyond it somewhere, within 15 %
+    assert!(worst.0 > 0.10 && worst.0 <= 0.15, "{}", worst.1);
+
+    // between 0° and 5° the curl model is the straight line through the two levels
+    let h2 = model
+        .models
+        .iter()
+        .find(|m| m.effect == "curling" && m.param == "h2")
+        .unwrap();
+    let t = trends
+        .iter()
+        .find(|t| t.effect == "curling" && t.param == "h2")
+        .unwrap();
+    let o = |deg: f64| at("PolyPor", 15.0, deg, 1.0);
+    let p = |deg: f64| h2.predict(&o(deg)).unwrap().value;
+    let line = 0.4 * p(0.0) + 0.6 * p(5.0);
+    assert!(
+        (p(3.0) - line).abs() < 1e-9 * line.abs(),
+        "{} vs {line}",
+        p(3.0)
+    );
+    let truth = |deg: f64| t.value(&o(deg)).unwrap();
+    let share = (truth(0.0) - truth(3.0)) / (truth(0.0) - truth(5.0));
+    eprintln!(
+        "curling.h2 at 3°: the trend has lost {:.0} % of its 0–5° drop, the line 60 %: {:.1} % off",
+        100.0 * share,
+        100.0 * (p(3.0) / truth(3.0) - 1.0)
+    );
+    assert!(share > 0.75, "{share}");
+}
