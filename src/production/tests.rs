@@ -311,29 +311,38 @@ fn off_study_errors_compound_from_the_one_factor_curves_and_the_gap_at_five_degr
     assert!(worst.0 > 0.10 && worst.0 <= 0.15, "{}", worst.1);
 
     // between 0° and 5° the curl model is the straight line through the two levels
-    let h2 = model
-        .models
-        .iter()
-        .find(|m| m.effect == "curling" && m.param == "h2")
-        .unwrap();
-    let t = trends
-        .iter()
-        .find(|t| t.effect == "curling" && t.param == "h2")
-        .unwrap();
-    let o = |deg: f64| at("PolyPor", 15.0, deg, 1.0);
-    let p = |deg: f64| h2.predict(&o(deg)).unwrap().value;
-    let line = 0.4 * p(0.0) + 0.6 * p(5.0);
-    assert!(
-        (p(3.0) - line).abs() < 1e-9 * line.abs(),
-        "{} vs {line}",
-        p(3.0)
-    );
-    let truth = |deg: f64| t.value(&o(deg)).unwrap();
-    let share = (truth(0.0) - truth(3.0)) / (truth(0.0) - truth(5.0));
-    eprintln!(
-        "curling.h2 at 3°: the trend has lost {:.0} % of its 0–5° drop, the line 60 %: {:.1} % off",
-        100.0 * share,
-        100.0 * (p(3.0) / truth(3.0) - 1.0)
-    );
-    assert!(share > 0.75, "{share}");
+    let mut worst: f64 = 0.0;
+    for material in MATERIALS {
+        for param in ["h1", "h2"] {
+            let pm = model
+                .models
+                .iter()
+                .find(|m| m.effect == "curling" && m.param == param)
+                .unwrap();
+            let t = trends
+                .iter()
+                .find(|t| t.effect == "curling" && t.param == param)
+                .unwrap();
+            let o = |deg: f64| at(material, 15.0, deg, 1.0);
+            let p = |deg: f64| pm.predict(&o(deg)).unwrap().value;
+            let line = 0.4 * p(0.0) + 0.6 * p(5.0);
+            assert!(
+                (p(3.0) - line).abs() < 1e-9 * line.abs(),
+                "{} vs {line}",
+                p(3.0)
+            );
+            let truth = |deg: f64| t.value(&o(deg)).unwrap();
+            let share = (truth(0.0) - truth(3.0)) / (truth(0.0) - truth(5.0));
+            let err = p(3.0) / truth(3.0) - 1.0;
+            eprintln!(
+                "curling.{param} at {material} 15 % 3°: the trend has lost {:.0} % of its 0–5° drop, the line 60 %: {:+.1} % off",
+                100.0 * share,
+                100.0 * err
+            );
+            assert!(share > 0.75, "{share}");
+            worst = worst.max(err.abs());
+        }
+    }
+    // README: "the worst of h1, h2 in both materials 10.6 %"
+    assert!((0.095..=0.115).contains(&worst), "{worst}");
 }
