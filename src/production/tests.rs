@@ -343,6 +343,6 @@ fn off_study_errors_compound_from_the_one_factor_curves_and_the_gap_at_five_degr
             worst = worst.max(err.abs());
         }
     }
-    // README: "the worst of h1, h2 in both materials 10.6 %"
-    assert!((0.095..=0.115).contains(&worst), "{worst}");
+    // README: "`h1` … up to 11.4 % (PolyDens)"
+    assert!((0.105..=0.125).contains(&worst), "{worst}");
 }
