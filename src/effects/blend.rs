@@ -246,4 +246,55 @@ mod tests {
         }
         assert!(checked > 3900, "{checked}");
     }
+
+    /// A blended instance: its Jacobian (product rule) against central differences of its
+    /// displacement, and its parameter rates the unblended rates times the weight.
+    #[test]
+    fn a_blended_instance_has_the_jacobian_and_rates_of_the_weighted_field() {
+        use crate::effects::{Curling, Effect, EffectInstance};
+        use crate::ffd::DisplacementField;
+        let bar = c([0.0; 3], [95.0, 20.0, 8.0]);
+        let material = [bar, c([95.0, -5.0, 0.0], [125.0, 25.0, 30.0])];
+        let plain = EffectInstance::new(&Curling, bar, Curling.example(&bar)).unwrap();
+        let blended = plain.clone().blended_into(&material);
+        assert!(blended.blend().is_some());
+        let same = blended.with_params(Curling.example(&bar)).unwrap();
+        assert!(same.blend().is_some());
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let (mut ra, mut rb) = (vec![Vector3::zeros(); 3], vec![Vector3::zeros(); 3]);
+        let h = 1e-6;
+        let mut faded = 0;
+        for _ in 0..3000 {
+            let p = Point3::new(
+                rng.random_range(90.0..98.0),
+                rng.random_range(-3.0..23.0),
+                rng.random_range(-2.0..11.0),
+            );
+            let w = blended.blend().unwrap().weight(&bar, &p).0;
+            let u = blended.displacement(&p);
+            assert!((u - plain.displacement(&p) * w).norm() < 1e-12);
+            let ub = blended.displacement_and_rates(&p, &mut rb);
+            let ua = plain.displacement_and_rates(&p, &mut ra);
+            assert!((ub - ua * w).norm() < 1e-12);
+            for (a, b) in ra.iter().zip(&rb) {
+                assert!((b - a * w).norm() < 1e-12);
+            }
+            let (_, j) = blended.displacement_and_jacobian(&p);
+            let mut fd = crate::geometry::Matrix3::zeros();
+            for k in 0..3 {
+                let (mut a, mut z) = (p, p);
+                a[k] += h;
+                z[k] -= h;
+                let col = (blended.displacement(&a) - blended.displacement(&z)) / (2.0 * h);
+                fd.set_column(k, &col);
+            }
+            if (fd - j).norm() < 1e-5 {
+                faded += usize::from(w < 1.0 && w > 0.0);
+            } else {
+                // only at the kinks: the cuboid's and the knots' edges
+                assert!((fd - j).norm() < 1.0, "{p:?}: {j:?} vs {fd:?}");
+            }
+        }
+        assert!(faded > 300, "{faded}");
+    }
 }

@@ -125,3 +125,34 @@ fn a_region_outside_the_cad_is_an_error_naming_it() {
     let e = check_regions(&cad, &[(path, fit)]).unwrap_err().to_string();
     assert!(e.contains("is on body 3, but the CAD has 1"), "{e}");
 }
+
+/// A part of one feature, and each body alone, keep EFFECTS.md's field: blending a recipe
+/// into their CAD changes nothing, and on a composite only the instances whose margin meets
+/// another feature fade.
+#[test]
+fn blending_leaves_single_features_alone() {
+    for name in crate::parts::PART_NAMES {
+        let cad = crate::parts::reference_part(name).unwrap();
+        let (recipe, _) = truth(&cad);
+        assert!(!recipe.items.is_empty());
+        assert!(
+            recipe.items.iter().all(|it| it.instance.blend().is_none()),
+            "{name}"
+        );
+    }
+    let cad = composite_part("bar-with-tower").unwrap().unwrap();
+    let (recipe, _) = truth(&cad);
+    let blended: Vec<&str> = recipe
+        .items
+        .iter()
+        .filter(|it| it.instance.blend().is_some())
+        .map(|it| it.instance.effect().name())
+        .collect();
+    // the bar's curl and the tower's effects meet each other; the body's shrinkage meets
+    // nothing
+    assert!(
+        blended.contains(&"curling") && blended.contains(&"trapezoid"),
+        "{blended:?}"
+    );
+    assert!(!blended.contains(&"shrinkage"), "{blended:?}");
+}
