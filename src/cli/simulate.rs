@@ -100,34 +100,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if args.scene_given() {
         return super::simulate_scene::run(&args, &cad, &recipe);
     }
-    let pose_given = args.turn_deg.is_some()
-        || args.tilt_deg.is_some()
-        || args.offset.is_some()
-        || args.upside_down;
-    let tilt = args.tilt_deg.clone().unwrap_or_default();
-    if tilt.len() > 2 {
-        anyhow::bail!(
-            "--tilt-deg takes X or X,Y (degrees), not {} values",
-            tilt.len()
-        );
-    }
-    let offset = args.offset.clone().unwrap_or_else(|| vec![0.0; 3]);
-    if offset.len() != 3 {
-        anyhow::bail!("--offset takes X,Y,Z (mm), not {} values", offset.len());
-    }
-    let pose = pose_given.then(|| TablePose {
-        turn_deg: args.turn_deg.unwrap_or(0.0),
-        tilt_deg: [
-            tilt.first().copied().unwrap_or(0.0),
-            tilt.get(1).copied().unwrap_or(0.0),
-        ],
-        offset: Vector3::new(
-            offset.first().copied().unwrap_or(0.0),
-            offset.get(1).copied().unwrap_or(0.0),
-            offset.get(2).copied().unwrap_or(0.0),
-        ),
-        upside_down: args.upside_down,
-    });
+    let pose = table_pose(&args)?;
     let opts = ScanOptions {
         noise_sigma: args.noise,
         outlier_fraction: args.outliers,
@@ -214,6 +187,40 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         println!("CAD frame (no pose given)");
     }
     Ok(())
+}
+
+/// The part's pose on the scanner's table from `--turn-deg`, `--tilt-deg`, `--offset` and
+/// `--upside-down`; none when none is given (the scan stays in the CAD frame).
+fn table_pose(args: &Args) -> anyhow::Result<Option<TablePose>> {
+    let pose_given = args.turn_deg.is_some()
+        || args.tilt_deg.is_some()
+        || args.offset.is_some()
+        || args.upside_down;
+    let tilt = args.tilt_deg.clone().unwrap_or_default();
+    if tilt.len() > 2 {
+        anyhow::bail!(
+            "--tilt-deg takes X or X,Y (degrees), not {} values",
+            tilt.len()
+        );
+    }
+    let offset = args.offset.clone().unwrap_or_else(|| vec![0.0; 3]);
+    if offset.len() != 3 {
+        anyhow::bail!("--offset takes X,Y,Z (mm), not {} values", offset.len());
+    }
+    let pose = pose_given.then(|| TablePose {
+        turn_deg: args.turn_deg.unwrap_or(0.0),
+        tilt_deg: [
+            tilt.first().copied().unwrap_or(0.0),
+            tilt.get(1).copied().unwrap_or(0.0),
+        ],
+        offset: Vector3::new(
+            offset.first().copied().unwrap_or(0.0),
+            offset.get(1).copied().unwrap_or(0.0),
+            offset.get(2).copied().unwrap_or(0.0),
+        ),
+        upside_down: args.upside_down,
+    });
+    Ok(pose)
 }
 
 /// The truth file of a simulated scan: the recipe's effects (with their factors) as a fit

@@ -10,7 +10,7 @@ use warpfit::fitfile::Registration;
 use warpfit::mesh::TriMesh;
 use warpfit::recipe::Recipe;
 use warpfit::scene::{
-    bodies, simulate_handheld, simulate_scene, Rest, SceneLabel, SceneOptions, ScenePart,
+    bodies, simulate_handheld, simulate_scene, Rest, SceneLabel, SceneOptions, ScenePart, SceneScan,
 };
 use warpfit::simulate::{ScanOptions, SensorModel};
 
@@ -26,6 +26,36 @@ fn other_object(name: &str) -> anyhow::Result<TriMesh> {
 }
 
 pub fn run(args: &Args, cad: &TriMesh, recipe: &Recipe) -> anyhow::Result<()> {
+    let (parts, scan) = scene_parts(args, cad, recipe)?;
+    let bar = ProgressBar::new_spinner();
+    bar.set_message("simulating the scene");
+    let scene = simulate(args, &parts, scan)?;
+    bar.finish_and_clear();
+    warpfit::io::write_ply(&args.output, &scene.points, true)?;
+    if let Some(path) = &args.truth {
+        write_truth(args, recipe, &scene, path)?;
+    }
+    let count = |l: SceneLabel| scene.label.iter().filter(|x| **x == l).count();
+    println!(
+        "{}: {} points ({} on the part(s), {} on the table, {} outliers), scene frame (table top z = 0)",
+        args.output.display(),
+        scene.points.len(),
+        (0..scene.scan_to_cad.len())
+            .map(|i| count(SceneLabel::Part(i as u16)))
+            .sum::<usize>(),
+        count(SceneLabel::Table),
+        count(SceneLabel::Outlier),
+    );
+    Ok(())
+}
+
+/// The scene's parts (the CAD or its bodies, each at the rest pose, turned 25° further than
+/// the one before) and the scanner's options, from the arguments.
+fn scene_parts(
+    args: &Args,
+    cad: &TriMesh,
+    recipe: &Recipe,
+) -> anyhow::Result<(Vec<ScenePart>, ScanOptions)> {
     if args.tilt_deg.is_some() || args.offset.is_some() || args.upside_down {
         anyhow::bail!(
             "--tilt-deg, --offset and --upside-down are for a part alone; in a scene use --rest (flat, upside-down, side, end) and --turn-deg"
@@ -64,9 +94,13 @@ pub fn run(args: &Args, cad: &TriMesh, recipe: &Recipe) -> anyhow::Result<()> {
             turn_deg: turn + 25.0 * i as f64,
         })
         .collect();
-    let bar = ProgressBar::new_spinner();
-    bar.set_message("simulating the scene");
-    let scene = match &args.handheld {
+    Ok((parts, scan))
+}
+
+/// The scan of the scene: handheld (no table, the first part at the given Euler angles) or on
+/// the table with the optional clamp and other objects.
+fn simulate(args: &Args, parts: &[ScenePart], scan: ScanOptions) -> anyhow::Result<SceneScan> {
+    Ok(match &args.handheld {
         Some(angles) => {
             if angles.len() != 3 || args.table || args.clamp || !args.other_part.is_empty() {
                 anyhow::bail!(
@@ -93,65 +127,61 @@ pub fn run(args: &Args, cad: &TriMesh, recipe: &Recipe) -> anyhow::Result<()> {
                 others,
                 ..SceneOptions::default()
             };
-            simulate_scene(&parts, &opts)?
+            simulate_scene(parts, &opts)?
         }
-    };
-    bar.finish_and_clear();
-    warpfit::io::write_ply(&args.output, &scene.points, true)?;
+    })
+}
+
+/// The truth file of a scene: the recipe, each part's true registration (`parts`, the first
+/// also as `registration`), the scene's objects and the simulator's settings.
+fn write_truth(
+    args: &Args,
+    recipe: &Recipe,
+    scene: &SceneScan,
+    path: &std::path::Path,
+) -> anyhow::Result<()> {
     let registration = Registration::from_isometry(&scene.scan_to_cad[0]);
-    if let Some(path) = &args.truth {
-        let (mut truth, scan_name) =
-            super::simulate::truth_file(recipe, registration, &args.output, scene.points.len());
-        let count = |l: SceneLabel| scene.label.iter().filter(|x| **x == l).count();
-        let parts_json: Vec<_> = scene
-            .scan_to_cad
-            .iter()
-            .enumerate()
-            .map(|(i, iso)| {
-                json!({
-                    "body": i,
-                    "registration": Registration::from_isometry(iso),
-                    "points": count(SceneLabel::Part(i as u16)),
-                })
+    let (mut truth, scan_name) =
+        super::simulate::truth_file(recipe, registration, &args.output, scene.points.len());
+    let count = |l: SceneLabel| scene.label.iter().filter(|x| **x == l).count();
+    let parts_json: Vec<_> = scene
+        .scan_to_cad
+        .iter()
+        .enumerate()
+        .map(|(i, iso)| {
+            json!({
+                "body": i,
+                "registration": Registration::from_isometry(iso),
+                "points": count(SceneLabel::Part(i as u16)),
             })
-            .collect();
-        let objects: Vec<_> = scene
-            .objects
-            .iter()
-            .map(|(l, b)| json!({"object": format!("{l:?}"), "bounds": b, "points": count(*l)}))
-            .collect();
-        let extra = [
-            ("cad", json!(args.cad.display().to_string())),
-            ("scan", json!(scan_name)),
-            ("points", json!(scene.points.len())),
-            ("table_points", json!(count(SceneLabel::Table))),
-            ("outliers", json!(count(SceneLabel::Outlier))),
-            (
-                "rest",
-                json!(args.rest.clone().unwrap_or_else(|| "flat".into())),
-            ),
-            ("handheld_euler_deg", json!(args.handheld)),
-            ("noise_sigma", json!(args.noise)),
-            ("outlier_fraction", json!(args.outliers)),
-            ("seed", json!(args.seed)),
-            ("spacing", json!(args.spacing)),
-            ("parts", json!(parts_json)),
-            ("scene", json!(objects)),
-        ];
-        for (k, v) in extra {
-            truth.extra.insert(k.to_string(), v);
-        }
-        truth.write(path)?;
+        })
+        .collect();
+    let objects: Vec<_> = scene
+        .objects
+        .iter()
+        .map(|(l, b)| json!({"object": format!("{l:?}"), "bounds": b, "points": count(*l)}))
+        .collect();
+    let extra = [
+        ("cad", json!(args.cad.display().to_string())),
+        ("scan", json!(scan_name)),
+        ("points", json!(scene.points.len())),
+        ("table_points", json!(count(SceneLabel::Table))),
+        ("outliers", json!(count(SceneLabel::Outlier))),
+        (
+            "rest",
+            json!(args.rest.clone().unwrap_or_else(|| "flat".into())),
+        ),
+        ("handheld_euler_deg", json!(args.handheld)),
+        ("noise_sigma", json!(args.noise)),
+        ("outlier_fraction", json!(args.outliers)),
+        ("seed", json!(args.seed)),
+        ("spacing", json!(args.spacing)),
+        ("parts", json!(parts_json)),
+        ("scene", json!(objects)),
+    ];
+    for (k, v) in extra {
+        truth.extra.insert(k.to_string(), v);
     }
-    println!(
-        "{}: {} points ({} on the part(s), {} on the table, {} outliers), scene frame (table top z = 0)",
-        args.output.display(),
-        scene.points.len(),
-        (0..scene.scan_to_cad.len())
-            .map(|i| scene.label.iter().filter(|l| **l == SceneLabel::Part(i as u16)).count())
-            .sum::<usize>(),
-        scene.label.iter().filter(|l| **l == SceneLabel::Table).count(),
-        scene.label.iter().filter(|l| **l == SceneLabel::Outlier).count(),
-    );
+    truth.write(path)?;
     Ok(())
 }

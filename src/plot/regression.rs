@@ -103,6 +103,46 @@ fn panel_series(
     (lo, hi, series)
 }
 
+/// A panel of a factor the study kept at one value: the caption and a note.
+fn draw_unvaried(
+    area: &DrawingArea<BitMapBackend, plotters::coord::Shift>,
+    caption: &str,
+    f: usize,
+    value: f64,
+) -> Result<(), String> {
+    let mut chart = ChartBuilder::on(area)
+        .margin(10)
+        .caption(caption, (FONT, 15))
+        .build_cartesian_2d(0.0..1.0, 0.0..1.0)
+        .map_err(|e| e.to_string())?;
+    chart
+        .draw_series(std::iter::once(Text::new(
+            format!("not varied in the study ({} = {value})", FACTOR_NAMES[f]),
+            (0.1, 0.5),
+            (FONT, 13).into_font(),
+        )))
+        .map_err(|e| e.to_string())?;
+    Ok(())
+}
+
+/// The span of the panel's values: the curves with their bands and the prints with their
+/// error bars; none when nothing is finite.
+fn value_range(series: &[Series]) -> Option<(f64, f64)> {
+    let mut ylo = f64::INFINITY;
+    let mut yhi = f64::NEG_INFINITY;
+    for s in series {
+        for (_, v, l, h) in &s.curve {
+            ylo = ylo.min(*l).min(*v);
+            yhi = yhi.max(*h).max(*v);
+        }
+        for (_, v, e) in &s.points {
+            ylo = ylo.min(v - e);
+            yhi = yhi.max(v + e);
+        }
+    }
+    (ylo.is_finite() && yhi.is_finite()).then_some((ylo, yhi))
+}
+
 fn draw_panel(
     area: &DrawingArea<BitMapBackend, plotters::coord::Shift>,
     pm: &ParamModel,
@@ -114,35 +154,9 @@ fn draw_panel(
     let (lo, hi, series) = panel_series(pm, study, base, f);
     let caption = format!("{}.{} vs {}", pm.effect, pm.param, FACTOR_NAMES[f]);
     if hi <= lo {
-        let mut chart = ChartBuilder::on(area)
-            .margin(10)
-            .caption(&caption, (FONT, 15))
-            .build_cartesian_2d(0.0..1.0, 0.0..1.0)
-            .map_err(|e| e.to_string())?;
-        chart
-            .draw_series(std::iter::once(Text::new(
-                format!("not varied in the study ({} = {lo})", FACTOR_NAMES[f]),
-                (0.1, 0.5),
-                (FONT, 13).into_font(),
-            )))
-            .map_err(|e| e.to_string())?;
-        return Ok(());
+        return draw_unvaried(area, &caption, f, lo);
     }
-    let mut ylo = f64::INFINITY;
-    let mut yhi = f64::NEG_INFINITY;
-    for s in &series {
-        for (_, v, l, h) in &s.curve {
-            ylo = ylo.min(*l).min(*v);
-            yhi = yhi.max(*h).max(*v);
-        }
-        for (_, v, e) in &s.points {
-            ylo = ylo.min(v - e);
-            yhi = yhi.max(v + e);
-        }
-    }
-    if !(ylo.is_finite() && yhi.is_finite()) {
-        return Err(format!("{caption}: nothing to draw"));
-    }
+    let (ylo, yhi) = value_range(&series).ok_or_else(|| format!("{caption}: nothing to draw"))?;
     let pad = 0.06 * (yhi - ylo).max(1e-9);
     let (ylo, yhi) = (ylo - pad, yhi + pad);
     let xpad = 0.03 * (hi - lo);

@@ -74,6 +74,8 @@ pub mod diagnostics;
 pub mod model;
 pub mod selection;
 pub mod solver;
+#[cfg(test)]
+mod solver_compare;
 pub mod stats;
 pub mod study;
 pub mod synth;

@@ -205,7 +205,7 @@ fn paule_mandel(data: &ParamData, mu: &[f64], scale2: &[f64], target: f64) -> f6
 
 /// `μ_s² + (φ A_m)²`, `φ` = [`RELATIVE_FLOOR`]: the extra scatter is relative to the value
 /// but does not vanish where the value crosses zero (lack of fit does not).
-fn scatter_scale2(data: &ParamData, mu: &[f64], theta: &[f64]) -> Vec<f64> {
+pub(super) fn scatter_scale2(data: &ParamData, mu: &[f64], theta: &[f64]) -> Vec<f64> {
     data.settings
         .iter()
         .zip(mu)
