@@ -76,6 +76,8 @@ fn main() -> ExitCode {
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
+        // `warpfit … | head`: the reader wanted no more
+        Err(e) if cli::out::is_stdout_closed(&e) => ExitCode::SUCCESS,
         Err(e) => {
             // one line: the error chain, outermost first (no backtrace even with RUST_BACKTRACE)
             let chain: &(dyn std::error::Error + 'static) = e.as_ref();

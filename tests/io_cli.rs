@@ -358,3 +358,66 @@ fn part_writes_closed_meshes_and_nothing_on_failure() {
         ]
     );
 }
+
+/// Runs warpfit with its standard output on a pipe into `head -c1` that has already read its
+/// byte and exited, so that the first line warpfit writes meets the closed pipe (with a
+/// live pipe the race with `head` would decide whether the test tests anything).
+fn into_closed_head(args: &[&str]) -> Output {
+    use std::io::Write;
+    use std::process::Stdio;
+    let (reader, mut writer) = std::io::pipe().unwrap();
+    let head = Command::new("head")
+        .arg("-c1")
+        .stdin(reader)
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("head runs");
+    writer.write_all(b"x").unwrap();
+    let seen = head.wait_with_output().unwrap();
+    assert_eq!(seen.stdout, b"x", "head read its byte");
+    Command::new(env!("CARGO_BIN_EXE_warpfit"))
+        .args(args)
+        .stdout(writer)
+        .output()
+        .expect("the warpfit binary runs")
+}
+
+#[test]
+fn commands_piped_into_head_stop_quietly() {
+    let dir = tempfile::tempdir().unwrap();
+    let scan = scans_dir().join("bar-curl.ply");
+    let stl = dir.path().join("cube.stl");
+    let cases: Vec<Vec<&str>> = vec![
+        vec!["info", scan.to_str().unwrap()],
+        vec!["info", "--json", scan.to_str().unwrap()],
+        vec!["effects"],
+        vec!["part", "cube", "-o", stl.to_str().unwrap()],
+    ];
+    for args in &cases {
+        let out = into_closed_head(args);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            out.status.success() && stderr.is_empty(),
+            "warpfit {} | head -c1: {:?}, stderr {stderr}",
+            args.join(" "),
+            out.status
+        );
+    }
+    // the part was written before the report line met the closed pipe
+    assert!(stl.exists());
+    // other write errors are errors: /dev/full refuses every byte
+    if let Ok(full) = std::fs::OpenOptions::new().write(true).open("/dev/full") {
+        let out = Command::new(env!("CARGO_BIN_EXE_warpfit"))
+            .arg("effects")
+            .stdout(full)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success() && stderr.contains("writing to standard output"),
+            "{:?}: {stderr}",
+            out.status
+        );
+        assert_eq!(stderr.lines().count(), 1, "{stderr}");
+    }
+}

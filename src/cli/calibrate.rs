@@ -46,15 +46,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut cal = calibrate(&rows)?;
     cal.sources = sources;
     cal.write(&args.output)?;
-    println!("wrote {}", args.output.display());
+    outln!("wrote {}", args.output.display());
     for (e, f) in &cal.factors {
         let se = f
             .std_error
             .map(|s| format!("± {s:.3}"))
             .unwrap_or_else(|| "(no std error: one row)".into());
-        println!(
+        outln!(
             "  {e}: factor {:.3} {se}, gain {:.3}, {} row(s)",
-            f.factor, f.gain, f.rows
+            f.factor,
+            f.gain,
+            f.rows
         );
     }
     Ok(())

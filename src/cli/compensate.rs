@@ -114,10 +114,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let text = serde_json::to_string_pretty(&report)?;
     write_outputs(&args, &comp, &pred, &text, &outputs)?;
 
-    print_refinement(&args, &comp, compensate_s);
-    print_plan(&plan);
-    print_prediction(&plan, &pred, &per_region, predict_s);
-    println!(
+    print_refinement(&args, &comp, compensate_s)?;
+    print_plan(&plan)?;
+    print_prediction(&plan, &pred, &per_region, predict_s)?;
+    outln!(
         "report: {}, plot: {}",
         outputs.report.display(),
         outputs.plot.display()
@@ -223,9 +223,9 @@ fn write_outputs(
 }
 
 /// The refinement: triangles in and out, passes, chordal error, time.
-fn print_refinement(args: &Args, comp: &Compensated, seconds: f64) {
+fn print_refinement(args: &Args, comp: &Compensated, seconds: f64) -> anyhow::Result<()> {
     let st = &comp.stats;
-    println!(
+    outln!(
         "{}: {} compensation, tolerance {} mm: {} → {} triangles ({} refinement passes, max chordal error {:.4} mm, {:.2} s)",
         args.output.display(),
         args.method,
@@ -237,23 +237,24 @@ fn print_refinement(args: &Args, comp: &Compensated, seconds: f64) {
         seconds
     );
     if st.unresolved_triangles > 0 {
-        println!(
+        outln!(
             "  warning: {} triangles stay above the tolerance at edges shorter than {} mm (the field jumps there, e.g. at an effect's margin)",
             st.unresolved_triangles, args.tolerance
         );
     }
+    Ok(())
 }
 
 /// What was compensated (with which factor, from where) and what was left out and why.
-fn print_plan(plan: &Plan) {
-    println!("compensated:");
+fn print_plan(plan: &Plan) -> anyhow::Result<()> {
+    outln!("compensated:");
     for e in plan.effects.iter().filter(|e| e.compensated) {
         let params: Vec<String> = e
             .params
             .iter()
             .map(|(k, v)| format!("{k}={v:.5}"))
             .collect();
-        println!(
+        outln!(
             "  {} ({} #{}) × {} [{}]: {}",
             e.effect,
             e.source.display(),
@@ -268,9 +269,9 @@ fn print_plan(plan: &Plan) {
         );
     }
     if plan.uncompensated.is_empty() {
-        println!("left uncompensated: nothing");
+        outln!("left uncompensated: nothing");
     } else {
-        println!("left uncompensated:");
+        outln!("left uncompensated:");
         for u in &plan.uncompensated {
             let what = match &u.param {
                 Some(p) => format!("{}.{p}", u.effect),
@@ -281,27 +282,35 @@ fn print_plan(plan: &Plan) {
             } else {
                 "its warpage stays in the print"
             };
-            println!(
+            outln!(
                 "  {what} ({}): {} — {consequence}",
                 u.source.display(),
                 u.reason
             );
         }
     }
+    Ok(())
 }
 
 /// The predicted deviation of a print before and after compensation.
-fn print_prediction(plan: &Plan, pred: &Prediction, per_region: &[RegionPrediction], seconds: f64) {
+fn print_prediction(
+    plan: &Plan,
+    pred: &Prediction,
+    per_region: &[RegionPrediction],
+    seconds: f64,
+) -> anyhow::Result<()> {
     let (rms_ratio, max_ratio) = pred.ratios();
-    println!(
+    outln!(
         "predicted by the fitted forward model (a simulated print, {} samples, {:.2} s):",
-        pred.samples, seconds
+        pred.samples,
+        seconds
     );
-    println!(
+    outln!(
         "  uncompensated: RMS {:.4} mm, max {:.4} mm from the nominal surface",
-        pred.before.surface.rms, pred.before.surface.max
+        pred.before.surface.rms,
+        pred.before.surface.max
     );
-    println!(
+    outln!(
         "  compensated:   RMS {:.4} mm, max {:.4} mm ({:.1} % and {:.1} % of uncompensated)",
         pred.after.surface.rms,
         pred.after.surface.max,
@@ -311,7 +320,7 @@ fn print_prediction(plan: &Plan, pred: &Prediction, per_region: &[RegionPredicti
     if per_region.len() > 1 {
         for r in per_region {
             let (rr, rm) = r.ratios();
-            println!(
+            outln!(
                 "  region {} ({}): RMS {:.4} → {:.4} mm, max {:.4} → {:.4} mm ({:.1} %, {:.1} %)",
                 r.name,
                 r.effects.join(", "),
@@ -329,9 +338,10 @@ fn print_prediction(plan: &Plan, pred: &Prediction, per_region: &[RegionPredicti
         .iter()
         .any(|e| e.compensated && e.factor != 1.0)
     {
-        println!("  (factors ≠ 1 expect the print to respond differently from the fitted model; the model itself sees them as over- or under-compensation)");
+        outln!("  (factors ≠ 1 expect the print to respond differently from the fitted model; the model itself sees them as over- or under-compensation)");
     }
     if !plan.uncompensated.is_empty() {
-        println!("  (the prediction cannot see what the fit could not determine)");
+        outln!("  (the prediction cannot see what the fit could not determine)");
     }
+    Ok(())
 }

@@ -47,7 +47,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
         Ok(())
     })?;
-    println!(
+    outln!(
         "{}: signed distances of {} points to {} ({} triangles{}); wrote {}",
         args.points.display(),
         points.len(),

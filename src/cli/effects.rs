@@ -46,24 +46,29 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 })
             })
             .collect();
-        println!("{}", serde_json::to_string_pretty(&list)?);
+        outln!("{}", serde_json::to_string_pretty(&list)?);
         return Ok(());
     }
     for e in catalogue() {
         let o = e.orders();
         let b = e.breakpoint_text();
-        println!(
+        outln!(
             "{} — {} ({} control points)",
             e.name(),
             e.description(),
             e.control_point_count()
         );
-        println!(
+        outln!(
             "  orders X/Y/Z: {}/{}/{}; inner break-points X: {}; Y: {}; Z: {}",
-            o[0], o[1], o[2], b[0], b[1], b[2]
+            o[0],
+            o[1],
+            o[2],
+            b[0],
+            b[1],
+            b[2]
         );
         for p in e.params() {
-            println!(
+            outln!(
                 "  {:<8} [{}]  {}  ({})",
                 p.name,
                 p.unit,
@@ -71,7 +76,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 range_text(e, p.name)
             );
         }
-        println!();
+        outln!();
     }
     Ok(())
 }

@@ -52,7 +52,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             }
             Ok(())
         })?;
-        println!(
+        outln!(
             "{}: displacements of {} points under {} effect(s); wrote {}",
             points_path.display(),
             points.len(),
@@ -92,7 +92,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .collect();
         let text = serde_json::to_string_pretty(&json!({ "effects": nets }))?;
         warpfit::io::write_atomic(net_path, text.as_bytes())?;
-        println!(
+        outln!(
             "control nets of {} effect(s); wrote {}",
             recipe.items.len(),
             net_path.display()

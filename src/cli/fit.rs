@@ -160,7 +160,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
     }
     if !args.quiet {
-        print!("{}", warpfit::report::summary(&fit, &args.output));
+        out!("{}", warpfit::report::summary(&fit, &args.output));
     }
     Ok(())
 }

@@ -35,9 +35,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         scan_info(&args.file, &read)?
     };
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&value)?);
+        outln!("{}", serde_json::to_string_pretty(&value)?);
     } else {
-        print_text(&value);
+        print_text(&value)?;
     }
     Ok(())
 }
@@ -114,7 +114,7 @@ fn mesh_info(path: &std::path::Path, m: &TriMesh, dropped_degenerate: usize) -> 
     })
 }
 
-fn print_text(v: &serde_json::Value) {
+fn print_text(v: &serde_json::Value) -> anyhow::Result<()> {
     let triple = |key: &str| -> String {
         let a: Vec<String> = v[key]
             .as_array()
@@ -126,7 +126,7 @@ fn print_text(v: &serde_json::Value) {
             .unwrap_or_default();
         format!("({})", a.join(", "))
     };
-    println!(
+    outln!(
         "{}: {} ({}, read in {})",
         v["file"].as_str().unwrap_or(""),
         v["kind"].as_str().unwrap_or(""),
@@ -134,62 +134,64 @@ fn print_text(v: &serde_json::Value) {
         v["units"].as_str().unwrap_or("mm")
     );
     if v["kind"] == "mesh" {
-        println!("  triangles:    {}", v["triangles"]);
-        println!("  vertices:     {}", v["vertices"]);
+        outln!("  triangles:    {}", v["triangles"]);
+        outln!("  vertices:     {}", v["vertices"]);
         if v["closed"] == true {
-            println!("  closed:       yes");
+            outln!("  closed:       yes");
         } else {
-            println!("  closed:       no ({} open edges)", v["open_edges"]);
+            outln!("  closed:       no ({} open edges)", v["open_edges"]);
         }
-        println!(
+        outln!(
             "  bounding box: min {} max {} mm",
             triple("min"),
             triple("max")
         );
-        println!("  size:         {} mm", triple("size"));
+        outln!("  size:         {} mm", triple("size"));
         match v["volume"].as_f64() {
-            Some(vol) => println!("  volume:       {vol:.3} mm³"),
-            None => println!("  volume:       n/a (the mesh is not closed)"),
+            Some(vol) => outln!("  volume:       {vol:.3} mm³"),
+            None => outln!("  volume:       n/a (the mesh is not closed)"),
         }
-        println!(
+        outln!(
             "  area:         {:.3} mm²",
             v["area"].as_f64().unwrap_or(f64::NAN)
         );
-        println!(
+        outln!(
             "  dropped degenerate triangles: {}",
             v["dropped_degenerate"]
         );
         if let Some(n) = v["scan_sampling"]["points"].as_u64() {
-            println!(
+            outln!(
                 "  as a scan:    {n} points sampled on the surface (area-weighted, mean edge {:.4} mm)",
                 v["scan_sampling"]["mean_edge_mm"].as_f64().unwrap_or(f64::NAN)
             );
         }
     } else {
-        println!("  points:       {}", v["points"]);
+        outln!("  points:       {}", v["points"]);
         if let Some(g) = v.get("grid") {
-            println!(
+            outln!(
                 "  height grid:  {} profiles × {} points",
-                g["rows"], g["columns"]
+                g["rows"],
+                g["columns"]
             );
         }
         if v["dropped_invalid"].as_u64().unwrap_or(0) > 0 {
-            println!("  dropped:      {} invalid", v["dropped_invalid"]);
+            outln!("  dropped:      {} invalid", v["dropped_invalid"]);
         }
         if let Some(views) = v["views"].as_array() {
             for w in views {
-                println!(
+                outln!(
                     "  view:         {} ({} points)",
                     w["name"].as_str().unwrap_or(""),
                     w["points"]
                 );
             }
         }
-        println!(
+        outln!(
             "  bounding box: min {} max {} mm",
             triple("min"),
             triple("max")
         );
-        println!("  size:         {} mm", triple("size"));
+        outln!("  size:         {} mm", triple("size"));
     }
+    Ok(())
 }

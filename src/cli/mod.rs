@@ -1,4 +1,7 @@
 //! One file per subcommand: its clap arguments and a `run` that calls the library.
+#[macro_use]
+pub mod out;
+
 pub mod calibrate;
 pub mod compensate;
 pub mod distance;

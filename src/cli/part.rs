@@ -41,7 +41,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         None => (reference_part(&args.name)?, part_description(&args.name)),
     };
     warpfit::io::write_stl(&args.output, &mesh)?;
-    println!(
+    outln!(
         "{}: {} ({}, {} triangles)",
         args.output.display(),
         args.name,

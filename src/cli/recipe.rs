@@ -56,7 +56,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     for w in &r.warnings {
         eprintln!("warning: {w}");
     }
-    println!(
+    outln!(
         "{}: {} effects on {} regions at {}{}",
         args.output.display(),
         r.fit.effects.len(),
@@ -85,7 +85,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 }
             })
             .collect();
-        println!(
+        outln!(
             "  {} {} (scale {:.3}{}): {}",
             e.name.as_deref().unwrap_or("?"),
             e.effect,
@@ -99,7 +99,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             params.join(" ")
         );
     }
-    println!(
+    outln!(
         "next: warpfit compensate --cad {} --fit {} -o COMPENSATED.stl",
         args.cad.display(),
         args.output.display()

@@ -55,16 +55,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
     }
     let n = proposal.bodies.len();
-    println!(
+    outln!(
         "{}: {} {}, {} regions",
         args.cad.display(),
         n,
         if n == 1 { "body" } else { "bodies" },
         proposal.regions.regions.len()
     );
-    println!(
+    outln!(
         "{:<18} {:>4} {:<7} {:<26} {:<26} {:<7} effects",
-        "region", "body", "feature", "min (mm)", "max (mm)", "frame"
+        "region",
+        "body",
+        "feature",
+        "min (mm)",
+        "max (mm)",
+        "frame"
     );
     let f3 = |v: [f64; 3]| format!("{:.2}, {:.2}, {:.2}", v[0], v[1], v[2]);
     for ((r, c), kind) in proposal
@@ -74,7 +79,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .zip(proposal.cuboids())
         .zip(&proposal.kinds)
     {
-        println!(
+        outln!(
             "{:<18} {:>4} {:<7} {:<26} {:<26} {:<7} {}",
             r.name,
             r.body.unwrap_or(0),
@@ -89,9 +94,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         );
     }
     for note in &proposal.notes {
-        println!("note: {note}");
+        outln!("note: {note}");
     }
-    println!(
+    outln!(
         "wrote {}{} (edit it: the rules are in the README, 'Regions')",
         output.display(),
         if args.no_plot {

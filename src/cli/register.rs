@@ -114,7 +114,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         );
     }
     file.write(&args.output)?;
-    println!(
+    outln!(
         "{}: {} points registered, fitness {:.4}, inlier RMSE {:.4} mm after {} ICP iterations{}; wrote {}",
         args.scan.display(),
         points.len(),

@@ -53,7 +53,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let model = regress(&study)?;
     model.write(&args.output)?;
-    println!(
+    outln!(
         "wrote {} ({} parameters from {} rows of {})",
         args.output.display(),
         model.models.len(),
@@ -61,7 +61,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         study.source.display()
     );
     for line in summary_lines(&model) {
-        println!("  {line}");
+        outln!("  {line}");
     }
     if !args.no_plots {
         if let Some(d) = &args.plots {
@@ -71,7 +71,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         for effect in model.effects() {
             let path = plot_path(&args.output, args.plots.as_deref(), &effect);
             warpfit::plot::regression::plot_effect(&model, &study, &effect, &path)?;
-            println!("wrote {}", path.display());
+            outln!("wrote {}", path.display());
         }
     }
     Ok(())

@@ -163,7 +163,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
 
     let s = &scan.stats;
-    println!(
+    outln!(
         "{}: {} points ({} on the part, {} outliers) from {} profiles in {} passes; {} of {} rays hit the part ({} out of range, {} too oblique, {} hidden from the camera)",
         args.output.display(),
         scan.points.len(),
@@ -179,12 +179,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     );
     if pose.is_some() {
         let t = registration.translation;
-        println!(
+        outln!(
             "scanner frame; scan_to_cad translation [{:.3}, {:.3}, {:.3}] mm",
-            t[0], t[1], t[2]
+            t[0],
+            t[1],
+            t[2]
         );
     } else {
-        println!("CAD frame (no pose given)");
+        outln!("CAD frame (no pose given)");
     }
     Ok(())
 }

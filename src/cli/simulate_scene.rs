@@ -36,7 +36,7 @@ pub fn run(args: &Args, cad: &TriMesh, recipe: &Recipe) -> anyhow::Result<()> {
         write_truth(args, recipe, &scene, path)?;
     }
     let count = |l: SceneLabel| scene.label.iter().filter(|x| **x == l).count();
-    println!(
+    outln!(
         "{}: {} points ({} on the part(s), {} on the table, {} outliers), scene frame (table top z = 0)",
         args.output.display(),
         scene.points.len(),

@@ -64,7 +64,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             table.warnings.len() - MAX_WARNINGS
         );
     }
-    println!(
+    outln!(
         "wrote {} ({} rows, {} columns; {} rows extrapolated, flagged in column 'extrapolated')",
         args.output.display(),
         table.rows,

@@ -41,7 +41,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         anyhow::anyhow!("{}: the warped mesh is invalid: {e}", args.recipe.display())
     })?;
     warpfit::io::write_stl(&args.output, &warped)?;
-    println!(
+    outln!(
         "{}: {} triangles warped by {} effect(s); wrote {}",
         args.cad.display(),
         warped.triangles().len(),
