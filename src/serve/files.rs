@@ -176,7 +176,6 @@ fn compensated_stl(
     q: &Compensation,
     budget: &Budget,
 ) -> Result<(Vec<u8>, bool, bool), ApiError> {
-    use crate::compensation::{compensate, plan, plan::read_fits, CompensateOptions, PlanOptions};
     let folder = store.folder("compensated");
     let cached = folder.join(format!("{}.{}.stl", job.id, q.key()));
     if let Ok(bytes) = std::fs::read(&cached) {
@@ -198,7 +197,30 @@ fn compensated_stl(
     let cad = crate::io::read_mesh(&cad_path)
         .map_err(|e| unprocessable(&e))?
         .mesh;
-    let fits = read_fits(&[&fit_path]).map_err(|e| unprocessable(&e))?;
+    let (_tmp, out) = compensate_to_stl(store, &cad, &fit_path, q, budget, &unprocessable)?;
+    let bytes =
+        std::fs::read(&out).map_err(|e| ApiError::internal(format!("{}: {e}", out.display())))?;
+    let stored = (bytes.len() as u64) <= budget.compensated_cache_bytes
+        && std::fs::rename(&out, &cached).is_ok();
+    if stored {
+        evict_oldest(&folder, budget.compensated_cache_bytes, &cached);
+    }
+    Ok((bytes, false, stored))
+}
+
+/// `warpfit compensate --cad CAD --fit FIT -o OUT.stl` within the server's triangle budget,
+/// the STL written into a temporary folder of the store: (the folder, the STL's path).
+/// `unprocessable` words the errors of the fit and the mesh for the client.
+pub(super) fn compensate_to_stl(
+    store: &Store,
+    cad: &crate::mesh::TriMesh,
+    fit_path: &Path,
+    q: &Compensation,
+    budget: &Budget,
+    unprocessable: &dyn Fn(&(dyn std::error::Error + 'static)) -> ApiError,
+) -> Result<(tempfile::TempDir, PathBuf), ApiError> {
+    use crate::compensation::{compensate, plan, plan::read_fits, CompensateOptions, PlanOptions};
+    let fits = read_fits(&[fit_path]).map_err(|e| unprocessable(&e))?;
     let plan = plan(
         &fits,
         &PlanOptions {
@@ -212,7 +234,7 @@ fn compensated_stl(
         tolerance: q.tolerance,
         max_triangles: budget.max_triangles,
     };
-    let comp = compensate(&cad, &plan.compensation, &opts).map_err(|e| match e {
+    let comp = compensate(cad, &plan.compensation, &opts).map_err(|e| match e {
         crate::compensation::CompensationError::TooManyTriangles { .. } => ApiError::bad_field(
             "tolerance",
             format!(
@@ -225,14 +247,7 @@ fn compensated_stl(
     let tmp = tempfile::tempdir_in(store.folder("tmp")).map_err(ApiError::internal)?;
     let out = tmp.path().join("compensated.stl");
     crate::io::write_stl(&out, &comp.mesh).map_err(|e| ApiError::internal(one_line(&e)))?;
-    let bytes =
-        std::fs::read(&out).map_err(|e| ApiError::internal(format!("{}: {e}", out.display())))?;
-    let stored = (bytes.len() as u64) <= budget.compensated_cache_bytes
-        && std::fs::rename(&out, &cached).is_ok();
-    if stored {
-        evict_oldest(&folder, budget.compensated_cache_bytes, &cached);
-    }
-    Ok((bytes, false, stored))
+    Ok((tmp, out))
 }
 
 /// Removes the oldest files of `folder` (by modification time) until the rest fit in

@@ -10,6 +10,8 @@
 //! | `GET /api/fits/{id}/fit.json`, `…/{deviation,profile,histogram}.png` | the fit file as `warpfit fit` writes it, its plots | [`super::files`] |
 //! | `GET /api/fits/{id}/compensated.stl[?method=&tolerance=&factor=]` (token) | `warpfit compensate` of the fit, cached | [`super::files`] |
 //! | `GET /api/study.csv`; `GET /api/model`, `GET /api/table` / `POST /api/table` (token) | the stored fits with process factors as a study; `warpfit regress` and `table` of it, cached per change of the stored fits | [`super::study`] |
+//! | `POST /api/recipes` (token; multipart: `cad` STL file, `factors`, optional `regions` JSON or `auto`, optional `scale`) | `200 {"id", "recipe", "regions", "extrapolated", "warnings", "recipe_url", "compensated_url"}`: `warpfit recipe` on the stored fits' model, then `warpfit compensate` of it | [`super::recipes`] |
+//! | `GET /api/recipes/{id}/{recipe.json,compensated.stl}` (token) | the recipe as `warpfit recipe` writes it, the compensated STL; `404` unknown or evicted | [`super::recipes`] |
 //! | `GET /healthz` | `200 {"status": "ok", …}` while the store answers, else `503` | [`super::ops`] |
 //! | `GET /login`, `POST /login`, `POST /logout` | the page's login with the token (a cookie) | [`super::auth`] |
 //!
@@ -30,7 +32,7 @@ use axum::{Json, Router};
 
 use super::jobs::Jobs;
 use super::store::Store;
-use super::{auth, files, fits, ops, study, upload, web};
+use super::{auth, files, fits, ops, recipes, study, upload, web};
 use crate::error::one_line;
 
 /// Limits on what a request may make the service compute.
@@ -143,6 +145,8 @@ pub fn router(state: Shared) -> Router {
         .route("/api/study.csv", get(study::get_study))
         .route("/api/model", get(study::get_model))
         .route("/api/table", get(study::get_table).post(study::post_table))
+        .route("/api/recipes", post(recipes::post_recipe))
+        .route("/api/recipes/{id}/{file}", get(recipes::get_recipe_file))
         .fallback(|| async { ApiError::not_found("no such page") })
         .layer(DefaultBodyLimit::max(limit))
         .layer(middleware::from_fn_with_state(state.clone(), auth::guard))

@@ -21,6 +21,7 @@ pub mod http;
 pub mod jobs;
 pub mod ops;
 pub mod query;
+pub mod recipes;
 pub mod store;
 pub mod study;
 pub mod upload;

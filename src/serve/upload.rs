@@ -19,7 +19,9 @@ use super::store::{new_id, NewJob, ScanRecord, Store};
 use crate::error::one_line;
 
 /// File extensions kept from an upload's name (they decide the scan format, as for the CLI).
-const SCAN_EXTENSIONS: [&str; 7] = ["ply", "e57", "xyz", "txt", "csv", "asc", "stl"];
+const SCAN_EXTENSIONS: [&str; 9] = [
+    "ply", "e57", "pcd", "obj", "xyz", "txt", "csv", "asc", "stl",
+];
 /// Largest text field (effects, factors, part), bytes.
 const MAX_TEXT_FIELD: usize = 64 * 1024;
 
@@ -73,7 +75,7 @@ fn too_large(max: u64) -> ApiError {
     )
 }
 
-fn multipart_error(e: axum::extract::multipart::MultipartError, max: u64) -> ApiError {
+pub(super) fn multipart_error(e: axum::extract::multipart::MultipartError, max: u64) -> ApiError {
     if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
         too_large(max)
     } else {
