@@ -3,6 +3,7 @@
 //!
 //! - the bar's scan posted at six process settings, as XYZ, PCD and OBJ (the formats the CLI
 //!   reads): every fit is done and the PCD and OBJ fits equal the XYZ fit of the same points;
+//!   a height-grid CSV gets a 400 that says what it is (the service takes no grid pitch);
 //! - a recipe posted for the bar at a new setting equals `warpfit recipe` on the service's
 //!   model (`GET /api/model`) byte for byte, and its STL is `warpfit compensate`'s of that
 //!   recipe, closed; posted again it comes from the cache;
@@ -87,6 +88,22 @@ fn a_posted_recipe_is_warpfit_recipes_and_its_stl_warpfit_compensates() {
         assert_eq!(r.status, 202, "{name}: {}", r.text());
         format_ids.push((name, accepted(&r)));
     }
+    // a height grid needs the CLI's --grid-pitch, which the service does not take: a 400
+    // that says what the file is
+    let grid: String = (0..10)
+        .map(|r| {
+            (0..20)
+                .map(|c| format!("{}", 1.0 + 0.01 * (r * c) as f64))
+                .collect::<Vec<_>>()
+                .join(",")
+                + "\n"
+        })
+        .collect();
+    let mut fields = bar_fields(dir);
+    fields[1] = Field::File("scan", "grid.csv".into(), grid.into_bytes());
+    let r = server.post_fit(&fields, Some(TOKEN));
+    assert_eq!(r.status, 400, "{}", r.text());
+    assert!(r.text().contains("height grid of 10×20"), "{}", r.text());
     let xyz_fit = {
         // the XYZ fit at the default factors (bar_fields' setting)
         let id = accepted(&server.post_fit(&bar_fields(dir), Some(TOKEN)));

@@ -186,40 +186,38 @@ fn filter_of(mut params: Params) -> Result<ListFilter, ApiError> {
     Ok(f)
 }
 
-/// `GET /api/study.csv`.
-pub async fn get_study(State(s): State<Shared>, params: Params) -> Result<Response, ApiError> {
+/// A cached file of the stored study: the filter from the query, `compute` off the async
+/// threads, and `Cache-Status`.
+async fn cached_file(
+    s: Shared,
+    params: Params,
+    compute: fn(&Store, &ListFilter) -> Result<(Vec<u8>, bool), ApiError>,
+    content_type: &'static str,
+    name: &str,
+) -> Result<Response, ApiError> {
     let filter = filter_of(params)?;
     let store = s.store.clone();
-    let (csv, hit) = blocking(move || study_csv(&store, &filter)).await?;
+    let (bytes, hit) = blocking(move || compute(&store, &filter)).await?;
     Ok(with_cache_status(
-        file_response(csv, "text/csv", "study.csv".into()),
+        file_response(bytes, content_type, name.into()),
         hit,
         !hit,
     ))
+}
+
+/// `GET /api/study.csv`.
+pub async fn get_study(State(s): State<Shared>, params: Params) -> Result<Response, ApiError> {
+    cached_file(s, params, study_csv, "text/csv", "study.csv").await
 }
 
 /// `GET /api/model`.
 pub async fn get_model(State(s): State<Shared>, params: Params) -> Result<Response, ApiError> {
-    let filter = filter_of(params)?;
-    let store = s.store.clone();
-    let (json, hit) = blocking(move || model_json(&store, &filter)).await?;
-    Ok(with_cache_status(
-        file_response(json, "application/json", "model.json".into()),
-        hit,
-        !hit,
-    ))
+    cached_file(s, params, model_json, "application/json", "model.json").await
 }
 
 /// `GET /api/table`.
 pub async fn get_table(State(s): State<Shared>, params: Params) -> Result<Response, ApiError> {
-    let filter = filter_of(params)?;
-    let store = s.store.clone();
-    let (csv, hit) = blocking(move || table_csv(&store, &filter)).await?;
-    Ok(with_cache_status(
-        file_response(csv, "text/csv", "table.csv".into()),
-        hit,
-        !hit,
-    ))
+    cached_file(s, params, table_csv, "text/csv", "table.csv").await
 }
 
 /// `POST /api/table` (body: a grid CSV).
