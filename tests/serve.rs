@@ -45,7 +45,7 @@ fn a_posted_scan_fits_to_the_last_digit_as_warpfit_fit() {
     assert_eq!(done["status"], "done", "{done}");
     assert_eq!(done["progress"], 1.0);
 
-    let out = cli(
+    cli_ok(
         dir,
         &[
             "fit",
@@ -62,11 +62,6 @@ fn a_posted_scan_fits_to_the_last_digit_as_warpfit_fit() {
             "-q",
             "--no-plots",
         ],
-    );
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
     );
     let cli_bytes = read(dir, "cli.json");
     let served = server.get(&format!("/api/fits/{id}/fit.json"));
@@ -91,7 +86,7 @@ fn a_posted_scan_fits_to_the_last_digit_as_warpfit_fit() {
         );
     }
     // compensation: the STL warpfit compensate writes from the CLI's fit
-    let out = cli(
+    cli_ok(
         dir,
         &[
             "compensate",
@@ -102,11 +97,6 @@ fn a_posted_scan_fits_to_the_last_digit_as_warpfit_fit() {
             "-o",
             "comp.stl",
         ],
-    );
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
     );
     let comp = server.get(&format!("/api/fits/{id}/compensated.stl"));
     assert_eq!(comp.status, 200, "{}", comp.text());
@@ -125,7 +115,7 @@ fn a_posted_scan_fits_to_the_last_digit_as_warpfit_fit() {
     // a reference part by name: the CLI on `warpfit part`'s STL, only the CAD's name differs
     let out = cli(dir, &["part", "tensile-bar", "-o", "tb.stl"]);
     assert!(out.status.success());
-    let out = cli(
+    cli_ok(
         dir,
         &[
             "fit",
@@ -140,11 +130,6 @@ fn a_posted_scan_fits_to_the_last_digit_as_warpfit_fit() {
             "-q",
             "--no-plots",
         ],
-    );
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
     );
     assert_eq!(
         server.wait(&part_id, Duration::from_secs(120))["status"],
@@ -343,7 +328,7 @@ fn twenty_fits_posted_at_once_all_complete_and_the_store_agrees() {
     // the study's table: `warpfit regress --fits` + `warpfit table` on the same fit files
     let grid = "material,binder_entry_pct,orientation_deg,scale\nPolyPor,12,45,1\nPolyPor,20,0,1\n";
     std::fs::write(dir.join("grid.csv"), grid).unwrap();
-    let out = cli(
+    cli_ok(
         dir,
         &[
             "regress",
@@ -354,12 +339,7 @@ fn twenty_fits_posted_at_once_all_complete_and_the_store_agrees() {
             "--no-plots",
         ],
     );
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let out = cli(
+    cli_ok(
         dir,
         &[
             "table",
@@ -370,11 +350,6 @@ fn twenty_fits_posted_at_once_all_complete_and_the_store_agrees() {
             "-o",
             "table.csv",
         ],
-    );
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
     );
     let t = http(
         &server.addr,

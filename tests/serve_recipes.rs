@@ -127,7 +127,7 @@ fn a_posted_recipe_is_warpfit_recipes_and_its_stl_warpfit_compensates() {
     let model = get_token(&server, "/api/model");
     assert_eq!(model.status, 200, "{}", model.text());
     std::fs::write(dir.join("model.json"), &model.body).unwrap();
-    let out = cli(
+    cli_ok(
         dir,
         &[
             "recipe",
@@ -143,12 +143,7 @@ fn a_posted_recipe_is_warpfit_recipes_and_its_stl_warpfit_compensates() {
             "recipe.json",
         ],
     );
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let out = cli(
+    cli_ok(
         dir,
         &[
             "compensate",
@@ -159,11 +154,6 @@ fn a_posted_recipe_is_warpfit_recipes_and_its_stl_warpfit_compensates() {
             "-o",
             "compensated.stl",
         ],
-    );
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
     );
 
     let fields = |extra: Vec<Field>| {

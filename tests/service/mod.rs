@@ -403,3 +403,15 @@ pub fn accepted(r: &Resp) -> String {
     assert_eq!(v["status"], "queued", "{v}");
     v["id"].as_str().expect("id").to_string()
 }
+
+/// `cli`, which must succeed (the panic shows its standard error).
+pub fn cli_ok(dir: &Path, args: &[&str]) -> std::process::Output {
+    let out = cli(dir, args);
+    assert!(
+        out.status.success(),
+        "warpfit {}: {}",
+        args.join(" "),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
