@@ -4,6 +4,7 @@
 
 use std::path::Path;
 
+use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
@@ -57,26 +58,19 @@ fn draw(
         .draw()?;
     let red = RGBColor(200, 40, 40);
     let blue = RGBColor(30, 90, 200);
-    chart
-        .draw_series(LineSeries::new(
-            bins.iter().map(|b| (mid(b), b.before_max)),
-            red.stroke_width(2),
-        ))?
-        .label("uncompensated print")
-        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], red.stroke_width(2)));
-    chart
-        .draw_series(LineSeries::new(
-            bins.iter().map(|b| (mid(b), b.after_max)),
-            blue.stroke_width(2),
-        ))?
-        .label("compensated print")
-        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], blue.stroke_width(2)));
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .position(SeriesLabelPosition::UpperMiddle)
-        .draw()?;
+    labelled_line(
+        &mut chart,
+        bins.iter().map(|b| (mid(b), b.before_max)),
+        red.stroke_width(2),
+        "uncompensated print",
+    )?;
+    labelled_line(
+        &mut chart,
+        bins.iter().map(|b| (mid(b), b.after_max)),
+        blue.stroke_width(2),
+        "compensated print",
+    )?;
+    legend(&mut chart)?;
 
     let mut chart = ChartBuilder::on(&bottom)
         .margin(12)
@@ -89,21 +83,43 @@ fn draw(
         .x_desc("X (mm, CAD frame)")
         .y_desc("deviation (mm)")
         .draw()?;
-    chart
-        .draw_series(LineSeries::new(
-            bins.iter().map(|b| (mid(b), b.after_max)),
-            blue.stroke_width(2),
-        ))?
-        .label("max")
-        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], blue.stroke_width(2)));
+    labelled_line(
+        &mut chart,
+        bins.iter().map(|b| (mid(b), b.after_max)),
+        blue.stroke_width(2),
+        "max",
+    )?;
     let light = RGBColor(120, 170, 240);
+    labelled_line(
+        &mut chart,
+        bins.iter().map(|b| (mid(b), b.after_rms)),
+        light.stroke_width(1),
+        "RMS",
+    )?;
+    legend(&mut chart)?;
+    Ok(())
+}
+
+type Chart<'a, 'b> =
+    ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+type DrawResult = Result<(), Box<dyn std::error::Error + 'static>>;
+
+/// A line with its legend entry (a short stroke of the same style).
+fn labelled_line<'b>(
+    chart: &mut Chart<'b, 'b>,
+    points: impl Iterator<Item = (f64, f64)>,
+    style: ShapeStyle,
+    label: &str,
+) -> DrawResult {
     chart
-        .draw_series(LineSeries::new(
-            bins.iter().map(|b| (mid(b), b.after_rms)),
-            light.stroke_width(1),
-        ))?
-        .label("RMS")
-        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], light.stroke_width(1)));
+        .draw_series(LineSeries::new(points, style))?
+        .label(label)
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], style));
+    Ok(())
+}
+
+/// The legend box, top centre.
+fn legend<'b>(chart: &mut Chart<'b, 'b>) -> DrawResult {
     chart
         .configure_series_labels()
         .background_style(WHITE.mix(0.8))
