@@ -495,24 +495,13 @@ pub(super) fn draw_profile_panel(
             .collect::<Vec<_>>()
             .join("; ")
     };
-    let mut chart = ChartBuilder::on(area)
-        .margin(12)
-        .margin_right(24)
-        .caption(caption, text_style(14))
-        .x_label_area_size(44)
-        .y_label_area_size(72)
-        .build_cartesian_2d(h.clone(), v.clone())?;
-    chart
-        .configure_mesh()
-        .light_line_style(RGBColor(246, 246, 246))
-        .bold_line_style(RGBColor(215, 215, 215))
-        .x_label_formatter(&|x| tick_label(*x))
-        .y_label_formatter(&|x| tick_label(*x))
-        .x_desc("X (mm)")
-        .y_desc("deviation along the face normal (mm)")
-        .label_style(text_style(12))
-        .axis_desc_style(text_style(13))
-        .draw()?;
+    let mut chart = styled_chart(
+        area,
+        12,
+        &caption,
+        (h.clone(), v.clone()),
+        ("X (mm)", "deviation along the face normal (mm)"),
+    )?;
     chart.draw_series(LineSeries::new(
         [(h.start, 0.0), (h.end, 0.0)],
         GREY.stroke_width(1),
@@ -616,24 +605,13 @@ pub(super) fn draw_histogram(root: &Area, hist: &Histogram, fit: &Fit) -> DrawRe
     } else {
         format!("{} residual samples", hist.n)
     };
-    let mut chart = ChartBuilder::on(&area)
-        .margin(14)
-        .margin_right(28)
-        .caption(caption, text_style(14))
-        .x_label_area_size(44)
-        .y_label_area_size(72)
-        .build_cartesian_2d(h.clone(), v.clone())?;
-    chart
-        .configure_mesh()
-        .light_line_style(RGBColor(246, 246, 246))
-        .bold_line_style(RGBColor(215, 215, 215))
-        .x_label_formatter(&|x| tick_label(*x))
-        .y_label_formatter(&|x| tick_label(*x))
-        .x_desc("residual (mm)")
-        .y_desc("samples per bin")
-        .label_style(text_style(12))
-        .axis_desc_style(text_style(13))
-        .draw()?;
+    let mut chart = styled_chart(
+        &area,
+        14,
+        &caption,
+        (h.clone(), v.clone()),
+        ("residual (mm)", "samples per bin"),
+    )?;
     let bar = DATA.mix(0.75);
     chart
         .draw_series(
@@ -673,4 +651,40 @@ pub(super) fn draw_histogram(root: &Area, hist: &Histogram, fit: &Fit) -> DrawRe
         .draw()?;
     let (px, py) = chart.plotting_area().get_pixel_range();
     Ok(PanelGeom { px, py, h, v })
+}
+
+/// A chart on `area` in the fit plots' style: the caption, room for the tick labels, a light
+/// grid and the axes' descriptions; `margin` pixels around it, twice that on the right.
+fn styled_chart<'a, 'b>(
+    area: &'a Area<'b>,
+    margin: u32,
+    caption: &str,
+    (h, v): (std::ops::Range<f64>, std::ops::Range<f64>),
+    (x_desc, y_desc): (&str, &str),
+) -> DrawResult<
+    ChartContext<
+        'a,
+        BitMapBackend<'b>,
+        Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+    >,
+> {
+    let mut chart = ChartBuilder::on(area)
+        .margin(margin)
+        .margin_right(2 * margin)
+        .caption(caption, text_style(14))
+        .x_label_area_size(44)
+        .y_label_area_size(72)
+        .build_cartesian_2d(h, v)?;
+    chart
+        .configure_mesh()
+        .light_line_style(RGBColor(246, 246, 246))
+        .bold_line_style(RGBColor(215, 215, 215))
+        .x_label_formatter(&|x| tick_label(*x))
+        .y_label_formatter(&|x| tick_label(*x))
+        .x_desc(x_desc)
+        .y_desc(y_desc)
+        .label_style(text_style(12))
+        .axis_desc_style(text_style(13))
+        .draw()?;
+    Ok(chart)
 }
