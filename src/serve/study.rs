@@ -186,12 +186,15 @@ fn filter_of(mut params: Params) -> Result<ListFilter, ApiError> {
     Ok(f)
 }
 
+/// A body of the stored study through the cache: (bytes, hit).
+type CachedBody = fn(&Store, &ListFilter) -> Result<(Vec<u8>, bool), ApiError>;
+
 /// A cached file of the stored study: the filter from the query, `compute` off the async
 /// threads, and `Cache-Status`.
 async fn cached_file(
     s: Shared,
     params: Params,
-    compute: fn(&Store, &ListFilter) -> Result<(Vec<u8>, bool), ApiError>,
+    compute: CachedBody,
     content_type: &'static str,
     name: &str,
 ) -> Result<Response, ApiError> {
