@@ -142,7 +142,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         write_plots(&args, &job, &views, opts.segment.as_ref())?;
     }
     if !args.quiet {
-        print!("{}", job.summary(&args.output));
+        out!("{}", job.summary(&args.output));
     }
     Ok(())
 }
