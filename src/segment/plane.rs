@@ -259,19 +259,36 @@ fn extents_2d(uv: &[[f64; 2]]) -> [f64; 2] {
     }
 }
 
-/// Points a cell needs to count as surface: a quarter of the median cell's, when cells hold
-/// several points (a sparse scan of one point per cell keeps every cell).
+/// Points a cell needs to count as surface: a quarter (rounded up) of the typical point's
+/// cell — the median of the cell counts weighted by those counts, i.e. the count of the cell
+/// that holds the median point — when cells hold several points (a sparse scan of one point
+/// per cell keeps every cell).
+///
+/// Weighted by points, not by cells: a carpet of scattered outliers makes far more cells
+/// (of one or two points each) than the surfaces do, and the plain median of the cell counts
+/// would then be an outlier cell's, letting the carpet into the plane search, where it joins
+/// the part's top face to the whole scene and makes it a "table". The points, by contrast,
+/// are nearly all on surfaces, whatever the outlier share of a real scan.
 fn min_support(counts: &[u32]) -> u32 {
     if counts.is_empty() {
         return 1;
     }
     let mut c = counts.to_vec();
-    let mid = c.len() / 2;
-    let median = *c.select_nth_unstable(mid).1;
+    c.sort_unstable();
+    let total: u64 = c.iter().map(|&n| u64::from(n)).sum();
+    let mut acc = 0u64;
+    let mut median = c[c.len() - 1];
+    for &n in &c {
+        acc += u64::from(n);
+        if 2 * acc >= total {
+            median = n;
+            break;
+        }
+    }
     if median < 8 {
         1
     } else {
-        median / 4
+        median.div_ceil(4)
     }
 }
 
@@ -467,7 +484,6 @@ mod tests {
     /// 10⁷-point scan): the outlier cells must not join the bar's top face to the whole
     /// scene and make it a "table" (a failure seen at that scale).
     #[test]
-    #[ignore = "known failure, open: at 10M-point density the outlier cells still join the table to the part (see the closing note of session 3)"]
     fn an_outlier_carpet_does_not_make_the_top_face_a_table() {
         let rot = nalgebra::Rotation3::identity();
         let (mut pts, n_table) = scene(&rot);
@@ -519,6 +535,32 @@ mod tests {
             .count();
         assert_eq!(top_owned, 0);
         let _ = (n_table, n_surface);
+    }
+
+    #[test]
+    fn min_support_is_a_quarter_of_the_median_points_cell() {
+        // 1000 outlier cells of one point and 50 surface cells of 40: the plain median cell
+        // holds one point, the median point lies in a cell of 40
+        let mut counts = vec![1u32; 1000];
+        counts.extend(std::iter::repeat_n(40, 50));
+        assert_eq!(min_support(&counts), 10);
+        // brute force: the count of the cell of the median point, points listed one by one
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        for _ in 0..20 {
+            let counts: Vec<u32> = (0..rng.random_range(1..200))
+                .map(|_| rng.random_range(1..60))
+                .collect();
+            let mut per_point: Vec<u32> = counts
+                .iter()
+                .flat_map(|&n| std::iter::repeat_n(n, n as usize))
+                .collect();
+            per_point.sort_unstable();
+            let median = per_point[(per_point.len() - 1) / 2];
+            let want = if median < 8 { 1 } else { median.div_ceil(4) };
+            assert_eq!(min_support(&counts), want, "{counts:?}");
+        }
+        assert_eq!(min_support(&[]), 1);
+        assert_eq!(min_support(&[1, 1, 2]), 1);
     }
 
     #[test]
