@@ -222,12 +222,80 @@ pub fn segment(
         .copied()
         .max_by(|a, b| a.diagonal().total_cmp(&b.diagonal()))
         .ok_or(SegmentError::NoBodies)?;
-    let finite = |i: usize| points[i].coords.iter().all(|v| v.is_finite());
     // 1–2. tables on a coarse voxel grid
+    let (tables, class) = remove_tables(points, &largest, opts);
+    // 3. clusters of what is left, on a finer grid
+    let up: Option<Vector3> = tables.first().map(|t| t.normal);
+    let objects = find_objects(points, &class, up.as_ref(), opts);
+    // 4. which clusters are the bodies
+    let mut picked = pick_bodies(&objects, bodies, up.as_ref(), opts);
+    let mut seg = Segmentation {
+        points_in: points.len(),
+        unchanged: false,
+        tables,
+        clusters: std::mem::take(&mut picked.clusters),
+        class: vec![],
+        kept: vec![0; bodies.len()],
+        left_out: vec![],
+    };
+    // one object and no table: there is nothing to separate, and whether the object is the
+    // part is the registration's to judge (a dense or noisy view can fail the size test)
+    let sizeable = objects.eligible.iter().filter(|&&e| e).count();
+    if bodies.len() == 1 && seg.tables.is_empty() && sizeable <= 1 {
+        seg.unchanged = true;
+        seg.kept = vec![points.len()];
+        return Ok(seg);
+    }
+    if let Some(b) = picked.of_body.iter().position(Vec::is_empty) {
+        let table_points = class
+            .iter()
+            .filter(|c| matches!(c, Some(PointClass::Table(_))))
+            .count();
+        return Err(SegmentError::PartNotFound {
+            what: if bodies.len() == 1 {
+                "the part".into()
+            } else {
+                format!("body {b}")
+            },
+            extent: bodies[b].extent_mm,
+            found: seg.found_text_with(table_points),
+        });
+    }
+    let clutter = !seg.tables.is_empty()
+        || (0..objects.len()).any(|c| objects.eligible[c] && picked.body_of[c].is_none());
+    if !clutter {
+        seg.unchanged = true;
+        seg.kept = vec![points.len(); bodies.len().min(1)];
+        seg.kept.resize(bodies.len(), 0);
+        return Ok(seg);
+    }
+    let class = label_points(class, &objects, &picked);
+    seg.left_out = tally(&class, &seg);
+    for c in &class {
+        if let PointClass::Body(b) = c {
+            seg.kept[*b as usize] += 1;
+        }
+    }
+    seg.class = class;
+    Ok(seg)
+}
+
+fn finite(p: &Point3) -> bool {
+    p.coords.iter().all(|v| v.is_finite())
+}
+
+/// Stages 1–2: the table planes, found on the representatives of a coarse voxel grid, and
+/// per point its class when it is table, below a table or not finite (None: left for the
+/// clusters).
+fn remove_tables(
+    points: &[Point3],
+    largest: &BodySize,
+    opts: &SegmentOptions,
+) -> (Vec<TablePlane>, Vec<Option<PointClass>>) {
     let cell = opts
         .plane_cell_mm
         .unwrap_or_else(|| (largest.diagonal() / 100.0).clamp(0.5, 2.0));
-    let coarse = VoxelGrid::new(points, cell, finite);
+    let coarse = VoxelGrid::new(points, cell, |i| finite(&points[i]));
     let limits = plane::FaceLimits::of_part(largest.diagonal(), largest.area_mm2);
     let (tables, owner) = plane::find_tables(
         &coarse.centroids,
@@ -238,38 +306,71 @@ pub fn segment(
     );
     let tol = opts.plane.tolerance;
     let mut class: Vec<Option<PointClass>> = vec![None; points.len()];
-    if !tables.is_empty() {
-        for (i, p) in points.iter().enumerate() {
-            let c = coarse.cell_of[i];
-            if c == u32::MAX {
-                class[i] = Some(PointClass::Outlier);
-                continue;
-            }
-            if let Some(k) = owner[c as usize] {
-                if tables[k].signed_distance(p).abs() <= tol {
-                    class[i] = Some(PointClass::Table(k as u16));
-                    continue;
-                }
-            }
-            // a cell at the foot of an object holds table points too: its centroid is
-            // raised by the object's points, so the cell did not join the patch
-            let centroid = &coarse.centroids[c as usize];
-            if let Some(k) = tables.iter().position(|t| {
-                t.signed_distance(p).abs() <= tol && t.signed_distance(centroid) <= 2.0 * cell
-            }) {
+    if tables.is_empty() {
+        return (tables, class);
+    }
+    for (i, p) in points.iter().enumerate() {
+        let c = coarse.cell_of[i];
+        if c == u32::MAX {
+            class[i] = Some(PointClass::Outlier);
+            continue;
+        }
+        if let Some(k) = owner[c as usize] {
+            if tables[k].signed_distance(p).abs() <= tol {
                 class[i] = Some(PointClass::Table(k as u16));
                 continue;
             }
-            if tables.iter().any(|t| t.signed_distance(p) < -tol) {
-                class[i] = Some(PointClass::BelowTable);
-            }
+        }
+        // a cell at the foot of an object holds table points too: its centroid is
+        // raised by the object's points, so the cell did not join the patch
+        let centroid = &coarse.centroids[c as usize];
+        if let Some(k) = tables.iter().position(|t| {
+            t.signed_distance(p).abs() <= tol && t.signed_distance(centroid) <= 2.0 * cell
+        }) {
+            class[i] = Some(PointClass::Table(k as u16));
+            continue;
+        }
+        if tables.iter().any(|t| t.signed_distance(p) < -tol) {
+            class[i] = Some(PointClass::BelowTable);
         }
     }
-    drop(owner);
-    drop(coarse);
-    // 3. clusters of what is left, on a finer grid
+    (tables, class)
+}
+
+/// The clusters of stage 3, on the fine grid of the points not yet classed.
+struct Objects {
+    /// Fine cell of each point (`u32::MAX`: classed before, or not finite).
+    cell_of: Vec<u32>,
+    /// Cluster of each fine cell.
+    labels: Vec<u32>,
+    /// Representatives (fine cell centroids) of each cluster.
+    members: Vec<Vec<Point3>>,
+    /// Points of each cluster.
+    counts: Vec<usize>,
+    /// False for specks.
+    eligible: Vec<bool>,
+    /// Box extents of each eligible cluster (sorted, mm; zeros for specks).
+    extents: Vec<[f64; 3]>,
+}
+
+impl Objects {
+    fn len(&self) -> usize {
+        self.members.len()
+    }
+}
+
+/// Stage 3: Euclidean clusters of the points `class` left open, their sizes and boxes (about
+/// `up`, the table's normal, when there is a table).
+fn find_objects(
+    points: &[Point3],
+    class: &[Option<PointClass>],
+    up: Option<&Vector3>,
+    opts: &SegmentOptions,
+) -> Objects {
     let fine_cell = opts.cluster_gap_mm / 3.0;
-    let fine = VoxelGrid::new(points, fine_cell, |i| class[i].is_none() && finite(i));
+    let fine = VoxelGrid::new(points, fine_cell, |i| {
+        class[i].is_none() && finite(&points[i])
+    });
     let (labels, n_clusters) = cluster::euclidean_clusters(&fine.centroids, opts.cluster_gap_mm);
     let mut members: Vec<Vec<Point3>> = vec![Vec::new(); n_clusters];
     let mut counts = vec![0usize; n_clusters];
@@ -283,19 +384,17 @@ pub fn segment(
         .zip(&counts)
         .map(|(m, &n)| m.len() >= opts.min_cluster_cells && n >= 2 * m.len())
         .collect();
-    let up: Option<Vector3> = tables.first().map(|t| t.normal);
     let extents: Vec<[f64; 3]> = members
         .iter()
         .zip(&eligible)
         .map(|(m, &e)| {
             if e {
-                select::box_extents(&thin(m, 20_000), up.as_ref())
+                select::box_extents(&thin(m, 20_000), up)
             } else {
                 [0.0; 3]
             }
         })
         .collect();
-    // 4. which clusters are the bodies
     if plane::debug_on() {
         for (c, m) in members.iter().enumerate().filter(|(c, _)| eligible[*c]) {
             eprintln!(
@@ -306,104 +405,102 @@ pub fn segment(
             );
         }
     }
+    Objects {
+        cell_of: fine.cell_of,
+        labels,
+        members,
+        counts,
+        eligible,
+        extents,
+    }
+}
+
+/// Stage 4's outcome: the clusters of each body, and the listing of the eligible clusters.
+struct Picked {
+    of_body: Vec<Vec<usize>>,
+    /// Body of each cluster.
+    body_of: Vec<Option<usize>>,
+    /// Index of each cluster among the eligible ones (`u32::MAX` for specks), for `Other`.
+    listed: Vec<u32>,
+    /// The eligible clusters, as reported.
+    clusters: Vec<Cluster>,
+}
+
+/// Stage 4: which clusters are the bodies ([`select::assign`]).
+fn pick_bodies(
+    objects: &Objects,
+    bodies: &[BodySize],
+    up: Option<&Vector3>,
+    opts: &SegmentOptions,
+) -> Picked {
     let of_body = select::assign(
-        &members,
-        &eligible,
-        &extents,
+        &objects.members,
+        &objects.eligible,
+        &objects.extents,
         bodies,
-        up.as_ref(),
+        up,
         &opts.select,
     );
-    let mut body_of = vec![None; n_clusters];
+    let n = objects.len();
+    let mut body_of = vec![None; n];
     for (b, cs) in of_body.iter().enumerate() {
         for &c in cs {
             body_of[c] = Some(b);
         }
     }
-    let clusters: Vec<Cluster> = (0..n_clusters)
-        .filter(|&c| eligible[c])
+    let clusters: Vec<Cluster> = (0..n)
+        .filter(|&c| objects.eligible[c])
         .map(|c| Cluster {
-            points: counts[c],
-            extent_mm: extents[c],
-            center: centroid(&members[c]),
+            points: objects.counts[c],
+            extent_mm: objects.extents[c],
+            center: centroid(&objects.members[c]),
             body: body_of[c],
         })
         .collect();
-    // index among the eligible clusters, for `Other`
-    let mut listed = vec![u32::MAX; n_clusters];
     let mut k = 0u32;
-    for c in 0..n_clusters {
-        if eligible[c] {
-            listed[c] = k;
+    let listed: Vec<u32> = objects
+        .eligible
+        .iter()
+        .map(|&e| {
+            if !e {
+                return u32::MAX;
+            }
             k += 1;
-        }
-    }
-    let mut seg = Segmentation {
-        points_in: points.len(),
-        unchanged: false,
-        tables,
+            k - 1
+        })
+        .collect();
+    Picked {
+        of_body,
+        body_of,
+        listed,
         clusters,
-        class: vec![],
-        kept: vec![0; bodies.len()],
-        left_out: vec![],
-    };
-    // one object and no table: there is nothing to separate, and whether the object is the
-    // part is the registration's to judge (a dense or noisy view can fail the size test)
-    let objects = (0..n_clusters).filter(|&c| eligible[c]).count();
-    if bodies.len() == 1 && seg.tables.is_empty() && objects <= 1 {
-        seg.unchanged = true;
-        seg.kept = vec![points.len()];
-        return Ok(seg);
     }
-    if let Some(b) = of_body.iter().position(Vec::is_empty) {
-        return Err(SegmentError::PartNotFound {
-            what: if bodies.len() == 1 {
-                "the part".into()
-            } else {
-                format!("body {b}")
-            },
-            extent: bodies[b].extent_mm,
-            found: seg.found_text_with(
-                class
-                    .iter()
-                    .filter(|c| matches!(c, Some(PointClass::Table(_))))
-                    .count(),
-            ),
-        });
-    }
-    let clutter =
-        !seg.tables.is_empty() || (0..n_clusters).any(|c| eligible[c] && body_of[c].is_none());
-    if !clutter {
-        seg.unchanged = true;
-        seg.kept = vec![points.len(); bodies.len().min(1)];
-        seg.kept.resize(bodies.len(), 0);
-        return Ok(seg);
-    }
-    let class: Vec<PointClass> = class
+}
+
+/// The class of every point: the tables' classes, else its cluster's body, other object or
+/// speck.
+fn label_points(
+    class: Vec<Option<PointClass>>,
+    objects: &Objects,
+    picked: &Picked,
+) -> Vec<PointClass> {
+    class
         .into_iter()
-        .zip(&fine.cell_of)
+        .zip(&objects.cell_of)
         .map(|(c, &cell)| {
             c.unwrap_or_else(|| {
                 if cell == u32::MAX {
                     return PointClass::Outlier;
                 }
-                let l = labels[cell as usize] as usize;
-                match body_of[l] {
+                let l = objects.labels[cell as usize] as usize;
+                match picked.body_of[l] {
                     Some(b) => PointClass::Body(b as u16),
-                    None if eligible[l] => PointClass::Other(listed[l]),
+                    None if objects.eligible[l] => PointClass::Other(picked.listed[l]),
                     None => PointClass::Outlier,
                 }
             })
         })
-        .collect();
-    seg.left_out = tally(&class, &seg);
-    for c in &class {
-        if let PointClass::Body(b) = c {
-            seg.kept[*b as usize] += 1;
-        }
-    }
-    seg.class = class;
-    Ok(seg)
+        .collect()
 }
 
 /// The left-out groups in a fixed order: tables, below, clusters, outliers.
