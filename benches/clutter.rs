@@ -1,12 +1,15 @@
 //! Clutter removal at scale (issue 11, item 8): the fit of a ~10⁷-point scan of the curled
-//! tensile bar lying on a table (about 70 % of the points on the table) against the fit of a
-//! clean ~10⁶-point scan of the same bar, both in this run, with the share of the big fit
-//! spent in segmentation and the peak memory of each fit (`VmHWM` after a reset through
-//! `/proc/self/clear_refs`). The cluttered scan is the same sensor at a third of the profile
-//! spacing, so the bar itself has about 3·10⁶ points in it.
+//! tensile bar lying on a table with a clamp block and another part (the frame) beside it
+//! (about 70 % of the points on the table) against the fit of a clean ~10⁶-point scan of the
+//! same bar, both in this run, with the share of the big fit spent in segmentation and the
+//! peak memory of each fit (`VmHWM` after a reset through `/proc/self/clear_refs`; the
+//! scene's own points, held while it is fitted, count). The cluttered scan is the same
+//! sensor at the profile spacing that makes it about 10⁷ points (found from a coarse scan
+//! of the scene: the point count goes as 1 / spacing).
 //!
-//! Run: `cargo bench --bench clutter`. Times on a shared machine are noisy; the ratios of
-//! the same run are the figures.
+//! Targets (printed as PASS / FAIL): the cluttered fit takes at most 10× the clean fit's
+//! time, and peaks under 2500 MB. Run: `cargo bench --bench clutter`. Times on a shared
+//! machine are noisy; the ratios of the same run are the figures.
 
 use std::time::Instant;
 
@@ -22,6 +25,8 @@ use warpfit::simulate::{simulate_scan, ScanOptions, TablePose};
 const SEED: u64 = 2026;
 /// Profile spacing of the clean scan (about 10⁶ points), mm.
 const SPACING: f64 = 0.2;
+/// Points of the cluttered scan.
+const TARGET_POINTS: f64 = 1.0e7;
 
 fn peak_rss_mb() -> f64 {
     let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
@@ -30,6 +35,14 @@ fn peak_rss_mb() -> f64 {
         .find(|l| l.starts_with("VmHWM:"))
         .and_then(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok())
         .map_or(f64::NAN, |kb| kb / 1024.0)
+}
+
+/// The machine's 1-minute load average (other jobs share the cores), for the report.
+fn load() -> String {
+    std::fs::read_to_string("/proc/loadavg")
+        .ok()
+        .and_then(|l| l.split_whitespace().next().map(str::to_string))
+        .unwrap_or_else(|| "?".into())
 }
 
 fn reset_peak_rss() {
@@ -64,27 +77,34 @@ fn main() {
         },
     )
     .expect("clean scan");
-    let scene = simulate_scene(
-        &[ScenePart {
-            cad: cad.clone(),
-            recipe: recipe.clone(),
-            rotation: Rest::Flat.rotation(),
-            turn_deg: 30.0,
-        }],
-        &SceneOptions {
-            scan: scan(SPACING / 3.0),
-            table_margin_mm: Some(9.0),
-            ..SceneOptions::default()
-        },
-    )
-    .expect("cluttered scan");
+    let scene_at = |spacing: f64| {
+        simulate_scene(
+            &[ScenePart {
+                cad: cad.clone(),
+                recipe: recipe.clone(),
+                rotation: Rest::Flat.rotation(),
+                turn_deg: 30.0,
+            }],
+            &SceneOptions {
+                scan: scan(spacing),
+                table_margin_mm: Some(9.0),
+                clamp_mm: Some([30.0, 30.0, 20.0]),
+                others: vec![reference_part("frame").expect("reference part")],
+                ..SceneOptions::default()
+            },
+        )
+        .expect("cluttered scan")
+    };
+    let coarse = scene_at(1.0).points.len();
+    let spacing = coarse as f64 / TARGET_POINTS;
+    let scene = scene_at(spacing);
     let table = scene
         .label
         .iter()
         .filter(|l| **l == warpfit::scene::SceneLabel::Table)
         .count();
     println!(
-        "simulated in {:.0} s: clean {} points; cluttered {} points, {:.1} % on the table",
+        "simulated in {:.0} s: clean {} points; cluttered {} points (spacing {spacing:.4} mm), {:.1} % on the table",
         t.elapsed().as_secs_f64(),
         clean.points.len(),
         scene.points.len(),
@@ -110,6 +130,7 @@ fn main() {
         );
         (secs, peak)
     };
+    println!("load before the fits {}", load());
     let (t_clean, _) = run("clean", clean.points);
     let seg_t = {
         let t = Instant::now();
@@ -123,11 +144,20 @@ fn main() {
         t.elapsed().as_secs_f64()
     };
     let (t_big, peak_big) = run("cluttered", scene.points);
+    println!("load after the fits {}", load());
+    let ratio = t_big / t_clean;
+    let verdict = |ok: bool| if ok { "PASS" } else { "FAIL" };
     println!(
-        "ratio cluttered/clean fit time {:.2} (target ≤ 10); segmentation {:.1} s = {:.0} % of the cluttered fit; peak {:.0} MB (target < 2500)",
-        t_big / t_clean,
+        "segmentation {:.1} s = {:.0} % of the cluttered fit",
         seg_t,
-        100.0 * seg_t / t_big,
-        peak_big
+        100.0 * seg_t / t_big
+    );
+    println!(
+        "{}: cluttered/clean fit time {ratio:.2} (target ≤ 10)",
+        verdict(ratio <= 10.0)
+    );
+    println!(
+        "{}: cluttered fit peak {peak_big:.0} MB (target < 2500)",
+        verdict(peak_big < 2500.0)
     );
 }
