@@ -76,7 +76,8 @@ fn main() {
             ..scan(SPACING)
         },
     )
-    .expect("clean scan");
+    .expect("clean scan")
+    .points;
     let scene_at = |spacing: f64| {
         simulate_scene(
             &[ScenePart {
@@ -97,18 +98,23 @@ fn main() {
     };
     let coarse = scene_at(1.0).points.len();
     let spacing = coarse as f64 / TARGET_POINTS;
-    let scene = scene_at(spacing);
-    let table = scene
-        .label
+    // only the points and labels are needed: the rays and range-image indices go at once
+    let warpfit::scene::SceneScan {
+        points: scene_points,
+        label,
+        ..
+    } = scene_at(spacing);
+    let table = label
         .iter()
         .filter(|l| **l == warpfit::scene::SceneLabel::Table)
         .count();
+    drop(label);
     println!(
         "simulated in {:.0} s: clean {} points; cluttered {} points (spacing {spacing:.4} mm), {:.1} % on the table",
         t.elapsed().as_secs_f64(),
-        clean.points.len(),
-        scene.points.len(),
-        100.0 * table as f64 / scene.points.len() as f64
+        clean.len(),
+        scene_points.len(),
+        100.0 * table as f64 / scene_points.len() as f64
     );
     let opts = FitOptions::default();
     let names = vec!["curling".to_string()];
@@ -131,11 +137,11 @@ fn main() {
         (secs, peak)
     };
     println!("load before the fits {}", load());
-    let (t_clean, _) = run("clean", clean.points);
+    let (t_clean, _) = run("clean", clean);
     let seg_t = {
         let t = Instant::now();
         let s = segment(
-            &scene.points,
+            &scene_points,
             &[BodySize::of_mesh(&cad)],
             &SegmentOptions::default(),
         )
@@ -143,7 +149,7 @@ fn main() {
         std::hint::black_box(s);
         t.elapsed().as_secs_f64()
     };
-    let (t_big, peak_big) = run("cluttered", scene.points);
+    let (t_big, peak_big) = run("cluttered", scene_points);
     println!("load after the fits {}", load());
     let ratio = t_big / t_clean;
     let verdict = |ok: bool| if ok { "PASS" } else { "FAIL" };

@@ -39,6 +39,7 @@ pub mod regions;
 pub mod registration;
 pub mod regression;
 pub mod report;
+pub mod scan_mesh;
 pub mod scene;
 pub mod segment;
 pub mod serve;

@@ -113,6 +113,11 @@ pub struct SceneScan {
     pub scan_to_cad: Vec<Isometry3>,
     /// What each point is (truth).
     pub label: Vec<SceneLabel>,
+    /// Laser ray of each point (scene frame; zero for outliers).
+    pub ray_dirs: Vec<Vector3>,
+    /// Range-image index of each point (see [`crate::simulate::SimulatedScan::image`]; the
+    /// second view of a handheld scan has its passes after the first's).
+    pub image: Vec<[u32; 3]>,
     /// Bounding box of each object in the scene frame, in the order parts, clamp, others.
     pub objects: Vec<(SceneLabel, Cuboid)>,
     pub stats: ScanStats,
@@ -267,6 +272,8 @@ pub fn simulate_scene(parts: &[ScenePart], opts: &SceneOptions) -> Result<SceneS
         points: scan.points,
         scan_to_cad,
         label,
+        ray_dirs: scan.ray_dirs,
+        image: scan.image,
         objects,
         stats: scan.stats,
     })
@@ -331,6 +338,9 @@ pub fn simulate_handheld(part: &ScenePart, opts: &ScanOptions) -> Result<SceneSc
     let b_to_a = a * b.inverse();
     let centre_x = warped.transformed(&a).bounding_box().center().x;
     let mut points = scan_a.points;
+    let mut ray_dirs = scan_a.ray_dirs;
+    let mut image = scan_a.image;
+    let passes_a = scan_a.passes.len() as u32;
     let mut label: Vec<SceneLabel> = scan_a
         .outlier
         .iter()
@@ -342,10 +352,17 @@ pub fn simulate_handheld(part: &ScenePart, opts: &ScanOptions) -> Result<SceneSc
             }
         })
         .collect();
-    for (p, &o) in scan_b.points.iter().zip(&scan_b.outlier) {
+    for (k, (p, &o)) in scan_b.points.iter().zip(&scan_b.outlier).enumerate() {
         let q = b_to_a * p;
         if q.x < centre_x {
             points.push(q);
+            ray_dirs.push(b_to_a.rotation * scan_b.ray_dirs[k]);
+            let [pass, profile, column] = scan_b.image[k];
+            image.push(if o {
+                crate::simulate::NOT_IN_IMAGE
+            } else {
+                [pass + passes_a, profile, column]
+            });
             label.push(if o {
                 SceneLabel::Outlier
             } else {
@@ -361,6 +378,8 @@ pub fn simulate_handheld(part: &ScenePart, opts: &ScanOptions) -> Result<SceneSc
         points,
         scan_to_cad: vec![a.inverse()],
         label,
+        ray_dirs,
+        image,
         objects,
         stats,
     })

@@ -54,6 +54,9 @@ use crate::recipe::Recipe;
 /// mm around the part's bounding box within which outliers are spread.
 pub const OUTLIER_MARGIN: f64 = 2.0;
 
+/// The range-image index of a point that is not in the image (an outlier).
+pub const NOT_IN_IMAGE: [u32; 3] = [u32::MAX; 3];
+
 /// Stream of the random generator that places the outliers (profiles use 0, 1, 2, …).
 const OUTLIER_STREAM: u64 = u64::MAX;
 
@@ -211,6 +214,10 @@ pub struct SimulatedScan {
     pub outlier: Vec<bool>,
     /// Unit direction of the laser ray of each point (scanner frame; zero for outliers).
     pub ray_dirs: Vec<Vector3>,
+    /// Where each point lies in the range image: `[pass, profile, column]` (the pass of
+    /// [`SimulatedScan::passes`], the profile within it, the sensor column), or
+    /// [`NOT_IN_IMAGE`] for outliers. What [`crate::scan_mesh`] triangulates.
+    pub image: Vec<[u32; 3]>,
     /// Lowest Z of the part in the scanner frame, where the table is, mm.
     pub table_z: f64,
     pub passes: Vec<Pass>,
@@ -451,27 +458,32 @@ pub fn simulate_scan_with_progress(
         profiles: profiles.len(),
         ..ScanStats::default()
     };
-    let mut surface: Vec<(Point3, Vector3)> = Vec::new();
-    for pr in profiles {
+    let mut surface: Vec<(Point3, Vector3, [u32; 3])> = Vec::new();
+    for (pr, &(p, k)) in profiles.into_iter().zip(&jobs) {
         stats.rays += pr.rays;
         stats.hits += pr.hits;
         stats.out_of_range += pr.out_of_range;
         stats.too_oblique += pr.too_oblique;
         stats.camera_blocked += pr.camera_blocked;
         stats.not_refined += pr.not_refined;
-        surface.extend(pr.points);
+        surface.extend(
+            pr.points
+                .into_iter()
+                .map(|(q, u, col)| (q, u, [p as u32, k as u32, col])),
+        );
     }
     if surface.is_empty() {
         return Err(SimError::NothingSeen);
     }
     stats.surface_points = surface.len();
 
-    let (points, ray_dirs, is_out) = mix_outliers(surface, &bbox, opts, &mut stats);
+    let (points, ray_dirs, image, is_out) = mix_outliers(surface, &bbox, opts, &mut stats);
     Ok(SimulatedScan {
         points,
         scan_to_cad: cad_to_scan.inverse(),
         outlier: is_out,
         ray_dirs,
+        image,
         table_z: bbox.min[2],
         passes,
         stats,
@@ -480,14 +492,16 @@ pub fn simulate_scan_with_progress(
 
 /// The surface points (with their ray directions) with outliers mixed in at seeded slots: a
 /// fraction `opts.outlier_fraction` of the output, uniform over `bbox` (scanner frame) grown
-/// by [`OUTLIER_MARGIN`] (ray direction zero). Returns the points, their ray directions and
-/// which are outliers, and counts the outliers in `stats`.
+/// by [`OUTLIER_MARGIN`] (ray direction zero, not in the range image). Returns the points,
+/// their ray directions, their range-image indices and which are outliers, and counts the
+/// outliers in `stats`.
+#[allow(clippy::type_complexity)]
 fn mix_outliers(
-    surface: Vec<(Point3, Vector3)>,
+    surface: Vec<(Point3, Vector3, [u32; 3])>,
     bbox: &Cuboid,
     opts: &ScanOptions,
     stats: &mut ScanStats,
-) -> (Vec<Point3>, Vec<Vector3>, Vec<bool>) {
+) -> (Vec<Point3>, Vec<Vector3>, Vec<[u32; 3]>, Vec<bool>) {
     // outliers: a fraction f of the total, so n_out = f/(1−f) · n_surface
     let f = opts.outlier_fraction;
     let n_out = (f / (1.0 - f) * surface.len() as f64).round() as usize;
@@ -514,6 +528,7 @@ fn mix_outliers(
     }
     let mut points = Vec::with_capacity(total);
     let mut ray_dirs = Vec::with_capacity(total);
+    let mut image = Vec::with_capacity(total);
     let mut next = surface.into_iter();
     for &o in &is_out {
         if o {
@@ -523,12 +538,14 @@ fn mix_outliers(
                 rng.random_range(spread.min[2]..spread.max[2]),
             ));
             ray_dirs.push(Vector3::zeros());
-        } else if let Some((p, u)) = next.next() {
+            image.push(NOT_IN_IMAGE);
+        } else if let Some((p, u, at)) = next.next() {
             points.push(p);
             ray_dirs.push(u);
+            image.push(at);
         }
     }
-    (points, ray_dirs, is_out)
+    (points, ray_dirs, image, is_out)
 }
 
 /// Lanes, levels and sweeps that cover `bbox` (scanner frame).
@@ -593,7 +610,8 @@ fn plan_passes(bbox: &Cuboid, sensor: &SensorModel, spacing: f64) -> Vec<Pass> {
 /// The points of one profile and what happened to its rays.
 #[derive(Default)]
 struct Profile {
-    points: Vec<(Point3, Vector3)>,
+    /// Point, ray direction, sensor column.
+    points: Vec<(Point3, Vector3, u32)>,
     rays: usize,
     hits: usize,
     out_of_range: usize,
@@ -675,7 +693,7 @@ impl Scanner<'_> {
                 Some(nd) if self.noise > 0.0 => nd.sample(rng),
                 _ => 0.0,
             };
-            out.points.push((exact + dir * e, dir));
+            out.points.push((exact + dir * e, dir, j as u32));
         }
         out
     }

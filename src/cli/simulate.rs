@@ -22,9 +22,13 @@ pub struct Args {
     /// Recipe or fit file whose effects warp the part (a truth file of the sample scans works).
     #[arg(long)]
     pub(super) recipe: PathBuf,
-    /// Output scan (binary little-endian PLY, float x y z).
+    /// Output scan (binary little-endian PLY, float x y z; a scanned mesh with `--mesh`).
     #[arg(short, long)]
     pub(super) output: PathBuf,
+    /// Write the scan as a scanned mesh: the range image triangulated, triangles across depth
+    /// jumps dropped (STL when the output ends in .stl, else PLY with faces).
+    #[arg(long)]
+    pub(super) mesh: bool,
     /// σ of the Gaussian noise along the laser ray, mm.
     #[arg(long, default_value_t = 0.015, allow_negative_numbers = true)]
     pub(super) noise: f64,
@@ -83,6 +87,38 @@ pub struct Args {
 }
 
 impl Args {
+    /// Writes the scan to `-o`: points, or with `--mesh` the scanned mesh (an STL path
+    /// without `--mesh` is refused: an STL holds no point cloud).
+    pub(super) fn write_scan(
+        &self,
+        points: &[warpfit::geometry::Point3],
+        ray_dirs: &[Vector3],
+        image: &[[u32; 3]],
+    ) -> anyhow::Result<()> {
+        let stl = self
+            .output
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("stl"));
+        if stl && !self.mesh {
+            anyhow::bail!(
+                "{}: an STL holds a mesh, not points: add --mesh to write the scanned mesh",
+                self.output.display()
+            );
+        }
+        let opts = warpfit::scan_mesh::MeshOptions::for_spacing(self.spacing);
+        let written = warpfit::scan_mesh::write_scan(
+            &self.output,
+            points,
+            ray_dirs,
+            image,
+            self.mesh.then_some(&opts),
+        )?;
+        if let Some(n) = written {
+            println!("{}: scanned mesh of {n} triangles", self.output.display());
+        }
+        Ok(())
+    }
+
     fn scene_given(&self) -> bool {
         self.table
             || self.clamp
@@ -151,7 +187,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let scan = simulate_scan_with_progress(&cad, &recipe, &opts, &Bar(progress.clone()))?;
     progress.finish_and_clear();
 
-    warpfit::io::write_ply(&args.output, &scan.points, true)?;
+    args.write_scan(&scan.points, &scan.ray_dirs, &scan.image)?;
     let registration = Registration::from_isometry(&scan.scan_to_cad);
     if let Some(path) = &args.truth {
         let (mut truth, scan_name) =

@@ -97,7 +97,7 @@ pub fn run(args: &Args, cad: &TriMesh, recipe: &Recipe) -> anyhow::Result<()> {
         }
     };
     bar.finish_and_clear();
-    warpfit::io::write_ply(&args.output, &scene.points, true)?;
+    args.write_scan(&scene.points, &scene.ray_dirs, &scene.image)?;
     let registration = Registration::from_isometry(&scene.scan_to_cad[0]);
     if let Some(path) = &args.truth {
         let (mut truth, scan_name) =

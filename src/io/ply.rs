@@ -468,6 +468,67 @@ pub fn write_ply(path: &Path, points: &[Point3], binary: bool) -> Result<(), IoE
     super::write_atomic_with(path, |w| writer.write_ply(w, &mut ply).map(|_| ()))
 }
 
+/// One triangle as the writer reads it.
+#[derive(Clone, Copy, Debug, Default)]
+struct PlyTriangle {
+    indices: [u32; 3],
+}
+
+impl PropertyAccess for PlyTriangle {
+    fn new() -> Self {
+        Self::default()
+    }
+    fn get_list_uint(&self, name: &str) -> Option<&[u32]> {
+        (name == "vertex_indices").then_some(&self.indices[..])
+    }
+}
+
+/// Writes a mesh (a scanned mesh) as a binary little-endian PLY: a `vertex` element of
+/// `float x, y, z` (mm) and a `face` element of `list uchar uint vertex_indices`, through
+/// [`super::write_atomic_with`].
+pub fn write_ply_mesh(path: &Path, mesh: &crate::mesh::TriMesh) -> Result<(), IoError> {
+    let mut header = Header::new();
+    header.encoding = Encoding::BinaryLittleEndian;
+    header.comments.push("written by warpfit (mm)".to_string());
+    let mut vdef = ElementDef::new("vertex".to_string());
+    for axis in ["x", "y", "z"] {
+        vdef.properties.insert(
+            axis.to_string(),
+            PropertyDef::new(axis.to_string(), PropertyType::Scalar(ScalarType::Float)),
+        );
+    }
+    vdef.count = mesh.vertices().len();
+    let mut fdef = ElementDef::new("face".to_string());
+    fdef.properties.insert(
+        "vertex_indices".to_string(),
+        PropertyDef::new(
+            "vertex_indices".to_string(),
+            PropertyType::List(ScalarType::UChar, ScalarType::UInt),
+        ),
+    );
+    fdef.count = mesh.triangles().len();
+    header.elements.insert("vertex".to_string(), vdef.clone());
+    header.elements.insert("face".to_string(), fdef.clone());
+    let vertices: Vec<PlyVertex> = mesh
+        .vertices()
+        .iter()
+        .map(|p| PlyVertex {
+            xyz: [p.x, p.y, p.z],
+        })
+        .collect();
+    let faces: Vec<PlyTriangle> = mesh
+        .triangles()
+        .iter()
+        .map(|&indices| PlyTriangle { indices })
+        .collect();
+    super::write_atomic_with(path, |w| {
+        Writer::<PlyVertex>::new().write_header(w, &header)?;
+        Writer::<PlyVertex>::new().write_payload_of_element(w, &vertices, &vdef, &header)?;
+        Writer::<PlyTriangle>::new().write_payload_of_element(w, &faces, &fdef, &header)?;
+        Ok(())
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -341,7 +341,7 @@ fn remove_tables(
 struct Objects {
     /// Fine cell of each point (`u32::MAX`: classed before, or not finite).
     cell_of: Vec<u32>,
-    /// Cluster of each fine cell.
+    /// Cluster of each fine cell (`u32::MAX`: a sparse cell, an outlier).
     labels: Vec<u32>,
     /// Representatives (fine cell centroids) of each cluster.
     members: Vec<Vec<Point3>>,
@@ -371,10 +371,19 @@ fn find_objects(
     let fine = VoxelGrid::new(points, fine_cell, |i| {
         class[i].is_none() && finite(&points[i])
     });
-    let (labels, n_clusters) = cluster::euclidean_clusters(&fine.centroids, opts.cluster_gap_mm);
+    // sparse cells (scattered outliers) take no part: at a dense scan's outlier density
+    // they are so many that, within the gap of each other, they join every object into one
+    let support = cluster_support(&fine.counts);
+    let dense: Vec<usize> = (0..fine.len())
+        .filter(|&c| fine.counts[c] >= support)
+        .collect();
+    let reps: Vec<Point3> = dense.iter().map(|&c| fine.centroids[c]).collect();
+    let (dense_labels, n_clusters) = cluster::euclidean_clusters(&reps, opts.cluster_gap_mm);
+    let mut labels = vec![u32::MAX; fine.len()];
     let mut members: Vec<Vec<Point3>> = vec![Vec::new(); n_clusters];
     let mut counts = vec![0usize; n_clusters];
-    for (c, &l) in labels.iter().enumerate() {
+    for (&c, &l) in dense.iter().zip(&dense_labels) {
+        labels[c] = l;
         members[l as usize].push(fine.centroids[c]);
         counts[l as usize] += fine.counts[c] as usize;
     }
@@ -492,7 +501,11 @@ fn label_points(
                 if cell == u32::MAX {
                     return PointClass::Outlier;
                 }
-                let l = objects.labels[cell as usize] as usize;
+                let l = objects.labels[cell as usize];
+                if l == u32::MAX {
+                    return PointClass::Outlier;
+                }
+                let l = l as usize;
                 match picked.body_of[l] {
                     Some(b) => PointClass::Body(b as u16),
                     None if objects.eligible[l] => PointClass::Other(picked.listed[l]),
@@ -551,6 +564,20 @@ fn tally(class: &[PointClass], seg: &Segmentation) -> Vec<LeftOut> {
     out
 }
 
+/// Points a fine cell needs to take part in the clustering: a sixteenth of the median
+/// point's cell (see [`plane`]'s surface support) when cells hold several points, else one.
+/// A sixteenth, not the planes' quarter: a face seen at grazing incidence holds far fewer
+/// points per cell than one seen square on, and it must stay with its object; scattered
+/// outliers hold one or two points per cell at any scan density.
+fn cluster_support(counts: &[u32]) -> u32 {
+    let median = plane::median_point_cell(counts);
+    if median < 8 {
+        1
+    } else {
+        (median / 16).max(2)
+    }
+}
+
 fn centroid(pts: &[Point3]) -> Point3 {
     let n = pts.len().max(1) as f64;
     Point3::from(pts.iter().fold(Vector3::zeros(), |a, p| a + p.coords) / n)
@@ -560,4 +587,87 @@ fn centroid(pts: &[Point3]) -> Point3 {
 fn thin(pts: &[Point3], max: usize) -> Vec<Point3> {
     let step = pts.len().div_ceil(max.max(1)).max(1);
     pts.iter().step_by(step).copied().collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// Points on the five visible faces of a box (no bottom), `per_mm2` per mm², corner
+    /// `at`.
+    fn box_points(e: [f64; 3], at: [f64; 3], per_mm2: f64, rng: &mut ChaCha8Rng) -> Vec<Point3> {
+        let faces = [
+            (e[0] * e[1], 2usize, e[2]),
+            (e[0] * e[2], 1, 0.0),
+            (e[0] * e[2], 1, e[1]),
+            (e[1] * e[2], 0, 0.0),
+            (e[1] * e[2], 0, e[0]),
+        ];
+        let mut pts = Vec::new();
+        for (area, axis, level) in faces {
+            for _ in 0..(area * per_mm2) as usize {
+                let mut q = [
+                    rng.random_range(0.0..e[0]),
+                    rng.random_range(0.0..e[1]),
+                    rng.random_range(0.0..e[2]),
+                ];
+                q[axis] = level;
+                pts.push(Point3::new(at[0] + q[0], at[1] + q[1], at[2] + q[2]));
+            }
+        }
+        pts
+    }
+
+    /// A dense scan (60 points per mm²) of a 40×20×10 part and a 30×30×20 block 15 mm apart,
+    /// no table, in a carpet of outliers (0.15 per mm³, as a 10⁷-point scan's 0.5 %): the
+    /// outlier cells, within the 2 mm gap of each other, must not join the two into one
+    /// object (a failure seen at that scale: "a cluster of 229×84×21 mm").
+    #[test]
+    fn an_outlier_carpet_does_not_join_the_objects() {
+        let mut rng = ChaCha8Rng::seed_from_u64(21);
+        let mut pts = box_points([40.0, 20.0, 10.0], [0.0, 5.0, 0.0], 60.0, &mut rng);
+        let n_part = pts.len();
+        pts.extend(box_points(
+            [30.0, 30.0, 20.0],
+            [55.0, 0.0, 0.0],
+            60.0,
+            &mut rng,
+        ));
+        let n_objects = pts.len();
+        for _ in 0..(0.15 * 90.0 * 34.0 * 24.0) as usize {
+            pts.push(Point3::new(
+                rng.random_range(-2.0..88.0),
+                rng.random_range(-2.0..32.0),
+                rng.random_range(-2.0..22.0),
+            ));
+        }
+        let part = BodySize {
+            extent_mm: [40.0, 20.0, 10.0],
+            area_mm2: 2.0 * (800.0 + 400.0 + 200.0),
+        };
+        let seg = segment(&pts, &[part], &SegmentOptions::default()).unwrap();
+        assert!(!seg.unchanged);
+        assert_eq!(seg.clusters.len(), 2, "{:?}", seg.clusters);
+        let kept = seg.class[..n_part]
+            .iter()
+            .filter(|c| **c == PointClass::Body(0))
+            .count();
+        assert!(kept as f64 > 0.99 * n_part as f64, "{kept} of {n_part}");
+        assert!(seg.class[n_part..n_objects]
+            .iter()
+            .all(|c| *c != PointClass::Body(0)));
+    }
+
+    #[test]
+    fn cluster_support_ignores_a_carpet_of_sparse_cells() {
+        // 5000 cells of one outlier and 300 of 64 points: the median point's cell holds 64
+        let mut counts = vec![1u32; 5000];
+        counts.extend(std::iter::repeat_n(64, 300));
+        assert_eq!(cluster_support(&counts), 4);
+        assert_eq!(cluster_support(&[1, 2, 3]), 1);
+        assert_eq!(cluster_support(&[9; 10]), 2);
+        assert_eq!(cluster_support(&[]), 1);
+    }
 }

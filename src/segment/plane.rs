@@ -270,26 +270,28 @@ fn extents_2d(uv: &[[f64; 2]]) -> [f64; 2] {
 /// the part's top face to the whole scene and makes it a "table". The points, by contrast,
 /// are nearly all on surfaces, whatever the outlier share of a real scan.
 fn min_support(counts: &[u32]) -> u32 {
-    if counts.is_empty() {
-        return 1;
-    }
-    let mut c = counts.to_vec();
-    c.sort_unstable();
-    let total: u64 = c.iter().map(|&n| u64::from(n)).sum();
-    let mut acc = 0u64;
-    let mut median = c[c.len() - 1];
-    for &n in &c {
-        acc += u64::from(n);
-        if 2 * acc >= total {
-            median = n;
-            break;
-        }
-    }
+    let median = median_point_cell(counts);
     if median < 8 {
         1
     } else {
         median.div_ceil(4)
     }
+}
+
+/// The count of the cell that holds the median point: the median of the cell counts
+/// weighted by those counts (0 for no cells).
+pub(crate) fn median_point_cell(counts: &[u32]) -> u32 {
+    let mut c = counts.to_vec();
+    c.sort_unstable();
+    let total: u64 = c.iter().map(|&n| u64::from(n)).sum();
+    let mut acc = 0u64;
+    for &n in &c {
+        acc += u64::from(n);
+        if 2 * acc >= total {
+            return n;
+        }
+    }
+    0
 }
 
 /// Two unit vectors spanning the plane of normal `n`.

@@ -1,0 +1,166 @@
+//! Scanned-mesh output of the simulators (`warpfit::scan_mesh`): a simulated scan written as
+//! its triangulated range image (STL, PLY with faces), read back as a scan (sampled on its
+//! surface, area-weighted: `warpfit::io::read_scan`) and fitted, within the tolerances of
+//! issue 3 that the point scan meets (`common::check_params`, corner error ≤ 0.02 mm).
+//! Planted truth: the recipe and the simulator's `scan_to_cad`.
+
+mod common;
+
+use warpfit::distance::MeshDistance;
+use warpfit::effects::{effect_by_name, EffectInstance};
+use warpfit::fitting::{fit, FitOptions, View};
+use warpfit::geometry::Vector3;
+use warpfit::parts::reference_part;
+use warpfit::progress::NoProgress;
+use warpfit::recipe::Recipe;
+use warpfit::scan_mesh::{triangulate, write_scan, MeshOptions};
+use warpfit::scene::{simulate_scene, Rest, SceneLabel, SceneOptions, ScenePart};
+use warpfit::simulate::{simulate_scan, ScanOptions, TablePose};
+
+fn curled(cad: &warpfit::mesh::TriMesh) -> Recipe {
+    Recipe::new(vec![EffectInstance::new(
+        effect_by_name("curling").unwrap(),
+        cad.bounding_box(),
+        vec![30.8, 0.281, 0.312],
+    )
+    .unwrap()])
+}
+
+#[test]
+fn a_scanned_mesh_of_the_curled_bar_fits_like_its_points() {
+    const SEED: u64 = 57;
+    let cad = reference_part("tensile-bar").unwrap();
+    let truth = curled(&cad);
+    let opts = ScanOptions {
+        noise_sigma: 0.02,
+        outlier_fraction: 0.01,
+        seed: SEED,
+        spacing: 0.6,
+        max_edge: 1.0,
+        pose: Some(TablePose {
+            turn_deg: -33.0,
+            tilt_deg: [0.7, 1.8],
+            offset: Vector3::new(25.0, 140.0, 2.0),
+            upside_down: false,
+        }),
+        ..ScanOptions::default()
+    };
+    let scan = simulate_scan(&cad, &truth, &opts).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let stl = dir.path().join("bar.stl");
+    let ply = dir.path().join("bar.ply");
+    let mesh_opts = MeshOptions::for_spacing(opts.spacing);
+    let n = write_scan(
+        &stl,
+        &scan.points,
+        &scan.ray_dirs,
+        &scan.image,
+        Some(&mesh_opts),
+    )
+    .unwrap()
+    .unwrap();
+    let n_ply = write_scan(
+        &ply,
+        &scan.points,
+        &scan.ray_dirs,
+        &scan.image,
+        Some(&mesh_opts),
+    )
+    .unwrap()
+    .unwrap();
+    assert_eq!(n, n_ply);
+    // the mesh lies on the warped part: every vertex within the noise of it (CAD frame),
+    // and no triangle bridges a jump (each triangle's centroid is on the part too)
+    let mesh = triangulate(&scan.points, &scan.ray_dirs, &scan.image, &mesh_opts).unwrap();
+    let (_, warped) = warpfit::simulate::warped_mesh(&cad, &truth, 1.0, 6_000_000).unwrap();
+    let index = MeshDistance::new(&warped).unwrap();
+    let worst = (0..mesh.triangles().len())
+        .map(|t| {
+            let [a, b, c] = mesh.triangle(t);
+            let centroid = nalgebra::center(&nalgebra::center(&a, &b), &c);
+            let q = scan.scan_to_cad * centroid;
+            (index.closest(&q).point - q).norm()
+        })
+        .fold(0.0, f64::max);
+    assert!(
+        worst < 0.15,
+        "a triangle centroid {worst:.3} mm off the part"
+    );
+    // read back as scans: both files give the same surface samples
+    let from_stl = warpfit::io::read_scan(&stl).unwrap();
+    let from_ply = warpfit::io::read_scan(&ply).unwrap();
+    assert_eq!(from_stl.len(), from_ply.len());
+    assert!(from_stl
+        .iter()
+        .zip(&from_ply)
+        .all(|(a, b)| (a - b).norm() < 1e-9));
+    let views = vec![View {
+        name: "bar.stl".into(),
+        points: from_stl,
+        initial: None,
+    }];
+    let f = fit(
+        &cad,
+        &views,
+        &["curling".to_string()],
+        &FitOptions::default(),
+        &NoProgress,
+    )
+    .unwrap();
+    let (e, turned) = common::corner_error(
+        &cad.bounding_box(),
+        &f.views[0].scan_to_cad,
+        &scan.scan_to_cad,
+    );
+    let params = common::check_params(&f, &truth, &["curling.h1".to_string()], &[], turned);
+    match params {
+        Ok(r) if e <= 0.02 => eprintln!("{r}corner error {e:.4} mm"),
+        Ok(r) | Err(r) => panic!("{r}corner error {e:.4} mm (limit 0.02)"),
+    }
+}
+
+#[test]
+fn a_scene_as_a_scanned_mesh_keeps_the_objects_apart_from_the_table() {
+    let cad = reference_part("tensile-bar").unwrap();
+    let scene = simulate_scene(
+        &[ScenePart {
+            recipe: curled(&cad),
+            cad: cad.clone(),
+            rotation: Rest::Flat.rotation(),
+            turn_deg: 20.0,
+        }],
+        &SceneOptions {
+            scan: ScanOptions {
+                spacing: 0.5,
+                max_edge: 1.0,
+                seed: 4,
+                ..ScanOptions::default()
+            },
+            clamp_mm: Some([30.0, 30.0, 20.0]),
+            ..SceneOptions::default()
+        },
+    )
+    .unwrap();
+    let opts = MeshOptions::for_spacing(0.5);
+    let mesh = triangulate(&scene.points, &scene.ray_dirs, &scene.image, &opts).unwrap();
+    // no triangle joins an object's top to the table: every triangle's corners lie within
+    // 0.5 mm in height, or on a face the scanner saw (a side wall: its corners are all
+    // above the table's tolerance band or all the bar's/clamp's)
+    let part_top = scene
+        .label
+        .iter()
+        .zip(&scene.points)
+        .filter(|(l, p)| **l == SceneLabel::Part(0) && p.z > 7.0)
+        .count();
+    assert!(part_top > 1000);
+    let bridging = (0..mesh.triangles().len())
+        .filter(|&t| {
+            let [a, b, c] = mesh.triangle(t);
+            let lo = a.z.min(b.z).min(c.z);
+            let hi = a.z.max(b.z).max(c.z);
+            // from the table (z ≈ 0) to more than 3 mm up in one triangle
+            lo < 0.2 && hi > 3.0
+        })
+        .count();
+    assert_eq!(bridging, 0, "{bridging} triangles bridge table and objects");
+}
