@@ -315,3 +315,147 @@ fn the_sample_scans_pass_unchanged() {
         );
     }
 }
+
+/// The failure class of the outlier carpet, more broadly: scenes where a plane of the part
+/// could pass for the table or the table for a face of the part. Each must keep at least
+/// 97 % of the part's points (the table's band and the trimmed rim take the rest) with under
+/// 1 % foreign points among them, and leave out at least 99 % of the table's.
+fn check_table_left_out(scene: &SceneScan, seg: &warpfit::segment::Segmentation, case: &str) {
+    let table_pts = scene
+        .label
+        .iter()
+        .filter(|l| **l == SceneLabel::Table)
+        .count();
+    let table_left = seg
+        .class
+        .iter()
+        .zip(&scene.label)
+        .filter(|(c, l)| **l == SceneLabel::Table && !matches!(c, PointClass::Body(_)))
+        .count();
+    assert!(
+        table_left as f64 > 0.99 * table_pts as f64,
+        "{case}: {table_left} of {table_pts} table points left out; {:?}",
+        seg.left_out
+    );
+}
+
+/// The slab (120×30×6 mm) on a table seen only 8 mm beyond it: the visible table (about
+/// 2,700 mm²) is smaller than the slab's own top face (3,600 mm²), so the face limits do not
+/// make it the table; it must still be found (it surrounds the slab), and the slab's top
+/// must not be taken for it.
+#[test]
+fn a_table_smaller_than_the_parts_top_face_is_still_the_table() {
+    let slab = reference_part("slab").unwrap();
+    let opts = SceneOptions {
+        scan: scan_opts(31),
+        table_margin_mm: Some(8.0),
+        ..SceneOptions::default()
+    };
+    let scene = simulate_scene(&[part("slab", Rest::Flat.rotation(), 10.0)], &opts).unwrap();
+    check_truth(&scene, &[&slab]);
+    let seg = segment(
+        &scene.points,
+        &[BodySize::of_mesh(&slab)],
+        &SegmentOptions::default(),
+    )
+    .unwrap();
+    assert_eq!(seg.tables.len(), 1, "{:?}", seg.tables);
+    check_kept(&scene, &seg, 0, 0.97);
+    check_table_left_out(&scene, &seg, "small table");
+}
+
+/// The whole scene (bar, clamp block, frame on the table) seen at a slant: the scan frame
+/// turned by 25° and 40° about two axes, so that the table is no coordinate plane.
+#[test]
+fn a_table_seen_at_a_slant_is_removed() {
+    let bar = reference_part("tensile-bar").unwrap();
+    let mut scene = simulate_scene(
+        &[part("tensile-bar", Rest::Flat.rotation(), 15.0)],
+        &clutter_opts(32),
+    )
+    .unwrap();
+    let tilt = nalgebra::Isometry3::from_parts(
+        nalgebra::Translation3::new(40.0, -15.0, 120.0),
+        nalgebra::UnitQuaternion::from_euler_angles(25f64.to_radians(), 0.0, 0.0)
+            * nalgebra::UnitQuaternion::from_euler_angles(0.0, 40f64.to_radians(), 0.3),
+    );
+    for p in scene.points.iter_mut() {
+        *p = tilt * *p;
+    }
+    for t in scene.scan_to_cad.iter_mut() {
+        *t *= tilt.inverse();
+    }
+    check_truth(&scene, &[&bar]);
+    let seg = segment(
+        &scene.points,
+        &[BodySize::of_mesh(&bar)],
+        &SegmentOptions::default(),
+    )
+    .unwrap();
+    assert_eq!(seg.tables.len(), 1, "{:?}", seg.tables);
+    let up = tilt.rotation * nalgebra::Vector3::z();
+    assert!(seg.tables[0].normal.dot(&up) > 0.999, "{:?}", seg.tables[0]);
+    check_kept(&scene, &seg, 0, 0.97);
+    check_table_left_out(&scene, &seg, "slanted table");
+}
+
+/// Two table planes, a step: the bar and the clamp block lie on the table, beside a wide
+/// 5 mm high plate (a raised table level, 100 × the table's width). The step's top is a
+/// second table; the bar's walls below its height, beside it, are the bar's, not "below
+/// the table".
+#[test]
+fn a_step_in_the_table_is_a_second_table_and_the_bar_beside_it_is_kept() {
+    let bar = reference_part("tensile-bar").unwrap();
+    let step = TriMesh::cuboid(&warpfit::geometry::Cuboid {
+        min: [0.0, 0.0, 0.0],
+        max: [100.0, 110.0, 5.0],
+    });
+    let opts = SceneOptions {
+        scan: scan_opts(33),
+        clamp_mm: Some([30.0, 30.0, 20.0]),
+        others: vec![step],
+        ..SceneOptions::default()
+    };
+    let scene = simulate_scene(&[part("tensile-bar", Rest::Flat.rotation(), 0.0)], &opts).unwrap();
+    check_truth(&scene, &[&bar]);
+    let seg = segment(
+        &scene.points,
+        &[BodySize::of_mesh(&bar)],
+        &SegmentOptions::default(),
+    )
+    .unwrap();
+    assert_eq!(seg.tables.len(), 2, "{:?}", seg.tables);
+    check_kept(&scene, &seg, 0, 0.97);
+    check_table_left_out(&scene, &seg, "step");
+    // the step's top is left out as a table, not kept
+    let step_kept = seg
+        .class
+        .iter()
+        .zip(&scene.label)
+        .filter(|(c, l)| **l == SceneLabel::Other(0) && matches!(c, PointClass::Body(_)))
+        .count();
+    assert_eq!(step_kept, 0);
+}
+
+/// The slab lying on its side (its 120×30 mm face vertical, the 120×6 mm face up) on a
+/// table among a clamp block and the frame: its big side face is a plane as long as the
+/// table patch is wide, and must not be taken for a table.
+#[test]
+fn a_part_on_its_side_keeps_its_big_side_face() {
+    let slab = reference_part("slab").unwrap();
+    let scene = simulate_scene(
+        &[part("slab", Rest::Side.rotation(), -10.0)],
+        &clutter_opts(34),
+    )
+    .unwrap();
+    check_truth(&scene, &[&slab]);
+    let seg = segment(
+        &scene.points,
+        &[BodySize::of_mesh(&slab)],
+        &SegmentOptions::default(),
+    )
+    .unwrap();
+    assert_eq!(seg.tables.len(), 1, "{:?}", seg.tables);
+    check_kept(&scene, &seg, 0, 0.95);
+    check_table_left_out(&scene, &seg, "on its side");
+}

@@ -22,6 +22,7 @@
 
 pub mod cluster;
 pub mod condition;
+pub mod footprint;
 pub mod plane;
 pub mod select;
 pub mod voxel;
@@ -297,7 +298,7 @@ fn remove_tables(
         .unwrap_or_else(|| (largest.diagonal() / 100.0).clamp(0.5, 2.0));
     let coarse = VoxelGrid::new(points, cell, |i| finite(&points[i]));
     let limits = plane::FaceLimits::of_part(largest.diagonal(), largest.area_mm2);
-    let (tables, owner) = plane::find_tables(
+    let (tables, owner, footprints) = plane::find_tables(
         &coarse.centroids,
         &coarse.counts,
         cell,
@@ -323,14 +324,22 @@ fn remove_tables(
         }
         // a cell at the foot of an object holds table points too: its centroid is
         // raised by the object's points, so the cell did not join the patch
+        // (within the table's outline: a part beside a step of the table is not at its foot)
         let centroid = &coarse.centroids[c as usize];
-        if let Some(k) = tables.iter().position(|t| {
-            t.signed_distance(p).abs() <= tol && t.signed_distance(centroid) <= 2.0 * cell
+        if let Some(k) = tables.iter().zip(&footprints).position(|(t, f)| {
+            t.signed_distance(p).abs() <= tol
+                && t.signed_distance(centroid) <= 2.0 * cell
+                && f.covers(p)
         }) {
             class[i] = Some(PointClass::Table(k as u16));
             continue;
         }
-        if tables.iter().any(|t| t.signed_distance(p) < -tol) {
+        // a table hides what is beneath it, and only that
+        if tables
+            .iter()
+            .zip(&footprints)
+            .any(|(t, f)| t.signed_distance(p) < -tol && f.covers(p))
+        {
             class[i] = Some(PointClass::BelowTable);
         }
     }

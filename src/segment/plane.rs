@@ -11,12 +11,21 @@
 //! `0.6 ×` the part's surface area (a face of a closed body is at most half of its area). A
 //! table must also have the rest of the cloud on one side of it (at most
 //! [`PlaneOptions::max_other_side`] of the remaining representatives beyond the tolerance on
-//! the other side); those few are left out with it as "below the table plane".
+//! the other side); those few, where they lie within the table's outline
+//! ([`Footprint`]), are left out with it as "below the table plane" (a table hides only what
+//! is beneath it: a part beside a step of the table is not below the step).
+//!
+//! A patch that **could be a face** of the part is still the table when the rest lies on
+//! one side of it *and* at least half of that rest lies deep in the patch's holes: a table
+//! seen only just around the part (smaller than the part's top face) surrounds what stands on
+//! it, while whatever lies behind a face of the part lies outside the face's outline or on
+//! its rim.
 
 use nalgebra::{Matrix3, SymmetricEigen};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use super::footprint::Footprint;
 use super::voxel::CellMap;
 use crate::geometry::{Point3, Vector3};
 
@@ -306,15 +315,15 @@ fn plane_basis(n: &Vector3) -> (Vector3, Vector3) {
 }
 
 /// The table planes among the representatives `reps` of cell edge `cell` mm: each plane,
-/// and per representative the index of the plane whose table patch holds it (or that it
-/// lies beyond), else None.
+/// per representative the index of the plane whose table patch holds it (or that it lies
+/// beneath), else None, and each table's outline ([`Footprint`]).
 pub fn find_tables(
     reps: &[Point3],
     counts: &[u32],
     cell: f64,
     limits: &FaceLimits,
     opts: &PlaneOptions,
-) -> (Vec<TablePlane>, Vec<Option<usize>>) {
+) -> (Vec<TablePlane>, Vec<Option<usize>>, Vec<Footprint>) {
     let mut owner: Vec<Option<usize>> = vec![None; reps.len()];
     // representatives still open to hypotheses (tables and rejected planes leave); cells of
     // scattered outliers (far fewer points than a surface's cells) never are: a carpet of
@@ -322,6 +331,7 @@ pub fn find_tables(
     let support = min_support(counts);
     let mut open: Vec<bool> = counts.iter().map(|&n| n >= support).collect();
     let mut tables = Vec::new();
+    let mut footprints = Vec::new();
     let tol = opts.tolerance;
     for round in 0..opts.max_planes {
         let active: Vec<usize> = (0..reps.len()).filter(|&i| open[i]).collect();
@@ -342,79 +352,171 @@ pub fn find_tables(
             .map(|&i| [u.dot(&reps[i].coords), v.dot(&reps[i].coords)])
             .collect();
         for patch in patches(&uv, 2.0 * cell) {
-            let puv: Vec<[f64; 2]> = patch.iter().map(|&k| uv[k]).collect();
-            let extent = extents_2d(&puv);
-            let area = {
-                let mut occ: CellMap<()> = CellMap::default();
-                for p in &puv {
-                    let k = ((p[0] / cell).floor() as i64 + (1 << 31)) as u64
-                        | (((p[1] / cell).floor() as i64 + (1 << 31)) as u64) << 32;
-                    occ.insert(k, ());
-                }
-                occ.len() as f64 * cell * cell
-            };
             let members: Vec<usize> = patch.iter().map(|&k| inl[k]).collect();
             for &i in &members {
                 open[i] = false;
             }
-            if extent[0] <= limits.max_extent && area <= limits.max_area {
-                if debug_on() && members.len() > 50 {
-                    eprintln!("segment: plane patch of {} reps, extent {extent:.1?} mm, area {area:.0} mm²: a face of the part", members.len());
-                }
-                continue; // could be a face of the part
-            }
-            // the rest of the scene must lie on one side of a table
-            // (the table's own edge, seen within its thickness, does not count)
-            let (mut above, mut below, mut far_above, mut far_below) = (0usize, 0, 0, 0);
-            let far = (3.0 * tol).max(opts.edge_mm);
-            for (i, p) in reps.iter().enumerate() {
-                if owner[i].is_some() || counts[i] < support {
-                    continue;
-                }
-                let s = n.dot(&p.coords) - d;
-                if s > tol {
-                    above += 1;
-                    far_above += usize::from(s > far);
-                } else if s < -tol {
-                    below += 1;
-                    far_below += usize::from(s < -far);
-                }
-            }
-            let (sign, mine, other) = if above >= below {
-                (1.0, above, far_below)
-            } else {
-                (-1.0, below, far_above)
+            let puv: Vec<[f64; 2]> = patch.iter().map(|&k| uv[k]).collect();
+            let candidate = Candidate {
+                n,
+                d,
+                extent: extents_2d(&puv),
+                area: occupied_area(&puv, cell),
+                footprint: Footprint::new(&puv, u, v, 2.0 * cell),
+                members: members.len(),
             };
-            if debug_on() {
-                eprintln!(
-                    "segment: plane n {n:.4?} d {d:.3}: patch {} reps, extent {extent:.1?} mm, area {area:.0} mm², {mine} reps on its side, {other} beyond",
-                    members.len()
-                );
-            }
-            if other as f64 > opts.max_other_side * mine.max(1) as f64 {
+            let scene = Scene {
+                reps,
+                counts,
+                support,
+                owner: &owner,
+            };
+            let Some(sign) = candidate.table_side(&scene, limits, opts) else {
                 continue;
-            }
+            };
             let k = tables.len();
             let plane = TablePlane {
                 normal: n * sign,
                 offset: d * sign,
-                extent_mm: extent,
-                area_mm2: area,
+                extent_mm: candidate.extent,
+                area_mm2: candidate.area,
             };
             for &i in &members {
                 owner[i] = Some(k);
             }
             for (i, p) in reps.iter().enumerate() {
-                if owner[i].is_none() && plane.signed_distance(p) < -tol {
+                if owner[i].is_none()
+                    && plane.signed_distance(p) < -tol
+                    && candidate.footprint.covers(p)
+                {
                     owner[i] = Some(k);
                     open[i] = false;
                 }
             }
             tables.push(plane);
+            footprints.push(candidate.footprint);
         }
     }
-    (tables, owner)
+    (tables, owner, footprints)
 }
+
+/// Area covered by in-plane points: occupied cells of edge `cell`, mm².
+fn occupied_area(uv: &[[f64; 2]], cell: f64) -> f64 {
+    let mut occ: CellMap<()> = CellMap::default();
+    for p in uv {
+        let k = ((p[0] / cell).floor() as i64 + (1 << 31)) as u64
+            | (((p[1] / cell).floor() as i64 + (1 << 31)) as u64) << 32;
+        occ.insert(k, ());
+    }
+    occ.len() as f64 * cell * cell
+}
+
+/// The representatives a candidate is judged against.
+struct Scene<'a> {
+    reps: &'a [Point3],
+    counts: &'a [u32],
+    support: u32,
+    /// Representatives already given to a table (not counted).
+    owner: &'a [Option<usize>],
+}
+
+impl Scene<'_> {
+    /// The representatives that count: surface cells not yet given to a table.
+    fn open(&self) -> impl Iterator<Item = &Point3> + '_ {
+        self.reps
+            .iter()
+            .enumerate()
+            .filter(|(i, _)| self.owner[*i].is_none() && self.counts[*i] >= self.support)
+            .map(|(_, p)| p)
+    }
+}
+
+/// A plane patch on trial.
+struct Candidate {
+    n: Vector3,
+    d: f64,
+    extent: [f64; 2],
+    area: f64,
+    footprint: Footprint,
+    members: usize,
+}
+
+impl Candidate {
+    /// The side (±1 along `n`) on which the rest of the scene lies when the patch is a
+    /// table, else None. A patch too large for a face of the part is a table when the rest
+    /// lies on one side of it. A patch that could be a face is a table only when, besides,
+    /// the rest on that side lies in its holes (it surrounds what stands on it, as a table
+    /// seen only just around the part does; the part's own faces have what lies behind them
+    /// outside their outline).
+    fn table_side(&self, scene: &Scene, limits: &FaceLimits, opts: &PlaneOptions) -> Option<f64> {
+        let could_be_face = self.extent[0] <= limits.max_extent && self.area <= limits.max_area;
+        let (sign, mine, other) = self.one_side(scene, opts);
+        let one_sided = other as f64 <= opts.max_other_side * mine.max(1) as f64;
+        if debug_on() && self.members > 50 {
+            eprintln!(
+                "segment: plane n {:.4?} d {:.3}: patch {} reps, extent {:.1?} mm, area {:.0} mm², {mine} reps on its side, {other} beyond{}",
+                self.n, self.d, self.members, self.extent, self.area,
+                if could_be_face { " (could be a face of the part)" } else { "" }
+            );
+        }
+        if !one_sided {
+            return None;
+        }
+        if could_be_face && !self.surrounds(scene, sign, limits, opts) {
+            return None;
+        }
+        Some(sign)
+    }
+
+    /// The side holding more of the rest (+1: along `n`), how many are on it and how many
+    /// lie far on the other side (the table's own edge, seen within its thickness, does not
+    /// count).
+    fn one_side(&self, scene: &Scene, opts: &PlaneOptions) -> (f64, usize, usize) {
+        let tol = opts.tolerance;
+        let (mut above, mut below, mut far_above, mut far_below) = (0usize, 0, 0, 0);
+        let far = (3.0 * tol).max(opts.edge_mm);
+        for p in scene.open() {
+            let s = self.n.dot(&p.coords) - self.d;
+            if s > tol {
+                above += 1;
+                far_above += usize::from(s > far);
+            } else if s < -tol {
+                below += 1;
+                far_below += usize::from(s < -far);
+            }
+        }
+        if above >= below {
+            (1.0, above, far_below)
+        } else {
+            (-1.0, below, far_above)
+        }
+    }
+
+    /// Whether most of the rest on side `sign`, up to the part's size from the plane, lies
+    /// in the patch's holes: at least [`MIN_IN_HOLES`] of it, and enough of it to be an
+    /// object.
+    fn surrounds(
+        &self,
+        scene: &Scene,
+        sign: f64,
+        limits: &FaceLimits,
+        opts: &PlaneOptions,
+    ) -> bool {
+        let (mut near, mut inside) = (0usize, 0usize);
+        for p in scene.open() {
+            let s = sign * (self.n.dot(&p.coords) - self.d);
+            if s > opts.tolerance && s <= limits.max_extent {
+                near += 1;
+                inside += usize::from(self.footprint.in_hole(p));
+            }
+        }
+        near >= 30 && inside as f64 >= MIN_IN_HOLES * near as f64
+    }
+}
+
+/// Share of the rest beside a patch that must lie in its holes for a patch that could be a
+/// face of the part to be the table.
+const MIN_IN_HOLES: f64 = 0.5;
 
 #[cfg(test)]
 mod tests {
@@ -464,7 +566,7 @@ mod tests {
         let (pts, n_table) = scene(&rot);
         // the box's area: 2·(95·20 + 95·8 + 20·8), diagonal √(95²+20²+8²)
         let limits = FaceLimits::of_part(97.4, 2.0 * (1900.0 + 760.0 + 160.0));
-        let (tables, owner) = find_tables(
+        let (tables, owner, _) = find_tables(
             &pts,
             &vec![1; pts.len()],
             1.0,
@@ -517,7 +619,7 @@ mod tests {
         }
         let grid = super::super::voxel::VoxelGrid::new(&pts, 1.0, |_| true);
         let limits = FaceLimits::of_part(97.4, 5640.0);
-        let (tables, owner) = find_tables(
+        let (tables, owner, _) = find_tables(
             &grid.centroids,
             &grid.counts,
             1.0,
@@ -571,7 +673,7 @@ mod tests {
         let (pts, n_table) = scene(&rot);
         let part = &pts[n_table..];
         let limits = FaceLimits::of_part(97.4, 5640.0);
-        let (tables, owner) = find_tables(
+        let (tables, owner, _) = find_tables(
             part,
             &vec![1; part.len()],
             1.0,
