@@ -80,6 +80,35 @@ pub fn euclidean_clusters(pts: &[Point3], gap: f64) -> (Vec<u32>, usize) {
     (labels, n as usize)
 }
 
+/// For each of `loose` (cells too sparse to join clusters), the label of the nearest of
+/// `pts` (labelled `labels`) when it lies within `gap` mm, else `u32::MAX`. The loose points
+/// join no two clusters: each goes to one, or to none.
+pub fn attach(pts: &[Point3], labels: &[u32], loose: &[Point3], gap: f64) -> Vec<u32> {
+    if pts.is_empty() || loose.is_empty() {
+        return vec![u32::MAX; loose.len()];
+    }
+    let coords: Vec<[f64; 3]> = pts.iter().map(|p| [p.x, p.y, p.z]).collect();
+    let Ok(tree) = ImmutableKdTree::<f64, 3>::new_from_slice(&coords) else {
+        return vec![u32::MAX; loose.len()];
+    };
+    let gap_sq = gap * gap;
+    loose
+        .par_iter()
+        .with_min_len(1024)
+        .map(|p| {
+            let near = tree
+                .query(&[p.x, p.y, p.z])
+                .nearest_one::<SquaredEuclidean<f64>>()
+                .execute();
+            if near.distance <= gap_sq {
+                labels[near.item as usize]
+            } else {
+                u32::MAX
+            }
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -143,5 +172,30 @@ mod tests {
         assert!(labels.iter().step_by(2).all(|&l| l == 0));
         assert!(labels.iter().skip(1).step_by(2).all(|&l| l == 1));
         assert_eq!(euclidean_clusters(&[], 1.0).1, 0);
+    }
+
+    #[test]
+    fn loose_points_go_to_the_nearest_cluster_within_the_gap_and_join_none() {
+        let pts = vec![Point3::new(0.0, 0.0, 0.0), Point3::new(10.0, 0.0, 0.0)];
+        let labels = vec![0, 1];
+        // brute force: nearest within 2 mm
+        let loose: Vec<Point3> = (0..=20)
+            .map(|k| Point3::new(k as f64 * 0.5, 0.3, 0.0))
+            .collect();
+        let got = attach(&pts, &labels, &loose, 2.0);
+        for (q, &l) in loose.iter().zip(&got) {
+            let (d0, d1) = ((q - pts[0]).norm(), (q - pts[1]).norm());
+            let want = if d0.min(d1) > 2.0 {
+                u32::MAX
+            } else if d0 < d1 {
+                0
+            } else {
+                1
+            };
+            assert_eq!(l, want, "{q:?}");
+        }
+        // the loose chain between them (at 0.5 mm) did not join 0 and 1
+        assert!(got.contains(&0) && got.contains(&1) && got.contains(&u32::MAX));
+        assert_eq!(attach(&[], &[], &loose, 2.0), vec![u32::MAX; loose.len()]);
     }
 }

@@ -380,7 +380,7 @@ fn find_objects(
     let fine = VoxelGrid::new(points, fine_cell, |i| {
         class[i].is_none() && finite(&points[i])
     });
-    // sparse cells (scattered outliers) take no part: at a dense scan's outlier density
+    // sparse cells (scattered outliers) join no clusters: at a dense scan's outlier density
     // they are so many that, within the gap of each other, they join every object into one
     let support = cluster_support(&fine.counts);
     let dense: Vec<usize> = (0..fine.len())
@@ -395,6 +395,19 @@ fn find_objects(
         labels[c] = l;
         members[l as usize].push(fine.centroids[c]);
         counts[l as usize] += fine.counts[c] as usize;
+    }
+    if support > 1 {
+        let sparse: Vec<usize> = (0..fine.len())
+            .filter(|&c| fine.counts[c] < support)
+            .collect();
+        attach_sparse(
+            &fine.centroids,
+            sparse,
+            reps,
+            dense_labels,
+            &mut labels,
+            opts,
+        );
     }
     // a speck: too few cells, or cells of one or two points (scattered outliers)
     let eligible: Vec<bool> = members
@@ -571,6 +584,44 @@ fn tally(class: &[PointClass], seg: &Segmentation) -> Vec<LeftOut> {
         });
     }
     out
+}
+
+/// Rounds of [`attach_sparse`]: how many gaps a face too sparse for the clustering may
+/// reach beyond its object's dense cells.
+const ATTACH_ROUNDS: usize = 4;
+
+/// Sparse cells next to an object (a face seen at grazing incidence) are the object's, but
+/// neither count for its size nor join it to another: in each of [`ATTACH_ROUNDS`] rounds,
+/// every sparse cell still loose takes the label of the nearest cell labelled in the round
+/// before (at first, the dense cells `reps` with `rep_labels`) within the gap.
+fn attach_sparse(
+    centroids: &[Point3],
+    mut loose: Vec<usize>,
+    mut frontier: Vec<Point3>,
+    mut frontier_labels: Vec<u32>,
+    labels: &mut [u32],
+    opts: &SegmentOptions,
+) {
+    for _ in 0..ATTACH_ROUNDS {
+        if loose.is_empty() || frontier.is_empty() {
+            break;
+        }
+        let at: Vec<Point3> = loose.iter().map(|&c| centroids[c]).collect();
+        let near = cluster::attach(&frontier, &frontier_labels, &at, opts.cluster_gap_mm);
+        frontier.clear();
+        frontier_labels.clear();
+        let mut still = Vec::new();
+        for (&c, l) in loose.iter().zip(near) {
+            if l == u32::MAX {
+                still.push(c);
+            } else {
+                labels[c] = l;
+                frontier.push(centroids[c]);
+                frontier_labels.push(l);
+            }
+        }
+        loose = still;
+    }
 }
 
 /// Points a fine cell needs to take part in the clustering: a sixteenth of the median
