@@ -9,12 +9,17 @@
 //!   print (the same simulated print as [`super::predict`]: area-systematic samples of the
 //!   refined nominal surface, printed through the forward model) over the samples whose
 //!   nominal point lies in each region's cuboid.
+//! - [`blend_plan`]: both recipes of a plan blended into the CAD's material
+//!   ([`crate::effects::blend`]: where an effect's margin reaches into a neighbouring
+//!   feature, its field fades out over the margin), so that the warped and the compensated
+//!   composite stay whole.
 
 use std::path::PathBuf;
 
 use rayon::prelude::*;
 
-use super::predict::{sub_centroids, DeviationStats, PredictOptions};
+use super::plan::Plan;
+use super::predict::{samples_per_triangle, sub_centroids, DeviationStats, PredictOptions};
 use super::{Compensated, CompensationError};
 use crate::distance::MeshDistance;
 use crate::ffd::DisplacementField;
@@ -23,7 +28,15 @@ use crate::geometry::{Cuboid, Point3};
 use crate::mesh::TriMesh;
 use crate::recipe::Recipe;
 use crate::regions::resolve::{describe, holding_body, overreach};
-use crate::regions::{bodies, REGION_TOLERANCE};
+use crate::regions::{blend_recipe, bodies, REGION_TOLERANCE};
+
+/// `plan` with its compensation and forward recipes blended into the material of `cad`
+/// ([`blend_recipe`]; a part of one feature is unchanged).
+pub fn blend_plan(cad: &TriMesh, mut plan: Plan) -> Plan {
+    plan.compensation = blend_recipe(cad, &plan.compensation);
+    plan.forward = blend_recipe(cad, &plan.forward);
+    plan
+}
 
 /// A region of the compensated part: its name and cuboid (CAD frame, mm).
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
@@ -135,15 +148,7 @@ pub fn predict_regions(
 ) -> Result<Vec<RegionPrediction>, CompensationError> {
     let index = MeshDistance::new(cad)?;
     let nominal = &c.nominal;
-    let sample_area = nominal.total_area() / opts.target_samples.max(1) as f64;
-    let mut per_triangle = Vec::with_capacity(nominal.triangles().len());
-    let (mut cumulative, mut before_count) = (0.0f64, 0u64);
-    for t in 0..nominal.triangles().len() {
-        cumulative += nominal.area(t);
-        let count = (cumulative / sample_area).floor() as u64;
-        per_triangle.push((count - before_count.min(count)) as usize);
-        before_count = count;
-    }
+    let (sample_area, per_triangle) = samples_per_triangle(nominal, opts.target_samples);
     let n = regions.len();
     let partial: Vec<Acc> = (0..nominal.triangles().len())
         .collect::<Vec<_>>()
