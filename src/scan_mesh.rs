@@ -94,12 +94,13 @@ pub fn triangulate(
     let mut keep = |t: [u32; 3]| {
         let [a, b, c] = t.map(|i| points[i as usize]);
         let longest = (b - a).norm().max((c - b).norm()).max((a - c).norm());
-        if !(longest <= opts.max_edge_mm) {
+        // NaN fails both tests: such a triangle goes too
+        if longest.is_nan() || longest > opts.max_edge_mm {
             return;
         }
         let n = (b - a).cross(&(c - a));
         let len = n.norm();
-        if !(len > 0.0) {
+        if len.is_nan() || len <= 0.0 {
             return;
         }
         let u = ray_dirs[t[0] as usize];
