@@ -31,7 +31,7 @@ pub fn run(args: &Args, cad: &TriMesh, recipe: &Recipe) -> anyhow::Result<()> {
     bar.set_message("simulating the scene");
     let scene = simulate(args, &parts, scan)?;
     bar.finish_and_clear();
-    warpfit::io::write_ply(&args.output, &scene.points, true)?;
+    args.write_scan(&scene.points, &scene.ray_dirs, &scene.image)?;
     if let Some(path) = &args.truth {
         write_truth(args, recipe, &scene, path)?;
     }

@@ -22,6 +22,7 @@
 
 pub mod cluster;
 pub mod condition;
+pub mod footprint;
 pub mod plane;
 pub mod select;
 pub mod voxel;
@@ -222,14 +223,82 @@ pub fn segment(
         .copied()
         .max_by(|a, b| a.diagonal().total_cmp(&b.diagonal()))
         .ok_or(SegmentError::NoBodies)?;
-    let finite = |i: usize| points[i].coords.iter().all(|v| v.is_finite());
     // 1–2. tables on a coarse voxel grid
+    let (tables, class) = remove_tables(points, &largest, opts);
+    // 3. clusters of what is left, on a finer grid
+    let up: Option<Vector3> = tables.first().map(|t| t.normal);
+    let objects = find_objects(points, &class, up.as_ref(), opts);
+    // 4. which clusters are the bodies
+    let mut picked = pick_bodies(&objects, bodies, up.as_ref(), opts);
+    let mut seg = Segmentation {
+        points_in: points.len(),
+        unchanged: false,
+        tables,
+        clusters: std::mem::take(&mut picked.clusters),
+        class: vec![],
+        kept: vec![0; bodies.len()],
+        left_out: vec![],
+    };
+    // one object and no table: there is nothing to separate, and whether the object is the
+    // part is the registration's to judge (a dense or noisy view can fail the size test)
+    let sizeable = objects.eligible.iter().filter(|&&e| e).count();
+    if bodies.len() == 1 && seg.tables.is_empty() && sizeable <= 1 {
+        seg.unchanged = true;
+        seg.kept = vec![points.len()];
+        return Ok(seg);
+    }
+    if let Some(b) = picked.of_body.iter().position(Vec::is_empty) {
+        let table_points = class
+            .iter()
+            .filter(|c| matches!(c, Some(PointClass::Table(_))))
+            .count();
+        return Err(SegmentError::PartNotFound {
+            what: if bodies.len() == 1 {
+                "the part".into()
+            } else {
+                format!("body {b}")
+            },
+            extent: bodies[b].extent_mm,
+            found: seg.found_text_with(table_points),
+        });
+    }
+    let clutter = !seg.tables.is_empty()
+        || (0..objects.len()).any(|c| objects.eligible[c] && picked.body_of[c].is_none());
+    if !clutter {
+        seg.unchanged = true;
+        seg.kept = vec![points.len(); bodies.len().min(1)];
+        seg.kept.resize(bodies.len(), 0);
+        return Ok(seg);
+    }
+    let class = label_points(class, &objects, &picked);
+    seg.left_out = tally(&class, &seg);
+    for c in &class {
+        if let PointClass::Body(b) = c {
+            seg.kept[*b as usize] += 1;
+        }
+    }
+    seg.class = class;
+    Ok(seg)
+}
+
+fn finite(p: &Point3) -> bool {
+    p.coords.iter().all(|v| v.is_finite())
+}
+
+/// Stages 1–2: the table planes, found on the representatives of a coarse voxel grid, and
+/// per point its class when it is table, below a table or not finite (None: left for the
+/// clusters).
+fn remove_tables(
+    points: &[Point3],
+    largest: &BodySize,
+    opts: &SegmentOptions,
+) -> (Vec<TablePlane>, Vec<Option<PointClass>>) {
     let cell = opts
         .plane_cell_mm
         .unwrap_or_else(|| (largest.diagonal() / 100.0).clamp(0.5, 2.0));
-    let coarse = VoxelGrid::new(points, cell, finite);
+    let coarse = VoxelGrid::new(points, cell, |i| finite(&points[i]));
     let limits = plane::FaceLimits::of_part(largest.diagonal(), largest.area_mm2);
-    let (tables, owner) = plane::find_tables(
+    let (tables, owner, footprints) = plane::find_tables(
         &coarse.centroids,
         &coarse.counts,
         cell,
@@ -238,44 +307,107 @@ pub fn segment(
     );
     let tol = opts.plane.tolerance;
     let mut class: Vec<Option<PointClass>> = vec![None; points.len()];
-    if !tables.is_empty() {
-        for (i, p) in points.iter().enumerate() {
-            let c = coarse.cell_of[i];
-            if c == u32::MAX {
-                class[i] = Some(PointClass::Outlier);
-                continue;
-            }
-            if let Some(k) = owner[c as usize] {
-                if tables[k].signed_distance(p).abs() <= tol {
-                    class[i] = Some(PointClass::Table(k as u16));
-                    continue;
-                }
-            }
-            // a cell at the foot of an object holds table points too: its centroid is
-            // raised by the object's points, so the cell did not join the patch
-            let centroid = &coarse.centroids[c as usize];
-            if let Some(k) = tables.iter().position(|t| {
-                t.signed_distance(p).abs() <= tol && t.signed_distance(centroid) <= 2.0 * cell
-            }) {
+    if tables.is_empty() {
+        return (tables, class);
+    }
+    for (i, p) in points.iter().enumerate() {
+        let c = coarse.cell_of[i];
+        if c == u32::MAX {
+            class[i] = Some(PointClass::Outlier);
+            continue;
+        }
+        if let Some(k) = owner[c as usize] {
+            if tables[k].signed_distance(p).abs() <= tol {
                 class[i] = Some(PointClass::Table(k as u16));
                 continue;
             }
-            if tables.iter().any(|t| t.signed_distance(p) < -tol) {
-                class[i] = Some(PointClass::BelowTable);
-            }
+        }
+        // a cell at the foot of an object holds table points too: its centroid is
+        // raised by the object's points, so the cell did not join the patch
+        // (within the table's outline: a part beside a step of the table is not at its foot)
+        let centroid = &coarse.centroids[c as usize];
+        if let Some(k) = tables.iter().zip(&footprints).position(|(t, f)| {
+            t.signed_distance(p).abs() <= tol
+                && t.signed_distance(centroid) <= 2.0 * cell
+                && f.covers(p)
+        }) {
+            class[i] = Some(PointClass::Table(k as u16));
+            continue;
+        }
+        // a table hides what is beneath it, and only that
+        if tables
+            .iter()
+            .zip(&footprints)
+            .any(|(t, f)| t.signed_distance(p) < -tol && f.covers(p))
+        {
+            class[i] = Some(PointClass::BelowTable);
         }
     }
-    drop(owner);
-    drop(coarse);
-    // 3. clusters of what is left, on a finer grid
+    (tables, class)
+}
+
+/// The clusters of stage 3, on the fine grid of the points not yet classed.
+struct Objects {
+    /// Fine cell of each point (`u32::MAX`: classed before, or not finite).
+    cell_of: Vec<u32>,
+    /// Cluster of each fine cell (`u32::MAX`: a sparse cell, an outlier).
+    labels: Vec<u32>,
+    /// Representatives (fine cell centroids) of each cluster.
+    members: Vec<Vec<Point3>>,
+    /// Points of each cluster.
+    counts: Vec<usize>,
+    /// False for specks.
+    eligible: Vec<bool>,
+    /// Box extents of each eligible cluster (sorted, mm; zeros for specks).
+    extents: Vec<[f64; 3]>,
+}
+
+impl Objects {
+    fn len(&self) -> usize {
+        self.members.len()
+    }
+}
+
+/// Stage 3: Euclidean clusters of the points `class` left open, their sizes and boxes (about
+/// `up`, the table's normal, when there is a table).
+fn find_objects(
+    points: &[Point3],
+    class: &[Option<PointClass>],
+    up: Option<&Vector3>,
+    opts: &SegmentOptions,
+) -> Objects {
     let fine_cell = opts.cluster_gap_mm / 3.0;
-    let fine = VoxelGrid::new(points, fine_cell, |i| class[i].is_none() && finite(i));
-    let (labels, n_clusters) = cluster::euclidean_clusters(&fine.centroids, opts.cluster_gap_mm);
+    let fine = VoxelGrid::new(points, fine_cell, |i| {
+        class[i].is_none() && finite(&points[i])
+    });
+    // sparse cells (scattered outliers) join no clusters: at a dense scan's outlier density
+    // they are so many that, within the gap of each other, they join every object into one
+    let support = cluster_support(&fine.counts);
+    let dense: Vec<usize> = (0..fine.len())
+        .filter(|&c| fine.counts[c] >= support)
+        .collect();
+    let reps: Vec<Point3> = dense.iter().map(|&c| fine.centroids[c]).collect();
+    let (dense_labels, n_clusters) = cluster::euclidean_clusters(&reps, opts.cluster_gap_mm);
+    let mut labels = vec![u32::MAX; fine.len()];
     let mut members: Vec<Vec<Point3>> = vec![Vec::new(); n_clusters];
     let mut counts = vec![0usize; n_clusters];
-    for (c, &l) in labels.iter().enumerate() {
+    for (&c, &l) in dense.iter().zip(&dense_labels) {
+        labels[c] = l;
         members[l as usize].push(fine.centroids[c]);
         counts[l as usize] += fine.counts[c] as usize;
+    }
+    if support > 1 {
+        let sparse: Vec<usize> = (0..fine.len())
+            .filter(|&c| fine.counts[c] < support)
+            .collect();
+        attach_sparse(
+            &fine.centroids,
+            sparse,
+            reps,
+            dense_labels,
+            &mut labels,
+            opts,
+        );
     }
     // a speck: too few cells, or cells of one or two points (scattered outliers)
     let eligible: Vec<bool> = members
@@ -283,19 +415,17 @@ pub fn segment(
         .zip(&counts)
         .map(|(m, &n)| m.len() >= opts.min_cluster_cells && n >= 2 * m.len())
         .collect();
-    let up: Option<Vector3> = tables.first().map(|t| t.normal);
     let extents: Vec<[f64; 3]> = members
         .iter()
         .zip(&eligible)
         .map(|(m, &e)| {
             if e {
-                select::box_extents(&thin(m, 20_000), up.as_ref())
+                select::box_extents(&thin(m, 20_000), up)
             } else {
                 [0.0; 3]
             }
         })
         .collect();
-    // 4. which clusters are the bodies
     if plane::debug_on() {
         for (c, m) in members.iter().enumerate().filter(|(c, _)| eligible[*c]) {
             eprintln!(
@@ -306,104 +436,106 @@ pub fn segment(
             );
         }
     }
+    Objects {
+        cell_of: fine.cell_of,
+        labels,
+        members,
+        counts,
+        eligible,
+        extents,
+    }
+}
+
+/// Stage 4's outcome: the clusters of each body, and the listing of the eligible clusters.
+struct Picked {
+    of_body: Vec<Vec<usize>>,
+    /// Body of each cluster.
+    body_of: Vec<Option<usize>>,
+    /// Index of each cluster among the eligible ones (`u32::MAX` for specks), for `Other`.
+    listed: Vec<u32>,
+    /// The eligible clusters, as reported.
+    clusters: Vec<Cluster>,
+}
+
+/// Stage 4: which clusters are the bodies ([`select::assign`]).
+fn pick_bodies(
+    objects: &Objects,
+    bodies: &[BodySize],
+    up: Option<&Vector3>,
+    opts: &SegmentOptions,
+) -> Picked {
     let of_body = select::assign(
-        &members,
-        &eligible,
-        &extents,
+        &objects.members,
+        &objects.eligible,
+        &objects.extents,
         bodies,
-        up.as_ref(),
+        up,
         &opts.select,
     );
-    let mut body_of = vec![None; n_clusters];
+    let n = objects.len();
+    let mut body_of = vec![None; n];
     for (b, cs) in of_body.iter().enumerate() {
         for &c in cs {
             body_of[c] = Some(b);
         }
     }
-    let clusters: Vec<Cluster> = (0..n_clusters)
-        .filter(|&c| eligible[c])
+    let clusters: Vec<Cluster> = (0..n)
+        .filter(|&c| objects.eligible[c])
         .map(|c| Cluster {
-            points: counts[c],
-            extent_mm: extents[c],
-            center: centroid(&members[c]),
+            points: objects.counts[c],
+            extent_mm: objects.extents[c],
+            center: centroid(&objects.members[c]),
             body: body_of[c],
         })
         .collect();
-    // index among the eligible clusters, for `Other`
-    let mut listed = vec![u32::MAX; n_clusters];
     let mut k = 0u32;
-    for c in 0..n_clusters {
-        if eligible[c] {
-            listed[c] = k;
+    let listed: Vec<u32> = objects
+        .eligible
+        .iter()
+        .map(|&e| {
+            if !e {
+                return u32::MAX;
+            }
             k += 1;
-        }
-    }
-    let mut seg = Segmentation {
-        points_in: points.len(),
-        unchanged: false,
-        tables,
+            k - 1
+        })
+        .collect();
+    Picked {
+        of_body,
+        body_of,
+        listed,
         clusters,
-        class: vec![],
-        kept: vec![0; bodies.len()],
-        left_out: vec![],
-    };
-    // one object and no table: there is nothing to separate, and whether the object is the
-    // part is the registration's to judge (a dense or noisy view can fail the size test)
-    let objects = (0..n_clusters).filter(|&c| eligible[c]).count();
-    if bodies.len() == 1 && seg.tables.is_empty() && objects <= 1 {
-        seg.unchanged = true;
-        seg.kept = vec![points.len()];
-        return Ok(seg);
     }
-    if let Some(b) = of_body.iter().position(Vec::is_empty) {
-        return Err(SegmentError::PartNotFound {
-            what: if bodies.len() == 1 {
-                "the part".into()
-            } else {
-                format!("body {b}")
-            },
-            extent: bodies[b].extent_mm,
-            found: seg.found_text_with(
-                class
-                    .iter()
-                    .filter(|c| matches!(c, Some(PointClass::Table(_))))
-                    .count(),
-            ),
-        });
-    }
-    let clutter =
-        !seg.tables.is_empty() || (0..n_clusters).any(|c| eligible[c] && body_of[c].is_none());
-    if !clutter {
-        seg.unchanged = true;
-        seg.kept = vec![points.len(); bodies.len().min(1)];
-        seg.kept.resize(bodies.len(), 0);
-        return Ok(seg);
-    }
-    let class: Vec<PointClass> = class
+}
+
+/// The class of every point: the tables' classes, else its cluster's body, other object or
+/// speck.
+fn label_points(
+    class: Vec<Option<PointClass>>,
+    objects: &Objects,
+    picked: &Picked,
+) -> Vec<PointClass> {
+    class
         .into_iter()
-        .zip(&fine.cell_of)
+        .zip(&objects.cell_of)
         .map(|(c, &cell)| {
             c.unwrap_or_else(|| {
                 if cell == u32::MAX {
                     return PointClass::Outlier;
                 }
-                let l = labels[cell as usize] as usize;
-                match body_of[l] {
+                let l = objects.labels[cell as usize];
+                if l == u32::MAX {
+                    return PointClass::Outlier;
+                }
+                let l = l as usize;
+                match picked.body_of[l] {
                     Some(b) => PointClass::Body(b as u16),
-                    None if eligible[l] => PointClass::Other(listed[l]),
+                    None if objects.eligible[l] => PointClass::Other(picked.listed[l]),
                     None => PointClass::Outlier,
                 }
             })
         })
-        .collect();
-    seg.left_out = tally(&class, &seg);
-    for c in &class {
-        if let PointClass::Body(b) = c {
-            seg.kept[*b as usize] += 1;
-        }
-    }
-    seg.class = class;
-    Ok(seg)
+        .collect()
 }
 
 /// The left-out groups in a fixed order: tables, below, clusters, outliers.
@@ -454,6 +586,58 @@ fn tally(class: &[PointClass], seg: &Segmentation) -> Vec<LeftOut> {
     out
 }
 
+/// Rounds of [`attach_sparse`]: how many gaps a face too sparse for the clustering may
+/// reach beyond its object's dense cells.
+const ATTACH_ROUNDS: usize = 4;
+
+/// Sparse cells next to an object (a face seen at grazing incidence) are the object's, but
+/// neither count for its size nor join it to another: in each of [`ATTACH_ROUNDS`] rounds,
+/// every sparse cell still loose takes the label of the nearest cell labelled in the round
+/// before (at first, the dense cells `reps` with `rep_labels`) within the gap.
+fn attach_sparse(
+    centroids: &[Point3],
+    mut loose: Vec<usize>,
+    mut frontier: Vec<Point3>,
+    mut frontier_labels: Vec<u32>,
+    labels: &mut [u32],
+    opts: &SegmentOptions,
+) {
+    for _ in 0..ATTACH_ROUNDS {
+        if loose.is_empty() || frontier.is_empty() {
+            break;
+        }
+        let at: Vec<Point3> = loose.iter().map(|&c| centroids[c]).collect();
+        let near = cluster::attach(&frontier, &frontier_labels, &at, opts.cluster_gap_mm);
+        frontier.clear();
+        frontier_labels.clear();
+        let mut still = Vec::new();
+        for (&c, l) in loose.iter().zip(near) {
+            if l == u32::MAX {
+                still.push(c);
+            } else {
+                labels[c] = l;
+                frontier.push(centroids[c]);
+                frontier_labels.push(l);
+            }
+        }
+        loose = still;
+    }
+}
+
+/// Points a fine cell needs to take part in the clustering: a sixteenth of the median
+/// point's cell (see [`plane`]'s surface support) when cells hold several points, else one.
+/// A sixteenth, not the planes' quarter: a face seen at grazing incidence holds far fewer
+/// points per cell than one seen square on, and it must stay with its object; scattered
+/// outliers hold one or two points per cell at any scan density.
+fn cluster_support(counts: &[u32]) -> u32 {
+    let median = plane::median_point_cell(counts);
+    if median < 8 {
+        1
+    } else {
+        (median / 16).max(2)
+    }
+}
+
 fn centroid(pts: &[Point3]) -> Point3 {
     let n = pts.len().max(1) as f64;
     Point3::from(pts.iter().fold(Vector3::zeros(), |a, p| a + p.coords) / n)
@@ -463,4 +647,87 @@ fn centroid(pts: &[Point3]) -> Point3 {
 fn thin(pts: &[Point3], max: usize) -> Vec<Point3> {
     let step = pts.len().div_ceil(max.max(1)).max(1);
     pts.iter().step_by(step).copied().collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// Points on the five visible faces of a box (no bottom), `per_mm2` per mm², corner
+    /// `at`.
+    fn box_points(e: [f64; 3], at: [f64; 3], per_mm2: f64, rng: &mut ChaCha8Rng) -> Vec<Point3> {
+        let faces = [
+            (e[0] * e[1], 2usize, e[2]),
+            (e[0] * e[2], 1, 0.0),
+            (e[0] * e[2], 1, e[1]),
+            (e[1] * e[2], 0, 0.0),
+            (e[1] * e[2], 0, e[0]),
+        ];
+        let mut pts = Vec::new();
+        for (area, axis, level) in faces {
+            for _ in 0..(area * per_mm2) as usize {
+                let mut q = [
+                    rng.random_range(0.0..e[0]),
+                    rng.random_range(0.0..e[1]),
+                    rng.random_range(0.0..e[2]),
+                ];
+                q[axis] = level;
+                pts.push(Point3::new(at[0] + q[0], at[1] + q[1], at[2] + q[2]));
+            }
+        }
+        pts
+    }
+
+    /// A dense scan (60 points per mm²) of a 40×20×10 part and a 30×30×20 block 15 mm apart,
+    /// no table, in a carpet of outliers (0.15 per mm³, as a 10⁷-point scan's 0.5 %): the
+    /// outlier cells, within the 2 mm gap of each other, must not join the two into one
+    /// object (a failure seen at that scale: "a cluster of 229×84×21 mm").
+    #[test]
+    fn an_outlier_carpet_does_not_join_the_objects() {
+        let mut rng = ChaCha8Rng::seed_from_u64(21);
+        let mut pts = box_points([40.0, 20.0, 10.0], [0.0, 5.0, 0.0], 60.0, &mut rng);
+        let n_part = pts.len();
+        pts.extend(box_points(
+            [30.0, 30.0, 20.0],
+            [55.0, 0.0, 0.0],
+            60.0,
+            &mut rng,
+        ));
+        let n_objects = pts.len();
+        for _ in 0..(0.15 * 90.0 * 34.0 * 24.0) as usize {
+            pts.push(Point3::new(
+                rng.random_range(-2.0..88.0),
+                rng.random_range(-2.0..32.0),
+                rng.random_range(-2.0..22.0),
+            ));
+        }
+        let part = BodySize {
+            extent_mm: [40.0, 20.0, 10.0],
+            area_mm2: 2.0 * (800.0 + 400.0 + 200.0),
+        };
+        let seg = segment(&pts, &[part], &SegmentOptions::default()).unwrap();
+        assert!(!seg.unchanged);
+        assert_eq!(seg.clusters.len(), 2, "{:?}", seg.clusters);
+        let kept = seg.class[..n_part]
+            .iter()
+            .filter(|c| **c == PointClass::Body(0))
+            .count();
+        assert!(kept as f64 > 0.99 * n_part as f64, "{kept} of {n_part}");
+        assert!(seg.class[n_part..n_objects]
+            .iter()
+            .all(|c| *c != PointClass::Body(0)));
+    }
+
+    #[test]
+    fn cluster_support_ignores_a_carpet_of_sparse_cells() {
+        // 5000 cells of one outlier and 300 of 64 points: the median point's cell holds 64
+        let mut counts = vec![1u32; 5000];
+        counts.extend(std::iter::repeat_n(64, 300));
+        assert_eq!(cluster_support(&counts), 4);
+        assert_eq!(cluster_support(&[1, 2, 3]), 1);
+        assert_eq!(cluster_support(&[9; 10]), 2);
+        assert_eq!(cluster_support(&[]), 1);
+    }
 }
