@@ -139,6 +139,17 @@ impl MeshDistance {
         self.closed
     }
 
+    /// The corners of triangle `t` (mesh frame, mm), e.g. to sample the surface; panics if
+    /// `t` is not below [`Self::triangle_count`].
+    pub fn triangle_corners(&self, t: usize) -> [Point3; 3] {
+        let idx = self.mesh.indices()[t];
+        let v = self.mesh.vertices();
+        idx.map(|i| {
+            let g = v[i as usize];
+            Point3::new(g.x, g.y, g.z)
+        })
+    }
+
     pub fn triangle_count(&self) -> usize {
         self.face_normals.len()
     }

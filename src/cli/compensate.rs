@@ -75,6 +75,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let read = warpfit::io::read_mesh(&args.cad)?;
     let cad = read.mesh;
+    super::require_closed_cad(&args.cad, &cad, "compensation and its prediction")?;
     let fits = read_fits(&args.fits)?;
     let plan = plan(
         &fits,

@@ -57,6 +57,7 @@ fn progress(quiet: bool) -> ProgressBar {
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     let cad = warpfit::io::read_mesh(&args.cad)?.mesh;
+    super::require_closed_cad(&args.cad, &cad, "the effects")?;
     let init = match &args.init {
         Some(p) => Some(FitFile::read(p)?),
         None => None,

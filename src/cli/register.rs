@@ -1,19 +1,27 @@
 //! `warpfit register --cad CAD.stl --scan SCAN -o REG.json`: the rigid registration alone,
-//! no warpage model — warpfit's coarse search (footprint, symmetric candidates, robust ICP on
-//! a subsample) followed by its robust point-to-plane ICP (`registration::icp_point_to_plane`,
-//! Huber weights) on every point. This is the registration a plain ICP gives, biased by the
-//! warpage; `warpfit fit` does better by fitting pose and warpage together.
+//! no warpage model — warpfit's global search from any pose (FPFH-like features matched and
+//! solved by RANSAC, principal-axis candidates, each verified by the robust ICP; see
+//! `registration`) followed by its robust point-to-plane ICP
+//! (`registration::icp_point_to_plane`, Huber weights): to convergence on a subsample of
+//! [`FINISH_SUBSAMPLE`] points, then a few iterations on every point. This is the
+//! registration a plain ICP gives, biased by the warpage; `warpfit fit` does better by
+//! fitting pose and warpage together. The CAD may be an open mesh (a scanned master part).
 //!
 //! Writes a fit file (INTERFACE.md layout, `effects: []`) whose `registration` is the refined
-//! `scan_to_cad` (`p_cad = R · p_scan + t`, mm) and whose `coarse_registration` is the
-//! subsample stage's; it can start a fit (`warpfit fit --init REG.json`).
+//! `scan_to_cad` (`p_cad = R · p_scan + t`, mm) and whose `coarse_registration` is the global
+//! search's; it can start a fit (`warpfit fit --init REG.json`).
 
 use std::path::PathBuf;
 
 use serde_json::json;
 use warpfit::distance::MeshDistance;
 use warpfit::fitfile::{FitFile, Registration, ViewRecord};
-use warpfit::registration::{coarse_register, icp_point_to_plane, IcpOptions};
+use warpfit::registration::{coarse_register, icp_point_to_plane, subsample, IcpOptions};
+
+/// Points of the ICP's subsample stage.
+pub const FINISH_SUBSAMPLE: usize = 50_000;
+/// ICP iterations on every point after the subsample stage converged.
+pub const FINISH_ITERATIONS: usize = 4;
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -51,7 +59,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         max_correspondence_distance: args.max_distance,
         ..IcpOptions::default()
     };
-    let icp = icp_point_to_plane(&points, &target, &coarse.icp.scan_to_cad, &opts);
+    // converge on a subsample, finish on every point (each full pass costs a closest-point
+    // query per point)
+    let sub = subsample(&points, FINISH_SUBSAMPLE);
+    let on_sub = icp_point_to_plane(&sub, &target, &coarse.icp.scan_to_cad, &opts);
+    let finish = IcpOptions {
+        max_iterations: FINISH_ITERATIONS,
+        ..opts
+    };
+    let icp = icp_point_to_plane(&points, &target, &on_sub.scan_to_cad, &finish);
+    let iterations = on_sub.iterations + icp.iterations;
     let registration = Registration::from_isometry(&icp.scan_to_cad);
     let mut file = FitFile::new(vec![]);
     file.registration = registration;
@@ -71,13 +88,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         (
             "icp",
             json!({
-                "method": "robust point-to-plane ICP (Huber weights, k = 1.345 MAD scale) on every point",
+                "method": format!("robust point-to-plane ICP (Huber weights, k = 1.345 MAD scale): to convergence on {FINISH_SUBSAMPLE} points, then at most {FINISH_ITERATIONS} iterations on every point"),
                 "max_correspondence_distance": args.max_distance,
                 "fitness": icp.fitness,
                 "inlier_rmse": icp.inlier_rmse,
-                "iterations": icp.iterations,
+                "iterations": iterations,
                 "converged": icp.converged,
                 "upside_down": coarse.flipped,
+                "coarse_origin": format!("{:?}", coarse.origin),
+                "candidates": ranked.len(),
             }),
         ),
     ];
@@ -91,7 +110,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         points.len(),
         icp.fitness,
         icp.inlier_rmse,
-        icp.iterations,
+        iterations,
         if icp.converged { "" } else { " (not converged)" },
         args.output.display()
     );

@@ -1,0 +1,161 @@
+//! Pose hypotheses that need no features: principal axes, and the symmetries of the
+//! reference's bounding box (CAD frame, mm).
+//!
+//! * [`principal_axes`] — centroid and principal directions (largest spread first) of a
+//!   point set.
+//! * [`axis_candidates`] — `scan_to_cad = (R, t)` with `R = A_cad · P · A_scanᵀ` for each of
+//!   the 24 proper signed permutations `P` (the rotation group of a cube) and `t` putting
+//!   the scan's centroid on the reference's. For a scan that saw most of a box-like part the
+//!   principal axes agree and one of the 24 is within the robust ICP's reach; for a partial
+//!   view whose axes come in another order (a bar seen from the side) another `P` lines them
+//!   up. Cheap and exact for boxes; for other shapes ([`super::ransac`]) is the method.
+//! * [`box_symmetries`] — the signed permutations about the bounding box's centre that map
+//!   the box onto itself (4 for a bar, 8 for a square slab, 24 for a cube): the poses a box's
+//!   geometry cannot tell apart, which the fit resolves by the warpage.
+
+use nalgebra::{Matrix3, Rotation3, SymmetricEigen, Translation3, UnitQuaternion};
+
+use crate::geometry::{Cuboid, Isometry3, Point3, Vector3};
+
+/// The 24 proper (determinant +1) signed permutation matrices.
+pub fn signed_permutations() -> Vec<Matrix3<f64>> {
+    let perms = [
+        [0, 1, 2],
+        [0, 2, 1],
+        [1, 0, 2],
+        [1, 2, 0],
+        [2, 0, 1],
+        [2, 1, 0],
+    ];
+    let mut out = Vec::with_capacity(24);
+    for p in perms {
+        for signs in 0..8u32 {
+            let mut m = Matrix3::zeros();
+            for (row, col) in p.iter().enumerate() {
+                m[(row, *col)] = if signs >> row & 1 == 1 { -1.0 } else { 1.0 };
+            }
+            if m.determinant() > 0.0 {
+                out.push(m);
+            }
+        }
+    }
+    out
+}
+
+/// Centroid and principal directions (columns, largest variance first, right-handed).
+pub fn principal_axes(points: &[Point3]) -> (Point3, Matrix3<f64>) {
+    let n = points.len().max(1) as f64;
+    let c = points.iter().fold(Vector3::zeros(), |a, p| a + p.coords) / n;
+    let mut cov = Matrix3::zeros();
+    for p in points {
+        let d = p.coords - c;
+        cov += d * d.transpose();
+    }
+    let eig = SymmetricEigen::new(cov / n);
+    let mut order = [0usize, 1, 2];
+    order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
+    let mut axes = Matrix3::from_columns(&[
+        eig.eigenvectors.column(order[0]).into_owned(),
+        eig.eigenvectors.column(order[1]).into_owned(),
+        eig.eigenvectors.column(order[2]).into_owned(),
+    ]);
+    if axes.determinant() < 0.0 {
+        axes.set_column(2, &(-axes.column(2)));
+    }
+    (Point3::from(c), axes)
+}
+
+fn isometry(r: &Matrix3<f64>, t: Vector3) -> Isometry3 {
+    let rot = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(*r));
+    Isometry3::from_parts(Translation3::from(t), rot)
+}
+
+/// The 24 principal-axis alignments of `scan` (scan frame) onto `reference` (CAD frame).
+pub fn axis_candidates(scan: &[Point3], reference: &[Point3]) -> Vec<Isometry3> {
+    let (cs, a_s) = principal_axes(scan);
+    let (cr, a_r) = principal_axes(reference);
+    signed_permutations()
+        .iter()
+        .map(|p| {
+            let r = a_r * p * a_s.transpose();
+            isometry(&r, cr.coords - r * cs.coords)
+        })
+        .collect()
+}
+
+/// The rigid motions (CAD frame) about the centre of `bbox` that map it onto itself, within
+/// `rel_tol` of its extents; the identity first.
+pub fn box_symmetries(bbox: &Cuboid, rel_tol: f64) -> Vec<Isometry3> {
+    let e = Vector3::from(bbox.extent());
+    let c = bbox.center().coords;
+    let tol = rel_tol * e.max();
+    let mut out: Vec<Isometry3> = signed_permutations()
+        .into_iter()
+        .filter(|p| {
+            let turned = p.abs() * e;
+            (turned - e).abs().max() <= tol
+        })
+        .map(|p| isometry(&p, c - p * c))
+        .collect();
+    out.sort_by_key(|s| s.rotation.angle() > 1e-9);
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn there_are_24_distinct_rotations_of_a_cube() {
+        let ps = signed_permutations();
+        assert_eq!(ps.len(), 24);
+        for (i, a) in ps.iter().enumerate() {
+            assert!((a * a.transpose() - Matrix3::identity()).norm() < 1e-12);
+            for b in &ps[i + 1..] {
+                assert!((a - b).norm() > 0.5);
+            }
+        }
+    }
+
+    #[test]
+    fn a_bar_has_four_symmetries_a_square_slab_eight_a_cube_24() {
+        let count =
+            |max: [f64; 3]| box_symmetries(&Cuboid::new([1.0, -2.0, 0.5], max).unwrap(), 0.01);
+        assert_eq!(count([96.0, 18.0, 8.5]).len(), 4);
+        assert_eq!(count([31.0, 28.0, 6.5]).len(), 8);
+        assert_eq!(count([51.0, 48.0, 50.5]).len(), 24);
+        let b = Cuboid::new([1.0, -2.0, 0.5], [96.0, 18.0, 8.5]).unwrap();
+        for s in box_symmetries(&b, 0.01) {
+            for x in b.corners() {
+                let y = s * x;
+                assert!(b.corners().iter().any(|z| (z - y).norm() < 1e-9), "{y:?}");
+            }
+        }
+        assert!(box_symmetries(&b, 0.01)[0].rotation.angle() < 1e-12);
+    }
+
+    /// Points of a box turned by a planted rotation: one of the 24 candidates is the truth.
+    #[test]
+    fn one_axis_candidate_is_the_planted_pose_of_a_box() {
+        let b = Cuboid::new([0.0; 3], [60.0, 25.0, 9.0]).unwrap();
+        let pts: Vec<Point3> = (0..=12)
+            .flat_map(|i| (0..=5).flat_map(move |j| (0..=3).map(move |k| (i, j, k))))
+            .map(|(i, j, k)| Point3::new(5.0 * i as f64, 5.0 * j as f64, 3.0 * k as f64))
+            .collect();
+        let truth = Isometry3::from_parts(
+            Translation3::new(4.0, -7.0, 30.0),
+            UnitQuaternion::from_euler_angles(2.1, -0.6, 1.2),
+        );
+        let scan: Vec<Point3> = pts.iter().map(|p| truth.inverse() * p).collect();
+        let best = axis_candidates(&scan, &pts)
+            .iter()
+            .map(|c| {
+                b.corners()
+                    .iter()
+                    .map(|x| (c * (truth.inverse() * x) - x).norm())
+                    .fold(0.0, f64::max)
+            })
+            .fold(f64::INFINITY, f64::min);
+        assert!(best < 1e-9, "{best}");
+    }
+}
