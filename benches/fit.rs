@@ -6,6 +6,9 @@
 //! - a plain robust point-to-plane ICP (`registration::icp_point_to_plane`, default options)
 //!   started from the true pose, the Open3D-like registration the issue compares with.
 //!
+//! Also timed alone: the global coarse registration (`registration::coarse_register`), the
+//! fit's first stage, so that its share of the fit is known.
+//!
 //! The scan is all round (an upright and an upside-down simulated scan merged into one
 //! scanner frame, as the sample scans' "all" coverage), σ = 0.015 mm, 0.5 % outliers, turned
 //! 30° with a small tilt. Also timed: the whole `warpfit fit` command on that scan written as
@@ -25,7 +28,7 @@ use warpfit::effects::{effect_by_name, EffectInstance};
 use warpfit::fitting::{fit, FitOptions, View};
 use warpfit::geometry::{Isometry3, Point3, Vector3};
 use warpfit::recipe::Recipe;
-use warpfit::registration::{icp_point_to_plane, IcpOptions};
+use warpfit::registration::{coarse_register, icp_point_to_plane, IcpOptions};
 use warpfit::simulate::{simulate_scan, ScanOptions, TablePose};
 
 const SEED: u64 = 2026;
@@ -167,6 +170,10 @@ fn main() {
     let (t_icp, c_icp, icp) =
         timed(|| icp_point_to_plane(&points, &target, &scan_to_cad, &IcpOptions::default()));
 
+    // the global search alone (the fit's coarse registration stage, part of the fit below)
+    let (t_reg, c_reg, ranked) =
+        timed(|| coarse_register(&points, &target, &cad.bounding_box()).expect("registers"));
+
     // the joint fit (library), after a warm-up on a tenth of the scan
     let names = vec!["curling".to_string(), "shrinkage".to_string()];
     let view = |pts: Vec<Point3>| View {
@@ -255,6 +262,11 @@ fn main() {
         if icp.converged { "" } else { " (not converged)" }
     );
     println!("  one correspondence pass: mean |distance| {mean_abs:.4} mm");
+    println!(
+        "  coarse registration: {} candidates, the best {:.4} mm from the truth at the corners (allowing the 180° turn) before the fit",
+        ranked.len(),
+        corner_error(&ranked[0].icp.scan_to_cad)
+    );
 
     let mb = |v: Option<f64>| v.map_or("n/a".to_string(), |v| format!("{v:.0} MB"));
     println!();
@@ -276,6 +288,11 @@ fn main() {
         c_corr,
     );
     row("point-to-plane ICP from the true pose", t_icp, c_icp);
+    row(
+        "coarse registration (registration::coarse_register, part of the fit)",
+        t_reg,
+        c_reg,
+    );
     row("joint fit (fitting::fit)", t_fit, c_fit);
     row(
         "`warpfit fit` command (PLY read, fit, fit file, plots)",

@@ -93,6 +93,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 "fitness": icp.fitness,
                 "inlier_rmse": icp.inlier_rmse,
                 "iterations": iterations,
+                "converged_on_subsample": on_sub.converged,
                 "converged": icp.converged,
                 "upside_down": coarse.flipped,
                 "coarse_origin": format!("{:?}", coarse.origin),
@@ -111,7 +112,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         icp.fitness,
         icp.inlier_rmse,
         iterations,
-        if icp.converged { "" } else { " (not converged)" },
+        if on_sub.converged { "" } else { " (not converged)" },
         args.output.display()
     );
     Ok(())

@@ -87,8 +87,11 @@ pub struct ScoredPose {
 /// Scan points fewer than this cannot be registered.
 pub const MIN_POINTS: usize = 100;
 /// At least this fraction of the (subsampled) scan must lie within [`FIT_DISTANCE`] of the
-/// surface at the best pose.
-pub const MIN_FITNESS: f64 = 0.5;
+/// surface at the best pose. A scan of the part keeps more than 0.95 (outliers, warpage of
+/// tenths of a mm and a residual floor of tenths of a mm aside); a part of about the same
+/// size but another shape (the 100 × 20 × 10 box on the 95 × 20 × 8 bar, or the other way
+/// round) keeps 0.6–0.7.
+pub const MIN_FITNESS: f64 = 0.8;
 /// mm; the final gate of the verification and the distance of [`MIN_FITNESS`].
 pub const FIT_DISTANCE: f64 = 1.0;
 /// At most this many candidates are returned.
@@ -100,6 +103,8 @@ const MAX_REFERENCE_SAMPLES: usize = 5000;
 /// Points of the coarse verification, and of the final refinement.
 const VERIFY_POINTS: usize = 1500;
 const FINAL_POINTS: usize = 4000;
+/// Hypotheses that go on from the wide gates of the coarse verification.
+const KEEP_AFTER_WIDE_GATES: usize = 8;
 
 /// The reference prepared for the global search: samples, descriptors, size.
 pub struct Reference<'a> {
@@ -175,7 +180,7 @@ fn hypotheses(scan_pts: &[Point3], reference: &Reference) -> Search {
         );
     }
     let opts = RansacOptions {
-        iterations: 20_000,
+        iterations: 10_000,
         inlier_distance: 1.5 * voxel,
         edge_tolerance: 0.1,
         min_edge: 3.0 * voxel,
@@ -252,20 +257,35 @@ pub fn coarse_register(
         None => target,
     };
 
-    // coarse verification on a small uniform sample, gates from a tenth of the part down
+    // coarse verification on a small uniform sample, gates from a tenth of the part down:
+    // every hypothesis through the wide gates on a third of the points, the best few on to
+    // the final gate
     let verify_pts = subsample(
         &sample::voxel_downsample(&finite, (ref_size / 200.0).max(1e-6)),
         VERIFY_POINTS,
     );
-    let gates = [
+    let tol = (0.01 * ref_size).max(0.5);
+    let wide = [
         (0.1 * ref_size).max(3.0 * FIT_DISTANCE),
         (0.03 * ref_size).max(1.5 * FIT_DISTANCE),
-        FIT_DISTANCE,
     ];
-    let mut coarse =
-        verify::refine_all(&verify_pts, coarse_surface, &search.hypotheses, &gates, 10);
+    let few_pts = subsample(&verify_pts, VERIFY_POINTS / 3);
+    let mut first = verify::refine_all(&few_pts, coarse_surface, &search.hypotheses, &wide, 8);
+    verify::score(&few_pts, coarse_surface, &mut first);
+    let mut first = verify::dedupe(first, cad, tol);
+    first.truncate(KEEP_AFTER_WIDE_GATES);
+    let inits: Vec<(Isometry3, Origin)> = first
+        .iter()
+        .map(|c| (c.icp.scan_to_cad, c.origin))
+        .collect();
+    let mut coarse = verify::refine_all(
+        &verify_pts,
+        coarse_surface,
+        &inits,
+        &[wide[1], FIT_DISTANCE],
+        10,
+    );
     verify::score(&verify_pts, coarse_surface, &mut coarse);
-    let tol = (0.01 * ref_size).max(0.5);
     let coarse = verify::dedupe(coarse, cad, tol);
     stage("coarse verification");
 
@@ -280,7 +300,7 @@ pub fn coarse_register(
         .map(|s| (s * best, Origin::Symmetry))
         .collect();
     let mut all = coarse;
-    let mut turned = verify::refine_all(&verify_pts, coarse_surface, &sym, &[FIT_DISTANCE], 15);
+    let mut turned = verify::refine_all(&verify_pts, coarse_surface, &sym, &[FIT_DISTANCE], 10);
     all.append(&mut turned);
     verify::score(&verify_pts, coarse_surface, &mut all);
     let all = verify::dedupe(all, cad, tol);
