@@ -96,14 +96,15 @@ fn register_finds_a_handheld_pose() {
     assert!(e <= 0.1, "corner error {e} mm");
 }
 
-/// The bar's CAD without its two bottom triangles: an open reference. `register` and
-/// `distance` work on it; `fit` and `compensate` say that they need a closed CAD.
+/// The bar's CAD without its two bottom triangles: an open reference, as a master part
+/// scanned from above is. `register` and `distance` work on it with the top-only sample scan;
+/// `fit` and `compensate` say that they need a closed CAD.
 #[test]
 fn an_open_reference_registers_but_fit_and_compensate_refuse_it() {
     let dir = tempfile::tempdir().unwrap();
     let out_dir = dir.path().join("out");
     std::fs::create_dir(&out_dir).unwrap();
-    let cad = warpfit::io::read_mesh(&scans().join("bar-curl.stl"))
+    let cad = warpfit::io::read_mesh(&scans().join("bar-curl-shrink.stl"))
         .unwrap()
         .mesh;
     let z0 = cad.bounding_box().min[2];
@@ -121,7 +122,7 @@ fn an_open_reference_registers_but_fit_and_compensate_refuse_it() {
     assert!(!open.is_closed());
     let open_path = dir.path().join("open.stl");
     warpfit::io::write_stl(&open_path, &open).unwrap();
-    let scan = scans().join("bar-curl.ply");
+    let scan = scans().join("bar-curl-shrink.ply");
 
     let reg = dir.path().join("reg.json");
     let r = warpfit(&[
