@@ -214,43 +214,16 @@ fn hypotheses(scan_pts: &[Point3], reference: &Reference) -> Search {
     }
 }
 
-/// Registers a view without a hint: checks its scale, searches globally (features and
-/// principal axes), verifies every hypothesis by the robust ICP and returns the distinct
-/// candidates, symmetric ties first (see [`verify::order_ties`]), at most
-/// [`MAX_CANDIDATES`]. `cad` is the reference's bounding box (CAD frame).
-pub fn coarse_register(
-    points: &[Point3],
-    target: &MeshDistance,
-    cad: &Cuboid,
-) -> Result<Vec<ScoredPose>, RegistrationError> {
-    let t0 = std::time::Instant::now();
-    let debug = std::env::var_os("WARPFIT_DEBUG").is_some();
-    let stage = |name: &str| {
-        if debug {
-            eprintln!("registration {name}: {:.3} s", t0.elapsed().as_secs_f64());
-        }
-    };
-    let finite: Vec<Point3> = subsample(points, 200_000)
-        .into_iter()
-        .filter(|p| p.x.is_finite() && p.y.is_finite() && p.z.is_finite())
-        .collect();
-    if points.len() < MIN_POINTS || finite.len() < MIN_POINTS {
-        return Err(RegistrationError::TooFewPoints(points.len(), MIN_POINTS));
-    }
-    let ref_size = {
-        let s = sample::sample_surface(target, cad.diagonal() / 100.0, 200_000);
-        scale::robust_size(&s)
-    };
-    let scan_size = scale::robust_size(&subsample(&finite, 20_000));
-    check_scale(scan_size, ref_size)?;
-    let reference = Reference {
-        target,
-        bbox: *cad,
-        size: ref_size,
-    };
-    stage("scale checked");
-    let search = hypotheses(&finite, &reference);
-    stage("hypotheses");
+/// The verification stages of [`coarse_register`]: every hypothesis through the coarse ICP
+/// on the reference's samples, the best one's box symmetries, and the shortlist on the exact
+/// mesh; distinct candidates, ties first.
+fn verify_hypotheses(
+    finite: &[Point3],
+    reference: &Reference,
+    search: &Search,
+    stage: &dyn Fn(&str),
+) -> Vec<Verified> {
+    let (target, cad, ref_size) = (reference.target, &reference.bbox, reference.size);
     // the coarse stages on the reference's samples (a k-d tree), the last on the mesh
     let coarse_surface: &dyn Surface = match &search.samples {
         Some(s) => s,
@@ -261,7 +234,7 @@ pub fn coarse_register(
     // every hypothesis through the wide gates on a third of the points, the best few on to
     // the final gate
     let verify_pts = subsample(
-        &sample::voxel_downsample(&finite, (ref_size / 200.0).max(1e-6)),
+        &sample::voxel_downsample(finite, (ref_size / 200.0).max(1e-6)),
         VERIFY_POINTS,
     );
     let tol = (0.01 * ref_size).max(0.5);
@@ -315,14 +288,54 @@ pub fn coarse_register(
     shortlist.truncate(MAX_CANDIDATES);
 
     // the shortlist on more points and the exact surface, to convergence at the final gate
-    let final_pts = subsample(&finite, FINAL_POINTS);
+    let final_pts = subsample(finite, FINAL_POINTS);
     let inits: Vec<(Isometry3, Origin)> = shortlist
         .iter()
         .map(|c| (c.icp.scan_to_cad, c.origin))
         .collect();
     let mut fine = verify::refine_all(&final_pts, target, &inits, &[FIT_DISTANCE], 20);
     verify::score(&final_pts, target, &mut fine);
-    let ranked: Vec<Verified> = verify::order_ties(verify::dedupe(fine, cad, tol));
+    verify::order_ties(verify::dedupe(fine, cad, tol))
+}
+
+/// Registers a view without a hint: checks its scale, searches globally (features and
+/// principal axes), verifies every hypothesis by the robust ICP and returns the distinct
+/// candidates, symmetric ties first (see [`verify::order_ties`]), at most
+/// [`MAX_CANDIDATES`]. `cad` is the reference's bounding box (CAD frame).
+pub fn coarse_register(
+    points: &[Point3],
+    target: &MeshDistance,
+    cad: &Cuboid,
+) -> Result<Vec<ScoredPose>, RegistrationError> {
+    let t0 = std::time::Instant::now();
+    let debug = std::env::var_os("WARPFIT_DEBUG").is_some();
+    let stage = |name: &str| {
+        if debug {
+            eprintln!("registration {name}: {:.3} s", t0.elapsed().as_secs_f64());
+        }
+    };
+    let finite: Vec<Point3> = subsample(points, 200_000)
+        .into_iter()
+        .filter(|p| p.x.is_finite() && p.y.is_finite() && p.z.is_finite())
+        .collect();
+    if points.len() < MIN_POINTS || finite.len() < MIN_POINTS {
+        return Err(RegistrationError::TooFewPoints(points.len(), MIN_POINTS));
+    }
+    let ref_size = {
+        let s = sample::sample_surface(target, cad.diagonal() / 100.0, 200_000);
+        scale::robust_size(&s)
+    };
+    let scan_size = scale::robust_size(&subsample(&finite, 20_000));
+    check_scale(scan_size, ref_size)?;
+    let reference = Reference {
+        target,
+        bbox: *cad,
+        size: ref_size,
+    };
+    stage("scale checked");
+    let search = hypotheses(&finite, &reference);
+    stage("hypotheses");
+    let ranked = verify_hypotheses(&finite, &reference, &search, &stage);
     stage("final refinement");
     if debug {
         for c in &ranked {
