@@ -8,7 +8,6 @@ mod common;
 
 use std::path::{Path, PathBuf};
 
-use indicatif::ProgressBar;
 use nalgebra::{Translation3, UnitQuaternion};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -19,6 +18,7 @@ use warpfit::fitting::{fit, FitOptions, View};
 use warpfit::geometry::{Cuboid, Isometry3, Point3, Vector3};
 use warpfit::mesh::TriMesh;
 use warpfit::parts::reference_part;
+use warpfit::progress::NoProgress;
 use warpfit::recipe::Recipe;
 use warpfit::registration::candidates::box_symmetries;
 use warpfit::registration::{coarse_register, verify::pose_distance, ScoredPose, MAX_CANDIDATES};
@@ -234,14 +234,7 @@ fn the_fit_registers_a_bar_scanned_in_a_random_pose() {
         initial: None,
     }];
     let names = vec!["curling".to_string(), "shrinkage".to_string()];
-    let f = fit(
-        &cad,
-        &views,
-        &names,
-        &FitOptions::default(),
-        &ProgressBar::hidden(),
-    )
-    .unwrap();
+    let f = fit(&cad, &views, &names, &FitOptions::default(), &NoProgress).unwrap();
     let (e, turned) = common::corner_error(&cad.bounding_box(), &f.views[0].scan_to_cad, &to_cad);
     let curl = &f.effects[0].instance;
     eprintln!(

@@ -44,12 +44,10 @@ impl Surface for MeshDistance {
     }
 }
 
-/// The `q`-quantile of `values` (reorders them); `values` must not be empty.
+/// The `q`-quantile of `values` (reorders them; [`crate::stats`]' definition), 0 when there
+/// is none (empty, or all NaN).
 pub(crate) fn quantile(values: &mut [f64], q: f64) -> f64 {
-    let n = values.len();
-    let k = ((q * (n - 1) as f64).round() as usize).min(n - 1);
-    let (_, v, _) = values.select_nth_unstable_by(k, |a, b| a.total_cmp(b));
-    *v
+    crate::stats::quantile_in_place(values, q).unwrap_or(0.0)
 }
 
 /// Convergence criteria and limits of [`icp_point_to_plane`].
