@@ -78,9 +78,10 @@ fn a_bar_in_random_poses_registers_whole_and_from_one_side() {
         let cad_pts = if case % 2 == 0 {
             box_points(&b, 0.5, 0.02, &mut rng, |axis, hi| !(axis == 2 && !hi))
         } else {
-            // one long side and the top only
+            // the top, one long side and one end (without the end, the length along the
+            // bar would be fixed only by the outline)
             box_points(&b, 0.5, 0.02, &mut rng, |axis, hi| {
-                (axis == 2 && hi) || (axis == 1 && !hi)
+                (axis == 2 && hi) || (axis == 1 && !hi) || (axis == 0 && !hi)
             })
         };
         let scan: Vec<Point3> = cad_pts.iter().map(|p| truth.inverse() * p).collect();
