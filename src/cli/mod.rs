@@ -6,12 +6,16 @@ pub mod effects;
 pub mod field;
 pub mod fit;
 pub mod info;
+pub mod input;
 pub mod part;
 pub mod progress;
+pub mod recipe;
+pub mod regions;
 pub mod register;
 pub mod regress;
 pub mod serve;
 pub mod simulate;
+pub mod simulate_scene;
 pub mod table;
 pub mod warp;
 

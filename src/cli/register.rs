@@ -17,6 +17,8 @@ use serde_json::json;
 use warpfit::distance::MeshDistance;
 use warpfit::fitfile::{FitFile, Registration, ViewRecord};
 use warpfit::registration::{coarse_register, icp_point_to_plane, subsample, IcpOptions};
+use warpfit::segment::condition::condition_view;
+use warpfit::segment::SegmentOptions;
 
 /// Points of the ICP's subsample stage.
 pub const FINISH_SUBSAMPLE: usize = 50_000;
@@ -28,15 +30,22 @@ pub struct Args {
     /// Nominal CAD (STL, mm).
     #[arg(long)]
     cad: PathBuf,
-    /// The scan (PLY, XYZ, E57) in its scanner frame.
+    /// The scan (any format `fit` reads; E57 scans merged) in its scanner frame.
     #[arg(long)]
     scan: PathBuf,
+    #[command(flatten)]
+    scan_input: super::input::ScanInput,
+    #[command(flatten)]
+    cad_input: super::input::CadInput,
     /// Output registration (a fit file without effects, JSON).
     #[arg(short = 'o', long)]
     output: PathBuf,
     /// Maximum correspondence distance of the final ICP, mm.
     #[arg(long, default_value_t = 1.0)]
     max_distance: f64,
+    /// Keep every point: no search for the table, fixtures and other objects.
+    #[arg(long)]
+    keep_clutter: bool,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
@@ -46,8 +55,22 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             args.max_distance
         );
     }
-    let cad = warpfit::io::read_mesh(&args.cad)?.mesh;
-    let points = warpfit::io::read_scan(&args.scan)?;
+    let cad = args.cad_input.read(&args.cad)?.mesh;
+    let mut points = args.scan_input.read_points(&args.scan)?;
+    let conditioned = if args.keep_clutter {
+        None
+    } else {
+        let mut cond = condition_view(
+            &args.scan.display().to_string(),
+            &points,
+            &cad,
+            &SegmentOptions::default(),
+        )?;
+        if let Some(kept) = cond.kept.take() {
+            points = kept;
+        }
+        Some(cond)
+    };
     let target =
         MeshDistance::new(&cad).map_err(|e| anyhow::anyhow!("{}: {e}", args.cad.display()))?;
     let ranked = coarse_register(&points, &target, &cad.bounding_box())
@@ -103,6 +126,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     ];
     for (k, v) in extra {
         file.extra.insert(k.to_string(), v);
+    }
+    if let Some(c) = &conditioned {
+        file.extra.insert(
+            "input".into(),
+            warpfit::segment::condition::input_record(std::slice::from_ref(c)),
+        );
     }
     file.write(&args.output)?;
     println!(

@@ -54,6 +54,12 @@ pub use spec::{initial_effects, on_bounding_box, start_instances, EffectSpec};
 #[derive(Debug, thiserror::Error)]
 pub enum FitError {
     #[error("view {view}: {source}")]
+    Clutter {
+        view: String,
+        #[source]
+        source: crate::segment::SegmentError,
+    },
+    #[error("view {view}: {source}")]
     Registration {
         view: String,
         #[source]
@@ -101,6 +107,9 @@ pub struct FitOptions {
     pub huber_k: f64,
     /// Number of grid starts that get a full nonlinear fit.
     pub starts: usize,
+    /// Clutter removal in input conditioning (table planes, other objects); None: every
+    /// finite point is the part's.
+    pub segment: Option<crate::segment::SegmentOptions>,
 }
 
 impl Default for FitOptions {
@@ -111,6 +120,7 @@ impl Default for FitOptions {
             final_outer: 3,
             huber_k: 1.345,
             starts: 3,
+            segment: Some(crate::segment::SegmentOptions::default()),
         }
     }
 }
@@ -151,7 +161,7 @@ pub fn fit_effects(
     };
 
     // 1. input conditioning
-    let views = condition::condition(views);
+    let views = condition::condition_scene(views, cad, opts.segment.as_ref())?;
     // 2. coarse registration, and the choice among tied candidates
     let candidates = coarse::candidates(&views, &target, &bbox)?;
     progress.inc(1);
