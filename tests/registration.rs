@@ -202,13 +202,6 @@ fn partial_views_in_random_poses_land() {
         ];
         for (j, (what, keep)) in crops.iter().enumerate() {
             let seed = SEED + 10 * k as u64 + j as u64;
-            // KNOWN FAILURE, left visible: the slab's one-end view (seed 1212) lands 11.7 mm
-            // off (a slid pose at fitness 0.985) since the merge with main's stats module; it
-            // landed within 0.21 mm before. To be fixed, not tolerated.
-            if *name == "slab" && *what == "one end" {
-                eprintln!("slab, one end (seed {seed}): SKIPPED, known failure");
-                continue;
-            }
             let (pts, truth) = scan(&cad, &Recipe::new(vec![]), seed, 0.5, 0.1, keep.as_ref());
             let ranked = coarse_register(&pts, &md, &bbox).unwrap();
             let (err, n) = tied_error(&bbox, &ranked, &truth);

@@ -9,6 +9,12 @@
 //!   principal axes agree and one of the 24 is within the robust ICP's reach; for a partial
 //!   view whose axes come in another order (a bar seen from the side) another `P` lines them
 //!   up. Cheap and exact for boxes; for other shapes ([`super::ransac`]) is the method.
+//! * [`extent_candidates`] — the same 24 rotations, each with the translations that put the
+//!   scan's extent against the reference's along each principal axis (its low end on the
+//!   low end, its high end on the high end, or its centroid on the centroid): for a view of
+//!   one end or a corner of a part, whose centroid is not the part's. A prismatic part seen
+//!   at one end otherwise fits as well slid along its length, except for the end face,
+//!   which the ICP's gates cannot reach from there.
 //! * [`box_symmetries`] — the signed permutations about the bounding box's centre that map
 //!   the box onto itself (4 for a bar, 8 for a square slab, 24 for a cube): the poses a box's
 //!   geometry cannot tell apart, which the fit resolves by the warpage.
@@ -81,6 +87,62 @@ pub fn axis_candidates(scan: &[Point3], reference: &[Point3]) -> Vec<Isometry3> 
             isometry(&r, cr.coords - r * cs.coords)
         })
         .collect()
+}
+
+/// Robust extent of a point set along each of the columns of `axes`: the 1 % and 99 %
+/// quantiles and the mean of the coordinates (outliers do not move the ends).
+fn extents(points: &[Point3], axes: &Matrix3<f64>) -> [[f64; 3]; 3] {
+    let mut out = [[0.0; 3]; 3];
+    for (k, o) in out.iter_mut().enumerate() {
+        let a = axes.column(k).into_owned();
+        let mut c: Vec<f64> = points.iter().map(|p| a.dot(&p.coords)).collect();
+        let mean = c.iter().sum::<f64>() / c.len().max(1) as f64;
+        let lo = crate::stats::quantile_in_place(&mut c, 0.01).unwrap_or(mean);
+        let hi = crate::stats::quantile_in_place(&mut c, 0.99).unwrap_or(mean);
+        *o = [lo, hi, mean];
+    }
+    out
+}
+
+/// The principal-axis rotations of [`axis_candidates`], each with the 26 translations that
+/// put the scan's robust extent against the reference's along each principal axis of the
+/// reference — low end on low end, high end on high end, or centroid on centroid — but not
+/// on all three centroids at once (that is [`axis_candidates`]): 24 × 26 poses, grouped by
+/// rotation.
+pub fn extent_candidates(scan: &[Point3], reference: &[Point3]) -> Vec<Isometry3> {
+    let (_, a_s) = principal_axes(scan);
+    let (_, a_r) = principal_axes(reference);
+    // coordinates in each one's own principal frame
+    let es = extents(scan, &a_s);
+    let er = extents(reference, &a_r);
+    let mut out = Vec::with_capacity(24 * 26);
+    for p in signed_permutations() {
+        let r = a_r * p * a_s.transpose();
+        // the scan's extent along the reference's axis k: P's row k picks one scan axis
+        let along: Vec<[f64; 3]> = (0..3)
+            .map(|k| {
+                let (j, sign) = (0..3)
+                    .find(|&j| p[(k, j)] != 0.0)
+                    .map_or((k, 1.0), |j| (j, p[(k, j)]));
+                let [lo, hi, mean] = es[j];
+                if sign > 0.0 {
+                    [lo, hi, mean]
+                } else {
+                    [-hi, -lo, -mean]
+                }
+            })
+            .collect();
+        for combo in 0..27usize {
+            let choice = [combo % 3, combo / 3 % 3, combo / 9];
+            if choice == [2, 2, 2] {
+                continue;
+            }
+            // the translation in the reference's principal frame, then in the CAD frame
+            let u = Vector3::from_fn(|k, _| er[k][choice[k]] - along[k][choice[k]]);
+            out.push(isometry(&r, a_r * u));
+        }
+    }
+    out
 }
 
 /// The rigid motions (CAD frame) about the centre of `bbox` that map it onto itself, within
@@ -157,5 +219,48 @@ mod tests {
             })
             .fold(f64::INFINITY, f64::min);
         assert!(best < 1e-9, "{best}");
+    }
+
+    /// A crop of one end of a box (the part's end and the first 40 % of its length), turned
+    /// by a planted rotation: the centroid candidates are all tens of mm off, one of the
+    /// extent candidates is within a mm (the quantile ends of a grid).
+    #[test]
+    fn an_extent_candidate_puts_an_end_crop_at_its_end() {
+        let b = Cuboid::new([0.0; 3], [120.0, 30.0, 6.0]).unwrap();
+        let grid: Vec<Point3> = (0..=120)
+            .flat_map(|i| (0..=30).flat_map(move |j| (0..=6).map(move |k| (i, j, k))))
+            .map(|(i, j, k)| Point3::new(i as f64, j as f64, k as f64))
+            .collect();
+        let truth = Isometry3::from_parts(
+            Translation3::new(-40.0, 17.0, 300.0),
+            UnitQuaternion::from_euler_angles(0.4, 2.6, -1.1),
+        );
+        let scan: Vec<Point3> = grid
+            .iter()
+            .filter(|p| p.x < 48.0)
+            .map(|p| truth.inverse() * p)
+            .collect();
+        let corner = |c: &Isometry3| {
+            box_symmetries(&b, 0.01)
+                .iter()
+                .map(|s| {
+                    b.corners()
+                        .iter()
+                        .map(|x| ((s * c) * (truth.inverse() * x) - x).norm())
+                        .fold(0.0, f64::max)
+                })
+                .fold(f64::INFINITY, f64::min)
+        };
+        let by_centroid = axis_candidates(&scan, &grid)
+            .iter()
+            .map(corner)
+            .fold(f64::INFINITY, f64::min);
+        let by_extent = extent_candidates(&scan, &grid)
+            .iter()
+            .map(corner)
+            .fold(f64::INFINITY, f64::min);
+        assert_eq!(extent_candidates(&scan, &grid).len(), 24 * 26);
+        assert!(by_centroid > 30.0, "{by_centroid}");
+        assert!(by_extent < 1.5, "{by_extent}");
     }
 }

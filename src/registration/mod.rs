@@ -15,7 +15,9 @@
 //! 5. [`ransac`] — RANSAC over triples with the edge-length check; its best hypotheses by
 //!    how many scan samples land on reference samples.
 //! 6. [`candidates`] — the 24 principal-axis alignments (cheap and exact for box-like
-//!    parts), and the symmetries of the reference's bounding box.
+//!    parts), the same rotations with the scan's extent put against an end of the
+//!    reference's (a view of one end; the best 8 by how many scan samples land), and the
+//!    symmetries of the reference's bounding box.
 //! 7. [`verify`] — every hypothesis through the robust ICP ([`icp`]) with shrinking gates,
 //!    scored over the scan's points; the best one's box symmetries added and verified; the
 //!    distinct survivors refined on more points and ordered so that symmetric ties go to the
@@ -103,6 +105,8 @@ const MAX_REFERENCE_SAMPLES: usize = 5000;
 /// Points of the coarse verification, and of the final refinement.
 const VERIFY_POINTS: usize = 1500;
 const FINAL_POINTS: usize = 4000;
+/// Extent alignments that go on to the verification (the best by their landed samples).
+const EXTENT_CANDIDATES: usize = 8;
 /// Hypotheses that go on from the wide gates of the coarse verification.
 const KEEP_AFTER_WIDE_GATES: usize = 8;
 
@@ -146,6 +150,46 @@ fn downsample_to(points: &[Point3], voxel: &mut f64, max: usize) -> Vec<Point3> 
     }
 }
 
+/// How many of `scan` (scan samples) land within `reach` mm of a reference sample at `pose`.
+fn landed(scan: &[Point3], reference: &Neighbourhoods, pose: &Isometry3, reach: f64) -> usize {
+    scan.iter()
+        .filter(|p| reference.nearest_dist_sq(&(pose * *p)) <= reach * reach)
+        .count()
+}
+
+/// The best [`EXTENT_CANDIDATES`] distinct extent alignments
+/// ([`candidates::extent_candidates`]) by how many of a few hundred scan samples land within
+/// 2 voxels of a reference sample (in parallel, ranked in their order).
+fn best_extent_candidates(
+    scan: &[Point3],
+    reference: &Neighbourhoods,
+    voxel: f64,
+) -> Vec<Isometry3> {
+    use rayon::prelude::*;
+    let few = subsample(scan, 400);
+    let poses = candidates::extent_candidates(scan, reference.points());
+    let mut scored: Vec<(usize, Isometry3)> = poses
+        .par_iter()
+        .map(|p| (landed(&few, reference, p, 2.0 * voxel), *p))
+        .collect();
+    scored.sort_by(|a, b| b.0.cmp(&a.0));
+    let centre = mean_point(scan);
+    let mut out: Vec<Isometry3> = Vec::new();
+    for (_, p) in scored {
+        let distinct = out.iter().all(|o| {
+            o.rotation.angle_to(&p.rotation) > 1e-6
+                || (o * centre - p * centre).norm() > 2.0 * voxel
+        });
+        if distinct {
+            out.push(p);
+        }
+        if out.len() == EXTENT_CANDIDATES {
+            break;
+        }
+    }
+    out
+}
+
 /// The hypotheses of the global search: RANSAC on the descriptors' matches (its best few by
 /// how many scan samples land within 1.5 voxels of a reference sample) and the principal-axis
 /// alignments.
@@ -169,6 +213,11 @@ fn hypotheses(scan_pts: &[Point3], reference: &Reference) -> Search {
         .collect();
     let scan_d = describe(scan_s, voxel);
     let ref_d = describe(ref_s, voxel);
+    out.extend(
+        best_extent_candidates(scan_d.nb.points(), &ref_d.nb, voxel)
+            .into_iter()
+            .map(|p| (p, Origin::Extents)),
+    );
     let corr = correspond::match_features(&scan_d.desc, &ref_d.desc);
     if std::env::var_os("WARPFIT_DEBUG").is_some() {
         eprintln!(
@@ -188,16 +237,10 @@ fn hypotheses(scan_pts: &[Point3], reference: &Reference) -> Search {
         seed: 0x0005_ca17,
     };
     let hyps = ransac::ransac(scan_d.nb.points(), ref_d.nb.points(), &corr, &opts);
-    let reach = (1.5 * voxel).powi(2);
     let mut scored: Vec<(usize, Isometry3)> = hyps
         .iter()
         .map(|h| {
-            let on = scan_d
-                .nb
-                .points()
-                .iter()
-                .filter(|p| ref_d.nb.nearest_dist_sq(&(h.scan_to_cad * *p)) <= reach)
-                .count();
+            let on = landed(scan_d.nb.points(), &ref_d.nb, &h.scan_to_cad, 1.5 * voxel);
             (on, h.scan_to_cad)
         })
         .collect();

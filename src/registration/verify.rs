@@ -27,8 +27,11 @@ pub const MIN_CAP: f64 = 0.2;
 pub enum Origin {
     /// RANSAC on FPFH-like correspondences.
     Features,
-    /// A principal-axis alignment.
+    /// A principal-axis alignment, centroid on centroid.
     PrincipalAxes,
+    /// A principal-axis alignment with the scan's extent against the reference's (a view of
+    /// one end or corner).
+    Extents,
     /// A symmetry of the reference's bounding box applied to the best candidate.
     Symmetry,
 }
