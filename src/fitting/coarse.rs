@@ -1,13 +1,17 @@
 //! Coarse registration and the choice among tied candidates (scan frame → CAD frame, mm).
 //!
-//! Every view is registered without a hint by [`crate::registration::coarse_register`]
-//! (every symmetric candidate, upright and upside down, ranked by a robust ICP); the
-//! candidates within 1.5× the best cost are kept (at most 4 a view). Candidates of the views
-//! that tie (a symmetric box seen from one side) are told apart by a short joint fit of each
+//! Every view without an initial pose is registered from any pose by
+//! [`crate::registration::coarse_register`], on the points the input conditioning kept (the
+//! table and other objects already left out): a global search (FPFH-like features matched
+//! and solved by RANSAC, principal-axis and extent alignments, the box's symmetries), each
+//! hypothesis verified by the robust ICP over what the scan saw. Of its distinct candidates
+//! those within 1.5× the best cost are kept (at most 4 a view). Candidates of the views that
+//! tie (a symmetric box seen from one side) are told apart by a short joint fit of each
 //! combination on a small subsample: by the cost, and where the cost cannot tell (curling
 //! seen on one face looks the same upside down with the sign turned), by the physical sign
 //! of the warpage ([`crate::effects::Effect::plausibility`]), then by the views lying as
-//! printed.
+//! printed (fewer views with the scanner's +Z on the CAD's −Z half, the earlier ones
+//! upright).
 
 use rayon::prelude::*;
 
