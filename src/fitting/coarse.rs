@@ -11,7 +11,9 @@
 //! seen on one face looks the same upside down with the sign turned), by the physical sign
 //! of the warpage ([`crate::effects::Effect::plausibility`]), then by the views lying as
 //! printed (fewer views with the scanner's +Z on the CAD's −Z half, the earlier ones
-//! upright).
+//! upright), then by the poses turned least from the scanners' frames (so that which of a
+//! symmetric part's poses is reported does not depend on the order the search found them
+//! in).
 
 use rayon::prelude::*;
 
@@ -160,7 +162,8 @@ pub(super) fn choose(
         })
         .collect::<Result<_, _>>()?;
     let debug = std::env::var_os("WARPFIT_DEBUG").is_some();
-    let mut best: Option<(f64, Trial)> = None;
+    // (upright score, turn) of the best so far, and its trial
+    let mut best: Option<((f64, f64), Trial)> = None;
     for (combo, trial) in combos.iter().zip(trials) {
         if debug {
             eprintln!(
@@ -169,21 +172,23 @@ pub(super) fn choose(
             );
         }
         let upright = upright_score(combo, candidates);
+        let turn = turn_angle(combo, candidates);
         // ties (a symmetric part) go to the physical sign of the warpage, then to the
-        // views lying as printed
+        // views lying as printed, then to the poses turned least from the scanners' frames
         let better = match &best {
             None => true,
-            Some((bu, b)) => {
+            Some(((bu, bt), b)) => {
                 if (trial.cost - b.cost).abs() <= 0.003 * b.cost {
                     trial.plausibility > b.plausibility
-                        || (trial.plausibility == b.plausibility && upright > *bu)
+                        || (trial.plausibility == b.plausibility
+                            && (upright > *bu || (upright == *bu && turn < bt - TURN_TIE)))
                 } else {
                     trial.cost < b.cost
                 }
             }
         };
         if better {
-            best = Some((upright, trial));
+            best = Some(((upright, turn), trial));
         }
     }
     let (_, trial) =
@@ -203,6 +208,21 @@ fn upright_score(combo: &[usize], candidates: &[Vec<Candidate>]) -> f64 {
         .filter(|(v, i)| candidates[*v][**i].upside_down)
         .map(|(v, _)| 1.0 + 0.5f64.powi(v as i32 + 1))
         .sum::<f64>()
+}
+
+/// Rotation angles (radians) that count as the same in the last tie-break: symmetric poses
+/// differ by a quarter turn or more.
+const TURN_TIE: f64 = 0.1;
+
+/// The views' rotation angles summed (radians): how far the combination turns the scanners'
+/// frames. The last tie-break, so that which of a symmetric part's poses is reported does
+/// not depend on the order the search found them in.
+fn turn_angle(combo: &[usize], candidates: &[Vec<Candidate>]) -> f64 {
+    combo
+        .iter()
+        .enumerate()
+        .map(|(v, i)| candidates[v][*i].scan_to_cad.rotation.angle())
+        .sum()
 }
 
 /// Physical sign of the warpage summed over the effects, from their free parameters (see
@@ -260,6 +280,26 @@ mod tests {
         assert!(s(&[0, 0]) > s(&[0, 1]));
         assert!(s(&[0, 1]) > s(&[1, 0]));
         assert!(s(&[1, 0]) > s(&[1, 1]));
+    }
+
+    /// The turn of a combination is the sum of its views' rotation angles.
+    #[test]
+    fn the_turn_sums_the_views_rotation_angles() {
+        let turned = |deg: f64| Candidate {
+            scan_to_cad: Isometry3::new(
+                Vector3::new(5.0, -3.0, 1.0),
+                Vector3::new(0.0, 0.0, deg.to_radians()),
+            ),
+            upside_down: false,
+        };
+        let c = vec![
+            vec![turned(170.0), turned(-10.0)],
+            vec![turned(90.0), turned(0.0)],
+        ];
+        let deg = |k: &[usize]| turn_angle(k, &c).to_degrees();
+        assert!((deg(&[0, 0]) - 260.0).abs() < 1e-9);
+        assert!((deg(&[1, 1]) - 10.0).abs() < 1e-9);
+        assert!((deg(&[1, 0]) - 100.0).abs() < 1e-9);
     }
 
     /// The physical sign per effect, from the free parameters only: a curl that lifts the
