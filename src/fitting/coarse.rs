@@ -198,15 +198,23 @@ pub(super) fn choose(
     })
 }
 
-/// Fewer views upside down first; among as many, the earlier views upright (the first
-/// `--scan` lies as printed, the usual order of a two-view scan): view v turned over costs
-/// 1 + 2^−(v+1), and those fractions sum to less than 1. Higher is better.
+/// How far each view lies from as printed: 0 upright, 1 on a side, 2 upside down (by where
+/// the scanner's +Z points in the CAD frame, [`registration::verify::lie`]), view v weighted
+/// by 1 + 2^−(v+1), so that fewer and lesser turns rank first and, among as many, the earlier
+/// views upright (the first `--scan` lies as printed, the usual order of a two-view scan).
+/// Higher is better.
 fn upright_score(combo: &[usize], candidates: &[Vec<Candidate>]) -> f64 {
     -combo
         .iter()
         .enumerate()
-        .filter(|(v, i)| candidates[*v][**i].upside_down)
-        .map(|(v, _)| 1.0 + 0.5f64.powi(v as i32 + 1))
+        .map(|(v, i)| {
+            let away = match registration::verify::lie(&candidates[v][*i].scan_to_cad) {
+                0 => 0.0,
+                1 => 2.0,
+                _ => 1.0,
+            };
+            away * (1.0 + 0.5f64.powi(v as i32 + 1))
+        })
         .sum::<f64>()
 }
 
@@ -249,9 +257,25 @@ mod tests {
     use super::*;
 
     fn cand(upside_down: bool) -> Candidate {
+        let half = if upside_down {
+            std::f64::consts::PI
+        } else {
+            0.0
+        };
         Candidate {
-            scan_to_cad: Isometry3::identity(),
+            scan_to_cad: Isometry3::new(Vector3::zeros(), Vector3::new(half, 0.0, 0.0)),
             upside_down,
+        }
+    }
+
+    /// A view on its side (turned 90° about X).
+    fn on_side() -> Candidate {
+        Candidate {
+            scan_to_cad: Isometry3::new(
+                Vector3::zeros(),
+                Vector3::new(std::f64::consts::FRAC_PI_2, 0.0, 0.0),
+            ),
+            upside_down: false,
         }
     }
 
@@ -272,7 +296,8 @@ mod tests {
         assert_eq!(combinations(&[vec![cand(false)]]), vec![vec![0]]);
     }
 
-    /// Fewer views upside down rank higher; among as many, the earlier views upright.
+    /// Fewer views upside down rank higher; among as many, the earlier views upright; a view
+    /// on its side ranks between upright and upside down.
     #[test]
     fn upright_views_rank_first() {
         let c = vec![vec![cand(false), cand(true)], vec![cand(false), cand(true)]];
@@ -280,6 +305,17 @@ mod tests {
         assert!(s(&[0, 0]) > s(&[0, 1]));
         assert!(s(&[0, 1]) > s(&[1, 0]));
         assert!(s(&[1, 0]) > s(&[1, 1]));
+        // on a side is between: upright and upside down beat both on their sides, and the
+        // truth of a two-view scan (the first upright) beats the first on its side
+        let c = vec![
+            vec![cand(false), on_side(), cand(true)],
+            vec![cand(true), on_side(), cand(false)],
+        ];
+        let s = |k: &[usize]| upright_score(k, &c);
+        assert!(s(&[0, 0]) > s(&[1, 1]));
+        assert!(s(&[1, 1]) > s(&[2, 2]));
+        assert!(s(&[0, 1]) > s(&[1, 0]));
+        assert!(s(&[1, 2]) > s(&[2, 2]));
     }
 
     /// The turn of a combination is the sum of its views' rotation angles.

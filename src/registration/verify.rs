@@ -146,8 +146,9 @@ pub fn upside_down(scan_to_cad: &Isometry3) -> bool {
     (scan_to_cad.rotation * Vector3::z()).z < 0.0
 }
 
-/// 0 upright, 1 upside down, 2 on a side (by where the scanner's +Z points in the CAD frame).
-fn lie(scan_to_cad: &Isometry3) -> usize {
+/// 0 upright, 1 upside down, 2 on a side (by where the scanner's +Z points in the CAD frame:
+/// within 60° of +Z, of −Z, or between).
+pub fn lie(scan_to_cad: &Isometry3) -> usize {
     let up = (scan_to_cad.rotation * Vector3::z()).z;
     if up > 0.5 {
         0
