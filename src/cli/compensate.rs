@@ -15,7 +15,7 @@ use warpfit::compensation::plan::{read_fits, FactorSource, Plan};
 use warpfit::compensation::plot::plot_profile;
 use warpfit::compensation::predict::Prediction;
 use warpfit::compensation::{
-    check_regions, compensate, parse_factor_list, plan, predict, predict_regions,
+    blend_plan, check_regions, compensate, parse_factor_list, plan, predict, predict_regions,
     CompensateOptions, Compensated, CompensationError, Method, PlanOptions, PredictOptions,
     DEFAULT_MAX_TRIANGLES, DEFAULT_TOLERANCE,
 };
@@ -74,13 +74,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     super::require_closed_cad(&args.cad, &read.mesh, "compensation and its prediction")?;
     let fits = read_fits(&args.fits)?;
     let regions = check_regions(&read.mesh, &fits)?;
-    let plan = plan(
-        &fits,
-        &PlanOptions {
-            factors,
-            drop: args.drop.clone(),
-        },
-    )?;
+    let plan = blend_plan(
+        &read.mesh,
+        plan(
+            &fits,
+            &PlanOptions {
+                factors,
+                drop: args.drop.clone(),
+            },
+        )?,
+    );
     let opts = CompensateOptions {
         method: args.method,
         tolerance: args.tolerance,
