@@ -71,6 +71,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let factors = factor_options(&args.factors)?;
     let read = warpfit::io::read_mesh(&args.cad)?;
+    super::require_closed_cad(&args.cad, &read.mesh, "compensation and its prediction")?;
     let fits = read_fits(&args.fits)?;
     let regions = check_regions(&read.mesh, &fits)?;
     let plan = blend_plan(

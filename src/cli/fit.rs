@@ -79,6 +79,7 @@ fn progress(quiet: bool) -> Bar {
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     let cad = args.cad_input.read(&args.cad)?.mesh;
+    super::require_closed_cad(&args.cad, &cad, "the effects")?;
     let init = match &args.init {
         Some(p) => Some(FitFile::read(p)?),
         None => None,

@@ -1,13 +1,19 @@
 //! Coarse registration and the choice among tied candidates (scan frame → CAD frame, mm).
 //!
-//! Every view is registered without a hint by [`crate::registration::coarse_register`]
-//! (every symmetric candidate, upright and upside down, ranked by a robust ICP); the
-//! candidates within 1.5× the best cost are kept (at most 4 a view). Candidates of the views
-//! that tie (a symmetric box seen from one side) are told apart by a short joint fit of each
+//! Every view without an initial pose is registered from any pose by
+//! [`crate::registration::coarse_register`], on the points the input conditioning kept (the
+//! table and other objects already left out): a global search (FPFH-like features matched
+//! and solved by RANSAC, principal-axis and extent alignments, the box's symmetries), each
+//! hypothesis verified by the robust ICP over what the scan saw. Of its distinct candidates
+//! those within 1.5× the best cost are kept (at most 4 a view). Candidates of the views that
+//! tie (a symmetric box seen from one side) are told apart by a short joint fit of each
 //! combination on a small subsample: by the cost, and where the cost cannot tell (curling
 //! seen on one face looks the same upside down with the sign turned), by the physical sign
 //! of the warpage ([`crate::effects::Effect::plausibility`]), then by the views lying as
-//! printed.
+//! printed (fewer views with the scanner's +Z on the CAD's −Z half, the earlier ones
+//! upright), then by the poses turned least from the scanners' frames (so that which of a
+//! symmetric part's poses is reported does not depend on the order the search found them
+//! in).
 
 use rayon::prelude::*;
 
@@ -156,7 +162,8 @@ pub(super) fn choose(
         })
         .collect::<Result<_, _>>()?;
     let debug = std::env::var_os("WARPFIT_DEBUG").is_some();
-    let mut best: Option<(f64, Trial)> = None;
+    // (upright score, turn) of the best so far, and its trial
+    let mut best: Option<((f64, f64), Trial)> = None;
     for (combo, trial) in combos.iter().zip(trials) {
         if debug {
             eprintln!(
@@ -165,21 +172,23 @@ pub(super) fn choose(
             );
         }
         let upright = upright_score(combo, candidates);
+        let turn = turn_angle(combo, candidates);
         // ties (a symmetric part) go to the physical sign of the warpage, then to the
-        // views lying as printed
+        // views lying as printed, then to the poses turned least from the scanners' frames
         let better = match &best {
             None => true,
-            Some((bu, b)) => {
+            Some(((bu, bt), b)) => {
                 if (trial.cost - b.cost).abs() <= 0.003 * b.cost {
                     trial.plausibility > b.plausibility
-                        || (trial.plausibility == b.plausibility && upright > *bu)
+                        || (trial.plausibility == b.plausibility
+                            && (upright > *bu || (upright == *bu && turn < bt - TURN_TIE)))
                 } else {
                     trial.cost < b.cost
                 }
             }
         };
         if better {
-            best = Some((upright, trial));
+            best = Some(((upright, turn), trial));
         }
     }
     let (_, trial) =
@@ -189,16 +198,39 @@ pub(super) fn choose(
     })
 }
 
-/// Fewer views upside down first; among as many, the earlier views upright (the first
-/// `--scan` lies as printed, the usual order of a two-view scan): view v turned over costs
-/// 1 + 2^−(v+1), and those fractions sum to less than 1. Higher is better.
+/// How far each view lies from as printed: 0 upright, 1 on a side, 2 upside down (by where
+/// the scanner's +Z points in the CAD frame, [`registration::verify::lie`]), view v weighted
+/// by 1 + 2^−(v+1), so that fewer and lesser turns rank first and, among as many, the earlier
+/// views upright (the first `--scan` lies as printed, the usual order of a two-view scan).
+/// Higher is better.
 fn upright_score(combo: &[usize], candidates: &[Vec<Candidate>]) -> f64 {
     -combo
         .iter()
         .enumerate()
-        .filter(|(v, i)| candidates[*v][**i].upside_down)
-        .map(|(v, _)| 1.0 + 0.5f64.powi(v as i32 + 1))
+        .map(|(v, i)| {
+            let away = match registration::verify::lie(&candidates[v][*i].scan_to_cad) {
+                0 => 0.0,
+                1 => 2.0,
+                _ => 1.0,
+            };
+            away * (1.0 + 0.5f64.powi(v as i32 + 1))
+        })
         .sum::<f64>()
+}
+
+/// Rotation angles (radians) that count as the same in the last tie-break: symmetric poses
+/// differ by a quarter turn or more.
+const TURN_TIE: f64 = 0.1;
+
+/// The views' rotation angles summed (radians): how far the combination turns the scanners'
+/// frames. The last tie-break, so that which of a symmetric part's poses is reported does
+/// not depend on the order the search found them in.
+fn turn_angle(combo: &[usize], candidates: &[Vec<Candidate>]) -> f64 {
+    combo
+        .iter()
+        .enumerate()
+        .map(|(v, i)| candidates[v][*i].scan_to_cad.rotation.angle())
+        .sum()
 }
 
 /// Physical sign of the warpage summed over the effects, from their free parameters (see
@@ -225,9 +257,25 @@ mod tests {
     use super::*;
 
     fn cand(upside_down: bool) -> Candidate {
+        let half = if upside_down {
+            std::f64::consts::PI
+        } else {
+            0.0
+        };
         Candidate {
-            scan_to_cad: Isometry3::identity(),
+            scan_to_cad: Isometry3::new(Vector3::zeros(), Vector3::new(half, 0.0, 0.0)),
             upside_down,
+        }
+    }
+
+    /// A view on its side (turned 90° about X).
+    fn on_side() -> Candidate {
+        Candidate {
+            scan_to_cad: Isometry3::new(
+                Vector3::zeros(),
+                Vector3::new(std::f64::consts::FRAC_PI_2, 0.0, 0.0),
+            ),
+            upside_down: false,
         }
     }
 
@@ -248,7 +296,8 @@ mod tests {
         assert_eq!(combinations(&[vec![cand(false)]]), vec![vec![0]]);
     }
 
-    /// Fewer views upside down rank higher; among as many, the earlier views upright.
+    /// Fewer views upside down rank higher; among as many, the earlier views upright; a view
+    /// on its side ranks between upright and upside down.
     #[test]
     fn upright_views_rank_first() {
         let c = vec![vec![cand(false), cand(true)], vec![cand(false), cand(true)]];
@@ -256,6 +305,37 @@ mod tests {
         assert!(s(&[0, 0]) > s(&[0, 1]));
         assert!(s(&[0, 1]) > s(&[1, 0]));
         assert!(s(&[1, 0]) > s(&[1, 1]));
+        // on a side is between: upright and upside down beat both on their sides, and the
+        // truth of a two-view scan (the first upright) beats the first on its side
+        let c = vec![
+            vec![cand(false), on_side(), cand(true)],
+            vec![cand(true), on_side(), cand(false)],
+        ];
+        let s = |k: &[usize]| upright_score(k, &c);
+        assert!(s(&[0, 0]) > s(&[1, 1]));
+        assert!(s(&[1, 1]) > s(&[2, 2]));
+        assert!(s(&[0, 1]) > s(&[1, 0]));
+        assert!(s(&[1, 2]) > s(&[2, 2]));
+    }
+
+    /// The turn of a combination is the sum of its views' rotation angles.
+    #[test]
+    fn the_turn_sums_the_views_rotation_angles() {
+        let turned = |deg: f64| Candidate {
+            scan_to_cad: Isometry3::new(
+                Vector3::new(5.0, -3.0, 1.0),
+                Vector3::new(0.0, 0.0, deg.to_radians()),
+            ),
+            upside_down: false,
+        };
+        let c = vec![
+            vec![turned(170.0), turned(-10.0)],
+            vec![turned(90.0), turned(0.0)],
+        ];
+        let deg = |k: &[usize]| turn_angle(k, &c).to_degrees();
+        assert!((deg(&[0, 0]) - 260.0).abs() < 1e-9);
+        assert!((deg(&[1, 1]) - 10.0).abs() < 1e-9);
+        assert!((deg(&[1, 0]) - 100.0).abs() < 1e-9);
     }
 
     /// The physical sign per effect, from the free parameters only: a curl that lifts the
