@@ -21,7 +21,7 @@ pub enum ModelError {
         expected: usize,
         got: usize,
     },
-    #[error("unknown effect '{0}' (known: curling, trapezoid, blocked_shrinkage, pincushion, shrinkage)")]
+    #[error("unknown effect '{0}' (known: curling, trapezoid, blocked_shrinkage, pincushion, shrinkage, freeform)")]
     UnknownEffect(String),
     #[error("{effect}: unknown parameter '{param}'")]
     UnknownParam { effect: String, param: String },

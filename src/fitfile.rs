@@ -10,8 +10,10 @@ use std::path::Path;
 use indexmap::IndexMap;
 use serde::{Deserialize, Serialize};
 
-use crate::effects::{effect_by_name, EffectInstance, Frame, DEFAULT_MARGIN};
+use crate::bspline::BSplineBasis;
+use crate::effects::{effect_by_name, is_net_effect, EffectInstance, Frame, DEFAULT_MARGIN};
 use crate::error::{IoError, ModelError};
+use crate::ffd::Ffd;
 use crate::geometry::{Cuboid, Isometry3, Matrix3, Vector3};
 
 pub const SCHEMA: &str = "warpfit.fit/1";
@@ -93,6 +95,60 @@ pub struct EffectRecord {
     pub frame: Frame,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub margin: Option<f64>,
+    /// The control net of a `freeform` entry (which has no parameters).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub net: Option<NetRecord>,
+}
+
+/// A control net as written in fit files: a B-spline FFD on the entry's `region` (in its
+/// frame) with uniform inner break-points — `counts[a] − orders[a]` of them, evenly spaced
+/// on each axis — and the control-point displacements `[dx, dy, dz]` (mm), indexed
+/// `i + n_x (j + n_y k)`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct NetRecord {
+    pub orders: [usize; 3],
+    pub counts: [usize; 3],
+    pub displacements: Vec<[f64; 3]>,
+}
+
+impl NetRecord {
+    pub fn from_ffd(ffd: &Ffd) -> Self {
+        let b = ffd.bases();
+        NetRecord {
+            orders: [b[0].order(), b[1].order(), b[2].order()],
+            counts: ffd.counts(),
+            displacements: ffd
+                .displacements()
+                .iter()
+                .map(|d| [d.x, d.y, d.z])
+                .collect(),
+        }
+    }
+
+    /// The FFD on the (local) cuboid `c`.
+    pub fn to_ffd(&self, c: &Cuboid) -> Result<Ffd, ModelError> {
+        let mut bases = Vec::with_capacity(3);
+        for a in 0..3 {
+            let (k, n) = (self.orders[a], self.counts[a]);
+            if n < k {
+                return Err(ModelError::Basis(format!(
+                    "net axis {a}: {n} control points for order {k} (need at least {k})"
+                )));
+            }
+            let spans = n - k + 1;
+            let inner = crate::effects::freeform::uniform_breakpoints(c.min[a], c.max[a], spans);
+            bases.push(BSplineBasis::new(k, c.min[a], c.max[a], &inner)?);
+        }
+        let bases: [BSplineBasis; 3] = bases
+            .try_into()
+            .map_err(|_| ModelError::Basis("three bases expected".into()))?;
+        let d = self
+            .displacements
+            .iter()
+            .map(|v| Vector3::new(v[0], v[1], v[2]))
+            .collect();
+        Ffd::new(*c, bases, d)
+    }
 }
 
 fn is_cad_frame(f: &Frame) -> bool {
@@ -118,6 +174,7 @@ impl EffectRecord {
             factor: None,
             frame: inst.frame(),
             margin: (inst.margin() != DEFAULT_MARGIN).then_some(inst.margin()),
+            net: inst.is_net().then(|| NetRecord::from_ffd(inst.ffd())),
         }
     }
 
@@ -137,6 +194,9 @@ impl EffectRecord {
         fill_null: impl Fn(&str) -> Option<f64>,
     ) -> Result<EffectInstance, ModelError> {
         let effect = effect_by_name(&self.effect)?;
+        if is_net_effect(effect) {
+            return self.net_instance(effect);
+        }
         for k in self.params.keys() {
             if !effect.params().iter().any(|s| s.name == k) {
                 return Err(ModelError::UnknownParam {
@@ -168,6 +228,32 @@ impl EffectRecord {
             self.frame,
             self.margin.unwrap_or(DEFAULT_MARGIN),
             values,
+        )
+    }
+
+    /// The instance of a net entry (`freeform`): its `net` on its region.
+    fn net_instance(
+        &self,
+        effect: &'static dyn crate::effects::Effect,
+    ) -> Result<EffectInstance, ModelError> {
+        if let Some(k) = self.params.keys().next() {
+            return Err(ModelError::UnknownParam {
+                effect: self.effect.clone(),
+                param: k.clone(),
+            });
+        }
+        let net = self.net.as_ref().ok_or_else(|| ModelError::MissingParam {
+            effect: self.effect.clone(),
+            param: "net (its control net: orders, counts, displacements)".into(),
+        })?;
+        let local = self.frame.local_cuboid(&self.region);
+        let ffd = net.to_ffd(&local)?;
+        EffectInstance::with_net(
+            effect,
+            self.region,
+            self.frame,
+            self.margin.unwrap_or(DEFAULT_MARGIN),
+            ffd,
         )
     }
 

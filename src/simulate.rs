@@ -49,7 +49,6 @@ use crate::distance::{DistanceError, MeshDistance};
 use crate::ffd::DisplacementField;
 use crate::geometry::{Cuboid, Isometry3, Point3, Vector3};
 use crate::mesh::{MeshError, TriMesh};
-use crate::recipe::Recipe;
 
 /// mm around the part's bounding box within which outliers are spread.
 pub const OUTLIER_MARGIN: f64 = 2.0;
@@ -324,7 +323,7 @@ impl ScanOptions {
 /// Fails (before allocating) when the refinement would exceed `max_triangles`.
 pub fn warped_mesh(
     cad: &TriMesh,
-    recipe: &Recipe,
+    recipe: &dyn DisplacementField,
     max_edge: f64,
     max_triangles: usize,
 ) -> Result<(TriMesh, TriMesh), SimError> {
@@ -353,7 +352,7 @@ fn refine(cad: &TriMesh, max_edge: f64, max_triangles: usize) -> Result<TriMesh,
     Ok(cad.refined_uniform(max_edge))
 }
 
-fn warp(refined: &TriMesh, recipe: &Recipe) -> Result<TriMesh, SimError> {
+fn warp(refined: &TriMesh, recipe: &dyn DisplacementField) -> Result<TriMesh, SimError> {
     let moved: Vec<Point3> = refined
         .vertices()
         .par_iter()
@@ -387,7 +386,7 @@ pub fn placement(warped_vertices: &[Point3], pose: &TablePose) -> Isometry3 {
 /// A simulated scan of `cad` warped by `recipe` (see the module doc).
 pub fn simulate_scan(
     cad: &TriMesh,
-    recipe: &Recipe,
+    recipe: &dyn DisplacementField,
     opts: &ScanOptions,
 ) -> Result<SimulatedScan, SimError> {
     simulate_scan_with_progress(cad, recipe, opts, &ProgressBar::hidden())
@@ -396,7 +395,7 @@ pub fn simulate_scan(
 /// [`simulate_scan`], advancing `progress` by one per profile (its length is set here).
 pub fn simulate_scan_with_progress(
     cad: &TriMesh,
-    recipe: &Recipe,
+    recipe: &dyn DisplacementField,
     opts: &ScanOptions,
     progress: &ProgressBar,
 ) -> Result<SimulatedScan, SimError> {
@@ -592,7 +591,7 @@ struct Scanner<'a> {
     index: &'a MeshDistance,
     refined: &'a TriMesh,
     placed: &'a TriMesh,
-    recipe: &'a Recipe,
+    recipe: &'a dyn DisplacementField,
     cad_to_scan: Isometry3,
     scan_to_cad: Isometry3,
     sensor: &'a SensorModel,
@@ -707,6 +706,7 @@ mod tests {
     use super::*;
     use crate::effects::{effect_by_name, EffectInstance};
     use crate::ffd::InverseOptions;
+    use crate::recipe::Recipe;
 
     /// Outward-oriented boxes as one mesh (each 12 triangles).
     fn boxes(cs: &[Cuboid]) -> TriMesh {

@@ -96,6 +96,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let pred = predict(&cad, &comp, &plan.forward, &PredictOptions::default())?;
     let predict_s = started.elapsed().as_secs_f64();
     let (rms_ratio, max_ratio) = pred.ratios();
+    let shares = warpfit::compensation::shares::correction_shares(&cad, &plan.compensation);
 
     let report_path = args
         .report
@@ -130,6 +131,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             "ratio": { "rms": rms_ratio, "max": max_ratio },
             "profile_x": pred.profile,
         },
+        "correction_share": shares.iter().map(|(e, s)| json!({"effect": e, "share": s})).collect::<Vec<_>>(),
         "plot": plot_path.display().to_string(),
     });
     let text = serde_json::to_string_pretty(&report)?;
@@ -233,6 +235,22 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         100.0 * rms_ratio,
         100.0 * max_ratio
     );
+    let freeform: f64 = shares
+        .iter()
+        .filter(|(e, _)| e == warpfit::effects::FREEFORM)
+        .map(|(_, s)| s)
+        .sum();
+    if plan
+        .effects
+        .iter()
+        .any(|e| e.effect == warpfit::effects::FREEFORM)
+    {
+        println!(
+            "  of the correction, {:.1} % comes from freeform and {:.1} % from the paper's effects",
+            100.0 * freeform,
+            100.0 * (1.0 - freeform)
+        );
+    }
     if plan
         .effects
         .iter()

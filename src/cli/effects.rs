@@ -1,6 +1,6 @@
 //! `warpfit effects [--json]`: the effect catalogue (INTERFACE.md).
 
-use warpfit::effects::{catalogue, Effect};
+use warpfit::effects::{catalogue, Effect, Freeform};
 use warpfit::geometry::Cuboid;
 
 #[derive(clap::Args)]
@@ -28,7 +28,9 @@ fn range_text(e: &dyn Effect, param: &str) -> &'static str {
 pub fn run(args: Args) -> anyhow::Result<()> {
     let example = Cuboid::new([0.0; 3], [95.0, 20.0, 8.0])?;
     if args.json {
-        let list: Vec<serde_json::Value> = catalogue()
+        let mut all: Vec<&dyn Effect> = catalogue().to_vec();
+        all.push(&Freeform);
+        let list: Vec<serde_json::Value> = all
             .iter()
             .map(|e| {
                 serde_json::json!({
@@ -49,7 +51,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string_pretty(&list)?);
         return Ok(());
     }
-    for e in catalogue() {
+    let mut all: Vec<&dyn Effect> = catalogue().to_vec();
+    all.push(&Freeform);
+    for e in all {
         let o = e.orders();
         let b = e.breakpoint_text();
         println!(

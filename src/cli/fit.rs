@@ -8,7 +8,7 @@ use anyhow::Context;
 use indexmap::IndexMap;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use warpfit::fitfile::FitFile;
-use warpfit::fitting::{self, FitOptions, View};
+use warpfit::fitting::{FitOptions, View};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -18,7 +18,8 @@ pub struct Args {
     /// A scan (PLY, XYZ, E57) in its scanner frame; repeat for several views of one part.
     #[arg(long, required = true)]
     scan: Vec<PathBuf>,
-    /// Comma-separated effects: curling, trapezoid, blocked_shrinkage, pincushion, shrinkage.
+    /// Comma-separated effects: curling, trapezoid, blocked_shrinkage, pincushion, shrinkage,
+    /// and freeform (a smooth net fitted to what the others leave; not in by default).
     #[arg(long, value_delimiter = ',', required = true)]
     effects: Vec<String>,
     /// Output fit file (JSON).
@@ -90,9 +91,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         None => IndexMap::new(),
     };
     let bar = progress(args.quiet);
-    let fit = fitting::fit(&cad, &views, &args.effects, &FitOptions::default(), &bar)?;
+    let full =
+        warpfit::full_fit::fit_all(&cad, &views, &args.effects, &FitOptions::default(), &bar)?;
     bar.finish_and_clear();
-    let file = warpfit::report::fit_file(&fit, &args.cad.display().to_string(), factors);
+    let file = full.fit_file(&args.cad.display().to_string(), factors);
     file.write(&args.output)?;
     if !args.no_plots {
         let dir = args.plots.clone().unwrap_or_else(|| {
@@ -106,7 +108,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .file_stem()
             .map(|s| s.to_string_lossy().to_string())
             .unwrap_or_else(|| "fit".into());
-        let written = warpfit::plot::fit::write_fit_plots(&fit, &cad, &dir, &stem)?;
+        let mut written = warpfit::plot::fit::write_fit_plots(&full.fit, &cad, &dir, &stem)?;
+        if let Some(a) = &full.assessment {
+            let path = dir.join(format!("{stem}.lack_of_fit.png"));
+            warpfit::plot::lack_of_fit::write_lack_of_fit_plot(a, &path)?;
+            written.push(path);
+        }
         if !args.quiet {
             for w in written {
                 eprintln!("plot: {}", w.display());
@@ -114,7 +121,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
     }
     if !args.quiet {
-        print!("{}", warpfit::report::summary(&fit, &args.output));
+        print!("{}", full.summary(&args.output));
     }
     Ok(())
 }

@@ -24,6 +24,7 @@ pub mod plan;
 pub mod plot;
 pub mod predict;
 pub mod refine;
+pub mod shares;
 
 use std::fmt;
 use std::str::FromStr;

@@ -14,12 +14,14 @@
 
 mod blocked_shrinkage;
 mod curling;
+pub mod freeform;
 mod pincushion;
 mod shrinkage;
 mod trapezoid;
 
 pub use blocked_shrinkage::BlockedShrinkage;
 pub use curling::Curling;
+pub use freeform::{Freeform, FREEFORM};
 pub use pincushion::Pincushion;
 pub use shrinkage::Shrinkage;
 pub use trapezoid::Trapezoid;
@@ -147,12 +149,22 @@ pub fn catalogue() -> [&'static dyn Effect; 5] {
     ]
 }
 
-/// The effect of that name (`--effects` names of INTERFACE.md).
+/// The effect of that name (`--effects` names of INTERFACE.md): the catalogue's, or
+/// [`FREEFORM`].
 pub fn effect_by_name(name: &str) -> Result<&'static dyn Effect, ModelError> {
+    if name == FREEFORM {
+        return Ok(&Freeform);
+    }
     catalogue()
         .into_iter()
         .find(|e| e.name() == name)
         .ok_or_else(|| ModelError::UnknownEffect(name.to_string()))
+}
+
+/// Whether instances of `effect` carry a control net of their own instead of parameters
+/// ([`EffectInstance::with_net`]).
+pub fn is_net_effect(effect: &dyn Effect) -> bool {
+    effect.name() == FREEFORM
 }
 
 /// The frame of an instance relative to the CAD frame. Trapezoid deformation of the faces
@@ -187,7 +199,8 @@ impl Frame {
             Frame::TurnedZ90 => Matrix3::new(0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0),
         }
     }
-    fn local_cuboid(self, c: &Cuboid) -> Cuboid {
+    /// The cuboid in the instance's local frame.
+    pub fn local_cuboid(self, c: &Cuboid) -> Cuboid {
         match self {
             Frame::Cad => *c,
             Frame::TurnedZ90 => Cuboid {
@@ -272,8 +285,71 @@ impl EffectInstance {
         })
     }
 
-    /// The same instance with other parameter values.
+    /// An instance of a net effect ([`is_net_effect`]: `freeform`) with the given FFD, whose
+    /// cuboid must be the region in the instance's local frame. It has no parameters.
+    pub fn with_net(
+        effect: &'static dyn Effect,
+        region: Cuboid,
+        frame: Frame,
+        margin: f64,
+        ffd: Ffd,
+    ) -> Result<Self, ModelError> {
+        region.validate()?;
+        if !is_net_effect(effect) {
+            return Err(ModelError::Basis(format!(
+                "{} is a parametric effect, not a control net",
+                effect.name()
+            )));
+        }
+        if !(margin.is_finite() && margin >= 0.0) {
+            return Err(ModelError::Cuboid(format!(
+                "margin {margin} must be a finite, non-negative length"
+            )));
+        }
+        let local = frame.local_cuboid(&region);
+        if *ffd.cuboid() != local {
+            return Err(ModelError::Basis(format!(
+                "the net spans {:?}–{:?} but the region is {:?}–{:?}",
+                ffd.cuboid().min,
+                ffd.cuboid().max,
+                local.min,
+                local.max
+            )));
+        }
+        if let Some(i) = ffd
+            .displacements()
+            .iter()
+            .position(|d| !d.iter().all(|v| v.is_finite()))
+        {
+            return Err(ModelError::Basis(format!(
+                "control-point displacement {i} is not finite"
+            )));
+        }
+        let active_cells = active_cells(&ffd, &[]);
+        Ok(EffectInstance {
+            effect,
+            region,
+            frame,
+            margin,
+            params: vec![],
+            ffd,
+            rates: vec![],
+            applies: region.grown(margin),
+            active_cells,
+        })
+    }
+
+    /// Whether the instance carries a control net of its own (`freeform`).
+    pub fn is_net(&self) -> bool {
+        is_net_effect(self.effect)
+    }
+
+    /// The same instance with other parameter values. A net has no parameters: it stays
+    /// as it is.
     pub fn with_params(&self, params: Vec<f64>) -> Result<Self, ModelError> {
+        if self.is_net() && params.is_empty() {
+            return Ok(self.clone());
+        }
         Self::with_frame(self.effect, self.region, self.frame, self.margin, params)
     }
 

@@ -3,6 +3,7 @@
 //! temporary file next to the target, then renamed.
 
 pub mod fit;
+pub mod lack_of_fit;
 pub mod regression;
 
 use std::path::{Path, PathBuf};

@@ -11,7 +11,7 @@ use std::sync::{Arc, Condvar, Mutex};
 use indicatif::{ProgressBar, ProgressDrawTarget};
 
 use super::store::{FitSummary, JobRecord, NewFit, Store};
-use crate::fitting::{self, FitOptions, View};
+use crate::fitting::{FitOptions, View};
 
 /// The kinds of plot a fit has, as `warpfit fit` names them.
 pub const PLOT_KINDS: [&str; 3] = ["deviation", "profile", "histogram"];
@@ -215,10 +215,11 @@ fn execute(store: &Store, job: &JobRecord, bar: &ProgressBar) -> Result<NewFit, 
             initial: None,
         });
     }
-    let fit = fitting::fit(&cad, &views, &job.effects, &FitOptions::default(), bar)
+    let full = crate::full_fit::fit_all(&cad, &views, &job.effects, &FitOptions::default(), bar)
         .map_err(|e| fail(&e, &names))?;
     bar.finish();
-    let file = crate::report::fit_file(&fit, &job.cad_name, job.factors.clone());
+    let file = full.fit_file(&job.cad_name, job.factors.clone());
+    let fit = full.fit;
     let fit_rel = format!("store/fits/{}.json", job.id);
     file.write(&store.path(&fit_rel))
         .map_err(|e| fail(&e, &names))?;

@@ -1,0 +1,95 @@
+//! The smoothness penalty of the free-form net: second differences of the control-point
+//! displacements along each axis (a P-spline penalty, Eilers & Marx 1996), each scaled by
+//! `1/h_a⁴` like `∫ (∂²u/∂x_a²)²` (`h_a` the control-point spacing, mm); plus a small
+//! first-difference term (`1 %` at the part's length) and a tiny ridge, so that parts of
+//! the net no scan point sees follow the seen ones instead of drifting (the down skin of a
+//! bar scanned from above takes the top's displacement rather than an arbitrary slope).
+//! Unknowns are ordered `3·(i + n_x (j + n_y k)) + component`; the penalty is the same for
+//! each component.
+
+use nalgebra::DMatrix;
+
+/// The penalty matrix for a lattice of `counts` control points with spacings `h` (mm) on
+/// a part whose longest side is `length` (mm).
+pub fn penalty(counts: [usize; 3], h: [f64; 3], length: f64) -> DMatrix<f64> {
+    let m = counts[0] * counts[1] * counts[2];
+    let mut r = DMatrix::zeros(3 * m, 3 * m);
+    let index = |i: usize, j: usize, k: usize| i + counts[0] * (j + counts[1] * k);
+    let first = 1e-2 / (length * length).max(1e-9);
+    let ridge = 1e-6 / length.powi(4).max(1e-12);
+    let mut add = |stencil: &[(usize, f64)], weight: f64| {
+        for &(a, wa) in stencil {
+            for &(b, wb) in stencil {
+                for comp in 0..3 {
+                    r[(3 * a + comp, 3 * b + comp)] += weight * wa * wb;
+                }
+            }
+        }
+    };
+    for axis in 0..3 {
+        let step = |i: usize, j: usize, k: usize, d: usize| match axis {
+            0 => index(i + d, j, k),
+            1 => index(i, j + d, k),
+            _ => index(i, j, k + d),
+        };
+        let mut lens = counts;
+        lens[axis] = 1;
+        let n = counts[axis];
+        for k in 0..lens[2] {
+            for j in 0..lens[1] {
+                for i in 0..lens[0] {
+                    for s in 0..n.saturating_sub(2) {
+                        let st = [
+                            (step(i, j, k, s), 1.0),
+                            (step(i, j, k, s + 1), -2.0),
+                            (step(i, j, k, s + 2), 1.0),
+                        ];
+                        add(&st, 1.0 / h[axis].powi(4));
+                    }
+                    for s in 0..n.saturating_sub(1) {
+                        let st = [(step(i, j, k, s), -1.0), (step(i, j, k, s + 1), 1.0)];
+                        add(&st, first / h[axis].powi(2));
+                    }
+                }
+            }
+        }
+    }
+    for d in 0..3 * m {
+        r[(d, d)] += ridge;
+    }
+    r
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::DVector;
+
+    /// A net that is affine in the control indices along every axis has no second
+    /// differences: its penalty is the first-difference and ridge terms alone, far below that
+    /// of a zig-zag of the same size.
+    #[test]
+    fn affine_nets_are_nearly_free_and_zig_zags_are_not() {
+        let counts = [6, 4, 4];
+        let h = [15.0, 6.0, 3.0];
+        let r = penalty(counts, h, 90.0);
+        let m = counts.iter().product::<usize>();
+        let mut lin = DVector::zeros(3 * m);
+        let mut zig = DVector::zeros(3 * m);
+        for k in 0..4 {
+            for j in 0..4 {
+                for i in 0..6 {
+                    let idx = i + 6 * (j + 4 * k);
+                    lin[3 * idx + 2] = 0.1 * (i as f64 / 5.0) - 0.05 * (j as f64 / 3.0);
+                    zig[3 * idx + 2] = if (i + j + k) % 2 == 0 { 0.1 } else { -0.1 };
+                }
+            }
+        }
+        let p_lin = (lin.transpose() * &r * &lin)[(0, 0)];
+        let p_zig = (zig.transpose() * &r * &zig)[(0, 0)];
+        assert!(p_lin > 0.0 && p_lin < 1e-3 * p_zig, "{p_lin} vs {p_zig}");
+        // symmetric and positive definite
+        assert!((&r - r.transpose()).abs().max() == 0.0);
+        assert!(r.clone().cholesky().is_some());
+    }
+}

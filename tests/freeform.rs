@@ -1,0 +1,244 @@
+//! Lack of fit and the `freeform` effect on planted fields outside the effects' family
+//! (issue 13): a twist about the long axis, an antisymmetric S-bend and a saddle, each
+//! of 0.1–0.2 mm on top of a curl on the 95 mm tensile bar, and a pure-curl control.
+//! Simulated scans (warpfit's own simulator, seeded), fitted with `curling,freeform`:
+//! - `lack_of_fit.significant` on every planted field, not on the control;
+//! - the curl's parameters within twice the fit tolerances of issue 3;
+//! - the part compensated from the fit (effects + net, `invert`) and printed through the
+//!   true warpage deviates by at most 15 % RMS and 30 % max of the uncompensated print
+//!   (control: 5 % and 10 %). Deviations are measured after a best rigid alignment of the
+//!   printed part to the nominal (point-to-plane least squares), as a printed part is
+//!   inspected: a scan cannot tell a rigid part of the warpage from the part's pose, so
+//!   neither the fit nor the compensation can know it.
+
+mod common;
+
+use indicatif::ProgressBar;
+use nalgebra::{Matrix6, Vector6};
+use warpfit::compensation::{compensate, CompensateOptions};
+use warpfit::distance::MeshDistance;
+use warpfit::effects::{effect_by_name, EffectInstance, ParamKind};
+use warpfit::ffd::DisplacementField;
+use warpfit::fitting::{FitOptions, View};
+use warpfit::full_fit::{fit_all, FullFit};
+use warpfit::geometry::{Matrix3, Point3, Vector3};
+use warpfit::mesh::TriMesh;
+use warpfit::recipe::Recipe;
+use warpfit::simulate::{simulate_scan, ScanOptions};
+
+const CURL: [f64; 3] = [25.0, 0.3, 0.2];
+
+/// The true warpage: a recipe plus an analytic field (its Jacobian by central differences).
+struct Planted {
+    recipe: Recipe,
+    extra: fn(&Point3) -> Vector3,
+}
+
+impl DisplacementField for Planted {
+    fn displacement(&self, p: &Point3) -> Vector3 {
+        self.recipe.displacement(p) + (self.extra)(p)
+    }
+    fn displacement_jacobian(&self, p: &Point3) -> Matrix3 {
+        let h = 1e-4;
+        let mut j = self.recipe.displacement_jacobian(p);
+        for a in 0..3 {
+            let mut d = Vector3::zeros();
+            d[a] = h;
+            let col = ((self.extra)(&(p + d)) - (self.extra)(&(p - d))) / (2.0 * h);
+            for r in 0..3 {
+                j[(r, a)] += col[r];
+            }
+        }
+        j
+    }
+}
+
+// the bar: [0, 95] × [0, 20] × [0, 8]
+const XC: f64 = 47.5;
+const YC: f64 = 10.0;
+const ZC: f64 = 4.0;
+
+/// Twist about the long axis: the cross-section turns by φ(x) = α (x − xc)/(L/2), α such
+/// that the long edges move by 0.15 mm at the ends.
+fn twist(p: &Point3) -> Vector3 {
+    let phi = (0.15 / YC) * (p.x - XC) / XC;
+    Vector3::new(0.0, -phi * (p.z - ZC), phi * (p.y - YC))
+}
+
+/// An antisymmetric S-bend of 0.15 mm: `w = A sin(2π (x − xc)/L)` with the cross-sections
+/// turning with the bent axis (beam kinematics, `u_x = −(z − zc) w'`).
+fn s_bend(p: &Point3) -> Vector3 {
+    let k = 2.0 * std::f64::consts::PI / 95.0;
+    let w = 0.15 * (k * (p.x - XC)).sin();
+    let dw = 0.15 * k * (k * (p.x - XC)).cos();
+    Vector3::new(-(p.z - ZC) * dw, 0.0, w)
+}
+
+/// A saddle of 0.12 mm across the width against the length: `w = A (η² − ξ²)` with ξ, η
+/// the centred coordinates scaled to ±1.
+fn saddle(p: &Point3) -> Vector3 {
+    let (xi, eta) = ((p.x - XC) / XC, (p.y - YC) / YC);
+    Vector3::new(0.0, 0.0, 0.12 * (eta * eta - xi * xi))
+}
+
+fn none(_: &Point3) -> Vector3 {
+    Vector3::zeros()
+}
+
+fn curl(cad: &TriMesh) -> Recipe {
+    Recipe::new(vec![EffectInstance::new(
+        effect_by_name("curling").unwrap(),
+        cad.bounding_box(),
+        CURL.to_vec(),
+    )
+    .unwrap()])
+}
+
+fn fit_planted(cad: &TriMesh, truth: &Planted, seed: u64) -> FullFit {
+    let opts = ScanOptions {
+        seed,
+        spacing: 0.3,
+        max_edge: 1.0,
+        ..ScanOptions::default()
+    };
+    let scan = simulate_scan(cad, truth, &opts).unwrap();
+    let views = vec![View {
+        name: format!("seed{seed}"),
+        points: scan.points,
+        initial: None,
+    }];
+    fit_all(
+        cad,
+        &views,
+        &["curling".to_string(), "freeform".to_string()],
+        &FitOptions::default(),
+        &ProgressBar::hidden(),
+    )
+    .unwrap()
+}
+
+/// Samples of a mesh: its vertices and triangle centroids.
+fn samples(m: &TriMesh) -> Vec<Point3> {
+    let mut s: Vec<Point3> = m.vertices().to_vec();
+    for t in 0..m.triangles().len() {
+        let [a, b, c] = m.triangle(t);
+        s.push(Point3::from((a.coords + b.coords + c.coords) / 3.0));
+    }
+    s
+}
+
+/// RMS and max distance of `pts` from the nominal after the best rigid alignment
+/// (point-to-plane Gauss–Newton, 15 iterations), and without it.
+fn deviation(pts: &[Point3], nominal: &MeshDistance) -> ((f64, f64), (f64, f64)) {
+    let stats = |p: &[Point3]| {
+        let d: Vec<f64> = nominal
+            .closest_batch(p)
+            .iter()
+            .map(|c| c.signed_distance.abs())
+            .collect();
+        let rms = (d.iter().map(|v| v * v).sum::<f64>() / d.len() as f64).sqrt();
+        (rms, d.iter().copied().fold(0.0, f64::max))
+    };
+    let raw = stats(pts);
+    let mut cur = pts.to_vec();
+    let c0 = Point3::new(XC, YC, ZC);
+    for _ in 0..15 {
+        let cl = nominal.closest_batch(&cur);
+        let (mut h, mut g) = (Matrix6::zeros(), Vector6::zeros());
+        for (p, c) in cur.iter().zip(&cl) {
+            let n = c.normal;
+            let r = n.dot(&(p - c.point));
+            let arm = (p - c0).cross(&n);
+            let row = Vector6::new(arm.x, arm.y, arm.z, n.x, n.y, n.z);
+            h += row * row.transpose();
+            g += row * r;
+        }
+        let Some(step) = h.lu().solve(&g) else { break };
+        let rot = nalgebra::Rotation3::new(-Vector3::new(step[0], step[1], step[2]));
+        let t = -Vector3::new(step[3], step[4], step[5]);
+        for p in cur.iter_mut() {
+            *p = c0 + rot * (*p - c0) + t;
+        }
+    }
+    (stats(&cur), raw)
+}
+
+/// Checks every target of the module doc on one planted field.
+fn check(name: &str, extra: fn(&Point3) -> Vector3, seed: u64, planted: bool) {
+    let cad = warpfit::parts::reference_part("tensile-bar").unwrap();
+    let truth = Planted {
+        recipe: curl(&cad),
+        extra,
+    };
+    let full = fit_planted(&cad, &truth, seed);
+    let lof = full.lack_of_fit().expect("assessed").clone();
+    let mut report = format!(
+        "{name} (seed {seed}): lack of fit significant {} z {:.1} structured {:.4} noise {:.4} rms {:.4}; after freeform {:?}\n",
+        lof.significant, lof.test.z, lof.structured_rms_mm, lof.noise_mm, lof.rms_mm, lof.after_freeform
+    );
+    let mut ok = lof.significant == planted;
+    // the curl within twice the tolerances of issue 3
+    let fe = &full.fit.effects[0];
+    for (m, spec) in fe.instance.effect().params().iter().enumerate() {
+        let tol = 2.0 * common::tolerance("curling", spec.name, spec.kind);
+        let v = fe.instance.params()[m];
+        let good = fe.null_reason[m].is_none() && (v - CURL[m]).abs() <= tol;
+        report.push_str(&format!(
+            "  curling.{} fitted {v:.5} truth {} (tolerance ±{tol}){}\n",
+            spec.name,
+            CURL[m],
+            if good { "" } else { "   <-- FAIL" }
+        ));
+        ok &= good || spec.kind == ParamKind::Amplitude && fe.null_reason[m].is_some();
+    }
+    assert_eq!(
+        full.fit.effects.last().unwrap().instance.effect().name(),
+        "freeform"
+    );
+    // closed loop: compensate with effects + net, print through the truth
+    let fitted = Recipe::new(
+        full.fit
+            .effects
+            .iter()
+            .map(|e| e.instance.clone())
+            .collect(),
+    );
+    let comp = compensate(&cad, &fitted, &CompensateOptions::default()).unwrap();
+    let nominal = MeshDistance::new(&cad).unwrap();
+    let printed = comp.mesh.map_vertices(|p| truth.map(p)).unwrap();
+    let uncompensated = cad
+        .refined_uniform(1.0)
+        .map_vertices(|p| truth.map(p))
+        .unwrap();
+    let ((rms0, max0), raw0) = deviation(&samples(&uncompensated), &nominal);
+    let ((rms1, max1), raw1) = deviation(&samples(&printed), &nominal);
+    let (lim_rms, lim_max) = if planted { (0.15, 0.30) } else { (0.05, 0.10) };
+    report.push_str(&format!(
+        "  closed loop (aligned): uncompensated rms {rms0:.4} max {max0:.4}; compensated rms {rms1:.5} ({:.1} %) max {max1:.5} ({:.1} %); raw {raw0:?} → {raw1:?}\n",
+        100.0 * rms1 / rms0,
+        100.0 * max1 / max0
+    ));
+    ok &= rms1 <= lim_rms * rms0 && max1 <= lim_max * max0;
+    eprintln!("{report}");
+    assert!(ok, "{report}");
+}
+
+#[test]
+fn twist_is_flagged_fitted_and_compensated() {
+    check("twist", twist, 1301, true);
+}
+
+#[test]
+fn s_bend_is_flagged_fitted_and_compensated() {
+    check("s-bend", s_bend, 1302, true);
+}
+
+#[test]
+fn saddle_is_flagged_fitted_and_compensated() {
+    check("saddle", saddle, 1303, true);
+}
+
+#[test]
+fn pure_curl_raises_no_alarm_and_compensates() {
+    check("pure curl", none, 1304, false);
+}
