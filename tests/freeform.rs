@@ -17,14 +17,14 @@ use indicatif::ProgressBar;
 use nalgebra::{Matrix6, Vector6};
 use warpfit::compensation::{compensate, CompensateOptions};
 use warpfit::distance::MeshDistance;
-use warpfit::effects::{effect_by_name, EffectInstance, ParamKind};
+use warpfit::effects::{effect_by_name, EffectInstance};
 use warpfit::ffd::DisplacementField;
 use warpfit::fitting::{FitOptions, View};
 use warpfit::full_fit::{fit_all, FullFit};
 use warpfit::geometry::{Matrix3, Point3, Vector3};
 use warpfit::mesh::TriMesh;
 use warpfit::recipe::Recipe;
-use warpfit::simulate::{simulate_scan, ScanOptions};
+use warpfit::simulate::{simulate_scan, ScanOptions, TablePose};
 
 const CURL: [f64; 3] = [25.0, 0.3, 0.2];
 
@@ -94,19 +94,32 @@ fn curl(cad: &TriMesh) -> Recipe {
     .unwrap()])
 }
 
+/// Two views, as printed and upside down (so that the down skin is seen too), turned on
+/// the table.
 fn fit_planted(cad: &TriMesh, truth: &Planted, seed: u64) -> FullFit {
-    let opts = ScanOptions {
-        seed,
-        spacing: 0.3,
-        max_edge: 1.0,
-        ..ScanOptions::default()
-    };
-    let scan = simulate_scan(cad, truth, &opts).unwrap();
-    let views = vec![View {
-        name: format!("seed{seed}"),
-        points: scan.points,
-        initial: None,
-    }];
+    let views: Vec<View> = [(35.0, false), (-70.0, true)]
+        .iter()
+        .enumerate()
+        .map(|(i, (turn, down))| {
+            let opts = ScanOptions {
+                seed: seed + 100 * i as u64,
+                spacing: 0.4,
+                max_edge: 1.0,
+                pose: Some(TablePose {
+                    turn_deg: *turn,
+                    tilt_deg: [0.8, -0.5],
+                    offset: Vector3::new(120.0, -35.0, 4.0),
+                    upside_down: *down,
+                }),
+                ..ScanOptions::default()
+            };
+            View {
+                name: format!("seed{seed}.view{i}"),
+                points: simulate_scan(cad, truth, &opts).unwrap().points,
+                initial: None,
+            }
+        })
+        .collect();
     fit_all(
         cad,
         &views,
@@ -183,13 +196,13 @@ fn check(name: &str, extra: fn(&Point3) -> Vector3, seed: u64, planted: bool) {
         let tol = 2.0 * common::tolerance("curling", spec.name, spec.kind);
         let v = fe.instance.params()[m];
         let good = fe.null_reason[m].is_none() && (v - CURL[m]).abs() <= tol;
+        ok &= good;
         report.push_str(&format!(
             "  curling.{} fitted {v:.5} truth {} (tolerance ±{tol}){}\n",
             spec.name,
             CURL[m],
             if good { "" } else { "   <-- FAIL" }
         ));
-        ok &= good || spec.kind == ParamKind::Amplitude && fe.null_reason[m].is_some();
     }
     assert_eq!(
         full.fit.effects.last().unwrap().instance.effect().name(),

@@ -7,6 +7,10 @@
 //! `((q_i − o) × n_i, n_i)` for the rotation and translation of the point's view. Sums
 //! `AᵀWA`, `AᵀWG`, `GᵀWG`, `AᵀWr`, `GᵀWr`, `rᵀWr` are taken over a fixed number of chunks,
 //! reduced in chunk order: the same bits on any number of threads.
+//!
+//! The residual `r` of a converged fit is already W-orthogonal to the nuisance directions
+//! (`GᵀWr ≈ 0`); the net's prediction is kept so too ([`constrain`]), so subtracting it
+//! leaves the effects and poses at their optimum (to first order).
 
 use nalgebra::{DMatrix, DVector};
 use rayon::prelude::*;
@@ -166,28 +170,27 @@ fn symmetrise(m: &mut DMatrix<f64>) {
     }
 }
 
-/// `(K, b, rr)` with the nuisance directions projected out (the Schur complement):
-/// `K − C G⁺ Cᵀ`, `b − C G⁺ (Gᵀr)`, `rr − (Gᵀr)ᵀ G⁺ (Gᵀr)`; `G⁺` the pseudo-inverse
-/// (directions no point informs — a face the scan did not see — are dropped).
-pub fn project_out(ne: &NormalEquations) -> (DMatrix<f64>, DVector<f64>, f64) {
-    if ne.g.nrows() == 0 {
-        return (ne.k.clone(), ne.b.clone(), ne.rr);
+/// The net restricted to predictions W-orthogonal to every nuisance direction: the
+/// constraint `Cᵀ c = 0` (`C = AᵀWG`, i.e. `GᵀW (A c) = 0`) by the null-space method. Returns
+/// `Z` (an orthonormal basis of the null space of `Cᵀ`, from the eigenvectors of `C Cᵀ`
+/// whose eigenvalues are below `10⁻¹⁰` of the largest; directions no point informs drop
+/// out of `C`), `Zᵀ K Z` and `Zᵀ b`. The net is then `c = Z y`.
+pub fn constrain(ne: &NormalEquations) -> (DMatrix<f64>, DMatrix<f64>, DVector<f64>) {
+    let dim = ne.k.nrows();
+    if ne.c.ncols() == 0 {
+        return (DMatrix::identity(dim, dim), ne.k.clone(), ne.b.clone());
     }
-    let eig = nalgebra::SymmetricEigen::new(ne.g.clone());
+    let cct = &ne.c * ne.c.transpose();
+    let eig = nalgebra::SymmetricEigen::new(cct);
     let top = eig.eigenvalues.iter().copied().fold(0.0, f64::max);
-    let mut inv = DMatrix::zeros(ne.g.nrows(), ne.g.ncols());
-    for (i, l) in eig.eigenvalues.iter().enumerate() {
-        if *l > 1e-10 * top {
-            let v = eig.eigenvectors.column(i);
-            inv += v * v.transpose() / *l;
-        }
-    }
-    let cg = &ne.c * &inv;
-    let mut k = &ne.k - &cg * ne.c.transpose();
-    symmetrise_mean(&mut k);
-    let b = &ne.b - &cg * &ne.gr;
-    let rr = ne.rr - (ne.gr.transpose() * &inv * &ne.gr)[(0, 0)];
-    (k, b, rr.max(0.0))
+    let keep: Vec<usize> = (0..dim)
+        .filter(|&i| eig.eigenvalues[i] <= 1e-10 * top)
+        .collect();
+    let z = DMatrix::from_fn(dim, keep.len(), |r, c| eig.eigenvectors[(r, keep[c])]);
+    let mut kz = z.transpose() * &ne.k * &z;
+    symmetrise_mean(&mut kz);
+    let bz = z.transpose() * &ne.b;
+    (z, kz, bz)
 }
 
 fn symmetrise_mean(m: &mut DMatrix<f64>) {

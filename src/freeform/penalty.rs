@@ -1,8 +1,8 @@
 //! The smoothness penalty of the free-form net: second differences of the control-point
 //! displacements along each axis (a P-spline penalty, Eilers & Marx 1996), each scaled by
 //! `1/h_a⁴` like `∫ (∂²u/∂x_a²)²` (`h_a` the control-point spacing, mm); plus a small
-//! first-difference term (`1 %` at the part's length) and a tiny ridge, so that parts of
-//! the net no scan point sees follow the seen ones instead of drifting (the down skin of a
+//! first-difference term (`1 %` at the part's length), so that parts of the net no scan
+//! point sees follow the seen ones instead of drifting (the down skin of a
 //! bar scanned from above takes the top's displacement rather than an arbitrary slope).
 //! Unknowns are ordered `3·(i + n_x (j + n_y k)) + component`; the penalty is the same for
 //! each component.
@@ -16,7 +16,6 @@ pub fn penalty(counts: [usize; 3], h: [f64; 3], length: f64) -> DMatrix<f64> {
     let mut r = DMatrix::zeros(3 * m, 3 * m);
     let index = |i: usize, j: usize, k: usize| i + counts[0] * (j + counts[1] * k);
     let first = 1e-2 / (length * length).max(1e-9);
-    let ridge = 1e-6 / length.powi(4).max(1e-12);
     let mut add = |stencil: &[(usize, f64)], weight: f64| {
         for &(a, wa) in stencil {
             for &(b, wb) in stencil {
@@ -54,9 +53,6 @@ pub fn penalty(counts: [usize; 3], h: [f64; 3], length: f64) -> DMatrix<f64> {
             }
         }
     }
-    for d in 0..3 * m {
-        r[(d, d)] += ridge;
-    }
     r
 }
 
@@ -88,8 +84,10 @@ mod tests {
         let p_lin = (lin.transpose() * &r * &lin)[(0, 0)];
         let p_zig = (zig.transpose() * &r * &zig)[(0, 0)];
         assert!(p_lin > 0.0 && p_lin < 1e-3 * p_zig, "{p_lin} vs {p_zig}");
-        // symmetric and positive definite
+        // symmetric, and its null space is the constants only
         assert!((&r - r.transpose()).abs().max() == 0.0);
-        assert!(r.clone().cholesky().is_some());
+        let eig = r.clone().symmetric_eigen();
+        let zero = eig.eigenvalues.iter().filter(|v| v.abs() < 1e-12).count();
+        assert_eq!(zero, 3, "one constant per component");
     }
 }

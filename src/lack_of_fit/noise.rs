@@ -12,8 +12,9 @@
 //! the surface normal* — what a residual against the surface sees (a laser's noise along its
 //! ray times the cosine of the incidence).
 //!
-//! Per face direction (the neighbourhood's normal closest to ±X, ±Y, ±Z) there is a value of
-//! its own: faces scanned at grazing incidence are quieter along their normal.
+//! Per face axis (the neighbourhood's normal closest to X, Y or Z; a fitted plane's normal
+//! has no sign, so both faces of an axis share it) there is a value of its own: faces
+//! scanned at grazing incidence are quieter along their normal.
 
 use std::num::NonZeroUsize;
 
@@ -33,8 +34,8 @@ pub const MAX_QUERIES: usize = 40_000;
 pub struct NoiseEstimate {
     /// Over all neighbourhoods.
     pub sigma: f64,
-    /// Per face direction −X, +X, −Y, +Y, −Z, +Z (CAD frame), where at least
-    /// [`MIN_PER_FACE`] neighbourhoods were fitted.
+    /// Per face direction −X, +X, −Y, +Y, −Z, +Z (CAD frame; both faces of an axis share
+    /// the axis' value), where at least [`MIN_PER_FACE`] neighbourhoods were fitted.
     pub by_face: [Option<f64>; 6],
     /// Neighbourhoods fitted.
     pub neighbourhoods: usize,
@@ -129,10 +130,16 @@ pub fn estimate_noise(views: &[Vec<Point3>]) -> Result<NoiseEstimate, NoiseError
     let sigma_of = |v: &mut Vec<f64>| (median(v) / median_ratio).sqrt();
     let mut all: Vec<f64> = fits.iter().map(|f| f.0).collect();
     let sigma = sigma_of(&mut all);
-    let by_face = std::array::from_fn(|face| {
-        let mut v: Vec<f64> = fits.iter().filter(|f| f.1 == face).map(|f| f.0).collect();
+    // a neighbourhood's normal has no sign: per axis, the same value for both faces
+    let by_axis: [Option<f64>; 3] = std::array::from_fn(|axis| {
+        let mut v: Vec<f64> = fits
+            .iter()
+            .filter(|f| f.1 / 2 == axis)
+            .map(|f| f.0)
+            .collect();
         (v.len() >= MIN_PER_FACE).then(|| sigma_of(&mut v))
     });
+    let by_face = std::array::from_fn(|face| by_axis[face / 2]);
     Ok(NoiseEstimate {
         sigma,
         by_face,
