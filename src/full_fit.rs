@@ -3,8 +3,6 @@
 //! `freeform` is among the effects, the free-form stage ([`crate::freeform`]). The CLI and
 //! the service call this. CAD frame, mm.
 
-use indicatif::ProgressBar;
-
 use crate::distance::MeshDistance;
 use crate::effects::FREEFORM;
 use crate::fitting::edges::SharpEdges;
@@ -36,7 +34,7 @@ pub fn fit_all(
     views: &[View],
     effect_names: &[String],
     opts: &FitOptions,
-    bar: &ProgressBar,
+    progress: &dyn crate::progress::Progress,
 ) -> Result<FullFit, FitError> {
     let want_freeform = effect_names.iter().any(|n| n == FREEFORM);
     let names: Vec<String> = effect_names
@@ -44,7 +42,7 @@ pub fn fit_all(
         .filter(|n| *n != FREEFORM)
         .cloned()
         .collect();
-    let mut fit = fitting::fit(cad, views, &names, opts, bar)?;
+    let mut fit = fitting::fit(cad, views, &names, opts, progress)?;
     let target = MeshDistance::new(cad).map_err(|e| FitError::Mesh(e.to_string()))?;
     let edges = SharpEdges::new(cad);
     let bounds = cad.bounding_box();

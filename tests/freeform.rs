@@ -13,7 +13,6 @@
 
 mod common;
 
-use indicatif::ProgressBar;
 use nalgebra::{Matrix6, Vector6};
 use warpfit::compensation::{compensate, CompensateOptions};
 use warpfit::distance::MeshDistance;
@@ -125,7 +124,7 @@ fn fit_planted(cad: &TriMesh, truth: &Planted, seed: u64) -> FullFit {
         &views,
         &["curling".to_string(), "freeform".to_string()],
         &FitOptions::default(),
-        &ProgressBar::hidden(),
+        &warpfit::progress::NoProgress,
     )
     .unwrap()
 }

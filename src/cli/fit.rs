@@ -4,6 +4,7 @@
 
 use std::path::{Path, PathBuf};
 
+use super::progress::Bar;
 use anyhow::Context;
 use indexmap::IndexMap;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
@@ -43,7 +44,7 @@ pub struct Args {
     quiet: bool,
 }
 
-fn progress(quiet: bool) -> ProgressBar {
+fn progress(quiet: bool) -> Bar {
     let bar = ProgressBar::with_draw_target(Some(0), ProgressDrawTarget::stderr());
     if quiet {
         bar.set_draw_target(ProgressDrawTarget::hidden());
@@ -53,7 +54,7 @@ fn progress(quiet: bool) -> ProgressBar {
             .unwrap_or_else(|_| ProgressStyle::default_bar())
             .progress_chars("=> "),
     );
-    bar
+    Bar(bar)
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
@@ -93,7 +94,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let bar = progress(args.quiet);
     let full =
         warpfit::full_fit::fit_all(&cad, &views, &args.effects, &FitOptions::default(), &bar)?;
-    bar.finish_and_clear();
+    bar.0.finish_and_clear();
     let file = full.fit_file(&args.cad.display().to_string(), factors);
     file.write(&args.output)?;
     if !args.no_plots {

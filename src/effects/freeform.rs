@@ -90,4 +90,7 @@ impl Effect for Freeform {
     fn example(&self, _c: &Cuboid) -> Vec<f64> {
         vec![]
     }
+    fn start(&self, _c: &Cuboid) -> Vec<f64> {
+        vec![]
+    }
 }
