@@ -80,6 +80,12 @@ impl Registration {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EffectRecord {
     pub effect: String,
+    /// The name of the region of a regions file the effect acts on.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub name: Option<String>,
+    /// The body of the CAD it acts on (INTERFACE.md, "Regions").
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub body: Option<usize>,
     pub region: Cuboid,
     /// Parameter values by the names of EFFECTS.md; `null` where the scan cannot tell.
     pub params: IndexMap<String, Option<f64>>,
@@ -98,6 +104,9 @@ pub struct EffectRecord {
     /// The control net of a `freeform` entry (which has no parameters).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub net: Option<NetRecord>,
+    /// Anything else the effect carries (a recipe's intervals and sources, …).
+    #[serde(default, skip_serializing_if = "IndexMap::is_empty", flatten)]
+    pub extra: IndexMap<String, serde_json::Value>,
 }
 
 /// A control net as written in fit files: a B-spline FFD on the entry's `region` (in its
@@ -167,6 +176,8 @@ impl EffectRecord {
             .collect();
         EffectRecord {
             effect: inst.effect().name().to_string(),
+            name: None,
+            body: None,
             region: *inst.region(),
             params,
             std_error: IndexMap::new(),
@@ -175,6 +186,7 @@ impl EffectRecord {
             frame: inst.frame(),
             margin: (inst.margin() != DEFAULT_MARGIN).then_some(inst.margin()),
             net: inst.is_net().then(|| NetRecord::from_ffd(inst.ffd())),
+            extra: IndexMap::new(),
         }
     }
 

@@ -13,10 +13,14 @@
 //! 2. [`bspline`], [`ffd`] — B-spline bases in the paper's convention and the FFD of eq. (1).
 //! 3. [`effects`] — the five effect models of `EFFECTS.md` behind one trait, and
 //!    [`recipe`] — several effect instances superposed.
-//! 4. [`parts`], [`simulate`] — reference parts and a laser-line scanner simulator.
+//! 4. [`parts`], [`simulate`] — reference parts and a laser-line scanner simulator;
+//!    [`scene`] — simulated scenes (table, fixtures, other parts, any pose, handheld).
+//! 5. [`segment`] — input conditioning of a scan: the table, other objects and the part's
+//!    cluster(s), before [`registration`] and the [`fitting`].
 pub mod bspline;
 pub mod calibrate;
 pub mod compensation;
+pub mod composites;
 pub mod distance;
 pub mod effects;
 pub mod error;
@@ -24,18 +28,21 @@ pub mod ffd;
 pub mod fitfile;
 pub mod fitting;
 pub mod freeform;
-pub mod full_fit;
 pub mod geometry;
 pub mod io;
 pub mod lack_of_fit;
 pub mod mesh;
 pub mod parts;
 pub mod plot;
+pub mod production;
 pub mod progress;
 pub mod recipe;
+pub mod regions;
 pub mod registration;
 pub mod regression;
 pub mod report;
+pub mod scene;
+pub mod segment;
 pub mod serve;
 pub mod simulate;
 pub mod stats;

@@ -18,8 +18,7 @@ use warpfit::compensation::{compensate, CompensateOptions};
 use warpfit::distance::MeshDistance;
 use warpfit::effects::{effect_by_name, EffectInstance};
 use warpfit::ffd::DisplacementField;
-use warpfit::fitting::{FitOptions, View};
-use warpfit::full_fit::{fit_all, FullFit};
+use warpfit::fitting::{fit, Fit, FitOptions, View};
 use warpfit::geometry::{Matrix3, Point3, Vector3};
 use warpfit::mesh::TriMesh;
 use warpfit::recipe::Recipe;
@@ -95,7 +94,7 @@ fn curl(cad: &TriMesh) -> Recipe {
 
 /// Two views, as printed and upside down (so that the down skin is seen too), turned on
 /// the table.
-fn fit_planted(cad: &TriMesh, truth: &Planted, seed: u64) -> FullFit {
+fn fit_planted(cad: &TriMesh, truth: &Planted, seed: u64) -> Fit {
     let views: Vec<View> = [(35.0, false), (-70.0, true)]
         .iter()
         .enumerate()
@@ -119,7 +118,7 @@ fn fit_planted(cad: &TriMesh, truth: &Planted, seed: u64) -> FullFit {
             }
         })
         .collect();
-    fit_all(
+    fit(
         cad,
         &views,
         &["curling".to_string(), "freeform".to_string()],
@@ -183,14 +182,14 @@ fn check(name: &str, extra: fn(&Point3) -> Vector3, seed: u64, planted: bool) {
         extra,
     };
     let full = fit_planted(&cad, &truth, seed);
-    let lof = full.lack_of_fit().expect("assessed").clone();
+    let lof = full.check.lack_of_fit().expect("assessed").clone();
     let mut report = format!(
         "{name} (seed {seed}): lack of fit significant {} z {:.1} structured {:.4} noise {:.4} rms {:.4}; after freeform {:?}\n",
         lof.significant, lof.test.z, lof.structured_rms_mm, lof.noise_mm, lof.rms_mm, lof.after_freeform
     );
     let mut ok = lof.significant == planted;
     // the curl within twice the tolerances of issue 3
-    let fe = &full.fit.effects[0];
+    let fe = &full.effects[0];
     for (m, spec) in fe.instance.effect().params().iter().enumerate() {
         let tol = 2.0 * common::tolerance("curling", spec.name, spec.kind);
         let v = fe.instance.params()[m];
@@ -204,13 +203,12 @@ fn check(name: &str, extra: fn(&Point3) -> Vector3, seed: u64, planted: bool) {
         ));
     }
     assert_eq!(
-        full.fit.effects.last().unwrap().instance.effect().name(),
+        full.effects.last().unwrap().instance.effect().name(),
         "freeform"
     );
     // closed loop: compensate with effects + net, print through the truth
     let fitted = Recipe::new(
-        full.fit
-            .effects
+        full.effects
             .iter()
             .map(|e| e.instance.clone())
             .collect(),

@@ -9,16 +9,27 @@ use anyhow::Context;
 use indexmap::IndexMap;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use warpfit::fitfile::FitFile;
-use warpfit::fitting::{FitOptions, View};
+use warpfit::fitting::{self, FitOptions, View};
+use warpfit::plot::scene::write_scene_plot;
+use warpfit::segment::{BodySize, SegmentOptions};
 
 #[derive(clap::Args)]
 pub struct Args {
     /// Nominal CAD (STL, mm).
     #[arg(long)]
     cad: PathBuf,
-    /// A scan (PLY, XYZ, E57) in its scanner frame; repeat for several views of one part.
+    /// A scan (PLY, PCD, E57, XYZ text, a height grid, or a scanned mesh: STL, PLY with
+    /// faces, OBJ) in its scanner frame; repeat for several views of one part.
     #[arg(long, required = true)]
     scan: Vec<PathBuf>,
+    #[command(flatten)]
+    scan_input: super::input::ScanInput,
+    #[command(flatten)]
+    cad_input: super::input::CadInput,
+    /// E57 files of several scans: `merged` (one cloud, posed by the file) or `views`
+    /// (one view per scan, each registered on its own).
+    #[arg(long, value_name = "MODE", default_value = "merged")]
+    e57: warpfit::io::E57Mode,
     /// Comma-separated effects: curling, trapezoid, blocked_shrinkage, pincushion, shrinkage,
     /// and freeform (a smooth net fitted to what the others leave; not in by default).
     #[arg(long, value_delimiter = ',', required = true)]
@@ -39,6 +50,9 @@ pub struct Args {
     /// Do not write plots.
     #[arg(long)]
     no_plots: bool,
+    /// Keep every point: no search for the table, fixtures and other objects.
+    #[arg(long)]
+    keep_clutter: bool,
     /// No summary on the terminal.
     #[arg(long, short = 'q')]
     quiet: bool,
@@ -58,14 +72,21 @@ fn progress(quiet: bool) -> Bar {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let cad = warpfit::io::read_mesh(&args.cad)?.mesh;
+    let cad = args.cad_input.read(&args.cad)?.mesh;
     let init = match &args.init {
         Some(p) => Some(FitFile::read(p)?),
         None => None,
     };
     let mut views = Vec::new();
-    for (i, path) in args.scan.iter().enumerate() {
-        let points = warpfit::io::read_scan(path)?;
+    let read: Vec<warpfit::io::ScanView> = args
+        .scan
+        .iter()
+        .map(|path| Ok(args.scan_input.read(path, args.e57)?.views))
+        .collect::<anyhow::Result<Vec<_>>>()?
+        .into_iter()
+        .flatten()
+        .collect();
+    for (i, view) in read.into_iter().enumerate() {
         let initial = match &init {
             Some(f) => {
                 let reg = f
@@ -82,8 +103,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             None => None,
         };
         views.push(View {
-            name: path.display().to_string(),
-            points,
+            name: view.name,
+            points: view.points,
             initial,
         });
     }
@@ -92,10 +113,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         None => IndexMap::new(),
     };
     let bar = progress(args.quiet);
-    let full =
-        warpfit::full_fit::fit_all(&cad, &views, &args.effects, &FitOptions::default(), &bar)?;
+    let opts = FitOptions {
+        segment: (!args.keep_clutter).then(SegmentOptions::default),
+        ..FitOptions::default()
+    };
+    let fit = fitting::fit(&cad, &views, &args.effects, &opts, &bar)?;
     bar.0.finish_and_clear();
-    let file = full.fit_file(&args.cad.display().to_string(), factors);
+    let file = warpfit::report::fit_file(&fit, &args.cad.display().to_string(), factors);
     file.write(&args.output)?;
     if !args.no_plots {
         let dir = args.plots.clone().unwrap_or_else(|| {
@@ -109,11 +133,26 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .file_stem()
             .map(|s| s.to_string_lossy().to_string())
             .unwrap_or_else(|| "fit".into());
-        let mut written = warpfit::plot::fit::write_fit_plots(&full.fit, &cad, &dir, &stem)?;
-        if let Some(a) = &full.assessment {
-            let path = dir.join(format!("{stem}.lack_of_fit.png"));
-            warpfit::plot::lack_of_fit::write_lack_of_fit_plot(a, &path)?;
-            written.push(path);
+        let mut written = warpfit::plot::fit::write_fit_plots(&fit, &cad, &dir, &stem)?;
+        // the scene of each view that lost points to clutter: its segmentation again (the
+        // same points give the same result)
+        if let Some(seg_opts) = &opts.segment {
+            for (i, (view, vf)) in views.iter().zip(&fit.views).enumerate() {
+                if vf.left_out.is_empty() {
+                    continue;
+                }
+                let finite: Vec<_> = view
+                    .points
+                    .iter()
+                    .filter(|p| p.iter().all(|c| c.is_finite()))
+                    .copied()
+                    .collect();
+                let seg = warpfit::segment::segment(&finite, &[BodySize::of_mesh(&cad)], seg_opts)?;
+                let path = dir.join(format!("{stem}_scene{i}.png"));
+                let title = format!("{}: what was kept and left out", view.name);
+                write_scene_plot(&path, &finite, &seg, &title)?;
+                written.push(path);
+            }
         }
         if !args.quiet {
             for w in written {
@@ -122,7 +161,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
     }
     if !args.quiet {
-        print!("{}", full.summary(&args.output));
+        print!("{}", warpfit::report::summary(&fit, &args.output));
     }
     Ok(())
 }

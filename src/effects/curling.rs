@@ -111,4 +111,7 @@ impl Effect for Curling {
     fn example(&self, c: &Cuboid) -> Vec<f64> {
         vec![0.25 * c.extent()[0], 0.3, 0.2]
     }
+    fn reference_part(&self) -> Option<(&'static str, f64)> {
+        Some(("tensile-bar", 95.0))
+    }
 }

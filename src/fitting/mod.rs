@@ -18,6 +18,11 @@
 //!    with the reason, and the rest refitted.
 //! 6. [`uncertainty`] — covariance, standard errors and correlation.
 //! 7. [`outcome`] — the [`Fit`]: views, effects, figures, residual samples.
+//! 8. [`lack_of_fit`] — the model check: structure in the residual beyond the scanner's
+//!    noise ([`crate::lack_of_fit`]), in every fit.
+//! 9. [`freeform`] — when `freeform` is among the specs: the net fitted to what the effects
+//!    leave, in rounds with the effects ([`crate::freeform`]); stages 5–7 then run again
+//!    with the net in place.
 //!
 //! What to fit is a list of [`EffectSpec`]s (an effect on a cuboid of the CAD frame); [`fit`]
 //! takes effect names and places each on the CAD's bounding box.
@@ -26,6 +31,8 @@ pub mod coarse;
 pub mod condition;
 pub mod edges;
 mod engine;
+mod freeform;
+pub mod lack_of_fit;
 pub mod model;
 pub mod observe;
 pub mod outcome;
@@ -46,6 +53,7 @@ use crate::progress::Progress;
 use crate::registration::{self, RegistrationError};
 
 pub use condition::LeftOut;
+pub use lack_of_fit::ModelCheck;
 pub use outcome::{Fit, FittedEffect, ResidualSample, ViewFit, MIN_INLIER_PCT};
 pub use solver::Termination;
 pub use spec::{initial_effects, on_bounding_box, start_instances, EffectSpec};
@@ -53,6 +61,12 @@ pub use spec::{initial_effects, on_bounding_box, start_instances, EffectSpec};
 /// Errors of the fit.
 #[derive(Debug, thiserror::Error)]
 pub enum FitError {
+    #[error("view {view}: {source}")]
+    Clutter {
+        view: String,
+        #[source]
+        source: crate::segment::SegmentError,
+    },
     #[error("view {view}: {source}")]
     Registration {
         view: String,
@@ -101,6 +115,9 @@ pub struct FitOptions {
     pub huber_k: f64,
     /// Number of grid starts that get a full nonlinear fit.
     pub starts: usize,
+    /// Clutter removal in input conditioning (table planes, other objects); None: every
+    /// finite point is the part's.
+    pub segment: Option<crate::segment::SegmentOptions>,
 }
 
 impl Default for FitOptions {
@@ -111,6 +128,7 @@ impl Default for FitOptions {
             final_outer: 3,
             huber_k: 1.345,
             starts: 3,
+            segment: Some(crate::segment::SegmentOptions::default()),
         }
     }
 }
@@ -138,7 +156,12 @@ pub fn fit_effects(
     opts: &FitOptions,
     progress: &dyn Progress,
 ) -> Result<Fit, FitError> {
-    let effects = start_instances(specs)?;
+    // `freeform` specs are nets of stage 9, not parametric effects
+    let (net_specs, specs): (Vec<EffectSpec>, Vec<EffectSpec>) = specs
+        .iter()
+        .cloned()
+        .partition(|s| s.effect == crate::effects::FREEFORM);
+    let effects = start_instances(&specs)?;
     let target = MeshDistance::new(cad).map_err(|e| FitError::Mesh(e.to_string()))?;
     let sharp = edges::SharpEdges::new(cad);
     let bbox = cad.bounding_box();
@@ -151,7 +174,7 @@ pub fn fit_effects(
     };
 
     // 1. input conditioning
-    let views = condition::condition(views);
+    let views = condition::condition_scene(views, cad, opts.segment.as_ref())?;
     // 2. coarse registration, and the choice among tied candidates
     let candidates = coarse::candidates(&views, &target, &bbox)?;
     progress.inc(1);
@@ -174,17 +197,49 @@ pub fn fit_effects(
     progress.inc(opts.max_outer as u64);
     trace.stage("subsample fitted");
     // 4. on every point; parameters frozen on the subsample stay frozen
-    let last = solve::on_every_point(&mut eng, &views, sigma, opts.final_outer)?;
+    let mut last = solve::on_every_point(&mut eng, &views, sigma, opts.final_outer)?;
     trace.stage("all points: outer iterations done");
     // 5. observability
-    let settled = observe::settle(&mut eng, 1, last.gate, last.unmoved)?;
-    let reasons = observe::merge_reasons(frozen_sub, settled.reasons);
+    let settled = observe::settle(&mut eng, 1, last.gate, last.unmoved.take())?;
+    let reasons = observe::merge_reasons(frozen_sub.clone(), settled.reasons.clone());
     progress.inc(opts.final_outer as u64);
     trace.stage("all points fitted");
-    // 6. uncertainty
+    // 6.–7. uncertainty and the outcome
+    let mut fit = assemble(&eng, &views, settled, reasons, &last, &rigid_poses)?;
+    // 8. lack of fit of the effects
+    let mut check = lack_of_fit::check(&eng, &bbox, fit.sigma);
+    trace.stage("lack of fit assessed");
+    // 9. the freeform nets, and 5.–7. again with them in place
+    if !net_specs.is_empty() {
+        let cuboids: Vec<_> = net_specs.iter().map(|s| s.cuboid).collect();
+        let mut nets = freeform::fit_nets(&mut eng, &views, &bbox, &cuboids, sigma, opts.final_outer)?;
+        let settled = observe::settle(&mut eng, 1, nets.last.gate, nets.last.unmoved.take())?;
+        let mut first = frozen_sub;
+        first.resize(eng.effects.len(), vec![]);
+        let reasons = observe::merge_reasons(first, settled.reasons.clone());
+        nets.last.outer_iterations += last.outer_iterations;
+        fit = assemble(&eng, &views, settled, reasons, &nets.last, &rigid_poses)?;
+        if let Some(a) = check.assessment.as_mut() {
+            a.lack_of_fit.after_freeform = nets.after;
+        }
+        check.freeform = nets.nets.into_iter().next();
+        trace.stage(&format!("freeform: {} rounds", nets.rounds));
+    }
+    fit.check = check;
+    Ok(fit)
+}
+
+/// Stages 6 and 7: the uncertainty and the [`Fit`] at the engine's settled state.
+fn assemble(
+    eng: &engine::Engine,
+    views: &[condition::ConditionedView],
+    settled: observe::Settled,
+    reasons: Vec<Vec<Option<String>>>,
+    last: &solve::LastSolve,
+    rigid_poses: &[Isometry3],
+) -> Result<Fit, FitError> {
     let unc = uncertainty::uncertainty(&eng.effects, &settled.layout, &settled.cov);
-    // 7. the outcome
-    let (view_fits, n_inliers, sum_sq) = outcome::view_fits(&eng, &views, &settled.view_stats)?;
+    let (view_fits, n_inliers, sum_sq) = outcome::view_fits(eng, views, &settled.view_stats)?;
     Ok(Fit {
         views: view_fits,
         effects: outcome::fitted_effects(&eng.effects, unc.std_errors, reasons),
@@ -192,11 +247,12 @@ pub fn fit_effects(
         correlation: unc.correlation,
         termination: last.termination,
         outer_iterations: last.outer_iterations,
-        rms_rigid: outcome::rms_rigid(&eng, &rigid_poses, &settled.cs),
+        rms_rigid: outcome::rms_rigid(eng, rigid_poses, &settled.cs),
         rms: outcome::rms(sum_sq, n_inliers),
         sigma: settled.cs.sigma,
         n_points: views.iter().map(|v| v.points.len()).sum(),
         n_inliers,
-        samples: outcome::residual_samples(&eng, &settled.cs, 200_000),
+        samples: outcome::residual_samples(eng, &settled.cs, 200_000),
+        check: ModelCheck::default(),
     })
 }

@@ -133,3 +133,41 @@ pub fn coefficients(net: &Ffd) -> DVector<f64> {
         net.displacements().iter().flat_map(|d| [d.x, d.y, d.z]),
     )
 }
+
+impl FreeformFit {
+    /// The fit file's top-level `freeform`: the lattice and how its smoothness was chosen.
+    pub fn record(&self) -> serde_json::Value {
+        let net = self.instance.ffd();
+        let b = net.bases();
+        serde_json::json!({
+            "method": "cubic B-spline net on the part's cuboid, fitted to the effects' residual with every effect parameter's and each view's 6 rigid directions projected out, in rounds with a refit of the effects on every point (the net in place) until no effect parameter moves by a tenth of its tolerance; smoothness penalty on second differences of the control displacements, weight by generalised cross-validation (GCV)",
+            "criterion": "GCV",
+            "orders": [b[0].order(), b[1].order(), b[2].order()],
+            "counts": net.counts(),
+            "spacing_mm": std::array::from_fn::<f64, 3, _>(|a| {
+                let e = net.cuboid().extent()[a];
+                e / (net.counts()[a] as f64 - 1.0).max(1.0)
+            }),
+            "lambda": self.lambda,
+            "edf": self.edf,
+            "gcv": self.gcv,
+            "points": self.points,
+            "rms_before_mm": self.rms_before,
+            "rms_after_mm": self.rms_after,
+            "max_displacement_mm": self.max_displacement,
+        })
+    }
+
+    /// The terminal summary's line.
+    pub fn sentence(&self) -> String {
+        format!(
+            "freeform: net of {} control points (GCV: λ = {:.3e}, {:.0} effective dof), largest displacement {:.4} mm; residual {:.4} → {:.4} mm",
+            self.instance.ffd().control_point_count(),
+            self.lambda,
+            self.edf,
+            self.max_displacement,
+            self.rms_before,
+            self.rms_after
+        )
+    }
+}

@@ -4,7 +4,9 @@
 
 pub mod fit;
 pub mod lack_of_fit;
+pub mod regions;
 pub mod regression;
+pub mod scene;
 
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
