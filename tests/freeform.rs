@@ -1,6 +1,7 @@
 //! Lack of fit and the `freeform` effect on planted fields outside the effects' family
 //! (issue 13): a twist about the long axis, an antisymmetric S-bend and a saddle, each
-//! of 0.1–0.2 mm on top of a curl on the 95 mm tensile bar, and a pure-curl control.
+//! of 0.1–0.2 mm on top of a curl on the 95 mm tensile bar, a held-out sideways bow, and a
+//! pure-curl control.
 //! Simulated scans (warpfit's own simulator, seeded), fitted with `curling,freeform`:
 //! - `lack_of_fit.significant` on every planted field, not on the control;
 //! - the curl's parameters within twice the fit tolerances of issue 3;
@@ -77,6 +78,16 @@ fn s_bend(p: &Point3) -> Vector3 {
 fn saddle(p: &Point3) -> Vector3 {
     let (xi, eta) = ((p.x - XC) / XC, (p.y - YC) / YC);
     Vector3::new(0.0, 0.0, 0.12 * (eta * eta - xi * xi))
+}
+
+/// Held out (not looked at while the method was built): a sideways bow (camber) of 0.15 mm,
+/// `v = A (1 − ξ²)` across the width, the cross-sections turning with the bent axis in the
+/// plane of the bar (`u_x = −(y − yc) v'`).
+fn camber(p: &Point3) -> Vector3 {
+    let xi = (p.x - XC) / XC;
+    let v = 0.15 * (1.0 - xi * xi);
+    let dv = -0.3 * xi / XC;
+    Vector3::new(-(p.y - YC) * dv, v, 0.0)
 }
 
 fn none(_: &Point3) -> Vector3 {
@@ -195,8 +206,9 @@ fn check(name: &str, extra: fn(&Point3) -> Vector3, seed: u64, planted: bool) {
         let v = fe.instance.params()[m];
         let good = fe.null_reason[m].is_none() && (v - CURL[m]).abs() <= tol;
         ok &= good;
+        let alone = full.check.effects_alone[0].params()[m];
         report.push_str(&format!(
-            "  curling.{} fitted {v:.5} truth {} (tolerance ±{tol}){}\n",
+            "  curling.{} fitted {v:.5} (alone {alone:.5}) truth {} (tolerance ±{tol}){}\n",
             spec.name,
             CURL[m],
             if good { "" } else { "   <-- FAIL" }
@@ -246,6 +258,11 @@ fn s_bend_is_flagged_fitted_and_compensated() {
 #[test]
 fn saddle_is_flagged_fitted_and_compensated() {
     check("saddle", saddle, 1303, true);
+}
+
+#[test]
+fn held_out_camber_is_flagged_fitted_and_compensated() {
+    check("camber", camber, 1305, true);
 }
 
 #[test]

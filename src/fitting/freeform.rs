@@ -2,16 +2,23 @@
 //! leave ([`crate::freeform`]), alternated with the effects to a joint fixed point (CAD
 //! frame, mm).
 //!
-//! A round fits a net increment to the residual of the present model (effects + net), its
-//! prediction W-orthogonal to every effect parameter's and pose's direction, and then
-//! refits the effects and poses on every point with the net in place as a fixed field.
-//! Why rounds: fitted first, the effects see the out-of-family field, and it leaks into
-//! them through everything that is not a plain linear projection — the robust weights and
-//! the correspondence gate cut the points where that field is large (a twisted bar's
-//! corners), and the views see the part unevenly. With the net in place those points come
-//! back and the weights even out; the effects then see only what they can describe, and
-//! the next increment takes what is left. Rounds stop when no effect parameter moves by
-//! more than a tenth of its fit tolerance, or after [`MAX_ROUNDS`].
+//! A round fits the net afresh to what the effects alone leave at their present values
+//! (the residual of the whole model plus the present net's prediction), its prediction
+//! W-orthogonal to every effect parameter's and pose's direction, with Huber weights from
+//! the residual of the whole model; then it refits the effects and poses on every point with
+//! the net in place as a fixed field.
+//!
+//! Why rounds, and why afresh: fitted first, the effects see the out-of-family field, and
+//! it leaks into them through what is not a plain linear projection — the correspondence
+//! gate and the robust weights cut the points where that field is large (a twisted bar's
+//! corners, up one side and down the other), and the fit settles where the points it keeps
+//! agree with it. A net fitted to that residual, orthogonal to the effects in that same
+//! biased metric, holds the leak too, and refitting the effects against it keeps them where
+//! they are. In the next round every point is back and the weights are even (the whole
+//! model fits); fitted afresh and orthogonal to the effects in *that* metric, the net keeps
+//! only the out-of-family part, and the refit effects return to what they alone describe.
+//! Rounds stop when, after the second, no effect parameter moves by more than a tenth of its
+//! fit tolerance, or after [`MAX_ROUNDS`].
 
 use super::condition::ConditionedView;
 use super::engine::Engine;
@@ -19,13 +26,17 @@ use super::lack_of_fit::assess_engine;
 use super::solve::{self, LastSolve};
 use super::FitError;
 use crate::effects::{EffectInstance, ParamKind};
-use crate::ffd::Ffd;
 use crate::freeform::{fit_freeform, FreeformFit};
-use crate::geometry::{Cuboid, Vector3};
+use crate::geometry::Cuboid;
 use crate::lack_of_fit::AfterRecord;
 
-/// Most rounds of net increment and effect refit.
+/// Most rounds of net fit and effect refit.
 pub const MAX_ROUNDS: usize = 4;
+
+/// The correspondence gate of the net's points, mm, where the fit's is narrower: out-of-family
+/// fields of a few tenths of a mm are seen whole (the simulator's outliers lie farther out;
+/// those within are down-weighted by the net's Huber weights).
+pub const NET_GATE: f64 = 0.5;
 
 /// What the stage leaves: the nets (one per freeform cuboid, in order; also the last of the
 /// engine's effects), the test after them, and the last solve.
@@ -36,18 +47,7 @@ pub(super) struct NetStage {
     pub(super) rounds: usize,
 }
 
-/// `a + b` on the same lattice.
-fn add_nets(a: &Ffd, b: &Ffd) -> Result<Ffd, FitError> {
-    let d: Vec<Vector3> = a
-        .displacements()
-        .iter()
-        .zip(b.displacements())
-        .map(|(x, y)| x + y)
-        .collect();
-    Ok(Ffd::new(*a.cuboid(), a.bases().clone(), d)?)
-}
-
-/// Rounds of net increments and effect refits (module doc) for nets on `cuboids`. The
+/// Rounds of net fits and effect refits (module doc) for nets on `cuboids`. The
 /// engine holds every point of `views` and the fitted effects; on return the nets are the
 /// last of its effects, frozen (no parameters).
 pub(super) fn fit_nets(
@@ -69,29 +69,26 @@ pub(super) fn fit_nets(
             .map(|e| e.params().to_vec())
             .collect();
         for (k, cuboid) in cuboids.iter().enumerate() {
-            let a = assess_engine(eng, bounds, sigma)
+            let a = assess_engine(eng, bounds, sigma, NET_GATE)
                 .map_err(|e| FitError::Solver(format!("freeform: {e}")))?;
             let parametric: Vec<EffectInstance> = eng.effects[..n_effects].to_vec();
-            let inc = fit_freeform(&a, cuboid, &parametric, eng.views.len(), eng.pivot)
-                .map_err(|e| FitError::Solver(e.to_string()))?;
+            let present = eng.effects.get(n_effects + k).cloned();
+            let fitted = fit_freeform(
+                &a,
+                cuboid,
+                &parametric,
+                eng.views.len(),
+                eng.pivot,
+                present.as_ref(),
+            )
+            .map_err(|e| FitError::Solver(e.to_string()))?;
             let merged = match &fits[k] {
-                None => inc,
-                Some(old) => {
-                    let ffd = add_nets(old.instance.ffd(), inc.instance.ffd())?;
-                    let instance = EffectInstance::with_net(
-                        old.instance.effect(),
-                        *cuboid,
-                        old.instance.frame(),
-                        old.instance.margin(),
-                        ffd,
-                    )?;
-                    FreeformFit {
-                        instance,
-                        rms_before: old.rms_before,
-                        max_displacement: 0.0,
-                        ..inc
-                    }
-                }
+                // the residual of the effects alone before any net: the first round's
+                None => fitted,
+                Some(old) => FreeformFit {
+                    rms_before: old.rms_before,
+                    ..fitted
+                },
             };
             let slot = n_effects + k;
             if eng.effects.len() > slot {
@@ -114,7 +111,7 @@ pub(super) fn fit_nets(
                     .map(|((x, y), spec)| (x - y).abs() / tolerance(spec.kind))
             })
             .fold(0.0, f64::max);
-        if moved < 0.1 {
+        if rounds > 1 && moved < 0.1 {
             break;
         }
     }
@@ -129,7 +126,7 @@ pub(super) fn fit_nets(
             .fold(0.0, f64::max);
     }
     // the test once more, on the residual of the whole model
-    let after = assess_engine(eng, bounds, sigma).ok().map(|a| {
+    let after = assess_engine(eng, bounds, sigma, 0.0).ok().map(|a| {
         for ff in &mut nets {
             ff.rms_after = a.lack_of_fit.rms_mm;
         }

@@ -3,6 +3,7 @@
 //! hands it the views at their fitted poses and the fitted effects (CAD frame, mm).
 
 use super::engine::Engine;
+use crate::effects::EffectInstance;
 use crate::freeform::FreeformFit;
 use crate::geometry::Cuboid;
 use crate::lack_of_fit::{assess, Assessment, FittedScan, LackOfFit, LackOfFitError};
@@ -19,6 +20,8 @@ pub struct ModelCheck {
     pub reason: Option<String>,
     /// The `freeform` net (also the last of the fit's effects).
     pub freeform: Option<FreeformFit>,
+    /// With a net: the effects as fitted alone, before it (how far the net moved them).
+    pub effects_alone: Vec<EffectInstance>,
 }
 
 impl ModelCheck {
@@ -39,7 +42,23 @@ impl ModelCheck {
             (None, None) => {}
         }
         if let Some(ff) = &self.freeform {
-            out.push(("freeform".into(), ff.record()));
+            let mut rec = ff.record();
+            let alone: serde_json::Map<String, serde_json::Value> = self
+                .effects_alone
+                .iter()
+                .map(|e| {
+                    let params: serde_json::Map<String, serde_json::Value> = e
+                        .effect()
+                        .params()
+                        .iter()
+                        .zip(e.params())
+                        .map(|(spec, v)| (spec.name.to_string(), serde_json::json!(v)))
+                        .collect();
+                    (e.effect().name().to_string(), params.into())
+                })
+                .collect();
+            rec["effects_alone"] = alone.into();
+            out.push(("freeform".into(), rec));
         }
         out
     }
@@ -61,11 +80,13 @@ impl ModelCheck {
 }
 
 /// The assessment of the engine's present model (every effect instance, nets included) on
-/// the views' points at the engine's poses; `sigma` sets the gate, as in the fit.
+/// the views' points at the engine's poses; `sigma` sets the gate, as in the fit, or
+/// `min_gate` (mm) where that is wider.
 pub(super) fn assess_engine(
     eng: &Engine,
     bounds: &Cuboid,
     sigma: f64,
+    min_gate: f64,
 ) -> Result<Assessment, LackOfFitError> {
     let scan = FittedScan {
         target: eng.target,
@@ -78,6 +99,7 @@ pub(super) fn assess_engine(
             .map(|(pose, pts)| (*pose, pts.as_slice()))
             .collect(),
         fit_sigma: sigma,
+        min_gate,
     };
     let model = Recipe::new(eng.effects.clone());
     assess(&scan, &model)
@@ -85,7 +107,7 @@ pub(super) fn assess_engine(
 
 /// The stage: the assessment of the fitted effects, or the reason there is none.
 pub(super) fn check(eng: &Engine, bounds: &Cuboid, sigma: f64) -> ModelCheck {
-    match assess_engine(eng, bounds, sigma) {
+    match assess_engine(eng, bounds, sigma, 0.0) {
         Ok(a) => ModelCheck {
             assessment: Some(a),
             ..ModelCheck::default()

@@ -85,7 +85,7 @@ pub enum FitError {
     DuplicateEffectOnRegion { effect: String, region: String },
     #[error("solver: {0}")]
     Solver(String),
-    #[error("view {view}: only {inliers} of {points} points lie on the part after the fit ({pct:.1} %): the scan does not match the CAD (wrong part, or mostly outliers)")]
+    #[error("view {view}: only {inliers} of {points} points lie on the part after the fit ({pct:.1} %): the scan does not match the CAD (wrong part, or mostly outliers), or the part is warped in a way the effects cannot describe (add freeform to the effects)")]
     PoorFit {
         view: String,
         inliers: usize,
@@ -201,31 +201,36 @@ pub fn fit_effects(
     trace.stage("all points: outer iterations done");
     // 5. observability
     let settled = observe::settle(&mut eng, 1, last.gate, last.unmoved.take())?;
-    let reasons = observe::merge_reasons(frozen_sub.clone(), settled.reasons.clone());
+    let reasons = observe::merge_reasons(frozen_sub, settled.reasons.clone());
     progress.inc(opts.final_outer as u64);
     trace.stage("all points fitted");
-    // 6.–7. uncertainty and the outcome
-    let mut fit = assemble(&eng, &views, settled, reasons, &last, &rigid_poses)?;
-    // 8. lack of fit of the effects
-    let mut check = lack_of_fit::check(&eng, &bbox, fit.sigma);
+    // 8. lack of fit of the effects (before stages 6–7 when nets follow: the view checks
+    // of the outcome apply to the whole model, the part outside the effects' family included)
+    let check = lack_of_fit::check(&eng, &bbox, settled.cs.sigma);
     trace.stage("lack of fit assessed");
-    // 9. the freeform nets, and 5.–7. again with them in place
-    if !net_specs.is_empty() {
-        let cuboids: Vec<_> = net_specs.iter().map(|s| s.cuboid).collect();
-        let mut nets = freeform::fit_nets(&mut eng, &views, &bbox, &cuboids, sigma, opts.final_outer)?;
-        let settled = observe::settle(&mut eng, 1, nets.last.gate, nets.last.unmoved.take())?;
-        let mut first = frozen_sub;
-        first.resize(eng.effects.len(), vec![]);
-        let reasons = observe::merge_reasons(first, settled.reasons.clone());
-        nets.last.outer_iterations += last.outer_iterations;
-        fit = assemble(&eng, &views, settled, reasons, &nets.last, &rigid_poses)?;
-        if let Some(a) = check.assessment.as_mut() {
-            a.lack_of_fit.after_freeform = nets.after;
-        }
-        check.freeform = nets.nets.into_iter().next();
-        trace.stage(&format!("freeform: {} rounds", nets.rounds));
+    if net_specs.is_empty() {
+        // 6.–7. uncertainty and the outcome
+        let mut fit = assemble(&eng, &views, settled, reasons, &last, &rigid_poses)?;
+        fit.check = check;
+        return Ok(fit);
     }
+    // 9. the freeform nets, then 5.–7. with them in place
+    let cuboids: Vec<_> = net_specs.iter().map(|s| s.cuboid).collect();
+    let effects_alone = eng.effects.clone();
+    let mut nets = freeform::fit_nets(&mut eng, &views, &bbox, &cuboids, sigma, opts.final_outer)?;
+    trace.stage(&format!("freeform: {} rounds", nets.rounds));
+    let settled = observe::settle(&mut eng, 1, nets.last.gate, nets.last.unmoved.take())?;
+    let mut first = reasons;
+    first.resize(eng.effects.len(), vec![]);
+    let reasons = observe::merge_reasons(first, settled.reasons.clone());
+    nets.last.outer_iterations += last.outer_iterations;
+    let mut fit = assemble(&eng, &views, settled, reasons, &nets.last, &rigid_poses)?;
     fit.check = check;
+    if let Some(a) = fit.check.assessment.as_mut() {
+        a.lack_of_fit.after_freeform = nets.after;
+    }
+    fit.check.freeform = nets.nets.into_iter().next();
+    fit.check.effects_alone = effects_alone;
     Ok(fit)
 }
 

@@ -7,7 +7,8 @@
 //!
 //! `min_c Σ_i w_i (r_i − a_iᵀ c)² + λ cᵀ R c`,  `a_iᵀ c = n_i · Σ_j B_j(x̂_i) c_j`,
 //!
-//! with Huber weights `w_i` at `1.345 σ_f` (σ_f the scanner noise of the point's face),
+//! with Huber weights `w_i` at `1.345 max(σ_f, s)` (σ_f the scanner noise of the point's face, s the
+//! residual's robust scale: a residual that is mostly structure is not an outlier),
 //! the smoothness penalty `R` of [`penalty`] and λ chosen by generalised cross-validation
 //! ([`gcv`]). **It does not swallow the effects or the pose**: every direction the fit
 //! already owns — each effect parameter's `n · ∂u/∂θ` and the 6 rigid directions of each
@@ -24,7 +25,7 @@ use nalgebra::DVector;
 
 use crate::effects::{EffectInstance, Frame, Freeform, DEFAULT_MARGIN};
 use crate::error::ModelError;
-use crate::ffd::Ffd;
+use crate::ffd::{DisplacementField, Ffd};
 use crate::geometry::{Cuboid, Point3, Vector3};
 use crate::lack_of_fit::noise::face_of;
 use crate::lack_of_fit::Assessment;
@@ -60,22 +61,36 @@ pub enum FreeformError {
 
 /// Fits the net on `region` to the residual of an assessment. `effects` are the fitted
 /// parametric effects and `n_views` the views (their directions are projected out);
-/// `pivot` is any point (the rotations' centre).
+/// `pivot` is any point (the rotations' centre). `present`: a net already in the assessed
+/// model, whose prediction `n · u(x̂)` is added back to the residual, so that the new net
+/// replaces it (fitted to what the effects alone leave), while the weights come from the
+/// residual of the whole model.
 pub fn fit_freeform(
     a: &Assessment,
     region: &Cuboid,
     effects: &[EffectInstance],
     n_views: usize,
     pivot: Point3,
+    present: Option<&EffectInstance>,
 ) -> Result<FreeformFit, FreeformError> {
     let lattice = EffectInstance::new(&Freeform, *region, vec![])?;
     let net = lattice.ffd();
-    let values: Vec<f64> = a.points.iter().map(|p| p.residual).collect();
+    let values: Vec<f64> = a
+        .points
+        .iter()
+        .map(|p| match present {
+            Some(old) => p.residual + p.normal.dot(&old.displacement(&p.foot)),
+            None => p.residual,
+        })
+        .collect();
+    // Huber's k at the noise of the point's face, or at the residual's robust scale where
+    // that is larger: a residual that is mostly structure is not an outlier
+    let scale = 1.4826 * median_abs(a.points.iter().map(|p| p.residual)).max(1e-6);
     let weights: Vec<f64> = a
         .points
         .iter()
         .map(|p| {
-            let k = 1.345 * a.noise.for_face(face_of(&p.face_normal)).max(1e-6);
+            let k = 1.345 * a.noise.for_face(face_of(&p.face_normal)).max(scale);
             let r = p.residual.abs();
             if r <= k {
                 1.0
@@ -170,4 +185,14 @@ impl FreeformFit {
             self.rms_after
         )
     }
+}
+
+/// The median of `|v|` (0 for no values).
+fn median_abs(v: impl Iterator<Item = f64>) -> f64 {
+    let mut a: Vec<f64> = v.map(f64::abs).filter(|x| x.is_finite()).collect();
+    if a.is_empty() {
+        return 0.0;
+    }
+    let k = a.len() / 2;
+    *a.select_nth_unstable_by(k, f64::total_cmp).1
 }

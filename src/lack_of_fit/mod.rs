@@ -123,6 +123,10 @@ pub struct FittedScan<'a> {
     pub views: Vec<(Isometry3, &'a [Point3])>,
     /// The fit's robust residual scale, mm (sets the gate, as in the fit).
     pub fit_sigma: f64,
+    /// A wider gate than the fit's, mm (0: the fit's). The net of [`crate::freeform`] is
+    /// fitted within 0.5 mm: the fit's gate cuts the points where an out-of-family field
+    /// is large, and a net that never sees them cannot bring them back.
+    pub min_gate: f64,
 }
 
 /// Assesses the lack of fit of `model` (the fitted effects) to the scan.
@@ -136,7 +140,8 @@ pub fn assess(
         .map(|(pose, pts)| pts.iter().map(|p| pose * p).collect())
         .collect();
     let noise = estimate_noise(&posed)?;
-    let opts = ResidualOptions::for_sigma(scan.fit_sigma);
+    let mut opts = ResidualOptions::for_sigma(scan.fit_sigma);
+    opts.gate = opts.gate.max(scan.min_gate);
     let points = residual_points(scan.target, scan.edges, &scan.views, model, &opts);
     if points.is_empty() {
         return Err(LackOfFitError::NoPoints);
