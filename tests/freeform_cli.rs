@@ -39,7 +39,8 @@ fn recipe(dir: &Path) -> (PathBuf, PathBuf) {
     let cad = warpfit::io::read_mesh(&cad_path).unwrap().mesh;
     let bbox = cad.bounding_box();
     let c = bbox.center();
-    let half = 0.5 * bbox.extent();
+    let ext = bbox.extent();
+    let half = [0.5 * ext[0], 0.5 * ext[1], 0.5 * ext[2]];
     let curl = EffectInstance::new(
         effect_by_name("curling").unwrap(),
         bbox,
