@@ -219,12 +219,7 @@ fn check(name: &str, extra: fn(&Point3) -> Vector3, seed: u64, planted: bool) {
         "freeform"
     );
     // closed loop: compensate with effects + net, print through the truth
-    let fitted = Recipe::new(
-        full.effects
-            .iter()
-            .map(|e| e.instance.clone())
-            .collect(),
-    );
+    let fitted = Recipe::new(full.effects.iter().map(|e| e.instance.clone()).collect());
     let comp = compensate(&cad, &fitted, &CompensateOptions::default()).unwrap();
     let nominal = MeshDistance::new(&cad).unwrap();
     let printed = comp.mesh.map_vertices(|p| truth.map(p)).unwrap();

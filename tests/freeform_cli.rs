@@ -58,7 +58,8 @@ fn recipe(dir: &Path) -> (PathBuf, PathBuf) {
         })
         .collect();
     let ffd = Ffd::new(bbox, net.bases().clone(), twist).unwrap();
-    let twisted = EffectInstance::with_net(&Freeform, bbox, Frame::Cad, DEFAULT_MARGIN, ffd).unwrap();
+    let twisted =
+        EffectInstance::with_net(&Freeform, bbox, Frame::Cad, DEFAULT_MARGIN, ffd).unwrap();
     let file = FitFile::new(vec![
         EffectRecord::from_instance(&curl),
         EffectRecord::from_instance(&twisted),
@@ -74,15 +75,33 @@ fn freeform_is_fitted_reported_and_compensated_or_dropped() {
     let (cad, recipe) = recipe(dir.path());
     let scan = dir.path().join("twisted.ply");
     let r = warpfit(&[
-        "simulate", "--cad", s(&cad), "--recipe", s(&recipe), "-o", s(&scan), "--spacing", "0.5",
-        "--max-edge", "1.0", "--seed", "13",
+        "simulate",
+        "--cad",
+        s(&cad),
+        "--recipe",
+        s(&recipe),
+        "-o",
+        s(&scan),
+        "--spacing",
+        "0.5",
+        "--max-edge",
+        "1.0",
+        "--seed",
+        "13",
     ]);
     assert!(r.status.success(), "{}", text(&r));
 
     // fit with freeform
     let fit = dir.path().join("fit.json");
     let r = warpfit(&[
-        "fit", "--cad", s(&cad), "--scan", s(&scan), "--effects", "curling,freeform", "-o",
+        "fit",
+        "--cad",
+        s(&cad),
+        "--scan",
+        s(&scan),
+        "--effects",
+        "curling,freeform",
+        "-o",
         s(&fit),
     ]);
     let out = text(&r);
@@ -91,9 +110,15 @@ fn freeform_is_fitted_reported_and_compensated_or_dropped() {
         out.contains("lack of fit: the effects leave") && out.contains("with freeform"),
         "{out}"
     );
-    assert!(out.contains("freeform: net of 144 control points (GCV"), "{out}");
+    assert!(
+        out.contains("freeform: net of 144 control points (GCV"),
+        "{out}"
+    );
     let png = dir.path().join("fit.lack_of_fit.png");
-    assert!(png.is_file() && out.contains("fit.lack_of_fit.png"), "{out}");
+    assert!(
+        png.is_file() && out.contains("fit.lack_of_fit.png"),
+        "{out}"
+    );
     let v: Value = serde_json::from_str(&std::fs::read_to_string(&fit).unwrap()).unwrap();
     let lof = &v["lack_of_fit"];
     assert_eq!(lof["significant"], Value::Bool(true), "{lof}");
@@ -112,7 +137,15 @@ fn freeform_is_fitted_reported_and_compensated_or_dropped() {
 
     // compensate the sum: the report says how much comes from freeform
     let comp = dir.path().join("comp.stl");
-    let r = warpfit(&["compensate", "--cad", s(&cad), "--fit", s(&fit), "-o", s(&comp)]);
+    let r = warpfit(&[
+        "compensate",
+        "--cad",
+        s(&cad),
+        "--fit",
+        s(&fit),
+        "-o",
+        s(&comp),
+    ]);
     let out = text(&r);
     assert!(r.status.success(), "{out}");
     let rep: Value = serde_json::from_str(
@@ -133,7 +166,14 @@ fn freeform_is_fitted_reported_and_compensated_or_dropped() {
     // --drop freeform: the net is left out of the correction
     let dropped = dir.path().join("dropped.stl");
     let r = warpfit(&[
-        "compensate", "--cad", s(&cad), "--fit", s(&fit), "-o", s(&dropped), "--drop",
+        "compensate",
+        "--cad",
+        s(&cad),
+        "--fit",
+        s(&fit),
+        "-o",
+        s(&dropped),
+        "--drop",
         "freeform",
     ]);
     let out = text(&r);
@@ -157,13 +197,32 @@ fn a_plain_fit_says_the_model_leaves_something_out() {
     let (cad, recipe) = recipe(dir.path());
     let scan = dir.path().join("twisted.ply");
     let r = warpfit(&[
-        "simulate", "--cad", s(&cad), "--recipe", s(&recipe), "-o", s(&scan), "--spacing", "0.5",
-        "--max-edge", "1.0", "--seed", "14",
+        "simulate",
+        "--cad",
+        s(&cad),
+        "--recipe",
+        s(&recipe),
+        "-o",
+        s(&scan),
+        "--spacing",
+        "0.5",
+        "--max-edge",
+        "1.0",
+        "--seed",
+        "14",
     ]);
     assert!(r.status.success(), "{}", text(&r));
     let fit = dir.path().join("plain.json");
     let r = warpfit(&[
-        "fit", "--cad", s(&cad), "--scan", s(&scan), "--effects", "curling", "-o", s(&fit),
+        "fit",
+        "--cad",
+        s(&cad),
+        "--scan",
+        s(&scan),
+        "--effects",
+        "curling",
+        "-o",
+        s(&fit),
         "--no-plots",
     ]);
     let out = text(&r);

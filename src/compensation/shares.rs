@@ -20,7 +20,12 @@ pub fn correction_shares(cad: &TriMesh, compensation: &Recipe) -> Vec<(String, f
             let [a, b, c] = refined.triangle(t);
             let n = (b - a).cross(&(c - a));
             let len = n.norm();
-            (len > 0.0).then(|| (Point3::from((a.coords + b.coords + c.coords) / 3.0), n / len))
+            (len > 0.0).then(|| {
+                (
+                    Point3::from((a.coords + b.coords + c.coords) / 3.0),
+                    n / len,
+                )
+            })
         })
         .unzip();
     let total: Vec<f64> = compensation
@@ -59,9 +64,12 @@ mod tests {
     fn shares_add_up_and_scale_with_the_factors() {
         let cad = crate::parts::reference_part("tensile-bar").unwrap();
         let bbox = cad.bounding_box();
-        let curl =
-            EffectInstance::new(effect_by_name("curling").unwrap(), bbox, vec![25.0, 0.3, 0.2])
-                .unwrap();
+        let curl = EffectInstance::new(
+            effect_by_name("curling").unwrap(),
+            bbox,
+            vec![25.0, 0.3, 0.2],
+        )
+        .unwrap();
         let one = Recipe::new(vec![curl.clone()]);
         let s = correction_shares(&cad, &one);
         assert_eq!(s.len(), 1);
@@ -69,6 +77,9 @@ mod tests {
         let mut two = Recipe::new(vec![curl.clone(), curl]);
         two.items[1].factor = 3.0;
         let s = correction_shares(&cad, &two);
-        assert!((s[0].1 - 0.25).abs() < 1e-12 && (s[1].1 - 0.75).abs() < 1e-12, "{s:?}");
+        assert!(
+            (s[0].1 - 0.25).abs() < 1e-12 && (s[1].1 - 0.75).abs() < 1e-12,
+            "{s:?}"
+        );
     }
 }
