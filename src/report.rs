@@ -152,6 +152,9 @@ pub fn fit_file(
             serde_json::json!({"points": fit.n_points + lost, "kept": fit.n_points, "left_out": left_out}),
         );
     }
+    for (key, value) in fit.check.file_entries() {
+        file.extra.insert(key, value);
+    }
     file.extra.insert(
         "warpfit_version".into(),
         serde_json::json!(env!("CARGO_PKG_VERSION")),
@@ -193,6 +196,7 @@ pub fn summary(fit: &Fit, output: &Path) -> String {
             }
         }
     }
+    s.push_str(&fit.check.summary());
     s.push_str(&format!(
         "rms against the nominal after rigid registration {:.4} mm; against the fitted warpage {:.4} mm ({} of {} points inliers; stopped: {:?})\nwrote {}\n",
         fit.rms_rigid,

@@ -242,7 +242,9 @@ fn check_store(data: &Path) -> Vec<(String, String)> {
     }
     let mut expect_plots: Vec<String> = fits
         .iter()
-        .flat_map(|(id, _)| ["deviation", "histogram", "profile"].map(|k| format!("{id}.{k}.png")))
+        .flat_map(|(id, _)| {
+            ["deviation", "histogram", "lack_of_fit", "profile"].map(|k| format!("{id}.{k}.png"))
+        })
         .collect();
     expect_plots.sort();
     assert_eq!(

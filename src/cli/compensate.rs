@@ -121,6 +121,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     print_refinement(&args, &comp, compensate_s)?;
     print_plan(&plan)?;
     print_prediction(&plan, &pred, &per_region, predict_s)?;
+    print_freeform_share(&read.mesh, &plan)?;
     outln!(
         "report: {}, plot: {}",
         outputs.report.display(),
@@ -161,6 +162,7 @@ fn report_json(
 ) -> serde_json::Value {
     let (rms_ratio, max_ratio) = pred.ratios();
     let cad = &read.mesh;
+    let shares = warpfit::compensation::shares::correction_shares(cad, &plan.compensation);
     let st = &comp.stats;
     json!({
         "schema": "warpfit.compensation/1",
@@ -187,6 +189,7 @@ fn report_json(
             "profile_x": pred.profile,
             "regions": per_region,
         },
+        "correction_share": shares.iter().map(|(e, s)| json!({"effect": e, "share": s})).collect::<Vec<_>>(),
         "plot": outputs.plot.display().to_string(),
     })
 }
@@ -293,6 +296,28 @@ fn print_plan(plan: &Plan) -> anyhow::Result<()> {
             );
         }
     }
+    Ok(())
+}
+
+/// With `freeform` in the compensation, how much of the correction it makes.
+fn print_freeform_share(cad: &warpfit::mesh::TriMesh, plan: &Plan) -> anyhow::Result<()> {
+    if !plan
+        .effects
+        .iter()
+        .any(|e| e.compensated && e.effect == warpfit::effects::FREEFORM)
+    {
+        return Ok(());
+    }
+    let freeform: f64 = warpfit::compensation::shares::correction_shares(cad, &plan.compensation)
+        .iter()
+        .filter(|(e, _)| e == warpfit::effects::FREEFORM)
+        .map(|(_, s)| s)
+        .sum();
+    outln!(
+        "  of the correction, {:.1} % comes from freeform and {:.1} % from the paper's effects",
+        100.0 * freeform,
+        100.0 * (1.0 - freeform)
+    );
     Ok(())
 }
 

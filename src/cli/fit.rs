@@ -31,7 +31,8 @@ pub struct Args {
     #[arg(long, value_name = "MODE", default_value = "merged")]
     e57: warpfit::io::E57Mode,
     /// Comma-separated effects: curling, trapezoid, blocked_shrinkage, pincushion, shrinkage,
-    /// each on the CAD's bounding box.
+    /// each on the CAD's bounding box, and freeform (a smooth net fitted to what the others
+    /// leave; not in by default).
     #[arg(long, value_delimiter = ',', required_unless_present = "regions")]
     effects: Vec<String>,
     /// A regions file (JSON, INTERFACE.md "Regions"): effects on sub-cuboids of the part,

@@ -114,7 +114,7 @@ impl Args {
             self.mesh.then_some(&opts),
         )?;
         if let Some(n) = written {
-            println!("{}: scanned mesh of {n} triangles", self.output.display());
+            outln!("{}: scanned mesh of {n} triangles", self.output.display());
         }
         Ok(())
     }

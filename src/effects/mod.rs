@@ -15,6 +15,7 @@
 pub mod blend;
 mod blocked_shrinkage;
 mod curling;
+pub mod freeform;
 mod pincushion;
 mod shrinkage;
 mod trapezoid;
@@ -22,6 +23,7 @@ mod trapezoid;
 pub use blend::Blend;
 pub use blocked_shrinkage::BlockedShrinkage;
 pub use curling::Curling;
+pub use freeform::{Freeform, FREEFORM};
 pub use pincushion::Pincushion;
 pub use shrinkage::Shrinkage;
 pub use trapezoid::Trapezoid;
@@ -192,12 +194,22 @@ pub fn catalogue() -> [&'static dyn Effect; 5] {
     ]
 }
 
-/// The effect of that name (`--effects` names of INTERFACE.md).
+/// The effect of that name (`--effects` names of INTERFACE.md): the catalogue's, or
+/// [`FREEFORM`].
 pub fn effect_by_name(name: &str) -> Result<&'static dyn Effect, ModelError> {
+    if name == FREEFORM {
+        return Ok(&Freeform);
+    }
     catalogue()
         .into_iter()
         .find(|e| e.name() == name)
         .ok_or_else(|| ModelError::UnknownEffect(name.to_string()))
+}
+
+/// Whether instances of `effect` carry a control net of their own instead of parameters
+/// ([`EffectInstance::with_net`]).
+pub fn is_net_effect(effect: &dyn Effect) -> bool {
+    effect.name() == FREEFORM
 }
 
 /// The frame of an instance relative to the CAD frame. Trapezoid deformation of the faces
@@ -321,8 +333,72 @@ impl EffectInstance {
         })
     }
 
+    /// An instance of a net effect ([`is_net_effect`]: `freeform`) with the given FFD, whose
+    /// cuboid must be the region in the instance's local frame. It has no parameters.
+    pub fn with_net(
+        effect: &'static dyn Effect,
+        region: Cuboid,
+        frame: Frame,
+        margin: f64,
+        ffd: Ffd,
+    ) -> Result<Self, ModelError> {
+        region.validate()?;
+        if !is_net_effect(effect) {
+            return Err(ModelError::Basis(format!(
+                "{} is a parametric effect, not a control net",
+                effect.name()
+            )));
+        }
+        if !(margin.is_finite() && margin >= 0.0) {
+            return Err(ModelError::Cuboid(format!(
+                "margin {margin} must be a finite, non-negative length"
+            )));
+        }
+        let local = frame.local_cuboid(&region);
+        if *ffd.cuboid() != local {
+            return Err(ModelError::Basis(format!(
+                "the net spans {:?}–{:?} but the region is {:?}–{:?}",
+                ffd.cuboid().min,
+                ffd.cuboid().max,
+                local.min,
+                local.max
+            )));
+        }
+        if let Some(i) = ffd
+            .displacements()
+            .iter()
+            .position(|d| !d.iter().all(|v| v.is_finite()))
+        {
+            return Err(ModelError::Basis(format!(
+                "control-point displacement {i} is not finite"
+            )));
+        }
+        let active_cells = active_cells(&ffd, &[]);
+        Ok(EffectInstance {
+            effect,
+            region,
+            frame,
+            margin,
+            params: vec![],
+            ffd,
+            rates: vec![],
+            applies: region.grown(margin),
+            active_cells,
+            blend: None,
+        })
+    }
+
+    /// Whether the instance carries a control net of its own (`freeform`).
+    pub fn is_net(&self) -> bool {
+        is_net_effect(self.effect)
+    }
+
     /// The same instance with other parameter values (and the same blend).
+    /// A net has no parameters: it stays as it is.
     pub fn with_params(&self, params: Vec<f64>) -> Result<Self, ModelError> {
+        if self.is_net() && params.is_empty() {
+            return Ok(self.clone());
+        }
         let mut out = Self::with_frame(self.effect, self.region, self.frame, self.margin, params)?;
         out.blend = self.blend.clone();
         Ok(out)

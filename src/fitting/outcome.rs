@@ -77,6 +77,8 @@ pub struct Fit {
     pub n_inliers: usize,
     /// A subsample of residuals for plots.
     pub samples: Vec<ResidualSample>,
+    /// The model check: lack of fit, and the `freeform` net when asked for.
+    pub check: super::lack_of_fit::ModelCheck,
 }
 
 /// Share of a view's points (%) that must lie on the fitted surface for the fit to count.

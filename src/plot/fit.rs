@@ -34,8 +34,9 @@ use draw::{
 };
 use reduce::{finite_samples, DeviationMap, Histogram, Profiles};
 
-/// Writes `{stem}.deviation.png`, `{stem}.profile.png` and `{stem}.histogram.png` into `dir`
-/// (created if missing), each atomically, and returns their paths in that order.
+/// Writes `{stem}.deviation.png`, `{stem}.profile.png`, `{stem}.histogram.png` and, where the
+/// fit's model check ran, `{stem}.lack_of_fit.png` into `dir` (created if missing), each
+/// atomically, and returns their paths in that order.
 pub fn write_fit_plots(
     fit: &Fit,
     cad: &TriMesh,
@@ -72,7 +73,14 @@ pub fn write_fit_plots(
             .map(|_| ())
             .map_err(|e| e.to_string())
     })?;
-    Ok(vec![deviation, profile, histogram])
+    let mut written = vec![deviation, profile, histogram];
+    // the structured residual, where the model check ran
+    if let Some(a) = &fit.check.assessment {
+        let path = dir.join(format!("{stem}.lack_of_fit.png"));
+        super::lack_of_fit::write_lack_of_fit_plot(a, &path)?;
+        written.push(path);
+    }
+    Ok(written)
 }
 
 mod draw;

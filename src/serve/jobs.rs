@@ -21,7 +21,7 @@ use crate::fitting::{self, FitOptions, View};
 use crate::progress::Counter;
 
 /// The kinds of plot a fit has, as `warpfit fit` names them.
-pub const PLOT_KINDS: [&str; 3] = ["deviation", "profile", "histogram"];
+pub const PLOT_KINDS: [&str; 4] = ["deviation", "profile", "histogram", "lack_of_fit"];
 
 /// A job taken this many times without ending (its processes died or were stopped each
 /// time) fails instead of being taken again.
@@ -317,9 +317,14 @@ fn execute(store: &Store, job: &JobRecord, bar: &Counter) -> Result<NewFit, Stri
     file.write(&store.path(&fit_rel))
         .map_err(|e| fail(&e, &names))?;
     let plots_dir = store.folder("plots");
-    crate::plot::fit::write_fit_plots(&fit, &cad, &plots_dir, &job.id)
+    let written = crate::plot::fit::write_fit_plots(&fit, &cad, &plots_dir, &job.id)
         .map_err(|e| fail(&e, &names))?;
-    let plots = PLOT_KINDS.iter().map(|k| k.to_string()).collect();
+    // in PLOT_KINDS' order; the lack-of-fit plot only where the model check ran
+    let plots = PLOT_KINDS
+        .iter()
+        .take(written.len())
+        .map(|k| k.to_string())
+        .collect();
     let summary = FitSummary {
         rms: file.residual.as_ref().map(|r| r.rms),
         rms_before: file.residual.as_ref().and_then(|r| r.rms_before),
