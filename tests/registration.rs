@@ -160,6 +160,9 @@ fn every_part_in_random_poses_lands_at_the_scans_floor() {
     assert!(ok, "{report}");
 }
 
+/// Which scan points a partial view keeps.
+type Crop = Box<dyn Fn(&Point3) -> bool>;
+
 /// Partial views of the bar and the slab in random poses: the top only (the top face and the
 /// upper 2 mm of the sides: a single flat face alone fixes its in-plane pose only by its
 /// outline), one side (what a scanner looking from −Y and above sees), one end, a ring (the
@@ -176,7 +179,7 @@ fn partial_views_in_random_poses_land() {
         let c = bbox.center();
         let e = bbox.extent();
         let side_dir = Vector3::new(0.0, -1.0, 1.0).normalize();
-        let crops: Vec<(&str, Box<dyn Fn(&Point3) -> bool>)> = vec![
+        let crops: Vec<(&str, Crop)> = vec![
             (
                 "top only",
                 Box::new(move |p: &Point3| p.z > bbox.max[2] - 2.0),

@@ -35,7 +35,7 @@ pub fn correction_shares(cad: &TriMesh, compensation: &Recipe) -> Vec<(String, f
         .map(|(u, n)| n.dot(u))
         .collect();
     let energy: f64 = total.iter().map(|u| u * u).sum();
-    if !(energy > 0.0) {
+    if energy.is_nan() || energy <= 0.0 {
         return vec![];
     }
     compensation

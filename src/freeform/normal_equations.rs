@@ -132,8 +132,8 @@ pub fn accumulate(
                 }
                 for m in 0..p {
                     let wg = w * g[m];
-                    for l in m..p {
-                        s.g[(m, l)] += wg * g[l];
+                    for (l, gl) in g.iter().enumerate().take(p).skip(m) {
+                        s.g[(m, l)] += wg * gl;
                     }
                     s.gr[m] += wg * r;
                 }

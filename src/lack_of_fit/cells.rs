@@ -81,6 +81,11 @@ impl Cell {
     }
 }
 
+/// A cell's key: (face, k, j, i).
+type CellKey = (usize, usize, usize, usize);
+/// A cell's running sums: (n, Σ foot, Σ r, Σ dev).
+type CellSums = (usize, Point3, f64, f64);
+
 /// Bins points into cells of at least [`MIN_CELL_POINTS`] points, in a fixed order (face,
 /// then z, y, x index). `value` picks what is averaged as the "residual".
 pub fn bin(
@@ -90,8 +95,7 @@ pub fn bin(
     value: impl Fn(&ResidualPoint, usize) -> f64,
 ) -> Vec<Cell> {
     // (face, k, j, i) → (n, Σ foot, Σ r, Σ dev)
-    let mut acc: BTreeMap<(usize, usize, usize, usize), (usize, Point3, f64, f64)> =
-        BTreeMap::new();
+    let mut acc: BTreeMap<CellKey, CellSums> = BTreeMap::new();
     for (i, p) in points.iter().enumerate() {
         let face = face_of(&p.face_normal);
         let idx = grid.index(&p.foot);

@@ -173,7 +173,7 @@ fn plane_fit(nbrs: &[[f64; 3]]) -> Option<(f64, usize)> {
         eig.eigenvalues[order[1]],
         eig.eigenvalues[order[2]],
     );
-    if !(hi > 0.0) || mid < 0.05 * hi {
+    if hi.is_nan() || hi <= 0.0 || mid < 0.05 * hi {
         return None;
     }
     let normal = eig.eigenvectors.column(order[0]).into_owned();
@@ -244,7 +244,7 @@ mod tests {
         }
         let est = estimate_noise(&[pts]).unwrap();
         assert!((est.sigma / 0.02 - 1.0).abs() < 0.1, "{}", est.sigma);
-        assert_eq!(est.by_face[5].is_some() || est.by_face[4].is_some(), true);
+        assert!(est.by_face[5].is_some() || est.by_face[4].is_some());
         let line: Vec<Point3> = (0..500)
             .map(|i| Point3::new(i as f64 * 0.1, 0.0, 0.0))
             .collect();

@@ -172,7 +172,7 @@ fn best_extent_candidates(
         .par_iter()
         .map(|p| (landed(&few, reference, p, 2.0 * voxel), *p))
         .collect();
-    scored.sort_by(|a, b| b.0.cmp(&a.0));
+    scored.sort_by_key(|x| std::cmp::Reverse(x.0));
     let centre = mean_point(scan);
     let mut out: Vec<Isometry3> = Vec::new();
     for (_, p) in scored {
@@ -244,7 +244,7 @@ fn hypotheses(scan_pts: &[Point3], reference: &Reference) -> Search {
             (on, h.scan_to_cad)
         })
         .collect();
-    scored.sort_by(|a, b| b.0.cmp(&a.0));
+    scored.sort_by_key(|x| std::cmp::Reverse(x.0));
     out.extend(
         scored
             .into_iter()

@@ -60,7 +60,8 @@ pub fn kabsch(src: &[Point3], dst: &[Point3]) -> Option<Isometry3> {
     let svd = h.svd(true, true);
     let (u, vt) = (svd.u?, svd.v_t?);
     let sv = svd.singular_values;
-    if !(sv[1] > 1e-9 * sv[0].max(1e-300)) {
+    let floor = 1e-9 * sv[0].max(1e-300);
+    if sv[1].is_nan() || sv[1] <= floor {
         return None;
     }
     let v = vt.transpose();
@@ -145,13 +146,13 @@ pub fn ransac(
                 found.push((n, pose));
             }
             // the chunk's best few, most inliers first (stable: draw order among equals)
-            found.sort_by(|a, b| b.0.cmp(&a.0));
+            found.sort_by_key(|x| std::cmp::Reverse(x.0));
             found.truncate(4 * opts.keep);
             found
         })
         .collect();
     let mut all: Vec<(usize, Isometry3)> = per_chunk.into_iter().flatten().collect();
-    all.sort_by(|a, b| b.0.cmp(&a.0));
+    all.sort_by_key(|x| std::cmp::Reverse(x.0));
     let centre = Point3::from(
         scan.iter().fold(Vector3::zeros(), |a, p| a + p.coords) / scan.len().max(1) as f64,
     );

@@ -86,7 +86,7 @@ impl Surface for SampledSurface {
 }
 
 /// Seed of the reference-surface sampler (fixed: the same reference gives the same samples).
-const SURFACE_SEED: u64 = 0x5eed_0f_cad;
+const SURFACE_SEED: u64 = 0x0005_eed0_fcad;
 
 /// The centroid of the finite points in each occupied voxel (edge `voxel`, mm), in the order
 /// of each voxel's first point. Non-finite points are skipped.

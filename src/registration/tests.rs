@@ -76,12 +76,12 @@ fn a_bar_in_random_poses_registers_whole_and_from_one_side() {
     for case in 0..4 {
         let truth = random_pose(&mut rng);
         let cad_pts = if case % 2 == 0 {
-            box_points(&b, 0.5, 0.02, &mut rng, |axis, hi| !(axis == 2 && !hi))
+            box_points(&b, 0.5, 0.02, &mut rng, |axis, hi| axis != 2 || hi)
         } else {
             // the top, one long side and one end (without the end, the length along the
             // bar would be fixed only by the outline)
             box_points(&b, 0.5, 0.02, &mut rng, |axis, hi| {
-                (axis == 2 && hi) || (axis == 1 && !hi) || (axis == 0 && !hi)
+                (axis == 2 && hi) || (axis != 2 && !hi)
             })
         };
         let scan: Vec<Point3> = cad_pts.iter().map(|p| truth.inverse() * p).collect();
