@@ -253,6 +253,15 @@ fn the_fit_registers_a_bar_scanned_in_a_random_pose() {
         curl.params()
     );
     assert!(e <= 0.02, "seed {SEED}: corner error {e} mm");
+    // one view from above: the down skin's curl and the height change are null with their
+    // reasons, the rest within the tolerances of issue 3
+    let unseen = ["curling.h1".to_string(), "shrinkage.sz".to_string()];
+    let report = common::check_params(&f, &truth, &unseen, &[], turned);
+    assert!(
+        report.is_ok(),
+        "seed {SEED}:\n{}",
+        report.unwrap_or_else(|e| e)
+    );
 }
 
 /// The tiny ASCII PCDs of PCL's test data (x y z first on every data line).
