@@ -264,10 +264,11 @@ pub fn segment(
     }
     let clutter = !seg.tables.is_empty()
         || (0..objects.len()).any(|c| objects.eligible[c] && picked.body_of[c].is_none());
-    if !clutter {
+    // nothing to leave out: one body keeps every point; several bodies still need their
+    // points told apart (a build job scanned without a table)
+    if !clutter && bodies.len() == 1 {
         seg.unchanged = true;
-        seg.kept = vec![points.len(); bodies.len().min(1)];
-        seg.kept.resize(bodies.len(), 0);
+        seg.kept = vec![points.len()];
         return Ok(seg);
     }
     let class = label_points(class, &objects, &picked);
@@ -678,6 +679,36 @@ mod tests {
             }
         }
         pts
+    }
+
+    /// Two bodies of a build job scanned without a table and with nothing else: each body's
+    /// points are its own (the scene is not passed through unchanged as one object).
+    #[test]
+    fn two_bodies_without_a_table_are_told_apart() {
+        let mut rng = ChaCha8Rng::seed_from_u64(22);
+        let mut pts = box_points([40.0, 20.0, 10.0], [0.0, 5.0, 0.0], 20.0, &mut rng);
+        let n_bar = pts.len();
+        pts.extend(box_points(
+            [30.0, 30.0, 20.0],
+            [55.0, 0.0, 0.0],
+            20.0,
+            &mut rng,
+        ));
+        let size = |e: [f64; 3]| BodySize {
+            extent_mm: e,
+            area_mm2: 2.0 * (e[0] * e[1] + e[0] * e[2] + e[1] * e[2]),
+        };
+        let bodies = [size([40.0, 20.0, 10.0]), size([30.0, 30.0, 20.0])];
+        let seg = segment(&pts, &bodies, &SegmentOptions::default()).unwrap();
+        assert!(!seg.unchanged);
+        assert_eq!(
+            seg.kept,
+            vec![n_bar, pts.len() - n_bar],
+            "{:?}",
+            seg.clusters
+        );
+        assert!(seg.class[..n_bar].iter().all(|c| *c == PointClass::Body(0)));
+        assert!(seg.class[n_bar..].iter().all(|c| *c == PointClass::Body(1)));
     }
 
     /// A dense scan (60 points per mm²) of a 40×20×10 part and a 30×30×20 block 15 mm apart,
