@@ -77,7 +77,8 @@ fn scan(cad: &TriMesh, truth: &Recipe, pose: TablePose, seed: u64) -> View {
         pose: Some(pose),
         ..ScanOptions::default()
     };
-    let s = simulate_scan(cad, truth, &opts).unwrap();
+    // the truth as `warpfit simulate` plants it: faded where regions meet
+    let s = simulate_scan(cad, &warpfit::regions::blend_recipe(cad, truth), &opts).unwrap();
     View {
         name: format!("view seed {seed}"),
         points: s.points,

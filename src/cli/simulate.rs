@@ -132,7 +132,8 @@ impl Args {
 pub fn run(args: Args) -> anyhow::Result<()> {
     let cad = warpfit::io::read_mesh(&args.cad)?.mesh;
     let fit = FitFile::read(&args.recipe)?;
-    let recipe = Recipe::from_fit(&fit, &args.recipe)?;
+    // where regions meet, the fields fade out as `fit` and `compensate` model them
+    let recipe = warpfit::regions::blend_recipe(&cad, &Recipe::from_fit(&fit, &args.recipe)?);
     if args.scene_given() {
         return super::simulate_scene::run(&args, &cad, &recipe);
     }

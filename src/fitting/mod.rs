@@ -183,7 +183,7 @@ pub fn fit_effects(
         .iter()
         .cloned()
         .partition(|s| s.effect == crate::effects::FREEFORM);
-    let effects = start_instances(&specs)?;
+    let effects = spec::blended(cad, &specs, start_instances(&specs)?);
     let target = MeshDistance::new(cad).map_err(|e| FitError::Mesh(e.to_string()))?;
     let sharp = edges::SharpEdges::new(cad);
     let bbox = cad.bounding_box();

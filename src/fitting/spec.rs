@@ -6,7 +6,8 @@
 use super::FitError;
 use crate::effects::{effect_by_name, EffectInstance, Frame, DEFAULT_MARGIN};
 use crate::geometry::Cuboid;
-use crate::regions::ResolvedRegion;
+use crate::mesh::TriMesh;
+use crate::regions::{material_boxes, ResolvedRegion};
 
 /// One effect to fit.
 #[derive(Clone, Debug, PartialEq)]
@@ -89,6 +90,26 @@ pub fn start_instances(specs: &[EffectSpec]) -> Result<Vec<EffectInstance>, FitE
     Ok(out)
 }
 
+/// The instances of a fit on regions blended into the material of `cad`
+/// ([`EffectInstance::blended_into`]): where a region's margin reaches into a neighbouring
+/// feature its field fades out, as `simulate` and `compensate` apply it, so the fit models
+/// the field they use. Without regions (`--effects`: every effect on the bounding box) the
+/// instances are returned as they are.
+pub fn blended(
+    cad: &TriMesh,
+    specs: &[EffectSpec],
+    effects: Vec<EffectInstance>,
+) -> Vec<EffectInstance> {
+    if specs.iter().all(|s| s.region.is_none()) {
+        return effects;
+    }
+    let material = material_boxes(cad);
+    effects
+        .into_iter()
+        .map(|e| e.blended_into(&material))
+        .collect()
+}
+
 /// Instances of the listed effects on the CAD's bounding box `cad`, at their start values.
 pub fn initial_effects(names: &[String], cad: &Cuboid) -> Result<Vec<EffectInstance>, FitError> {
     start_instances(&on_bounding_box(names, cad))
@@ -161,5 +182,61 @@ mod tests {
         assert_eq!(inst[0].frame(), Frame::TurnedZ90);
         t.frame = Frame::Cad;
         assert_eq!(start_instances(&[t]).unwrap()[0].params()[1], 0.65 * 30.0);
+    }
+
+    /// A fit on regions models the field where regions meet as `simulate` and `compensate`
+    /// apply it: the bar's curl, whose margin reaches into the tower, fades there; a fit
+    /// without regions keeps EFFECTS.md's field, and so does a region no other material is
+    /// near (the bar alone).
+    #[test]
+    fn regions_are_blended_into_the_cad_and_the_bounding_box_is_not() {
+        let cad = crate::composites::composite_part("bar-with-tower")
+            .unwrap()
+            .unwrap();
+        let bbox = cad.bounding_box();
+        let bar = Cuboid::new([0.0; 3], [95.0, 20.0, 8.0]).unwrap();
+        let mut spec = EffectSpec::on("curling", &bar);
+        let plain = blended(
+            &cad,
+            &[spec.clone()],
+            start_instances(&[spec.clone()]).unwrap(),
+        );
+        assert!(plain[0].blend().is_none());
+        spec.region = Some("bar".into());
+        let specs = [spec];
+        let on_regions = blended(&cad, &specs, start_instances(&specs).unwrap());
+        assert!(on_regions[0].blend().is_some());
+        // the same parameters evaluate alike inside the bar and differ in the tower's strip
+        let p = vec![27.0, 0.4, 0.25];
+        let (a, b) = (
+            plain[0].with_params(p.clone()).unwrap(),
+            on_regions[0].with_params(p).unwrap(),
+        );
+        let (mut ra, mut rb) = (
+            vec![crate::geometry::Vector3::zeros(); 3],
+            vec![crate::geometry::Vector3::zeros(); 3],
+        );
+        let inside = crate::geometry::Point3::new(90.0, 10.0, 4.0);
+        assert_eq!(
+            a.displacement_and_rates(&inside, &mut ra),
+            b.displacement_and_rates(&inside, &mut rb)
+        );
+        assert!(bbox.max[2] > 9.5);
+        // 1.5 mm above the bar, inside the tower (x 25…50): faded to a sixth of the field
+        let mut faded = 0;
+        for i in 0..=50 {
+            let strip = crate::geometry::Point3::new(25.5 + 0.48 * i as f64, 10.0, 9.5);
+            let ua = a.displacement_and_rates(&strip, &mut ra);
+            let ub = b.displacement_and_rates(&strip, &mut rb);
+            assert!(
+                ub.norm() <= 0.2 * ua.norm() + 1e-12,
+                "{strip:?}: {ua:?} {ub:?}"
+            );
+            faded += usize::from(ua.norm() > 1e-4);
+        }
+        assert!(faded > 0, "the curl vanishes under the whole tower");
+        let alone = crate::parts::reference_part("tensile-bar").unwrap();
+        let b = blended(&alone, &specs, start_instances(&specs).unwrap());
+        assert!(b[0].blend().is_none());
     }
 }
