@@ -9,6 +9,8 @@
 
 mod common;
 
+use common::ok;
+
 use std::path::Path;
 
 use warpfit::effects::{effect_by_name, EffectInstance};
@@ -127,24 +129,6 @@ fn body_error(k: usize, fitted: &Isometry3, truth: &Isometry3) -> f64 {
         .into_iter()
         .map(|a| common::corner_error(&cb, &(flip(a) * fitted), truth).0)
         .fold(e, f64::min)
-}
-
-fn warpfit(args: &[&str]) -> std::process::Output {
-    std::process::Command::new(env!("CARGO_BIN_EXE_warpfit"))
-        .args(args)
-        .output()
-        .unwrap()
-}
-
-fn ok(args: &[&str]) -> String {
-    let res = warpfit(args);
-    assert!(
-        res.status.success(),
-        "warpfit {}: {}",
-        args.join(" "),
-        String::from_utf8_lossy(&res.stderr)
-    );
-    String::from_utf8_lossy(&res.stdout).into_owned()
 }
 
 #[test]

@@ -6,6 +6,8 @@
 
 mod common;
 
+use common::{ok, warpfit};
+
 use warpfit::effects::{effect_by_name, EffectInstance, Frame};
 use warpfit::fitting::{fit_effects, EffectSpec, FitOptions, View};
 use warpfit::geometry::{Cuboid, Point3, Vector3};
@@ -335,24 +337,6 @@ fn a_turned_region_is_fitted_where_seen_and_null_where_its_faces_are_not() {
             "{reason}\n{report}"
         );
     }
-}
-
-fn warpfit(args: &[&str]) -> std::process::Output {
-    std::process::Command::new(env!("CARGO_BIN_EXE_warpfit"))
-        .args(args)
-        .output()
-        .unwrap()
-}
-
-fn ok(args: &[&str]) -> String {
-    let res = warpfit(args);
-    assert!(
-        res.status.success(),
-        "warpfit {}: {}",
-        args.join(" "),
-        String::from_utf8_lossy(&res.stderr)
-    );
-    String::from_utf8_lossy(&res.stdout).into_owned()
 }
 
 /// The command-line round trip of a regions file: `warpfit part` and `warpfit regions --cad`

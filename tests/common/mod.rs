@@ -153,3 +153,23 @@ pub fn check_params_turned(
         Ok(report)
     }
 }
+
+/// Runs the `warpfit` binary of this build with `args`.
+pub fn warpfit(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_warpfit"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+/// Runs `warpfit args`, which must succeed; its standard output.
+pub fn ok(args: &[&str]) -> String {
+    let res = warpfit(args);
+    assert!(
+        res.status.success(),
+        "warpfit {}: {}",
+        args.join(" "),
+        String::from_utf8_lossy(&res.stderr)
+    );
+    String::from_utf8_lossy(&res.stdout).into_owned()
+}
