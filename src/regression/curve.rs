@@ -1,41 +1,85 @@
-//! Response curves of one process factor: piecewise-linear through knots, normalised to 1 at
-//! the base level.
+//! Response curves of one process factor through knots, normalised to 1 at the base level:
+//! piecewise linear, or a natural cubic spline.
 //!
-//! With knots `t_0 < … < t_{K−1}` and hat functions `H_k` (linear between neighbouring knots,
-//! continued linearly beyond the end knots), a curve is `F(x) = Σ_k V_k H_k(x)`, `V_k` the
-//! value at knot `k`. The normalisation `F(x₀) = 1` at the base level `x₀` is imposed by
-//! eliminating the knot `e` that carries the largest weight at `x₀`:
-//! `V_e = (1 − Σ_{k≠e} V_k H_k(x₀)) / H_e(x₀)`. The curve is then affine in the `K − 1`
-//! free knot values `v`: `F(x) = φ₀(x) + Σ_j v_j φ_j(x)` with `φ₀ = H_e / H_e(x₀)` and
-//! `φ_k = H_k − H_k(x₀) φ₀`. Knot values may be of any sign, so a curve can cross zero.
+//! With knots `t_0 < … < t_{K−1}` and cardinal functions `H_k` (`H_k(t_j) = δ_kj`), a curve is
+//! `F(x) = Σ_k V_k H_k(x)`, `V_k` the value at knot `k`. Two shapes ([`CurveShape`]):
 //!
-//! The curvature of a curve is `D_j = R · (slope_{j} − slope_{j−1})` at each interior knot,
-//! `R = t_{K−1} − t_0` (dimensionless: change of slope per range); it is affine in `v` too and
-//! feeds the weak curvature prior of [`super::model`].
+//! - **linear**: `H_k` is the hat function (linear between neighbouring knots);
+//! - **spline**: `H_k` is the natural cubic spline through `δ_k`: C², cubic between knots, with
+//!   `F'' = 0` at the end knots. Its second derivatives at the knots are `M = G V` (the
+//!   spline's tridiagonal system, solved once per curve for the unit vectors), so the curve is
+//!   still linear in the knot values. It is the interpolant of least `∫F''²` through the
+//!   knot values: the smooth counterpart of the curvature prior (below), not a shape chosen
+//!   for any one response.
+//!
+//! Both continue linearly beyond the end knots (for the spline with its end slope, so it stays
+//! C² there): a cubic is never extrapolated. Which shape a factor gets, like its number of
+//! knots, is chosen by cross-validation ([`super::selection`]); that is also the guard against
+//! a spline ringing between levels where the response turns sharply (an overshoot there
+//! predicts the left-out level badly, and the linear curve wins).
+//!
+//! The normalisation `F(x₀) = 1` at the base level `x₀` is imposed by eliminating the knot
+//! `e` that carries the largest weight at `x₀`: `V_e = (1 − Σ_{k≠e} V_k H_k(x₀)) / H_e(x₀)`.
+//! The curve is then affine in the `K − 1` free knot values `v`: `F(x) = φ₀(x) + Σ_j v_j φ_j(x)`
+//! with `φ₀ = H_e / H_e(x₀)` and `φ_k = H_k − H_k(x₀) φ₀`. Knot values may be of any sign, so
+//! a curve can cross zero.
+//!
+//! The curvature prior of [`super::model`] takes affine rows `D` in `v` with `Σ D²` the
+//! curve's dimensionless roughness, `R = t_{K−1} − t_0`:
+//!
+//! - linear: `D_j = R · (slope_j − slope_{j−1})` at each interior knot (change of slope per
+//!   range);
+//! - spline: `Σ D² = R² h̄ ∫_{t_0}^{t_{K−1}} F''² dx`, `h̄ = R/(K − 1)` the mean knot spacing
+//!   (a bend of slope `Δ` spread over `h̄` then costs `(R Δ)²`, as the linear curve's kink
+//!   does). `∫F''² = Σ_j h_j/3 (M_j² + M_j M_{j+1} + M_{j+1}²)` gives two rows per segment.
+//!   Because the spline is the least-`∫F''²` interpolant, a knot without data (a
+//!   cross-validation fold) takes the value of the spline through the other knots, so
+//!   cross-validation tests the spline's shape between levels, as it tests the line's.
 
+use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
-/// A piecewise-linear curve `F` with `F(base) = 1`.
+/// The interpolant between knots.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CurveShape {
+    /// Piecewise linear (model files written before the spline have this).
+    #[default]
+    Linear,
+    /// Natural cubic spline.
+    Spline,
+}
+
+impl CurveShape {
+    /// How [`super::model`]'s form text names it.
+    pub fn describe(self) -> &'static str {
+        match self {
+            CurveShape::Linear => "piecewise linear",
+            CurveShape::Spline => "natural cubic spline",
+        }
+    }
+}
+
+/// A curve `F` through knots with `F(base) = 1`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct KnotCurve {
     /// Knot positions, strictly increasing (at least two).
     pub knots: Vec<f64>,
     /// The base level where `F = 1`.
     pub base: f64,
-}
-
-/// The hat weights at `x`: segment `j` and the weights of knots `j` and `j + 1`.
-#[derive(Clone, Copy, Debug)]
-struct Hat {
-    j: usize,
-    w_lo: f64,
-    w_hi: f64,
+    #[serde(default)]
+    pub shape: CurveShape,
 }
 
 impl KnotCurve {
-    /// A curve through `knots` (strictly increasing, finite, at least two) normalised at
-    /// `base`. `base` must lie within the knots.
+    /// A piecewise-linear curve through `knots` (strictly increasing, finite, at least two)
+    /// normalised at `base`. `base` must lie within the knots.
     pub fn new(knots: Vec<f64>, base: f64) -> Result<Self, String> {
+        Self::with_shape(knots, base, CurveShape::Linear)
+    }
+
+    /// As [`KnotCurve::new`], with the given shape (a spline through two knots is a line).
+    pub fn with_shape(knots: Vec<f64>, base: f64, shape: CurveShape) -> Result<Self, String> {
         if knots.len() < 2 {
             return Err(format!(
                 "a curve needs at least 2 knots, got {}",
@@ -54,7 +98,7 @@ impl KnotCurve {
                 "base level {base} is outside the knots [{lo}, {hi}]"
             ));
         }
-        Ok(KnotCurve { knots, base })
+        Ok(KnotCurve { knots, base, shape })
     }
 
     /// Number of knots `K`.
@@ -67,27 +111,104 @@ impl KnotCurve {
         self.knots.len() - 1
     }
 
-    fn hat(&self, x: f64) -> Hat {
+    /// Segment `j` with `t_j ≤ x < t_{j+1}`, clamped to the end segments.
+    fn segment(&self, x: f64) -> usize {
         let k = self.knots.len();
-        // segment j with t_j ≤ x < t_{j+1}, clamped to the end segments (linear continuation)
-        let j = match self.knots.partition_point(|t| *t <= x) {
+        match self.knots.partition_point(|t| *t <= x) {
             0 => 0,
             n => (n - 1).min(k - 2),
-        };
-        let (t0, t1) = (self.knots[j], self.knots[j + 1]);
-        let u = (x - t0) / (t1 - t0);
-        Hat {
-            j,
-            w_lo: 1.0 - u,
-            w_hi: u,
         }
     }
 
-    /// The eliminated knot `e` and the base's hat weights.
-    fn eliminated(&self) -> (usize, Hat) {
-        let h = self.hat(self.base);
-        let e = if h.w_lo >= h.w_hi { h.j } else { h.j + 1 };
-        (e, h)
+    /// The spline's second derivatives at the knots per unit knot value: `M = G V`, `G` as
+    /// `K × K` (rows 0 and `K − 1` zero: the natural ends).
+    fn second_derivative_map(&self) -> DMatrix<f64> {
+        let k = self.knots.len();
+        let mut g = DMatrix::zeros(k, k);
+        if k < 3 {
+            return g;
+        }
+        let h: Vec<f64> = self.knots.windows(2).map(|w| w[1] - w[0]).collect();
+        let n = k - 2;
+        // h_{j−1} M_{j−1} + 2 (h_{j−1} + h_j) M_j + h_j M_{j+1} = 6 (d_j − d_{j−1})
+        let mut a = DMatrix::zeros(n, n);
+        let mut b = DMatrix::zeros(n, k);
+        for i in 0..n {
+            let j = i + 1;
+            a[(i, i)] = 2.0 * (h[j - 1] + h[j]);
+            if i > 0 {
+                a[(i, i - 1)] = h[j - 1];
+            }
+            if i + 1 < n {
+                a[(i, i + 1)] = h[j];
+            }
+            b[(i, j - 1)] = 6.0 / h[j - 1];
+            b[(i, j)] = -6.0 / h[j - 1] - 6.0 / h[j];
+            b[(i, j + 1)] = 6.0 / h[j];
+        }
+        // diagonally dominant: LU never fails
+        let inner = a.lu().solve(&b).unwrap_or_else(|| DMatrix::zeros(n, k));
+        g.view_mut((1, 0), (n, k)).copy_from(&inner);
+        g
+    }
+
+    /// The cardinal weights `H_k(x)` of every knot.
+    pub fn weights(&self, x: f64) -> Vec<f64> {
+        let k = self.knots.len();
+        let j = self.segment(x);
+        let (t0, t1) = (self.knots[j], self.knots[j + 1]);
+        let h = t1 - t0;
+        let mut w = vec![0.0; k];
+        let g = match self.shape {
+            CurveShape::Spline if k >= 3 => self.second_derivative_map(),
+            _ => {
+                let u = (x - t0) / h;
+                w[j] = 1.0 - u;
+                w[j + 1] = u;
+                return w;
+            }
+        };
+        if x < self.knots[0] {
+            // F(t_0) + F'(t_0) (x − t_0), F'(t_0) = d_0 − h_0 M_1 / 6
+            let dx = x - t0;
+            for (kk, wk) in w.iter_mut().enumerate() {
+                *wk = -dx * h * g[(1, kk)] / 6.0;
+            }
+            w[0] += 1.0 - dx / h;
+            w[1] += dx / h;
+        } else if x > self.knots[k - 1] {
+            // F(t_{K−1}) + F'(t_{K−1}) (x − t_{K−1}), F' = d_{K−2} + h M_{K−2} / 6
+            let dx = x - t1;
+            for (kk, wk) in w.iter_mut().enumerate() {
+                *wk = dx * h * g[(k - 2, kk)] / 6.0;
+            }
+            w[k - 1] += 1.0 + dx / h;
+            w[k - 2] -= dx / h;
+        } else {
+            let u = (x - t0) / h;
+            let (c0, c1) = (
+                h * h / 6.0 * ((1.0 - u).powi(3) - (1.0 - u)),
+                h * h / 6.0 * (u.powi(3) - u),
+            );
+            for (kk, wk) in w.iter_mut().enumerate() {
+                *wk = c0 * g[(j, kk)] + c1 * g[(j + 1, kk)];
+            }
+            w[j] += 1.0 - u;
+            w[j + 1] += u;
+        }
+        w
+    }
+
+    /// The eliminated knot `e` and the base's weights.
+    fn eliminated(&self) -> (usize, Vec<f64>) {
+        let h0 = self.weights(self.base);
+        let mut e = 0;
+        for (k, w) in h0.iter().enumerate() {
+            if w.abs() > h0[e].abs() {
+                e = k;
+            }
+        }
+        (e, h0)
     }
 
     /// Free index of knot `k` (`k ≠ e`).
@@ -99,30 +220,15 @@ impl KnotCurve {
         }
     }
 
-    /// `H_k(x)` from a hat.
-    fn hat_weight(h: &Hat, k: usize) -> f64 {
-        if k == h.j {
-            h.w_lo
-        } else if k == h.j + 1 {
-            h.w_hi
-        } else {
-            0.0
-        }
-    }
-
     /// `φ₀(x)`, and `φ_j(x)` written to `phi` (length [`KnotCurve::n_free`]).
     pub fn basis(&self, x: f64, phi: &mut [f64]) -> f64 {
         let (e, h0) = self.eliminated();
-        let he0 = Self::hat_weight(&h0, e);
-        let h = self.hat(x);
-        let phi0 = Self::hat_weight(&h, e) / he0;
-        phi.iter_mut().for_each(|p| *p = 0.0);
-        for k in [h.j, h.j + 1, h0.j, h0.j + 1] {
-            if k == e {
-                continue;
+        let h = self.weights(x);
+        let phi0 = h[e] / h0[e];
+        for (k, (hk, h0k)) in h.iter().zip(&h0).enumerate() {
+            if k != e {
+                phi[Self::free_index(k, e)] = hk - h0k * phi0;
             }
-            let i = Self::free_index(k, e);
-            phi[i] = Self::hat_weight(&h, k) - Self::hat_weight(&h0, k) * phi0;
         }
         phi0
     }
@@ -140,15 +246,14 @@ impl KnotCurve {
         let k = self.n_knots();
         let nf = self.n_free();
         let (e, h0) = self.eliminated();
-        let he0 = Self::hat_weight(&h0, e);
         let mut v0 = vec![0.0; k];
         let mut m = vec![vec![0.0; nf]; k];
         for (kk, row) in m.iter_mut().enumerate() {
             if kk == e {
-                v0[kk] = 1.0 / he0;
-                for other in [h0.j, h0.j + 1] {
+                v0[kk] = 1.0 / h0[e];
+                for (other, w) in h0.iter().enumerate() {
                     if other != e {
-                        row[Self::free_index(other, e)] = -Self::hat_weight(&h0, other) / he0;
+                        row[Self::free_index(other, e)] = -w / h0[e];
                     }
                 }
             } else {
@@ -167,33 +272,66 @@ impl KnotCurve {
             .collect()
     }
 
-    /// The curvatures `D_j` (module doc) at the `K − 2` interior knots as affine maps of the
-    /// free values: rows `(c_j, a_j)` with `D_j = c_j + a_j · v`.
+    /// Rows `(c, a)` of `D = c + a · v` from the weights `w` of the knot values `V`.
+    fn affine_row(&self, w: &[f64]) -> (f64, Vec<f64>) {
+        let (v0, m) = self.knot_value_map();
+        let mut c = 0.0;
+        let mut a = vec![0.0; self.n_free()];
+        for (kk, wk) in w.iter().enumerate() {
+            c += wk * v0[kk];
+            for (ai, mi) in a.iter_mut().zip(&m[kk]) {
+                *ai += wk * mi;
+            }
+        }
+        (c, a)
+    }
+
+    /// The roughness rows `D` of the curvature prior (module doc) as affine maps of the free
+    /// values: rows `(c, a)` with `D = c + a · v`.
     pub fn curvature_rows(&self) -> Vec<(f64, Vec<f64>)> {
         let k = self.n_knots();
         let range = self.knots[k - 1] - self.knots[0];
-        let (v0, m) = self.knot_value_map();
         let mut rows = Vec::new();
+        if self.shape == CurveShape::Spline && k >= 3 {
+            let g = self.second_derivative_map();
+            let scale = range * (range / (k - 1) as f64).sqrt();
+            for j in 0..k - 1 {
+                let h = self.knots[j + 1] - self.knots[j];
+                // h/3 (M_j² + M_j M_{j+1} + M_{j+1}²) = h/3 (M_j + M_{j+1}/2)² + h/4 M_{j+1}²
+                let a = (h / 3.0).sqrt() * scale;
+                let first: Vec<f64> = (0..k)
+                    .map(|kk| a * (g[(j, kk)] + 0.5 * g[(j + 1, kk)]))
+                    .collect();
+                rows.push(self.affine_row(&first));
+                if j + 1 < k - 1 {
+                    let b = 0.5 * h.sqrt() * scale;
+                    let second: Vec<f64> = (0..k).map(|kk| b * g[(j + 1, kk)]).collect();
+                    rows.push(self.affine_row(&second));
+                }
+            }
+            return rows;
+        }
         for j in 1..k.saturating_sub(1) {
             let h_lo = self.knots[j] - self.knots[j - 1];
             let h_hi = self.knots[j + 1] - self.knots[j];
             // D = R (V_{j+1} − V_j)/h_hi − R (V_j − V_{j−1})/h_lo
-            let coef = [
-                (j - 1, range / h_lo),
-                (j, -range / h_hi - range / h_lo),
-                (j + 1, range / h_hi),
-            ];
-            let mut c = 0.0;
-            let mut a = vec![0.0; self.n_free()];
-            for (kk, w) in coef {
-                c += w * v0[kk];
-                for (ai, mi) in a.iter_mut().zip(&m[kk]) {
-                    *ai += w * mi;
-                }
-            }
-            rows.push((c, a));
+            let mut w = vec![0.0; k];
+            w[j - 1] = range / h_lo;
+            w[j] = -range / h_hi - range / h_lo;
+            w[j + 1] = range / h_hi;
+            rows.push(self.affine_row(&w));
         }
         rows
+    }
+
+    /// `F''` at the knots for free values `v` (zero for the linear shape; the spline's `M`).
+    pub fn second_derivatives(&self, v: &[f64]) -> Vec<f64> {
+        if self.shape == CurveShape::Linear {
+            return vec![0.0; self.n_knots()];
+        }
+        let g = self.second_derivative_map();
+        let kv = DVector::from_vec(self.knot_values(v));
+        (g * kv).iter().copied().collect()
     }
 }
 
@@ -217,6 +355,7 @@ pub fn choose_knots(levels: &[f64], k: usize) -> Vec<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::{DMatrix, DVector};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
@@ -272,6 +411,164 @@ mod tests {
             let got = c0 + a.iter().zip(&v).map(|(x, y)| x * y).sum::<f64>();
             assert!((got - brute).abs() < 1e-10, "seed {seed}: {got} vs {brute}");
         }
+    }
+
+    /// An independent natural cubic spline: the `4 (K − 1)` coefficients of the cubics
+    /// `a + b u + c u² + d u³` (`u = x − t_j`) from interpolation, C¹ and C² at the interior
+    /// knots and `F'' = 0` at the ends, solved as one dense system.
+    fn brute_spline(t: &[f64], y: &[f64]) -> Vec<[f64; 4]> {
+        let s = t.len() - 1;
+        let n = 4 * s;
+        let mut a = DMatrix::<f64>::zeros(n, n);
+        let mut b = DVector::<f64>::zeros(n);
+        let mut r = 0;
+        for j in 0..s {
+            let h = t[j + 1] - t[j];
+            a[(r, 4 * j)] = 1.0;
+            b[r] = y[j];
+            r += 1;
+            for (p, hp) in [1.0, h, h * h, h * h * h].iter().enumerate() {
+                a[(r, 4 * j + p)] = *hp;
+            }
+            b[r] = y[j + 1];
+            r += 1;
+            if j + 1 < s {
+                // F' and F'' continuous at t_{j+1}
+                a[(r, 4 * j + 1)] = 1.0;
+                a[(r, 4 * j + 2)] = 2.0 * h;
+                a[(r, 4 * j + 3)] = 3.0 * h * h;
+                a[(r, 4 * j + 5)] = -1.0;
+                r += 1;
+                a[(r, 4 * j + 2)] = 2.0;
+                a[(r, 4 * j + 3)] = 6.0 * h;
+                a[(r, 4 * j + 6)] = -2.0;
+                r += 1;
+            }
+        }
+        a[(r, 2)] = 2.0;
+        r += 1;
+        let h = t[s] - t[s - 1];
+        a[(r, 4 * (s - 1) + 2)] = 2.0;
+        a[(r, 4 * (s - 1) + 3)] = 6.0 * h;
+        let x = a.lu().solve(&b).unwrap();
+        (0..s)
+            .map(|j| [x[4 * j], x[4 * j + 1], x[4 * j + 2], x[4 * j + 3]])
+            .collect()
+    }
+
+    fn brute_eval(t: &[f64], c: &[[f64; 4]], x: f64) -> f64 {
+        let s = c.len();
+        if x < t[0] {
+            return c[0][0] + c[0][1] * (x - t[0]);
+        }
+        if x > t[s] {
+            let h = t[s] - t[s - 1];
+            let [a, b, cc, d] = c[s - 1];
+            let (v, slope) = (
+                a + b * h + cc * h * h + d * h * h * h,
+                b + 2.0 * cc * h + 3.0 * d * h * h,
+            );
+            return v + slope * (x - t[s]);
+        }
+        let j = t.windows(2).position(|w| x <= w[1]).unwrap_or(s - 1);
+        let u = x - t[j];
+        let [a, b, cc, d] = c[j];
+        a + u * (b + u * (cc + u * d))
+    }
+
+    #[test]
+    fn the_spline_is_the_natural_cubic_spline_through_its_knot_values() {
+        let seed = 13;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let knots = vec![0.0, 5.0, 15.0, 30.0, 45.0, 60.0, 75.0, 85.0, 90.0];
+        for base in [0.0, 15.0, 37.5, 90.0] {
+            let c = KnotCurve::with_shape(knots.clone(), base, CurveShape::Spline).unwrap();
+            let v: Vec<f64> = (0..c.n_free())
+                .map(|_| rng.random_range(-2.0..2.0))
+                .collect();
+            assert!(
+                (c.eval(&v, base) - 1.0).abs() < 1e-12,
+                "seed {seed}, base {base}"
+            );
+            let kv = c.knot_values(&v);
+            let brute = brute_spline(&knots, &kv);
+            for i in 0..400 {
+                let x = -20.0 + 130.0 * i as f64 / 399.0;
+                let (got, want) = (c.eval(&v, x), brute_eval(&knots, &brute, x));
+                assert!(
+                    (got - want).abs() < 1e-9,
+                    "seed {seed}, base {base}, x {x}: {got} vs {want}"
+                );
+            }
+            let m = c.second_derivatives(&v);
+            for (j, mj) in m.iter().enumerate().take(knots.len() - 1) {
+                assert!((mj - 2.0 * brute[j][2]).abs() < 1e-9, "seed {seed}");
+            }
+        }
+        // collinear knot values: the spline is that line, beyond the ends too
+        let c =
+            KnotCurve::with_shape(vec![10.0, 12.5, 20.0, 35.0], 12.5, CurveShape::Spline).unwrap();
+        let line = |x: f64| 1.0 + 0.03 * (x - 12.5);
+        let v: Vec<f64> = [10.0, 20.0, 35.0].iter().map(|x| line(*x)).collect();
+        for x in [0.0, 11.0, 17.0, 30.0, 50.0] {
+            assert!((c.eval(&v, x) - line(x)).abs() < 1e-12);
+        }
+        // with two knots it is the line through them
+        let c = KnotCurve::with_shape(vec![0.0, 90.0], 0.0, CurveShape::Spline).unwrap();
+        assert!((c.eval(&[0.4], 45.0) - 0.7).abs() < 1e-12);
+        assert!(c.curvature_rows().is_empty());
+    }
+
+    #[test]
+    fn spline_roughness_is_the_integral_and_a_knot_without_data_follows_the_others() {
+        let seed = 14;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let knots = vec![10.0, 12.5, 15.0, 20.0, 27.5, 35.0];
+        let c = KnotCurve::with_shape(knots.clone(), 15.0, CurveShape::Spline).unwrap();
+        let v: Vec<f64> = (0..c.n_free())
+            .map(|_| rng.random_range(-2.0..2.0))
+            .collect();
+        let rough = |v: &[f64]| {
+            c.curvature_rows()
+                .iter()
+                .map(|(c0, a)| (c0 + a.iter().zip(v).map(|(x, y)| x * y).sum::<f64>()).powi(2))
+                .sum::<f64>()
+        };
+        // Σ D² = R² h̄ ∫F''² dx, F'' by central differences, Simpson on each segment
+        let d2 = |x: f64| {
+            let e = 1e-4;
+            (c.eval(&v, x + e) - 2.0 * c.eval(&v, x) + c.eval(&v, x - e)) / (e * e)
+        };
+        // (F'' is continuous and linear between knots: Simpson is exact for F''²)
+        let mut integral = 0.0;
+        for w in knots.windows(2) {
+            let f = |x: f64| d2(x).powi(2);
+            integral += (w[1] - w[0]) / 6.0 * (f(w[0]) + 4.0 * f(0.5 * (w[0] + w[1])) + f(w[1]));
+        }
+        let (range, hbar) = (25.0, 5.0);
+        let want = range * range * hbar * integral;
+        assert!(
+            (rough(&v) - want).abs() < 1e-4 * want,
+            "seed {seed}: {} vs {want}",
+            rough(&v)
+        );
+        // the knot at 20 (free index 2: the base 15 is eliminated) without data: the value
+        // of least roughness is that of the spline through the other knots
+        let j = 2;
+        let mut v0 = v.clone();
+        v0[j] = 0.0;
+        let (mut num, mut den) = (0.0, 0.0);
+        for (c0, a) in c.curvature_rows() {
+            num += (c0 + a.iter().zip(&v0).map(|(x, y)| x * y).sum::<f64>()) * a[j];
+            den += a[j] * a[j];
+        }
+        v0[j] = -num / den;
+        let others =
+            KnotCurve::with_shape(vec![10.0, 12.5, 15.0, 27.5, 35.0], 15.0, CurveShape::Spline)
+                .unwrap();
+        let vo = [v[0], v[1], v[3], v[4]];
+        let (got, want) = (c.eval(&v0, 20.0), others.eval(&vo, 20.0));
+        assert!((got - want).abs() < 1e-9, "seed {seed}: {got} vs {want}");
     }
 
     #[test]

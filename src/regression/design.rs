@@ -9,9 +9,10 @@ use serde::{Deserialize, Serialize};
 use super::curve::KnotCurve;
 use crate::stats::median;
 
-/// Prior standard deviation of a curve's curvature `D_j` (change of slope per range; see
-/// [`super::curve`]). Weak: a kink of 5 costs 0.03 in χ², but a knot without data is
-/// interpolated linearly from its neighbours instead of being undetermined.
+/// Prior standard deviation of a curve's curvature `D_j` (change of slope per range, or the
+/// spline's roughness; see [`super::curve`]). Weak: a kink of 5 costs 0.03 in χ², but a knot
+/// without data is interpolated from the others (linearly, or by the spline through them)
+/// instead of being undetermined.
 pub const CURVATURE_PRIOR_SD: f64 = 30.0;
 /// Prior standard deviation of shape parameters (knot values about 1, size exponents about
 /// 0): only a numerical safeguard.
@@ -322,6 +323,7 @@ pub(super) fn param_base(levels: &[Vec<f64>; 3], base: [f64; 3]) -> [f64; 3] {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::regression::curve::CurveShape;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
@@ -329,7 +331,19 @@ mod tests {
         Structure {
             materials: vec!["A".into(), "B".into()],
             binder: Some(KnotCurve::new(vec![10.0, 15.0, 20.0, 35.0], 15.0).unwrap()),
-            orientation: Some(KnotCurve::new(vec![0.0, 5.0, 45.0, 90.0], 0.0).unwrap()),
+            // the spline's basis is dense: the gradient must hold for it too
+            orientation: Some(
+                KnotCurve::with_shape(
+                    vec![0.0, 5.0, 45.0, 90.0],
+                    0.0,
+                    if per_material {
+                        CurveShape::Spline
+                    } else {
+                        CurveShape::Linear
+                    },
+                )
+                .unwrap(),
+            ),
             size_base: 1.0,
             size_degree: degree,
             per_material_binder: per_material,
