@@ -1,6 +1,7 @@
 use super::*;
 use crate::composites::union_of_boxes;
 use crate::geometry::Cuboid;
+use crate::regression::curve::CurveShape;
 use crate::regression::synth::{generate, trends, Design, MATERIALS};
 use crate::regression::{regress, Setting};
 
@@ -72,17 +73,19 @@ fn a_recipe_at_an_unstudied_setting_and_size_follows_the_planted_trend() {
     let model = regress(&generate(&Design::sample(), &trends, seed)).unwrap();
     let cad = parts();
     let mut checked = 0;
-    let mut worst: f64 = 0.0;
-    // binder entry or orientation off the study's levels, and every size: within 10 %;
-    // all three off at once (the product model's weak spot): within 15 %
-    for (material, b, o, limit) in [
-        ("PolyPor", 18.3, 0.0, 0.10),
-        ("PolyDens", 22.7, 0.0, 0.10),
-        ("PolyPor", 12.1, 0.0, 0.10),
-        ("PolyPor", 15.0, 37.0, 0.10),
-        ("PolyDens", 15.0, 62.0, 0.10),
-        ("PolyDens", 22.7, 37.0, 0.15),
-        ("PolyPor", 12.1, 52.0, 0.15),
+    // worst error with one factor off, and with all three off
+    let mut worst = [0.0f64; 2];
+    let mut worst_at = [String::new(), String::new()];
+    // binder entry or orientation off the study's levels, or all three at once, and every
+    // size: within 10 % (the target)
+    for (material, b, o) in [
+        ("PolyPor", 18.3, 0.0),
+        ("PolyDens", 22.7, 0.0),
+        ("PolyPor", 12.1, 0.0),
+        ("PolyPor", 15.0, 37.0),
+        ("PolyDens", 15.0, 62.0),
+        ("PolyDens", 22.7, 37.0),
+        ("PolyPor", 12.1, 52.0),
     ] {
         let settings = Settings {
             material: material.into(),
@@ -133,17 +136,28 @@ fn a_recipe_at_an_unstudied_setting_and_size_follows_the_planted_trend() {
                     .unwrap();
                 let v = v.unwrap();
                 let err = (v - truth).abs() / truth.abs().max(0.1 * t.base[m].abs());
-                if limit == 0.10 {
-                    worst = worst.max(err);
+                let at = format!(
+                    "{} {}.{p} at {material} {b} % {o}° scale {scale:.3}: {v} vs trend {truth} ({:.1} %)",
+                    e.name.as_deref().unwrap_or(""),
+                    e.effect,
+                    100.0 * err
+                );
+                let all_off = usize::from(b != 15.0 && o != 0.0);
+                if err > worst[all_off] {
+                    worst[all_off] = err;
+                    worst_at[all_off] = at.clone();
                 }
-                assert!(err <= limit, "seed {seed}: {} {}.{p} at {material} {b} % {o}° scale {scale:.3}: {v} vs trend {truth} ({:.1} %)", e.name.as_deref().unwrap_or(""), e.effect, 100.0 * err);
+                assert!(err <= 0.10, "seed {seed}: {at}");
                 let iv = e.extra["interval_90"][p].as_array().unwrap();
                 assert!(iv[0].as_f64().unwrap() <= v && v <= iv[1].as_f64().unwrap());
                 checked += 1;
             }
         }
     }
-    eprintln!("{checked} parameters; worst with one factor and the size off the study: {:.1} % from the trend", 100.0 * worst);
+    eprintln!(
+        "{checked} parameters; worst with one factor and the size off the study: {}; with all three off: {}",
+        worst_at[0], worst_at[1]
+    );
     assert!(checked >= 30, "{checked}");
 }
 
@@ -308,7 +322,8 @@ fn off_study_errors_compound_from_the_one_factor_curves_and_the_gap_at_five_degr
     eprintln!("worst compound: {}", worst.1);
     assert!(checked >= 8, "{checked}");
     // every one-factor error within 10 %, their compound beyond it somewhere, within 15 %
-    assert!(worst.0 > 0.10 && worst.0 <= 0.15, "{}", worst.1);
+    eprintln!("worst compound: {:.2} %", 100.0 * worst.0);
+    assert!(worst.0 <= 0.10, "{}", worst.1);
 
     // between 0° and 5° the curl model is the straight line through the two levels
     let mut worst: f64 = 0.0;
@@ -326,23 +341,29 @@ fn off_study_errors_compound_from_the_one_factor_curves_and_the_gap_at_five_degr
             let o = |deg: f64| at(material, 15.0, deg, 1.0);
             let p = |deg: f64| pm.predict(&o(deg)).unwrap().value;
             let line = 0.4 * p(0.0) + 0.6 * p(5.0);
-            assert!(
-                (p(3.0) - line).abs() < 1e-9 * line.abs(),
-                "{} vs {line}",
-                p(3.0)
-            );
+            let shape = pm.complexity.orientation_shape;
+            if shape == CurveShape::Linear {
+                assert!(
+                    (p(3.0) - line).abs() < 1e-9 * line.abs(),
+                    "{} vs {line}",
+                    p(3.0)
+                );
+            }
             let truth = |deg: f64| t.value(&o(deg)).unwrap();
             let share = (truth(0.0) - truth(3.0)) / (truth(0.0) - truth(5.0));
             let err = p(3.0) / truth(3.0) - 1.0;
             eprintln!(
-                "curling.{param} at {material} 15 % 3°: the trend has lost {:.0} % of its 0–5° drop, the line 60 %: {:+.1} % off",
+                "curling.{param} at {material} 15 % 3°: the trend has lost {:.0} % of its 0–5° drop, the model ({}) {:.0} %: {:+.1} % off",
                 100.0 * share,
+                shape.describe(),
+                100.0 * (p(0.0) - p(3.0)) / (p(0.0) - p(5.0)),
                 100.0 * err
             );
             assert!(share > 0.75, "{share}");
             worst = worst.max(err.abs());
         }
     }
+    eprintln!("worst at 3°: {:.1} %", 100.0 * worst);
     // README: "`h1` … up to 11.4 % (PolyDens)"
     assert!((0.105..=0.125).contains(&worst), "{worst}");
 }

@@ -12,8 +12,9 @@
 //! - `A_m` is the parameter at the base setting `(b₀, o₀, s₀)` for material `m`. The base is
 //!   the most frequent level of each factor in the study (for a one-factor-at-a-time study,
 //!   its centre point: PolyPor/PolyDens at 15 %, 0°, scale 1 for the sample).
-//! - `F_b`, `F_o` are piecewise-linear curves through `K` knots at studied levels, with
-//!   `F(x₀) = 1` ([`curve`]). They represent what §3 reports: non-monotone responses (curling
+//! - `F_b`, `F_o` are curves through `K` knots at studied levels, with `F(x₀) = 1`
+//!   ([`curve`]): piecewise linear or a natural cubic spline between the knots (both linear
+//!   in the knot values, both continued linearly beyond the end knots). They represent what §3 reports: non-monotone responses (curling
 //!   rising with binder entry to 20 %, flat to 25 %, falling beyond; the trapezoid peaking near
 //!   45°), abrupt ones (5° of tilt cutting curling by 30 %) and sign changes (a knot value may
 //!   be negative: the pincushion depth at high binder entry).
@@ -46,12 +47,14 @@
 //! with the analytic Jacobian, on the replicate means of each setting (weights `Σ 1/v_i`:
 //! the same minimiser as the rows). A weak Gaussian prior on the curvature of each curve
 //! (σ = [`model::CURVATURE_PRIOR_SD`] per range) keeps a knot without data (in a
-//! cross-validation fold) identified — it is interpolated linearly — and is negligible
+//! cross-validation fold) identified — it is interpolated from the other knots, by the curve's
+//! own shape — and is negligible
 //! otherwise; `p_eff = tr(H⁻¹ H_data)` counts the parameters the data determine.
 //!
 //! ## Complexity
 //!
-//! The knots of each curve (`K = 2` … the number of studied levels, evenly spaced in rank),
+//! The knots of each curve (`K = 2` … the number of studied levels, evenly spaced in rank)
+//! and its shape (piecewise linear or, from 3 knots, a natural cubic spline),
 //! the size degree `D` (0, 1, 2) and the per-material flags are chosen by leave-one-setting-out
 //! cross-validation (all replicates of a setting left out together): the weighted PRESS
 //! `Σ_s W_s (ȳ_s − μ̂_{−s})²`, with the weights of a flexible reference fit shared by all
@@ -151,9 +154,9 @@ pub struct ModelFile {
 }
 
 const METHOD: &str = "Per (effect, param): value = A[material] · F_b(binder) · F_o(orientation) · F_s(scale); \
-F_b, F_o piecewise linear through knots at studied levels, 1 at the base; F_s = exp(Σ α_d ln^d(scale/base)). \
+F_b, F_o piecewise linear or natural cubic splines through knots at studied levels, 1 at the base; F_s = exp(Σ α_d ln^d(scale/base)). \
 Weighted least squares (Levenberg–Marquardt) with row variance std_error² + κ²·(value² + (0.1·A)²), κ by Paule–Mandel. \
-Knots, size degree and per-material curves chosen by leave-one-setting-out cross-validation. \
+Knots and shape of each curve, size degree and per-material curves chosen by leave-one-setting-out cross-validation. \
 90 % prediction interval: value ± t(0.95, n − p_eff) · sqrt(gᵀCg + (κ² + ρ²)·(value² + (0.1·A)²)), ρ the typical relative std_error.";
 
 impl ModelFile {
@@ -346,11 +349,13 @@ pub fn summary_lines(model: &ModelFile) -> Vec<String> {
                 per.push("size");
             }
             format!(
-                "{}.{}: knots binder {} / orientation {}, size degree {}, per material [{}]; R²w {:.3}, κ {:.3}, CV error {:.1} % (median {:.1} %)",
+                "{}.{}: knots binder {} ({}) / orientation {} ({}), size degree {}, per material [{}]; R²w {:.3}, κ {:.3}, CV error {:.1} % (median {:.1} %)",
                 m.effect,
                 m.param,
                 c.binder_knots,
+                c.binder_shape.describe(),
                 c.orientation_knots,
+                c.orientation_shape.describe(),
                 c.size_degree,
                 per.join(", "),
                 m.diagnostics.r2_weighted,

@@ -374,12 +374,13 @@ fn coefficients_of(st: &Structure, theta: &[f64], cov: &DMatrix<f64>) -> Coeffic
 fn form_text(st: &Structure) -> String {
     let b = match &st.binder {
         Some(c) => format!(
-            " · F_b{}(binder_entry_pct) [piecewise linear, {} knots, F_b({}) = 1]",
+            " · F_b{}(binder_entry_pct) [{}, {} knots, F_b({}) = 1]",
             if st.per_material_binder {
                 "[material]"
             } else {
                 ""
             },
+            c.shape.describe(),
             c.n_knots(),
             c.base
         ),
@@ -387,12 +388,13 @@ fn form_text(st: &Structure) -> String {
     };
     let o = match &st.orientation {
         Some(c) => format!(
-            " · F_o{}(orientation_deg) [piecewise linear, {} knots, F_o({}) = 1]",
+            " · F_o{}(orientation_deg) [{}, {} knots, F_o({}) = 1]",
             if st.per_material_orientation {
                 "[material]"
             } else {
                 ""
             },
+            c.shape.describe(),
             c.n_knots(),
             c.base
         ),

@@ -1,12 +1,12 @@
-//! The choice of a parameter's model complexity (knots per curve, size degree, per-material
-//! shapes) by leave-one-setting-out cross-validation: every candidate is scored by its
+//! The choice of a parameter's model complexity (knots and shape per curve, size degree,
+//! per-material shapes) by leave-one-setting-out cross-validation: every candidate is scored by its
 //! weighted PRESS with the weights of a flexible reference fit, and a coordinate search walks
 //! the choices until a sweep changes nothing (module doc of [`super`]).
 
 use indexmap::IndexMap;
 use serde::{Deserialize, Serialize};
 
-use super::curve::{choose_knots, KnotCurve};
+use super::curve::{choose_knots, CurveShape, KnotCurve};
 use super::design::{ParamData, Structure, MAX_KNOTS, MAX_SIZE_DEGREE};
 use super::solver::{fit_with_kappa, levenberg_marquardt, loso, weighted, Weighted};
 
@@ -23,10 +23,17 @@ pub struct Complexity {
     pub per_material_binder: bool,
     pub per_material_orientation: bool,
     pub per_material_size: bool,
+    /// Interpolant of the binder-entry curve (linear or natural cubic spline; linear in model
+    /// files written before the choice existed).
+    #[serde(default)]
+    pub binder_shape: CurveShape,
+    #[serde(default)]
+    pub orientation_shape: CurveShape,
 }
 
 impl Complexity {
-    /// Knots and flags: what ties are broken by (fewer is simpler).
+    /// Knots and flags: what ties are broken by (fewer is simpler). The shape costs nothing:
+    /// a spline has the knot values of the line.
     pub(super) fn cost(&self) -> usize {
         self.binder_knots
             + self.orientation_knots
@@ -44,17 +51,17 @@ pub(super) fn structure_for(
     levels: &[Vec<f64>; 3],
     c: &Complexity,
 ) -> Option<Structure> {
-    let curve = |k: usize, f: usize| -> Option<Option<KnotCurve>> {
+    let curve = |k: usize, shape: CurveShape, f: usize| -> Option<Option<KnotCurve>> {
         if k == 0 {
             return Some(None);
         }
         let knots = choose_knots(&levels[f], k);
-        KnotCurve::new(knots, base[f]).ok().map(Some)
+        KnotCurve::with_shape(knots, base[f], shape).ok().map(Some)
     };
     Some(Structure {
         materials: data.materials.clone(),
-        binder: curve(c.binder_knots, 0)?,
-        orientation: curve(c.orientation_knots, 1)?,
+        binder: curve(c.binder_knots, c.binder_shape, 0)?,
+        orientation: curve(c.orientation_knots, c.orientation_shape, 1)?,
         size_base: base[2],
         size_degree: c.size_degree,
         per_material_binder: c.per_material_binder,
@@ -138,7 +145,8 @@ impl Limits {
         }
     }
 
-    /// The flexible reference: all knots, a power law at most, shapes shared.
+    /// The flexible reference: all knots, piecewise linear, a power law at most, shapes
+    /// shared.
     fn reference(&self) -> Complexity {
         Complexity {
             binder_knots: self.knots[0],
@@ -147,22 +155,35 @@ impl Limits {
             per_material_binder: false,
             per_material_orientation: false,
             per_material_size: false,
+            binder_shape: CurveShape::Linear,
+            orientation_shape: CurveShape::Linear,
         }
     }
 
-    /// The options of dimension `dim` (binder knots, orientation knots, size degree), all
-    /// else as in `cur`.
+    /// The options of dimension `dim` (binder curve, orientation curve, size degree), all
+    /// else as in `cur`. A curve's options are its number of knots, piecewise linear, and the
+    /// natural cubic spline through a knot at every studied level (from 3 levels; with 2 it
+    /// is the same line). The spline is only the interpolant between the levels: its values
+    /// at the levels are fitted there as the line's are, so it changes the shape between
+    /// levels and nothing else. Fewer knots than levels stay the line's way to smooth.
     fn options(&self, dim: usize, cur: Complexity) -> Vec<Complexity> {
+        let curves = |max: usize| {
+            (2..=max)
+                .map(|k| (k, CurveShape::Linear))
+                .chain((max >= 3).then_some((max, CurveShape::Spline)))
+        };
         match dim {
-            0 if self.knots[0] >= 2 => (2..=self.knots[0])
-                .map(|k| Complexity {
+            0 if self.knots[0] >= 2 => curves(self.knots[0])
+                .map(|(k, s)| Complexity {
                     binder_knots: k,
+                    binder_shape: s,
                     ..cur
                 })
                 .collect(),
-            1 if self.knots[1] >= 2 => (2..=self.knots[1])
-                .map(|k| Complexity {
+            1 if self.knots[1] >= 2 => curves(self.knots[1])
+                .map(|(k, s)| Complexity {
                     orientation_knots: k,
+                    orientation_shape: s,
                     ..cur
                 })
                 .collect(),

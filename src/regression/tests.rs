@@ -1,6 +1,7 @@
 //! Oracle tests of the regression: studies generated from known trends ([`super::synth`]),
 //! predictions judged at settings the study does not contain.
 
+use super::curve::{CurveShape, KnotCurve};
 use super::model::RELATIVE_FLOOR;
 use super::synth::{generate, probe_settings, trends, Design, MATERIALS};
 use super::*;
@@ -113,15 +114,15 @@ fn planted_trends_are_predicted_at_unstudied_settings() {
     );
     assert!(med <= 0.06, "seed {seed}: median relative error {med}");
     if seed == 20_251 {
-        // the README's figures ("a median error of 1.5 % and a 90th percentile of 5.6 %,
+        // the README's figures ("a median error of 1.5 % and a 90th percentile of 5.4 %,
         // … cover the truth 98 % of the time") are this seed's
         assert!(
             (0.0135..=0.0165).contains(&med),
             "seed {seed}: median {med}, the README says 1.5 %"
         );
         assert!(
-            (0.052..=0.060).contains(&p90),
-            "seed {seed}: 90th percentile {p90}, the README says 5.6 %"
+            (0.050..=0.058).contains(&p90),
+            "seed {seed}: 90th percentile {p90}, the README says 5.4 %"
         );
         assert!(
             (0.97..=0.99).contains(&coverage),
@@ -150,9 +151,12 @@ fn interp(knots: &[(f64, f64)], x: f64) -> f64 {
 
 #[test]
 fn a_representable_truth_is_recovered_exactly_with_per_material_curves() {
-    // truth = A_m · (piecewise linear in binder, per material) · (piecewise linear in
-    // orientation, shared) · s^0.6, without noise: the model can represent it exactly, so the
-    // cross-validation must find per-material binder curves and the predictions must match
+    // truth = A_m · (per-material binder values at the levels) · (orientation values at the
+    // levels, shared) · s^0.6, without noise: the model can represent it exactly, so the
+    // cross-validation must find per-material binder curves and the predictions must match.
+    // Between the levels the truth is the chosen interpolant of those values: the data show
+    // the values at the levels only (the binder values lie on a parabola, so a natural
+    // spline through them is as fair a reading as the straight lines)
     let seed = 41;
     let design = Design::sample();
     let binder = [
@@ -182,7 +186,8 @@ fn a_representable_truth_is_recovered_exactly_with_per_material_curves() {
         })
         .collect();
     let amp = [0.3, 1.6];
-    let truth = |s: &Setting| {
+    // the data: values at the levels (the interpolant does not matter there)
+    let at_levels = |s: &Setting| {
         let m = MATERIALS.iter().position(|x| *x == s.material).unwrap();
         amp[m]
             * interp(&binder[m], s.binder_entry_pct)
@@ -205,7 +210,7 @@ fn a_representable_truth_is_recovered_exactly_with_per_material_curves() {
                     setting: setting.clone(),
                     effect: "curling".into(),
                     param: "h1".into(),
-                    value: truth(&setting),
+                    value: at_levels(&setting),
                     std_error: 1e-4 * amp[m],
                 });
             }
@@ -220,6 +225,30 @@ fn a_representable_truth_is_recovered_exactly_with_per_material_curves() {
     let pm = &model.models[0];
     assert!(pm.complexity.per_material_binder, "{:?}", pm.complexity);
     assert_eq!(pm.complexity.binder_knots, design.binder_levels.len());
+    // the planted values at the levels, joined by the shape the model chose
+    let joined = |points: &[(f64, f64)], base: f64, shape: CurveShape, x: f64| match shape {
+        CurveShape::Linear => interp(points, x),
+        CurveShape::Spline => {
+            let knots: Vec<f64> = points.iter().map(|p| p.0).collect();
+            let c = KnotCurve::with_shape(knots, base, shape).unwrap();
+            let v: Vec<f64> = points.iter().filter(|p| p.0 != base).map(|p| p.1).collect();
+            c.eval(&v, x)
+        }
+    };
+    eprintln!(
+        "binder {}, orientation {}",
+        pm.complexity.binder_shape.describe(),
+        pm.complexity.orientation_shape.describe()
+    );
+    let truth = |s: &Setting| {
+        let m = MATERIALS.iter().position(|x| *x == s.material).unwrap();
+        let b = pm.complexity.binder_shape;
+        let o = pm.complexity.orientation_shape;
+        amp[m]
+            * joined(&binder[m], 15.0, b, s.binder_entry_pct)
+            * joined(&orient, 0.0, o, s.orientation_deg)
+            * s.scale.powf(0.6)
+    };
     for s in probe_settings(200, seed) {
         let p = pm.predict(&s).unwrap();
         let t = truth(&s);
