@@ -1,7 +1,7 @@
 use super::*;
 use crate::composites::union_of_boxes;
 use crate::geometry::Cuboid;
-use crate::regression::curve::CurveShape;
+use crate::regression::curve::{CurveShape, KnotCurve};
 use crate::regression::synth::{generate, trends, Design, MATERIALS};
 use crate::regression::{regress, Setting};
 
@@ -361,6 +361,28 @@ fn off_study_errors_compound_from_the_one_factor_curves_and_the_gap_at_five_degr
             );
             assert!(share > 0.75, "{share}");
             worst = worst.max(err.abs());
+            if shape == CurveShape::Linear {
+                // what the natural spline through the same fitted level values would say
+                let group = if pm.complexity.per_material_orientation {
+                    material
+                } else {
+                    "all"
+                };
+                let pts = &pm.coefficients.orientation_curve[group];
+                let knots: Vec<f64> = pts.iter().map(|k| k[0]).collect();
+                let v: Vec<f64> = pts.iter().skip(1).map(|k| k[1]).collect();
+                let sp = KnotCurve::with_shape(knots, 0.0, CurveShape::Spline).unwrap();
+                let s = |deg: f64| p(0.0) * sp.eval(&v, deg);
+                let off = |deg: f64, v: f64| 100.0 * (v / truth(deg) - 1.0);
+                eprintln!(
+                    "  the spline through the same level values: 3° {:+.1} %, 10° {:+.1} % (the line {:+.1} %), lowest on 5–15° {:.4} vs {:.4} at 15°",
+                    off(3.0, s(3.0)),
+                    off(10.0, s(10.0)),
+                    off(10.0, p(10.0)),
+                    (0..=100).map(|i| s(5.0 + 0.1 * i as f64)).fold(f64::INFINITY, f64::min),
+                    p(15.0)
+                );
+            }
         }
     }
     eprintln!("worst at 3°: {:.1} %", 100.0 * worst);

@@ -14,9 +14,10 @@
 //!
 //! Both continue linearly beyond the end knots (for the spline with its end slope, so it stays
 //! C² there): a cubic is never extrapolated. Which shape a factor gets, like its number of
-//! knots, is chosen by cross-validation ([`super::selection`]); that is also the guard against
-//! a spline ringing between levels where the response turns sharply (an overshoot there
-//! predicts the left-out level badly, and the linear curve wins).
+//! knots, is chosen by cross-validation ([`super::selection`]; the spline only with a knot
+//! at every studied level, so that it changes the curve between the levels and not the
+//! values fitted at them); that is also the guard against a spline ringing between levels
+//! where the response turns sharply (an overshoot there predicts the left-out level badly).
 //!
 //! The normalisation `F(x₀) = 1` at the base level `x₀` is imposed by eliminating the knot
 //! `e` that carries the largest weight at `x₀`: `V_e = (1 − Σ_{k≠e} V_k H_k(x₀)) / H_e(x₀)`.

@@ -325,9 +325,12 @@ pub(super) fn select(
     if !score.is_finite() {
         return Err("no candidate model could be cross-validated".into());
     }
+    // only candidates that could be scored: an infinite PRESS would be written to MODEL.json
+    // as null, which does not read back
     let mut tried: Vec<Candidate> = scorer
         .cache
         .iter()
+        .filter(|(_, s)| s.is_finite())
         .map(|(c, s)| Candidate {
             complexity: *c,
             cv_press: *s,
