@@ -236,18 +236,19 @@ fn extrapolation_clamping_calibration_and_unknown_effects_are_reported() {
     assert!(e.contains("unknown material 'Gold'"), "{e}");
 }
 
-/// Why a recipe with all three factors off the study is not within 10 % of the trend, and
-/// why the abrupt loss of curl between 0° and 5° is not followed (README, "What `warpfit
-/// recipe` predicts"):
+/// How a recipe with all three factors off the study follows the trend, and why the abrupt
+/// loss of curl between 0° and 5° is not followed (README, "What `warpfit recipe`
+/// predicts"):
 ///
 /// - the model is a product `A · F_b · F_o · F_s` and so is the trend, with no interaction
 ///   (checked here to 1e-9): the error of a setting off on every factor is exactly the
 ///   product of the one-factor errors, `(1+e_b)(1+e_o)(1+e_s)/(1+e_0)² − 1`. Interaction
 ///   terms would fit nothing that is there (and the study has three mixed settings to fit
-///   them from); the compound error is that of the one-factor curves between their levels;
-/// - the study has no setting between 0° and 5°: `F_o` is a straight line there, while the
-///   trend has lost most of its drop by 3°. A hinge placed inside the gap would be placed
-///   from the oracle, not from the data.
+///   them from); the compound error is that of the one-factor curves between their levels,
+///   within 10 % since `F_o` of `trapezoid.b` is a natural spline;
+/// - the study has no setting between 0° and 5° (the next test): `F_o` is a straight line
+///   there, while the trend has lost most of its drop by 3°. A hinge placed inside the gap
+///   would be placed from the oracle, not from the data.
 #[test]
 fn off_study_errors_compound_from_the_one_factor_curves_and_the_gap_at_five_degrees_is_unseen() {
     let seed = 20_251;
@@ -321,10 +322,24 @@ fn off_study_errors_compound_from_the_one_factor_curves_and_the_gap_at_five_degr
     }
     eprintln!("worst compound: {}", worst.1);
     assert!(checked >= 8, "{checked}");
-    // every one-factor error within 10 %, their compound beyond it somewhere, within 15 %
+    // the compound too is within 10 % (it was 12.1 % while F_o was piecewise linear)
     eprintln!("worst compound: {:.2} %", 100.0 * worst.0);
     assert!(worst.0 <= 0.10, "{}", worst.1);
+}
 
+/// The gap at 5° of `off_study_errors_compound…`: the curl between 0° and 5°, and what the
+/// spline through the same fitted levels would do there.
+#[test]
+fn off_study_curl_between_0_and_5_degrees_is_the_line_and_a_spline_would_ring() {
+    let seed = 20_251;
+    let trends = trends();
+    let model = regress(&generate(&Design::sample(), &trends, seed)).unwrap();
+    let at = |material: &str, b: f64, o: f64, s: f64| Setting {
+        material: material.into(),
+        binder_entry_pct: b,
+        orientation_deg: o,
+        scale: s,
+    };
     // between 0° and 5° the curl model is the straight line through the two levels
     let mut worst: f64 = 0.0;
     for material in MATERIALS {
