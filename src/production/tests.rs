@@ -1,6 +1,7 @@
 use super::*;
 use crate::composites::union_of_boxes;
 use crate::geometry::Cuboid;
+use crate::regression::curve::{CurveShape, KnotCurve};
 use crate::regression::synth::{generate, trends, Design, MATERIALS};
 use crate::regression::{regress, Setting};
 
@@ -72,17 +73,19 @@ fn a_recipe_at_an_unstudied_setting_and_size_follows_the_planted_trend() {
     let model = regress(&generate(&Design::sample(), &trends, seed)).unwrap();
     let cad = parts();
     let mut checked = 0;
-    let mut worst: f64 = 0.0;
-    // binder entry or orientation off the study's levels, and every size: within 10 %;
-    // all three off at once (the product model's weak spot): within 15 %
-    for (material, b, o, limit) in [
-        ("PolyPor", 18.3, 0.0, 0.10),
-        ("PolyDens", 22.7, 0.0, 0.10),
-        ("PolyPor", 12.1, 0.0, 0.10),
-        ("PolyPor", 15.0, 37.0, 0.10),
-        ("PolyDens", 15.0, 62.0, 0.10),
-        ("PolyDens", 22.7, 37.0, 0.15),
-        ("PolyPor", 12.1, 52.0, 0.15),
+    // worst error with one factor off, and with all three off
+    let mut worst = [0.0f64; 2];
+    let mut worst_at = [String::new(), String::new()];
+    // binder entry or orientation off the study's levels, or all three at once, and every
+    // size: within 10 % (the issue's target)
+    for (material, b, o) in [
+        ("PolyPor", 18.3, 0.0),
+        ("PolyDens", 22.7, 0.0),
+        ("PolyPor", 12.1, 0.0),
+        ("PolyPor", 15.0, 37.0),
+        ("PolyDens", 15.0, 62.0),
+        ("PolyDens", 22.7, 37.0),
+        ("PolyPor", 12.1, 52.0),
     ] {
         let settings = Settings {
             material: material.into(),
@@ -133,17 +136,28 @@ fn a_recipe_at_an_unstudied_setting_and_size_follows_the_planted_trend() {
                     .unwrap();
                 let v = v.unwrap();
                 let err = (v - truth).abs() / truth.abs().max(0.1 * t.base[m].abs());
-                if limit == 0.10 {
-                    worst = worst.max(err);
+                let at = format!(
+                    "{} {}.{p} at {material} {b} % {o}° scale {scale:.3}: {v} vs trend {truth} ({:.1} %)",
+                    e.name.as_deref().unwrap_or(""),
+                    e.effect,
+                    100.0 * err
+                );
+                let all_off = usize::from(b != 15.0 && o != 0.0);
+                if err > worst[all_off] {
+                    worst[all_off] = err;
+                    worst_at[all_off] = at.clone();
                 }
-                assert!(err <= limit, "seed {seed}: {} {}.{p} at {material} {b} % {o}° scale {scale:.3}: {v} vs trend {truth} ({:.1} %)", e.name.as_deref().unwrap_or(""), e.effect, 100.0 * err);
+                assert!(err <= 0.10, "seed {seed}: {at}");
                 let iv = e.extra["interval_90"][p].as_array().unwrap();
                 assert!(iv[0].as_f64().unwrap() <= v && v <= iv[1].as_f64().unwrap());
                 checked += 1;
             }
         }
     }
-    eprintln!("{checked} parameters; worst with one factor and the size off the study: {:.1} % from the trend", 100.0 * worst);
+    eprintln!(
+        "{checked} parameters; worst with one factor and the size off the study: {}; with all three off: {}",
+        worst_at[0], worst_at[1]
+    );
     assert!(checked >= 30, "{checked}");
 }
 
@@ -222,18 +236,19 @@ fn extrapolation_clamping_calibration_and_unknown_effects_are_reported() {
     assert!(e.contains("unknown material 'Gold'"), "{e}");
 }
 
-/// Why a recipe with all three factors off the study is not within 10 % of the trend, and
-/// why the abrupt loss of curl between 0° and 5° is not followed (README, "What `warpfit
-/// recipe` predicts"):
+/// How a recipe with all three factors off the study follows the trend, and why the abrupt
+/// loss of curl between 0° and 5° is not followed (README, "What `warpfit recipe`
+/// predicts"):
 ///
 /// - the model is a product `A · F_b · F_o · F_s` and so is the trend, with no interaction
 ///   (checked here to 1e-9): the error of a setting off on every factor is exactly the
 ///   product of the one-factor errors, `(1+e_b)(1+e_o)(1+e_s)/(1+e_0)² − 1`. Interaction
 ///   terms would fit nothing that is there (and the study has three mixed settings to fit
-///   them from); the compound error is that of the one-factor curves between their levels;
-/// - the study has no setting between 0° and 5°: `F_o` is a straight line there, while the
-///   trend has lost most of its drop by 3°. A hinge placed inside the gap would be placed
-///   from the oracle, not from the data.
+///   them from); the compound error is that of the one-factor curves between their levels,
+///   within 10 % since `F_o` of `trapezoid.b` is a natural spline;
+/// - the study has no setting between 0° and 5° (the next test): `F_o` is a straight line
+///   there, while the trend has lost most of its drop by 3°. A hinge placed inside the gap
+///   would be placed from the oracle, not from the data.
 #[test]
 fn off_study_errors_compound_from_the_one_factor_curves_and_the_gap_at_five_degrees_is_unseen() {
     let seed = 20_251;
@@ -307,9 +322,24 @@ fn off_study_errors_compound_from_the_one_factor_curves_and_the_gap_at_five_degr
     }
     eprintln!("worst compound: {}", worst.1);
     assert!(checked >= 8, "{checked}");
-    // every one-factor error within 10 %, their compound beyond it somewhere, within 15 %
-    assert!(worst.0 > 0.10 && worst.0 <= 0.15, "{}", worst.1);
+    // the compound too is within 10 % (it was 12.1 % while F_o was piecewise linear)
+    eprintln!("worst compound: {:.2} %", 100.0 * worst.0);
+    assert!(worst.0 <= 0.10, "{}", worst.1);
+}
 
+/// The gap at 5° of `off_study_errors_compound…`: the curl between 0° and 5°, and what the
+/// spline through the same fitted levels would do there.
+#[test]
+fn off_study_curl_between_0_and_5_degrees_is_the_line_and_a_spline_would_ring() {
+    let seed = 20_251;
+    let trends = trends();
+    let model = regress(&generate(&Design::sample(), &trends, seed)).unwrap();
+    let at = |material: &str, b: f64, o: f64, s: f64| Setting {
+        material: material.into(),
+        binder_entry_pct: b,
+        orientation_deg: o,
+        scale: s,
+    };
     // between 0° and 5° the curl model is the straight line through the two levels
     let mut worst: f64 = 0.0;
     for material in MATERIALS {
@@ -326,23 +356,51 @@ fn off_study_errors_compound_from_the_one_factor_curves_and_the_gap_at_five_degr
             let o = |deg: f64| at(material, 15.0, deg, 1.0);
             let p = |deg: f64| pm.predict(&o(deg)).unwrap().value;
             let line = 0.4 * p(0.0) + 0.6 * p(5.0);
-            assert!(
-                (p(3.0) - line).abs() < 1e-9 * line.abs(),
-                "{} vs {line}",
-                p(3.0)
-            );
+            let shape = pm.complexity.orientation_shape;
+            if shape == CurveShape::Linear {
+                assert!(
+                    (p(3.0) - line).abs() < 1e-9 * line.abs(),
+                    "{} vs {line}",
+                    p(3.0)
+                );
+            }
             let truth = |deg: f64| t.value(&o(deg)).unwrap();
             let share = (truth(0.0) - truth(3.0)) / (truth(0.0) - truth(5.0));
             let err = p(3.0) / truth(3.0) - 1.0;
             eprintln!(
-                "curling.{param} at {material} 15 % 3°: the trend has lost {:.0} % of its 0–5° drop, the line 60 %: {:+.1} % off",
+                "curling.{param} at {material} 15 % 3°: the trend has lost {:.0} % of its 0–5° drop, the model ({}) {:.0} %: {:+.1} % off",
                 100.0 * share,
+                shape.describe(),
+                100.0 * (p(0.0) - p(3.0)) / (p(0.0) - p(5.0)),
                 100.0 * err
             );
             assert!(share > 0.75, "{share}");
             worst = worst.max(err.abs());
+            if shape == CurveShape::Linear {
+                // what the natural spline through the same fitted level values would say
+                let group = if pm.complexity.per_material_orientation {
+                    material
+                } else {
+                    "all"
+                };
+                let pts = &pm.coefficients.orientation_curve[group];
+                let knots: Vec<f64> = pts.iter().map(|k| k[0]).collect();
+                let v: Vec<f64> = pts.iter().skip(1).map(|k| k[1]).collect();
+                let sp = KnotCurve::with_shape(knots, 0.0, CurveShape::Spline).unwrap();
+                let s = |deg: f64| p(0.0) * sp.eval(&v, deg);
+                let off = |deg: f64, v: f64| 100.0 * (v / truth(deg) - 1.0);
+                eprintln!(
+                    "  the spline through the same level values: 3° {:+.1} %, 10° {:+.1} % (the line {:+.1} %), lowest on 5–15° {:.4} vs {:.4} at 15°",
+                    off(3.0, s(3.0)),
+                    off(10.0, s(10.0)),
+                    off(10.0, p(10.0)),
+                    (0..=100).map(|i| s(5.0 + 0.1 * i as f64)).fold(f64::INFINITY, f64::min),
+                    p(15.0)
+                );
+            }
         }
     }
+    eprintln!("worst at 3°: {:.1} %", 100.0 * worst);
     // README: "`h1` … up to 11.4 % (PolyDens)"
     assert!((0.105..=0.125).contains(&worst), "{worst}");
 }
