@@ -356,6 +356,12 @@ pub fn find_tables(
             for &i in &members {
                 open[i] = false;
             }
+            // too few cells to be judged a table (`surrounds` needs as many beside it); each
+            // judgement reads every cell, so a scene of isolated cells (a scan 25× too
+            // large, in the CAD's cells) would otherwise cost cells² here
+            if members.len() < MIN_TABLE_CELLS {
+                continue;
+            }
             let puv: Vec<[f64; 2]> = patch.iter().map(|&k| uv[k]).collect();
             let candidate = Candidate {
                 n,
@@ -510,13 +516,16 @@ impl Candidate {
                 inside += usize::from(self.footprint.in_hole(p));
             }
         }
-        near >= 30 && inside as f64 >= MIN_IN_HOLES * near as f64
+        near >= MIN_TABLE_CELLS && inside as f64 >= MIN_IN_HOLES * near as f64
     }
 }
 
 /// Share of the rest beside a patch that must lie in its holes for a patch that could be a
 /// face of the part to be the table.
 const MIN_IN_HOLES: f64 = 0.5;
+
+/// Fewest cells a table patch has, and fewest beside a patch for its holes to be judged.
+const MIN_TABLE_CELLS: usize = 30;
 
 #[cfg(test)]
 mod tests {
