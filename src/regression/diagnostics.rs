@@ -18,8 +18,10 @@ pub struct MixedCheck {
     pub orientation_deg: f64,
     pub scale: f64,
     pub mean: f64,
+    #[serde(with = "super::undefined")]
     pub cv_prediction: f64,
     /// `(mean − prediction) / σ`, σ from the replicate weights.
+    #[serde(with = "super::undefined")]
     pub standardized: f64,
 }
 
@@ -38,14 +40,18 @@ pub struct Diagnostics {
     /// RMS of the row residuals `y − μ̂`, in the parameter's unit.
     pub residual_rms: f64,
     /// `1 − Σ w r² / Σ w (y − ȳ_w)²` with the final weights.
+    #[serde(with = "super::undefined")]
     pub r2_weighted: f64,
     /// `1 − Σ r² / Σ (y − ȳ)²`.
+    #[serde(with = "super::undefined")]
     pub r2: f64,
     /// Pooled relative standard deviation of the replicates (pure error), if any.
     pub replicate_sd_relative: Option<f64>,
     /// RMS and median of the leave-one-setting-out errors of the setting means, relative to
     /// `max(|mean|, 0.1 |A_m|)`.
+    #[serde(with = "super::undefined")]
     pub cv_error_rms_relative: f64,
+    #[serde(with = "super::undefined")]
     pub cv_error_median_relative: f64,
     pub cv_folds: usize,
     pub stop: Stop,

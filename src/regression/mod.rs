@@ -85,6 +85,7 @@ pub mod synth;
 pub mod table;
 #[cfg(test)]
 mod tests;
+mod undefined;
 
 use std::path::{Path, PathBuf};
 
