@@ -136,7 +136,17 @@ pub(super) fn fit_nets(
             debug_round(eng, n_effects, rounds, scale, &solved);
         }
         last = Some(solved);
-        let moved = largest_move(&eng.effects[..n_effects], &before);
+        let moved = eng.effects[..n_effects]
+            .iter()
+            .zip(&before)
+            .flat_map(|(e, b)| {
+                e.params()
+                    .iter()
+                    .zip(b)
+                    .zip(e.effect().params())
+                    .map(|((x, y), spec)| (x - y).abs() / tolerance(spec.kind))
+            })
+            .fold(0.0, f64::max);
         if rounds > 1 && moved < 0.1 {
             break;
         }
@@ -206,19 +216,4 @@ fn debug_round(eng: &Engine, n_effects: usize, rounds: usize, scale: f64, solved
         cs.sigma,
         params.join(" ")
     );
-}
-
-/// The largest move of an effect parameter from `before`, in units of its fit tolerance.
-fn largest_move(effects: &[EffectInstance], before: &[Vec<f64>]) -> f64 {
-    effects
-        .iter()
-        .zip(before)
-        .flat_map(|(e, b)| {
-            e.params()
-                .iter()
-                .zip(b)
-                .zip(e.effect().params())
-                .map(|((x, y), spec)| (x - y).abs() / tolerance(spec.kind))
-        })
-        .fold(0.0, f64::max)
 }
