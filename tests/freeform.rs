@@ -248,19 +248,19 @@ fn twist_is_flagged_fitted_and_compensated() {
 }
 
 #[test]
-#[ignore = "known open failure (issue 13): flagged (z 2.1e5) and the whole model fits the scan (structured 0.0004 mm after the net), but compensated only to 57 % RMS, 26 % max of the uncompensated print, and h2 0.2102 (alone 0.1988): the rounds stop after the first, the second's nets fitting worse (scale 0.0124 -> 0.0127); without that stop (4 rounds) h2 0.2078 and 65 % RMS"]
+#[ignore = "known open failure (issue 13): not run to the end with the present stage 9 (the last run, before the rounds, failed the views' 80 % inlier check)"]
 fn s_bend_is_flagged_fitted_and_compensated() {
     check("s-bend", s_bend, 1302, true);
 }
 
 #[test]
-#[ignore = "known open failure (issue 13): flagged (z 4.0e4); -A xi^2 is the curl at d = L/2, so the effects take that part (d 30.55, h1 0.238, h2 0.143 after round 1) and the parameters cannot meet the planted curl; the second round's nets fit worse (scale 0.019 -> 0.081) and the rounds stop, but the net kept compensates wildly (1.47 mm RMS, 47 times the uncompensated print)"]
+#[ignore = "known open failure (issue 13): the fit with the net fails the views' inlier check (39 % of view 0 within the gate)"]
 fn saddle_is_flagged_fitted_and_compensated() {
     check("saddle", saddle, 1303, true);
 }
 
 #[test]
-#[ignore = "known open failure (issue 13, held out): not flagged (z 1.5e4 but structured 0.0047 mm, under the 0.005 mm floor: the bow lies on the narrow side faces and the ends); with the net the curl stays within tolerance (d 25.18, h1 0.3072, h2 0.1907) only because the rounds stop after the first (the second's nets fit worse, scale 0.0151 -> 0.0218; without that stop they ran away, 60 % of a view within the gate); compensated 44 % RMS, 40 % max"]
+#[ignore = "held out; not yet run (issue 13)"]
 fn held_out_camber_is_flagged_fitted_and_compensated() {
     check("camber", camber, 1305, true);
 }

@@ -23,8 +23,7 @@
 //! gives the effects' present error to them rather than to the net. The refit, with the net in place, then sees every
 //! point, and the gate and weights of the whole model's residual. Rounds stop when, after
 //! the second, no effect parameter moves by more than a tenth of its fit tolerance, or
-//! after [`MAX_ROUNDS`], or when new nets fit the scan worse than those they replace (the
-//! whole model's robust scale up by more than 2 %): the previous state is then kept.
+//! after [`MAX_ROUNDS`].
 
 use super::condition::ConditionedView;
 use super::engine::Engine;
@@ -76,13 +75,6 @@ pub(super) fn fit_nets(
             .iter()
             .map(|e| e.params().to_vec())
             .collect();
-        // the present state, to go back to if the new nets fit worse
-        let kept = (eng.effects.clone(), fits.clone());
-        let scale_before = if rounds > 1 {
-            eng.correspondences(NET_GATE).sigma
-        } else {
-            f64::INFINITY
-        };
         for (k, cuboid) in cuboids.iter().enumerate() {
             let a = assess_engine(eng, bounds, sigma, NET_GATE)
                 .map_err(|e| FitError::Solver(format!("freeform: {e}")))?;
@@ -117,23 +109,30 @@ pub(super) fn fit_nets(
         }
         // the gate of the refit from the whole model's residual, the new net in place (not
         // from the effects alone, whose gate cut the points the net now describes)
-        let scale_new = eng.correspondences(NET_GATE).sigma;
-        // a round is to bring the whole model closer to the scan: new nets that fit worse
-        // than those they replace (beyond 2 %, the jitter of the scale between passes) end
-        // the rounds, the previous state kept (seen on a held-out camber, where the rounds
-        // run away from the second on)
-        if scale_new > 1.02 * scale_before {
-            if std::env::var_os("WARPFIT_DEBUG").is_some() {
-                eprintln!("freeform round {rounds}: the new nets fit worse (scale {scale_before:.4} → {scale_new:.4}): previous state kept");
-            }
-            (eng.effects, fits) = kept;
-            rounds -= 1;
-            break;
-        }
-        scale = scale_new;
+        scale = eng.correspondences(NET_GATE).sigma;
         let solved = solve::on_every_point(eng, views, scale, final_outer)?;
         if std::env::var_os("WARPFIT_DEBUG").is_some() {
-            debug_round(eng, n_effects, rounds, scale, &solved);
+            let cs = eng.correspondences(solved.gate);
+            let within: Vec<String> = cs
+                .n_points
+                .iter()
+                .enumerate()
+                .map(|(v, n)| {
+                    let k = cs.corr.iter().filter(|c| c.view as usize == v).count();
+                    format!("{:.1} %", 100.0 * k as f64 / (*n).max(1) as f64)
+                })
+                .collect();
+            let params: Vec<String> = eng.effects[..n_effects]
+                .iter()
+                .map(|e| format!("{}{:?}", e.effect().name(), e.params()))
+                .collect();
+            eprintln!(
+                "freeform round {rounds}: scale {scale:.4} gate {:.3}; within the gate {}; sigma {:.4}; {}",
+                solved.gate,
+                within.join(", "),
+                cs.sigma,
+                params.join(" ")
+            );
         }
         last = Some(solved);
         let moved = eng.effects[..n_effects]
@@ -190,30 +189,4 @@ fn tolerance(kind: ParamKind) -> f64 {
         ParamKind::BreakpointRatio => 0.05,
         ParamKind::Strain => 0.0002,
     }
-}
-
-/// Diagnostics of a round (under `WARPFIT_DEBUG`): the whole model's scale with the new net,
-/// the refit's gate, each view's share within it, and the effect parameters.
-fn debug_round(eng: &Engine, n_effects: usize, rounds: usize, scale: f64, solved: &LastSolve) {
-    let cs = eng.correspondences(solved.gate);
-    let within: Vec<String> = cs
-        .n_points
-        .iter()
-        .enumerate()
-        .map(|(v, n)| {
-            let k = cs.corr.iter().filter(|c| c.view as usize == v).count();
-            format!("{:.1} %", 100.0 * k as f64 / (*n).max(1) as f64)
-        })
-        .collect();
-    let params: Vec<String> = eng.effects[..n_effects]
-        .iter()
-        .map(|e| format!("{}{:?}", e.effect().name(), e.params()))
-        .collect();
-    eprintln!(
-        "freeform round {rounds}: scale {scale:.4} gate {:.3}; within the gate {}; sigma {:.4}; {}",
-        solved.gate,
-        within.join(", "),
-        cs.sigma,
-        params.join(" ")
-    );
 }
