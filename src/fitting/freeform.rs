@@ -5,7 +5,7 @@
 //! A round fits the net afresh to what the effects alone leave at their present values
 //! (the residual of the whole model plus the present net's prediction), jointly with a
 //! linearised step of the effects and poses, its prediction orthogonal to every effect
-//! parameter's and the rigid directions over the part's nominal surface (by area), with
+//! parameter's and pose's direction in the unweighted metric of the scanned points, with
 //! Huber weights from the residual of the whole model; then it refits the effects and poses
 //! on every point with the net in place as a fixed field, within a gate set from the whole
 //! model's residual (the new net in place).
@@ -15,12 +15,9 @@
 //! gate and the robust weights cut the points where that field is large (a twisted bar's
 //! corners, up one side and down the other), and the fit settles where the points it keeps
 //! agree with it. A net fitted orthogonal to the effects in that biased metric would hold
-//! the leak, and refitting the effects against it would keep them where they are; so would
-//! the scanned points unweighted, which sample the part unevenly (on the twisted bar of
-//! `tests/freeform.rs` the planted twist, orthogonal to the curl over the whole surface,
-//! projects on the scanned points onto the curl's `d` by −1.0 mm and `h2` by −0.030 mm).
-//! Hence the metric of the nominal surface for the constraint, and the joint step, which
-//! gives the effects' present error to them rather than to the net. The refit, with the net in place, then sees every
+//! the leak, and refitting the effects against it would keep them where they are; hence the
+//! unweighted metric of the constraint, and the joint step, which gives the effects' present
+//! error to them rather than to the net. The refit, with the net in place, then sees every
 //! point, and the gate and weights of the whole model's residual. Rounds stop when, after
 //! the second, no effect parameter moves by more than a tenth of its fit tolerance, or
 //! after [`MAX_ROUNDS`].
@@ -31,7 +28,7 @@ use super::lack_of_fit::assess_engine;
 use super::solve::{self, LastSolve};
 use super::FitError;
 use crate::effects::{EffectInstance, ParamKind};
-use crate::freeform::{fit_freeform, FreeformFit, Surface};
+use crate::freeform::{fit_freeform, FreeformFit};
 use crate::geometry::Cuboid;
 use crate::lack_of_fit::AfterRecord;
 
@@ -59,7 +56,6 @@ pub(super) fn fit_nets(
     eng: &mut Engine,
     views: &[ConditionedView],
     bounds: &Cuboid,
-    surface: &Surface,
     cuboids: &[Cuboid],
     sigma: f64,
     final_outer: usize,
@@ -87,7 +83,6 @@ pub(super) fn fit_nets(
                 eng.views.len(),
                 eng.pivot,
                 present.as_ref(),
-                surface,
             )
             .map_err(|e| FitError::Solver(e.to_string()))?;
             let merged = match &fits[k] {

@@ -14,25 +14,24 @@
 //! already owns — each effect parameter's `n · ∂u/∂θ` and the 6 rigid directions of each
 //! view — is in the fit as a linearised nuisance step, solved jointly with the net
 //! ([`normal_equations::profile`]), so what the effects can still describe goes to them; and
-//! the net's prediction is constrained to be orthogonal to all of them over the part's
-//! nominal surface, by area ([`Surface`], [`normal_equations::constrain`], a null-space
-//! solve), so the split between effects and net is a property of the field on the part,
-//! not of where and how densely the views sampled it nor of the fit's robust weights. What
-//! the effects can describe stays theirs; the net takes only the rest.
+//! the net's prediction is constrained to be orthogonal to all of them on the scanned
+//! points in the unweighted metric ([`normal_equations::constrain`], a null-space solve), so
+//! the split between effects and net is a property of the field on the surface, not of the
+//! fit's robust weights. What the effects can describe stays theirs; the net takes only the
+//! rest.
 
 pub mod gcv;
 pub mod normal_equations;
 pub mod penalty;
 
-use nalgebra::{DMatrix, DVector};
+use nalgebra::DVector;
 
 use crate::effects::{EffectInstance, Frame, Freeform, DEFAULT_MARGIN};
 use crate::error::ModelError;
 use crate::ffd::{DisplacementField, Ffd};
 use crate::geometry::{Cuboid, Point3, Vector3};
 use crate::lack_of_fit::noise::face_of;
-use crate::lack_of_fit::{Assessment, ResidualPoint};
-use crate::mesh::TriMesh;
+use crate::lack_of_fit::Assessment;
 pub use gcv::GcvError;
 use normal_equations::{accumulate, constrain, profile, Nuisance};
 
@@ -76,7 +75,6 @@ pub fn fit_freeform(
     n_views: usize,
     pivot: Point3,
     present: Option<&EffectInstance>,
-    surface: &Surface,
 ) -> Result<FreeformFit, FreeformError> {
     let lattice = EffectInstance::new(&Freeform, *region, vec![])?;
     let net = lattice.ffd();
@@ -112,8 +110,7 @@ pub fn fit_freeform(
     };
     let ne = accumulate(net, &a.points, &values, &weights, &nuisance);
     let (kp, bp, rrp) = profile(&ne);
-    let cons = surface.constraint(net, region, &parametric, pivot);
-    let (z, k, b) = constrain(&cons, &kp, &bp);
+    let (z, k, b) = constrain(&ne, &kp, &bp);
     let ext = region.extent();
     let counts = net.counts();
     let h: [f64; 3] = std::array::from_fn(|i| ext[i] / (counts[i] as f64 - 1.0).max(1.0));
@@ -123,9 +120,6 @@ pub fn fit_freeform(
     let rz = (&rz + rz.transpose()) * 0.5;
     let mut sol = gcv::solve(&k, &b, rrp, &rz, ne.n)?;
     sol.coefficients = &z * &sol.coefficients;
-    if std::env::var_os("WARPFIT_DEBUG").is_some() {
-        debug_split(&ne, &sol.coefficients, 6 * n_views);
-    }
     let displacements: Vec<Vector3> = (0..net.control_point_count())
         .map(|j| {
             Vector3::new(
@@ -197,78 +191,6 @@ impl FreeformFit {
     }
 }
 
-/// Diagnostics: the joint step of the effect parameters with the net `c` in place,
-/// `δ = (GᵀWG)⁺(GᵀWr − Cᵀc)`; `skip`: the rigid columns.
-fn debug_split(ne: &normal_equations::NormalEquations, c: &DVector<f64>, skip: usize) {
-    let delta: Vec<f64> =
-        ne.g.clone()
-            .pseudo_inverse(1e-12 * ne.g.amax())
-            .map(|p| p * (&ne.gr - ne.c.transpose() * c))
-            .map(|v| v.iter().skip(skip).copied().collect())
-            .unwrap_or_default();
-    eprintln!("freeform net: joint step of the effects {delta:?}");
-}
-
-/// Samples of the part's nominal surface (CAD frame): triangle centroids of the CAD
-/// refined to edges of [`SURFACE_EDGE`] mm, with their nominal normals and areas. The
-/// metric in which the net is kept apart from the effects and the pose.
-#[derive(Clone, Debug, Default)]
-pub struct Surface {
-    pub points: Vec<ResidualPoint>,
-    pub areas: Vec<f64>,
-}
-
-/// Edge length of the surface samples, mm: a few per control-point spacing (10–20 mm).
-pub const SURFACE_EDGE: f64 = 2.0;
-
-impl Surface {
-    pub fn of(cad: &TriMesh) -> Surface {
-        let fine = cad.refined_uniform(SURFACE_EDGE);
-        let mut out = Surface::default();
-        for t in 0..fine.triangles().len() {
-            let [a, b, c] = fine.triangle(t);
-            let x = Point3::from((a.coords + b.coords + c.coords) / 3.0);
-            let n = fine.normal(t);
-            out.points.push(ResidualPoint {
-                view: 0,
-                q: x,
-                foot: x,
-                face_normal: n,
-                normal: n,
-                deviation: 0.0,
-                residual: 0.0,
-            });
-            out.areas.push(fine.area(t));
-        }
-        out
-    }
-
-    /// `Aᵀ S G` over the samples within `region` (grown by the instance's margin), `S` their
-    /// areas, `G` the effects' parameter rates and the 6 rigid directions (as of one view).
-    fn constraint(
-        &self,
-        net: &Ffd,
-        region: &Cuboid,
-        effects: &[EffectInstance],
-        pivot: Point3,
-    ) -> DMatrix<f64> {
-        let inside = region.grown(DEFAULT_MARGIN);
-        let areas: Vec<f64> = self
-            .points
-            .iter()
-            .zip(&self.areas)
-            .map(|(p, a)| if inside.contains(&p.foot) { *a } else { 0.0 })
-            .collect();
-        let zeros = vec![0.0; areas.len()];
-        let nuisance = Nuisance {
-            effects,
-            n_views: 1,
-            pivot,
-        };
-        accumulate(net, &self.points, &zeros, &areas, &nuisance).c
-    }
-}
-
 /// The median of `|v|` (0 for no values).
 fn median_abs(v: impl Iterator<Item = f64>) -> f64 {
     let mut a: Vec<f64> = v.map(f64::abs).filter(|x| x.is_finite()).collect();
@@ -277,39 +199,4 @@ fn median_abs(v: impl Iterator<Item = f64>) -> f64 {
     }
     let k = a.len() / 2;
     *a.select_nth_unstable_by(k, f64::total_cmp).1
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// The surface samples of a box integrate by area: the box's area, a zero flux of a
-    /// constant field (closed surface), and `∫ (n·(0, 0, x − xc))² dA = 2 w L³/12` over the
-    /// top and bottom (centroid quadrature of a quadratic on 2 mm triangles: within 10⁻³).
-    #[test]
-    fn surface_samples_integrate_over_the_part() {
-        let c = Cuboid {
-            min: [0.0, 0.0, 0.0],
-            max: [95.0, 20.0, 8.0],
-        };
-        let s = Surface::of(&TriMesh::cuboid(&c));
-        let area: f64 = s.areas.iter().sum();
-        let want = 2.0 * (95.0 * 20.0 + 95.0 * 8.0 + 20.0 * 8.0);
-        assert!((area - want).abs() < 1e-9 * want, "{area} vs {want}");
-        let flux: Vector3 = s
-            .points
-            .iter()
-            .zip(&s.areas)
-            .map(|(p, a)| p.normal * *a)
-            .sum();
-        assert!(flux.norm() < 1e-9 * want, "{flux}");
-        let m2: f64 = s
-            .points
-            .iter()
-            .zip(&s.areas)
-            .map(|(p, a)| a * (p.normal.z * (p.foot.x - 47.5)).powi(2))
-            .sum();
-        let want = 2.0 * 20.0 * 95.0_f64.powi(3) / 12.0;
-        assert!((m2 - want).abs() < 1e-3 * want, "{m2} vs {want}");
-    }
 }

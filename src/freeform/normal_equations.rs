@@ -12,12 +12,12 @@
 //! poses): `min ‖r − Gδ − Ac‖²_W + λ cᵀRc`; eliminating `δ` ([`profile`]) leaves the net's
 //! equations with the nuisance's weighted least-squares part taken out, so whatever the
 //! effects can still describe in `r` (their error at the present values) goes to `δ`, not to
-//! the net. Which net is the net is then fixed by a constraint in the metric of the part's
-//! nominal surface ([`constrain`]): its prediction is orthogonal to every nuisance direction
-//! integrated over the surface by area, not over the scanned points with the fit's robust
-//! weights, which are those of a fit (the points a biased fit cuts where an out-of-family
-//! field is large) and of a scanner (where it saw the part, how densely), and would make the
-//! split between the effects and the net depend on both.
+//! the net. Which net is the net is then fixed by a constraint in the *unweighted* metric
+//! on all the points ([`constrain`], `Cᵤᵀ c = 0`, `Cᵤ = AᵀG`): its prediction is orthogonal
+//! to every nuisance direction on the scanned surface as such, not in the metric of the
+//! robust weights, which are those of a fit (the points a biased fit cuts where an
+//! out-of-family field is large) and would make the split between the effects and the net
+//! depend on where the fit stands.
 
 use nalgebra::{DMatrix, DVector};
 use rayon::prelude::*;
@@ -35,6 +35,8 @@ const CHUNKS: usize = 8;
 pub struct NormalEquations {
     pub k: DMatrix<f64>,
     pub c: DMatrix<f64>,
+    /// `AᵀG` unweighted (every point of positive weight counts once).
+    pub cu: DMatrix<f64>,
     pub g: DMatrix<f64>,
     pub b: DVector<f64>,
     pub gr: DVector<f64>,
@@ -98,6 +100,7 @@ pub fn accumulate(
             let mut s = NormalEquations {
                 k: DMatrix::zeros(dim, dim),
                 c: DMatrix::zeros(dim, p),
+                cu: DMatrix::zeros(dim, p),
                 g: DMatrix::zeros(p, p),
                 b: DVector::zeros(dim),
                 gr: DVector::zeros(p),
@@ -134,6 +137,7 @@ pub fn accumulate(
                     }
                     for (m, gm) in g.iter().enumerate() {
                         s.c[(ia, m)] += wa * gm;
+                        s.cu[(ia, m)] += va * gm;
                     }
                     s.b[ia] += wa * r;
                 }
@@ -156,6 +160,7 @@ pub fn accumulate(
     for s in it {
         total.k += s.k;
         total.c += s.c;
+        total.cu += s.cu;
         total.g += s.g;
         total.b += s.b;
         total.gr += s.gr;
@@ -202,23 +207,22 @@ pub fn profile(ne: &NormalEquations) -> (DMatrix<f64>, DVector<f64>, f64) {
     (k, b, rr.max(0.0))
 }
 
-/// The net restricted to predictions orthogonal to every nuisance direction in the metric
-/// of `cons` (`Aᵀ S G`, summed over the samples of the part's surface with their areas as
-/// `S`, [`super::Surface`]): the constraint `consᵀ c = 0` by the null-space method. Returns
-/// `Z` (an orthonormal basis of the null space of `consᵀ`, from the eigenvectors of
-/// `cons consᵀ` whose eigenvalues are below `10⁻¹⁰` of the largest; directions no sample
-/// informs drop out), `Zᵀ K Z` and `Zᵀ b` for the given `k`, `b` (those of [`profile`]).
-/// The net is then `c = Z y`.
+/// The net restricted to predictions orthogonal to every nuisance direction in the
+/// unweighted metric: the constraint `Cᵤᵀ c = 0` (`Cᵤ = AᵀG`, i.e. `Gᵀ(A c) = 0` summed over
+/// the points) by the null-space method. Returns `Z` (an orthonormal basis of the null
+/// space of `Cᵤᵀ`, from the eigenvectors of `Cᵤ Cᵤᵀ` whose eigenvalues are below `10⁻¹⁰` of
+/// the largest; directions no point informs drop out of `Cᵤ`), `Zᵀ K Z` and `Zᵀ b` for the
+/// given `k`, `b` (those of [`profile`]). The net is then `c = Z y`.
 pub fn constrain(
-    cons: &DMatrix<f64>,
+    ne: &NormalEquations,
     k: &DMatrix<f64>,
     b: &DVector<f64>,
 ) -> (DMatrix<f64>, DMatrix<f64>, DVector<f64>) {
     let dim = k.nrows();
-    if cons.ncols() == 0 {
+    if ne.cu.ncols() == 0 {
         return (DMatrix::identity(dim, dim), k.clone(), b.clone());
     }
-    let cct = cons * cons.transpose();
+    let cct = &ne.cu * ne.cu.transpose();
     let eig = nalgebra::SymmetricEigen::new(cct);
     let top = eig.eigenvalues.iter().copied().fold(0.0, f64::max);
     let keep: Vec<usize> = (0..dim)
@@ -272,6 +276,7 @@ mod tests {
         NormalEquations {
             k: a.transpose() * &wm * a,
             c: a.transpose() * &wm * g,
+            cu: a.transpose() * g,
             g: g.transpose() * &wm * g,
             b: a.transpose() * &wm * r,
             gr: g.transpose() * &wm * r,
@@ -307,14 +312,14 @@ mod tests {
     }
 
     /// The constraint's basis spans the nets whose prediction is orthogonal to every
-    /// nuisance direction in the constraint's metric (here unweighted: `Gᵀ A Z = 0`),
-    /// orthonormal, of dimension `d − p`; and the reduced sums are `Zᵀ K Z`, `Zᵀ b`.
+    /// nuisance direction unweighted (`Gᵀ A Z = 0`), orthonormal, of dimension `d − p`; and
+    /// the reduced sums are `Zᵀ K Z`, `Zᵀ b`.
     #[test]
-    fn constraint_is_orthogonality_in_its_own_metric() {
+    fn constraint_is_unweighted_orthogonality() {
         let (a, g, w, r) = problem();
         let ne = sums(&a, &g, &w, &r);
         let (kp, bp, _) = profile(&ne);
-        let (z, kz, bz) = constrain(&(a.transpose() * &g), &kp, &bp);
+        let (z, kz, bz) = constrain(&ne, &kp, &bp);
         assert_eq!(z.ncols(), a.ncols() - g.ncols());
         let ortho = g.transpose() * &a * &z;
         assert!(ortho.amax() < 1e-10, "{ortho}");
