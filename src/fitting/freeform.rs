@@ -3,24 +3,22 @@
 //! frame, mm).
 //!
 //! A round fits the net afresh to what the effects alone leave at their present values
-//! (the residual of the whole model plus the present net's prediction), jointly with a
-//! linearised step of the effects and poses, its prediction orthogonal to every effect
-//! parameter's and pose's direction in the unweighted metric of the scanned points, with
-//! Huber weights from the residual of the whole model; then it refits the effects and poses
-//! on every point with the net in place as a fixed field, within a gate set from the whole
-//! model's residual (the new net in place).
+//! (the residual of the whole model plus the present net's prediction), its prediction
+//! W-orthogonal to every effect parameter's and pose's direction, with Huber weights from
+//! the residual of the whole model; then it refits the effects and poses on every point with
+//! the net in place as a fixed field.
 //!
 //! Why rounds, and why afresh: fitted first, the effects see the out-of-family field, and
 //! it leaks into them through what is not a plain linear projection — the correspondence
 //! gate and the robust weights cut the points where that field is large (a twisted bar's
 //! corners, up one side and down the other), and the fit settles where the points it keeps
-//! agree with it. A net fitted orthogonal to the effects in that biased metric would hold
-//! the leak, and refitting the effects against it would keep them where they are; hence the
-//! unweighted metric of the constraint, and the joint step, which gives the effects' present
-//! error to them rather than to the net. The refit, with the net in place, then sees every
-//! point, and the gate and weights of the whole model's residual. Rounds stop when, after
-//! the second, no effect parameter moves by more than a tenth of its fit tolerance, or
-//! after [`MAX_ROUNDS`].
+//! agree with it. A net fitted to that residual, orthogonal to the effects in that same
+//! biased metric, holds the leak too, and refitting the effects against it keeps them where
+//! they are. In the next round every point is back and the weights are even (the whole
+//! model fits); fitted afresh and orthogonal to the effects in *that* metric, the net keeps
+//! only the out-of-family part, and the refit effects return to what they alone describe.
+//! Rounds stop when, after the second, no effect parameter moves by more than a tenth of its
+//! fit tolerance, or after [`MAX_ROUNDS`].
 
 use super::condition::ConditionedView;
 use super::engine::Engine;
@@ -64,7 +62,6 @@ pub(super) fn fit_nets(
     let mut fits: Vec<Option<FreeformFit>> = vec![None; cuboids.len()];
     let mut last = None;
     let mut rounds = 0;
-    let mut scale = sigma;
     for _ in 0..MAX_ROUNDS {
         rounds += 1;
         let before: Vec<Vec<f64>> = eng.effects[..n_effects]
@@ -102,34 +99,7 @@ pub(super) fn fit_nets(
             }
             fits[k] = Some(merged);
         }
-        // the gate of the refit from the whole model's residual, the new net in place (not
-        // from the effects alone, whose gate cut the points the net now describes)
-        scale = eng.correspondences(NET_GATE).sigma;
-        let solved = solve::on_every_point(eng, views, scale, final_outer)?;
-        if std::env::var_os("WARPFIT_DEBUG").is_some() {
-            let cs = eng.correspondences(solved.gate);
-            let within: Vec<String> = cs
-                .n_points
-                .iter()
-                .enumerate()
-                .map(|(v, n)| {
-                    let k = cs.corr.iter().filter(|c| c.view as usize == v).count();
-                    format!("{:.1} %", 100.0 * k as f64 / (*n).max(1) as f64)
-                })
-                .collect();
-            let params: Vec<String> = eng.effects[..n_effects]
-                .iter()
-                .map(|e| format!("{}{:?}", e.effect().name(), e.params()))
-                .collect();
-            eprintln!(
-                "freeform round {rounds}: scale {scale:.4} gate {:.3}; within the gate {}; sigma {:.4}; {}",
-                solved.gate,
-                within.join(", "),
-                cs.sigma,
-                params.join(" ")
-            );
-        }
-        last = Some(solved);
+        last = Some(solve::on_every_point(eng, views, sigma, final_outer)?);
         let moved = eng.effects[..n_effects]
             .iter()
             .zip(&before)
@@ -156,7 +126,7 @@ pub(super) fn fit_nets(
             .fold(0.0, f64::max);
     }
     // the test once more, on the residual of the whole model
-    let after = assess_engine(eng, bounds, scale, 0.0).ok().map(|a| {
+    let after = assess_engine(eng, bounds, sigma, 0.0).ok().map(|a| {
         for ff in &mut nets {
             ff.rms_after = a.lack_of_fit.rms_mm;
         }

@@ -12,13 +12,10 @@
 //! the smoothness penalty `R` of [`penalty`] and λ chosen by generalised cross-validation
 //! ([`gcv`]). **It does not swallow the effects or the pose**: every direction the fit
 //! already owns — each effect parameter's `n · ∂u/∂θ` and the 6 rigid directions of each
-//! view — is in the fit as a linearised nuisance step, solved jointly with the net
-//! ([`normal_equations::profile`]), so what the effects can still describe goes to them; and
-//! the net's prediction is constrained to be orthogonal to all of them on the scanned
-//! points in the unweighted metric ([`normal_equations::constrain`], a null-space solve), so
-//! the split between effects and net is a property of the field on the surface, not of the
-//! fit's robust weights. What the effects can describe stays theirs; the net takes only the
-//! rest.
+//! view — is excluded from the net: its predicted residual is constrained to be W-orthogonal
+//! to all of them at the scanned points ([`normal_equations::constrain`], a null-space
+//! solve), so refitting the effects with the net in place moves their parameters by nothing
+//! (to first order). What the effects can describe stays theirs; the net takes only the rest.
 
 pub mod gcv;
 pub mod normal_equations;
@@ -33,7 +30,7 @@ use crate::geometry::{Cuboid, Point3, Vector3};
 use crate::lack_of_fit::noise::face_of;
 use crate::lack_of_fit::Assessment;
 pub use gcv::GcvError;
-use normal_equations::{accumulate, constrain, profile, Nuisance};
+use normal_equations::{accumulate, constrain, Nuisance};
 
 /// The fitted net and how it was chosen.
 #[derive(Clone, Debug)]
@@ -109,8 +106,7 @@ pub fn fit_freeform(
         pivot,
     };
     let ne = accumulate(net, &a.points, &values, &weights, &nuisance);
-    let (kp, bp, rrp) = profile(&ne);
-    let (z, k, b) = constrain(&ne, &kp, &bp);
+    let (z, k, b) = constrain(&ne);
     let ext = region.extent();
     let counts = net.counts();
     let h: [f64; 3] = std::array::from_fn(|i| ext[i] / (counts[i] as f64 - 1.0).max(1.0));
@@ -118,7 +114,7 @@ pub fn fit_freeform(
     let r = penalty::penalty(counts, h, length);
     let rz = z.transpose() * &r * &z;
     let rz = (&rz + rz.transpose()) * 0.5;
-    let mut sol = gcv::solve(&k, &b, rrp, &rz, ne.n)?;
+    let mut sol = gcv::solve(&k, &b, ne.rr, &rz, ne.n)?;
     sol.coefficients = &z * &sol.coefficients;
     let displacements: Vec<Vector3> = (0..net.control_point_count())
         .map(|j| {
