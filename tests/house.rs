@@ -21,7 +21,7 @@ const MAX_FILE_CODE_LINES: usize = 700;
 
 /// Functions (file relative to `src/`, name) over the limit whose split is under way in a
 /// sibling task of issue 14; every other one fails the test.
-const PENDING: &[(&str, &str)] = &[("segment/mod.rs", "segment")];
+const PENDING: &[(&str, &str)] = &[];
 
 /// A function or file over its limit.
 #[derive(Debug, Clone, PartialEq)]
