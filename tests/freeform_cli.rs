@@ -69,11 +69,10 @@ fn recipe(dir: &Path) -> (PathBuf, PathBuf) {
     (cad_path, path)
 }
 
-#[test]
-fn freeform_is_fitted_reported_and_compensated_or_dropped() {
-    let dir = tempfile::tempdir().unwrap();
-    let (cad, recipe) = recipe(dir.path());
-    let scan = dir.path().join("twisted.ply");
+/// The CAD and a scan of it simulated through the twisted recipe with `seed`.
+fn twisted_scan(dir: &Path, seed: &str) -> (PathBuf, PathBuf) {
+    let (cad, recipe) = recipe(dir);
+    let scan = dir.join("twisted.ply");
     let r = warpfit(&[
         "simulate",
         "--cad",
@@ -87,9 +86,16 @@ fn freeform_is_fitted_reported_and_compensated_or_dropped() {
         "--max-edge",
         "1.0",
         "--seed",
-        "13",
+        seed,
     ]);
     assert!(r.status.success(), "{}", text(&r));
+    (cad, scan)
+}
+
+#[test]
+fn freeform_is_fitted_reported_and_compensated_or_dropped() {
+    let dir = tempfile::tempdir().unwrap();
+    let (cad, scan) = twisted_scan(dir.path(), "13");
 
     // fit with freeform
     let fit = dir.path().join("fit.json");
@@ -196,24 +202,7 @@ fn freeform_is_fitted_reported_and_compensated_or_dropped() {
 #[test]
 fn a_plain_fit_says_the_model_leaves_something_out() {
     let dir = tempfile::tempdir().unwrap();
-    let (cad, recipe) = recipe(dir.path());
-    let scan = dir.path().join("twisted.ply");
-    let r = warpfit(&[
-        "simulate",
-        "--cad",
-        s(&cad),
-        "--recipe",
-        s(&recipe),
-        "-o",
-        s(&scan),
-        "--spacing",
-        "0.5",
-        "--max-edge",
-        "1.0",
-        "--seed",
-        "14",
-    ]);
-    assert!(r.status.success(), "{}", text(&r));
+    let (cad, scan) = twisted_scan(dir.path(), "14");
     let fit = dir.path().join("plain.json");
     let r = warpfit(&[
         "fit",

@@ -236,6 +236,16 @@ fn extrapolation_clamping_calibration_and_unknown_effects_are_reported() {
     assert!(e.contains("unknown material 'Gold'"), "{e}");
 }
 
+/// The setting of `material` at binder entry `b` %, orientation `o`° and scale `s`.
+fn at(material: &str, b: f64, o: f64, s: f64) -> Setting {
+    Setting {
+        material: material.into(),
+        binder_entry_pct: b,
+        orientation_deg: o,
+        scale: s,
+    }
+}
+
 /// How a recipe with all three factors off the study follows the trend, and why the abrupt
 /// loss of curl between 0° and 5° is not followed (README, "What `warpfit recipe`
 /// predicts"):
@@ -254,12 +264,6 @@ fn off_study_errors_compound_from_the_one_factor_curves_and_the_gap_at_five_degr
     let seed = 20_251;
     let trends = trends();
     let model = regress(&generate(&Design::sample(), &trends, seed)).unwrap();
-    let at = |material: &str, b: f64, o: f64, s: f64| Setting {
-        material: material.into(),
-        binder_entry_pct: b,
-        orientation_deg: o,
-        scale: s,
-    };
     let mut worst = (0.0f64, String::new());
     let mut checked = 0;
     for (material, b, o, s) in [
@@ -334,12 +338,6 @@ fn off_study_curl_between_0_and_5_degrees_is_the_line_and_a_spline_would_ring() 
     let seed = 20_251;
     let trends = trends();
     let model = regress(&generate(&Design::sample(), &trends, seed)).unwrap();
-    let at = |material: &str, b: f64, o: f64, s: f64| Setting {
-        material: material.into(),
-        binder_entry_pct: b,
-        orientation_deg: o,
-        scale: s,
-    };
     // between 0° and 5° the curl model is the straight line through the two levels
     let mut worst: f64 = 0.0;
     for material in MATERIALS {
