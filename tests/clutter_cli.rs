@@ -8,8 +8,9 @@
 
 mod common;
 
+use common::warpfit;
+
 use std::path::Path;
-use std::process::Output;
 
 use serde_json::Value;
 use warpfit::effects::{effect_by_name, EffectInstance, ParamKind};
@@ -19,13 +20,6 @@ use warpfit::parts::reference_part;
 use warpfit::recipe::Recipe;
 use warpfit::scene::{simulate_scene, Rest, SceneOptions, ScenePart};
 use warpfit::simulate::{ScanOptions, SensorModel};
-
-fn warpfit(args: &[&str]) -> Output {
-    std::process::Command::new(env!("CARGO_BIN_EXE_warpfit"))
-        .args(args)
-        .output()
-        .expect("the warpfit binary runs")
-}
 
 fn s(p: &Path) -> &str {
     p.to_str().unwrap()

@@ -6,6 +6,8 @@
 
 mod common;
 
+use common::warpfit;
+
 use std::path::{Path, PathBuf};
 use std::process::Output;
 
@@ -17,13 +19,6 @@ use warpfit::geometry::Point3;
 
 fn scans() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("scans")
-}
-
-fn warpfit(args: &[&str]) -> Output {
-    std::process::Command::new(env!("CARGO_BIN_EXE_warpfit"))
-        .args(args)
-        .output()
-        .expect("the warpfit binary runs")
 }
 
 fn path_str(p: &Path) -> &str {

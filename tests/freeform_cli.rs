@@ -4,21 +4,18 @@
 //! Checked: the lack-of-fit sentence and the plot, `lack_of_fit` and `freeform` in the fit
 //! file, the net in its effects, the correction share in the report and on the terminal.
 
+mod common;
+
+use common::warpfit;
+
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 
 use serde_json::Value;
 use warpfit::effects::{effect_by_name, EffectInstance, Frame, Freeform, DEFAULT_MARGIN};
 use warpfit::ffd::Ffd;
 use warpfit::fitfile::{EffectRecord, FitFile};
 use warpfit::geometry::Vector3;
-
-fn warpfit(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_warpfit"))
-        .args(args)
-        .output()
-        .unwrap()
-}
 
 fn s(p: &Path) -> &str {
     p.to_str().unwrap()

@@ -3,15 +3,12 @@
 //! a non-zero exit, PLY variants written by hand read back exactly, and `part` writes
 //! closed meshes or nothing.
 
+mod common;
+
+use common::warpfit;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
-
-fn warpfit(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_warpfit"))
-        .args(args)
-        .output()
-        .expect("the warpfit binary runs")
-}
 
 fn info_json(path: &Path) -> serde_json::Value {
     let out = warpfit(&["info", "--json", path.to_str().unwrap()]);

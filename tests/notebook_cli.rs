@@ -4,19 +4,15 @@
 //! box) and `register` (a simulated, unwarped scan registered to its true pose). Bad input
 //! exits 1 with one line naming the file and leaves no output.
 
+mod common;
+
+use common::warpfit;
+
 use std::path::Path;
-use std::process::Output;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde_json::Value;
-
-fn warpfit(args: &[&str]) -> Output {
-    std::process::Command::new(env!("CARGO_BIN_EXE_warpfit"))
-        .args(args)
-        .output()
-        .expect("the warpfit binary runs")
-}
 
 fn ok(args: &[&str]) -> String {
     let out = warpfit(args);

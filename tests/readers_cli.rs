@@ -3,17 +3,14 @@
 //! read only with its pitches, an E57 of several scans gives views, and odd-but-readable
 //! files warn on stderr.
 
+mod common;
+
+use common::warpfit;
+
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 
 use warpfit::geometry::Point3;
-
-fn warpfit(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_warpfit"))
-        .args(args)
-        .output()
-        .expect("the warpfit binary runs")
-}
 
 fn ok(args: &[&str]) -> Output {
     let out = warpfit(args);

@@ -5,6 +5,8 @@
 
 mod common;
 
+use common::warpfit;
+
 use std::path::{Path, PathBuf};
 use std::process::Output;
 
@@ -15,13 +17,6 @@ use warpfit::mesh::TriMesh;
 
 fn scans() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("scans")
-}
-
-fn warpfit(args: &[&str]) -> Output {
-    std::process::Command::new(env!("CARGO_BIN_EXE_warpfit"))
-        .args(args)
-        .output()
-        .expect("the warpfit binary runs")
 }
 
 fn s(p: &Path) -> &str {

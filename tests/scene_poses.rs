@@ -9,8 +9,9 @@
 
 mod common;
 
+use common::warpfit;
+
 use std::path::Path;
-use std::process::Output;
 
 use warpfit::effects::{effect_by_name, EffectInstance, ParamKind};
 use warpfit::fitfile::FitFile;
@@ -156,13 +157,6 @@ fn the_bar_fits_on_its_side_on_its_end_and_handheld() {
         report.push_str(&format!("{what}: corner error {err:.4} mm, {params:?}\n"));
     }
     eprint!("{report}");
-}
-
-fn warpfit(args: &[&str]) -> Output {
-    std::process::Command::new(env!("CARGO_BIN_EXE_warpfit"))
-        .args(args)
-        .output()
-        .expect("the warpfit binary runs")
 }
 
 fn s(p: &Path) -> &str {

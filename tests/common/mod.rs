@@ -159,7 +159,7 @@ pub fn warpfit(args: &[&str]) -> std::process::Output {
     std::process::Command::new(env!("CARGO_BIN_EXE_warpfit"))
         .args(args)
         .output()
-        .unwrap()
+        .expect("the warpfit binary runs")
 }
 
 /// Runs `warpfit args`, which must succeed; its standard output.
