@@ -163,6 +163,12 @@ fn deviation(pts: &[Point3], nominal: &MeshDistance) -> ((f64, f64), (f64, f64))
     };
     let raw = stats(pts);
     let mut cur = pts.to_vec();
+    align(&mut cur, nominal);
+    (stats(&cur), raw)
+}
+
+/// The best rigid alignment of `cur` to the nominal, in place.
+fn align(cur: &mut [Point3], nominal: &MeshDistance) {
     let c0 = Point3::new(XC, YC, ZC);
     for _ in 0..15 {
         let cl = nominal.closest_batch(&cur);
@@ -182,7 +188,34 @@ fn deviation(pts: &[Point3], nominal: &MeshDistance) -> ((f64, f64), (f64, f64))
             *p = c0 + rot * (*p - c0) + t;
         }
     }
-    (stats(&cur), raw)
+}
+
+/// RMS per face direction (−X, +X, −Y, +Y, −Z, +Z) of the distances of `pts` from the
+/// nominal after the best rigid alignment: where a deviation lies.
+fn by_face(pts: &[Point3], nominal: &MeshDistance) -> String {
+    let mut cur = pts.to_vec();
+    align(&mut cur, nominal);
+    let mut acc = [(0.0, 0usize); 6];
+    for c in nominal.closest_batch(&cur) {
+        let n = c.normal;
+        let a = (0..3)
+            .max_by(|&i, &j| n[i].abs().total_cmp(&n[j].abs()))
+            .unwrap();
+        let f = 2 * a + usize::from(n[a] > 0.0);
+        acc[f].0 += c.signed_distance.powi(2);
+        acc[f].1 += 1;
+    }
+    let names = ["-X", "+X", "-Y", "+Y", "-Z", "+Z"];
+    (0..6)
+        .map(|f| {
+            format!(
+                "{} {:.4}",
+                names[f],
+                (acc[f].0 / acc[f].1.max(1) as f64).sqrt()
+            )
+        })
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 /// Checks every target of the module doc on one planted field.
@@ -198,6 +231,20 @@ fn check(name: &str, extra: fn(&Point3) -> Vector3, seed: u64, planted: bool) {
         "{name} (seed {seed}): lack of fit significant {} z {:.1} structured {:.4} noise {:.4} rms {:.4}; after freeform {:?}\n",
         lof.significant, lof.test.z, lof.structured_rms_mm, lof.noise_mm, lof.rms_mm, lof.after_freeform
     );
+    for f in &lof.faces {
+        report.push_str(&format!(
+            "  face {}: {} points in {} cells, z {:.1}, structured {:.4}{}\n",
+            f.face,
+            f.points,
+            f.cells,
+            f.z,
+            f.structured_rms_mm,
+            if f.significant { " (significant)" } else { "" }
+        ));
+    }
+    if let Some(net) = &full.check.freeform {
+        report.push_str(&format!("  {}\n", net.sentence()));
+    }
     let mut ok = lof.significant == planted;
     // the curl within twice the tolerances of issue 3
     let fe = &full.effects[0];
@@ -235,31 +282,44 @@ fn check(name: &str, extra: fn(&Point3) -> Vector3, seed: u64, planted: bool) {
         100.0 * rms1 / rms0,
         100.0 * max1 / max0
     ));
+    // to first order, the compensated print is the nominal moved by truth − fitted model
+    let fine = samples(&cad.refined_uniform(1.0));
+    let first: Vec<Point3> = fine
+        .iter()
+        .map(|x| x + truth.displacement(x) - fitted.displacement(x))
+        .collect();
+    report.push_str(&format!(
+        "  per face (aligned): uncompensated {}; compensated {}; truth − fitted model {}\n",
+        by_face(&samples(&uncompensated), &nominal),
+        by_face(&samples(&printed), &nominal),
+        by_face(&first, &nominal)
+    ));
     ok &= rms1 <= lim_rms * rms0 && max1 <= lim_max * max0;
     eprintln!("{report}");
     assert!(ok, "{report}");
 }
 
+/// Measured: d 25.005, h1 0.3001, h2 0.1999 (alone 24.29, 0.2977, 0.1529) after 3 rounds;
+/// compensated 5.9 % RMS, 2.1 % max of the uncompensated print.
 #[test]
-#[ignore = "known open failure (issue 13): flagged and compensated (4.2 % RMS, 2.3 % max), but the rounds move h2 only from 0.153 alone to 0.170 of 0.200 in 4 rounds, and d to 24.22"]
 fn twist_is_flagged_fitted_and_compensated() {
     check("twist", twist, 1301, true);
 }
 
 #[test]
-#[ignore = "known open failure (issue 13): not run to the end with the present stage 9 (the last run, before the rounds, failed the views' 80 % inlier check)"]
+#[ignore = "known open failure (issue 13): flagged (z 2.1e5) and the whole model fits the scan (structured 0.0004 mm after the net), but compensated only to 57 % RMS, 26 % max of the uncompensated print, and h2 0.2102 (alone 0.1988): the rounds stop after the first, the second's nets fitting worse (scale 0.0124 -> 0.0127); without that stop (4 rounds) h2 0.2078 and 65 % RMS"]
 fn s_bend_is_flagged_fitted_and_compensated() {
     check("s-bend", s_bend, 1302, true);
 }
 
 #[test]
-#[ignore = "known open failure (issue 13): the fit with the net fails the views' inlier check (39 % of view 0 within the gate)"]
+#[ignore = "known open failure (issue 13): flagged (z 4.0e4); -A xi^2 is the curl at d = L/2, so the effects take that part (d 30.55, h1 0.238, h2 0.143 after round 1) and the parameters cannot meet the planted curl; the second round's nets fit worse (scale 0.019 -> 0.081) and the rounds stop, but the net kept compensates wildly (1.47 mm RMS, 47 times the uncompensated print)"]
 fn saddle_is_flagged_fitted_and_compensated() {
     check("saddle", saddle, 1303, true);
 }
 
 #[test]
-#[ignore = "held out; not yet run (issue 13)"]
+#[ignore = "known open failure (issue 13, held out): not flagged (z 1.5e4 but structured 0.0047 mm, under the 0.005 mm floor: the bow lies on the narrow side faces and the ends); with the net the curl stays within tolerance (d 25.18, h1 0.3072, h2 0.1907) only because the rounds stop after the first (the second's nets fit worse, scale 0.0151 -> 0.0218; without that stop they ran away, 60 % of a view within the gate); compensated 44 % RMS, 40 % max"]
 fn held_out_camber_is_flagged_fitted_and_compensated() {
     check("camber", camber, 1305, true);
 }

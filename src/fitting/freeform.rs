@@ -3,22 +3,28 @@
 //! frame, mm).
 //!
 //! A round fits the net afresh to what the effects alone leave at their present values
-//! (the residual of the whole model plus the present net's prediction), its prediction
-//! W-orthogonal to every effect parameter's and pose's direction, with Huber weights from
-//! the residual of the whole model; then it refits the effects and poses on every point with
-//! the net in place as a fixed field.
+//! (the residual of the whole model plus the present net's prediction), jointly with a
+//! linearised step of the effects and poses, its prediction orthogonal to every effect
+//! parameter's and the rigid directions over the part's nominal surface (by area), with
+//! Huber weights from the residual of the whole model; then it refits the effects and poses
+//! on every point with the net in place as a fixed field, within a gate set from the whole
+//! model's residual (the new net in place).
 //!
 //! Why rounds, and why afresh: fitted first, the effects see the out-of-family field, and
 //! it leaks into them through what is not a plain linear projection — the correspondence
 //! gate and the robust weights cut the points where that field is large (a twisted bar's
 //! corners, up one side and down the other), and the fit settles where the points it keeps
-//! agree with it. A net fitted to that residual, orthogonal to the effects in that same
-//! biased metric, holds the leak too, and refitting the effects against it keeps them where
-//! they are. In the next round every point is back and the weights are even (the whole
-//! model fits); fitted afresh and orthogonal to the effects in *that* metric, the net keeps
-//! only the out-of-family part, and the refit effects return to what they alone describe.
-//! Rounds stop when, after the second, no effect parameter moves by more than a tenth of its
-//! fit tolerance, or after [`MAX_ROUNDS`].
+//! agree with it. A net fitted orthogonal to the effects in that biased metric would hold
+//! the leak, and refitting the effects against it would keep them where they are; so would
+//! the scanned points unweighted, which sample the part unevenly (on the twisted bar of
+//! `tests/freeform.rs` the planted twist, orthogonal to the curl over the whole surface,
+//! projects on the scanned points onto the curl's `d` by −1.0 mm and `h2` by −0.030 mm).
+//! Hence the metric of the nominal surface for the constraint, and the joint step, which
+//! gives the effects' present error to them rather than to the net. The refit, with the net in place, then sees every
+//! point, and the gate and weights of the whole model's residual. Rounds stop when, after
+//! the second, no effect parameter moves by more than a tenth of its fit tolerance, or
+//! after [`MAX_ROUNDS`], or when new nets fit the scan worse than those they replace (the
+//! whole model's robust scale up by more than 2 %): the previous state is then kept.
 
 use super::condition::ConditionedView;
 use super::engine::Engine;
@@ -26,7 +32,7 @@ use super::lack_of_fit::assess_engine;
 use super::solve::{self, LastSolve};
 use super::FitError;
 use crate::effects::{EffectInstance, ParamKind};
-use crate::freeform::{fit_freeform, FreeformFit};
+use crate::freeform::{fit_freeform, FreeformFit, Surface};
 use crate::geometry::Cuboid;
 use crate::lack_of_fit::AfterRecord;
 
@@ -54,6 +60,7 @@ pub(super) fn fit_nets(
     eng: &mut Engine,
     views: &[ConditionedView],
     bounds: &Cuboid,
+    surface: &Surface,
     cuboids: &[Cuboid],
     sigma: f64,
     final_outer: usize,
@@ -62,12 +69,20 @@ pub(super) fn fit_nets(
     let mut fits: Vec<Option<FreeformFit>> = vec![None; cuboids.len()];
     let mut last = None;
     let mut rounds = 0;
+    let mut scale = sigma;
     for _ in 0..MAX_ROUNDS {
         rounds += 1;
         let before: Vec<Vec<f64>> = eng.effects[..n_effects]
             .iter()
             .map(|e| e.params().to_vec())
             .collect();
+        // the present state, to go back to if the new nets fit worse
+        let kept = (eng.effects.clone(), fits.clone());
+        let scale_before = if rounds > 1 {
+            eng.correspondences(NET_GATE).sigma
+        } else {
+            f64::INFINITY
+        };
         for (k, cuboid) in cuboids.iter().enumerate() {
             let a = assess_engine(eng, bounds, sigma, NET_GATE)
                 .map_err(|e| FitError::Solver(format!("freeform: {e}")))?;
@@ -80,6 +95,7 @@ pub(super) fn fit_nets(
                 eng.views.len(),
                 eng.pivot,
                 present.as_ref(),
+                surface,
             )
             .map_err(|e| FitError::Solver(e.to_string()))?;
             let merged = match &fits[k] {
@@ -99,18 +115,28 @@ pub(super) fn fit_nets(
             }
             fits[k] = Some(merged);
         }
-        last = Some(solve::on_every_point(eng, views, sigma, final_outer)?);
-        let moved = eng.effects[..n_effects]
-            .iter()
-            .zip(&before)
-            .flat_map(|(e, b)| {
-                e.params()
-                    .iter()
-                    .zip(b)
-                    .zip(e.effect().params())
-                    .map(|((x, y), spec)| (x - y).abs() / tolerance(spec.kind))
-            })
-            .fold(0.0, f64::max);
+        // the gate of the refit from the whole model's residual, the new net in place (not
+        // from the effects alone, whose gate cut the points the net now describes)
+        let scale_new = eng.correspondences(NET_GATE).sigma;
+        // a round is to bring the whole model closer to the scan: new nets that fit worse
+        // than those they replace (beyond 2 %, the jitter of the scale between passes) end
+        // the rounds, the previous state kept (seen on a held-out camber, where the rounds
+        // run away from the second on)
+        if scale_new > 1.02 * scale_before {
+            if std::env::var_os("WARPFIT_DEBUG").is_some() {
+                eprintln!("freeform round {rounds}: the new nets fit worse (scale {scale_before:.4} → {scale_new:.4}): previous state kept");
+            }
+            (eng.effects, fits) = kept;
+            rounds -= 1;
+            break;
+        }
+        scale = scale_new;
+        let solved = solve::on_every_point(eng, views, scale, final_outer)?;
+        if std::env::var_os("WARPFIT_DEBUG").is_some() {
+            debug_round(eng, n_effects, rounds, scale, &solved);
+        }
+        last = Some(solved);
+        let moved = largest_move(&eng.effects[..n_effects], &before);
         if rounds > 1 && moved < 0.1 {
             break;
         }
@@ -126,7 +152,7 @@ pub(super) fn fit_nets(
             .fold(0.0, f64::max);
     }
     // the test once more, on the residual of the whole model
-    let after = assess_engine(eng, bounds, sigma, 0.0).ok().map(|a| {
+    let after = assess_engine(eng, bounds, scale, 0.0).ok().map(|a| {
         for ff in &mut nets {
             ff.rms_after = a.lack_of_fit.rms_mm;
         }
@@ -154,4 +180,45 @@ fn tolerance(kind: ParamKind) -> f64 {
         ParamKind::BreakpointRatio => 0.05,
         ParamKind::Strain => 0.0002,
     }
+}
+
+/// Diagnostics of a round (under `WARPFIT_DEBUG`): the whole model's scale with the new net,
+/// the refit's gate, each view's share within it, and the effect parameters.
+fn debug_round(eng: &Engine, n_effects: usize, rounds: usize, scale: f64, solved: &LastSolve) {
+    let cs = eng.correspondences(solved.gate);
+    let within: Vec<String> = cs
+        .n_points
+        .iter()
+        .enumerate()
+        .map(|(v, n)| {
+            let k = cs.corr.iter().filter(|c| c.view as usize == v).count();
+            format!("{:.1} %", 100.0 * k as f64 / (*n).max(1) as f64)
+        })
+        .collect();
+    let params: Vec<String> = eng.effects[..n_effects]
+        .iter()
+        .map(|e| format!("{}{:?}", e.effect().name(), e.params()))
+        .collect();
+    eprintln!(
+        "freeform round {rounds}: scale {scale:.4} gate {:.3}; within the gate {}; sigma {:.4}; {}",
+        solved.gate,
+        within.join(", "),
+        cs.sigma,
+        params.join(" ")
+    );
+}
+
+/// The largest move of an effect parameter from `before`, in units of its fit tolerance.
+fn largest_move(effects: &[EffectInstance], before: &[Vec<f64>]) -> f64 {
+    effects
+        .iter()
+        .zip(before)
+        .flat_map(|(e, b)| {
+            e.params()
+                .iter()
+                .zip(b)
+                .zip(e.effect().params())
+                .map(|((x, y), spec)| (x - y).abs() / tolerance(spec.kind))
+        })
+        .fold(0.0, f64::max)
 }

@@ -239,7 +239,16 @@ pub fn fit_effects(
     // 9. the freeform nets, then 5.–7. with them in place
     let cuboids: Vec<_> = net_specs.iter().map(|s| s.cuboid).collect();
     let effects_alone = eng.effects.clone();
-    let mut nets = freeform::fit_nets(&mut eng, &views, &bbox, &cuboids, sigma, opts.final_outer)?;
+    let surface = crate::freeform::Surface::of(cad);
+    let mut nets = freeform::fit_nets(
+        &mut eng,
+        &views,
+        &bbox,
+        &surface,
+        &cuboids,
+        sigma,
+        opts.final_outer,
+    )?;
     trace.stage(&format!("freeform: {} rounds", nets.rounds));
     let settled = observe::settle(&mut eng, 1, nets.last.gate, nets.last.unmoved.take())?;
     let mut first = reasons;

@@ -83,13 +83,17 @@ impl Diagonal {
 }
 
 /// Solves with the GCV weight. `k`, `b`, `rr` are the projected normal equations, `r` the
-/// penalty, `n` the number of points.
+/// penalty, `n` the number of points. `admissible` judges a solution: when GCV's is not,
+/// λ is raised along the grid to the first that is (the largest if none is) — GCV on a
+/// scan of 10⁵ points may choose a λ so small that directions the points barely inform
+/// take displacements of millimetres.
 pub fn solve(
     k: &DMatrix<f64>,
     b: &DVector<f64>,
     rr: f64,
     r: &DMatrix<f64>,
     n: usize,
+    admissible: impl Fn(&DVector<f64>) -> bool,
 ) -> Result<GcvSolution, GcvError> {
     let dim = k.nrows();
     if n <= dim / 4 + 10 {
@@ -154,6 +158,16 @@ pub fn solve(
     } else {
         grid[best]
     };
+    // the smallest admissible λ at or above GCV's: up the grid until the net is admissible
+    let lambda = if admissible(&d.coefficients(lambda)) {
+        lambda
+    } else {
+        grid.iter()
+            .copied()
+            .filter(|l| *l > lambda)
+            .find(|l| admissible(&d.coefficients(*l)))
+            .unwrap_or(grid[grid.len() - 1])
+    };
     Ok(GcvSolution {
         coefficients: d.coefficients(lambda),
         lambda,
@@ -193,7 +207,7 @@ mod tests {
         }
         let k = DMatrix::identity(n, n);
         let rr = y.dot(&y);
-        let sol = solve(&k, &y, rr, &r, n).unwrap();
+        let sol = solve(&k, &y, rr, &r, n, |_| true).unwrap();
         let kr = &k + DMatrix::identity(n, n) * 1e-9;
         let direct = |lambda: f64| {
             let a = &kr + &r * lambda;
@@ -226,5 +240,20 @@ mod tests {
             );
         }
         assert!(sol.edf > 3.0 && sol.edf < 30.0, "edf {}", sol.edf);
+        // an admissibility bound GCV's solution breaks raises λ to the first grid λ that
+        // meets it (and the direct solve there agrees); the one below it breaks the bound
+        let peak = direct(30.0 * sol.lambda).0.amax();
+        assert!(peak < sol.coefficients.amax(), "smoother, smaller");
+        let bound = |c: &DVector<f64>| c.amax() <= peak;
+        let raised = solve(&k, &y, rr, &r, n, bound).unwrap();
+        assert!(
+            raised.lambda > sol.lambda,
+            "{} vs {}",
+            raised.lambda,
+            sol.lambda
+        );
+        assert!(bound(&raised.coefficients));
+        assert!((direct(raised.lambda).0 - &raised.coefficients).abs().max() < 1e-7);
+        assert!(!bound(&direct(raised.lambda / 10f64.powf(1.0 / 8.0)).0));
     }
 }

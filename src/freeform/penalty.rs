@@ -3,7 +3,11 @@
 //! `1/h_a⁴` like `∫ (∂²u/∂x_a²)²` (`h_a` the control-point spacing, mm); plus a small
 //! first-difference term (`1 %` at the part's length), so that parts of the net no scan
 //! point sees follow the seen ones instead of drifting (the down skin of a
-//! bar scanned from above takes the top's displacement rather than an arbitrary slope).
+//! bar scanned from above takes the top's displacement rather than an arbitrary slope);
+//! and the mixed second differences of each pair of axes, scaled by `2/(h_a² h_b²)` (the
+//! thin-plate energy's `2 (∂²u/∂x_a∂x_b)²`), so that only affine nets are (nearly) free:
+//! a multilinear net would turn what one view saw against what another saw at no cost, the
+//! same as a change of the views' relative pose, which the scan cannot tell from it.
 //! Unknowns are ordered `3·(i + n_x (j + n_y k)) + component`; the penalty is the same for
 //! each component.
 
@@ -53,7 +57,46 @@ pub fn penalty(counts: [usize; 3], h: [f64; 3], length: f64) -> DMatrix<f64> {
             }
         }
     }
+    for (a, b) in [(0, 1), (0, 2), (1, 2)] {
+        mixed(counts, a, b, 2.0 / (h[a] * h[a] * h[b] * h[b]), &mut add);
+    }
     r
+}
+
+/// The mixed second differences along axes `a` and `b` (`a < b`), `Δ_a Δ_b c` on every
+/// cell of the lattice, each added with `weight` (the `2 (∂²u/∂x_a∂x_b)²` of the thin-plate
+/// energy). Without them a multilinear net (the down skin turned against the upper one,
+/// `u ∝ (x − x_c)(z − z_c)`) would be free, and it trades with the views' relative pose.
+fn mixed(
+    counts: [usize; 3],
+    a: usize,
+    b: usize,
+    weight: f64,
+    add: &mut impl FnMut(&[(usize, f64)], f64),
+) {
+    let index = |i: [usize; 3]| i[0] + counts[0] * (i[1] + counts[1] * i[2]);
+    let mut lens = counts;
+    lens[a] = lens[a].saturating_sub(1);
+    lens[b] = lens[b].saturating_sub(1);
+    for k in 0..lens[2] {
+        for j in 0..lens[1] {
+            for i in 0..lens[0] {
+                let at = |da: usize, db: usize| {
+                    let mut p = [i, j, k];
+                    p[a] += da;
+                    p[b] += db;
+                    index(p)
+                };
+                let st = [
+                    (at(0, 0), 1.0),
+                    (at(1, 0), -1.0),
+                    (at(0, 1), -1.0),
+                    (at(1, 1), 1.0),
+                ];
+                add(&st, weight);
+            }
+        }
+    }
 }
 
 #[cfg(test)]
@@ -84,6 +127,26 @@ mod tests {
         let p_lin = (lin.transpose() * &r * &lin)[(0, 0)];
         let p_zig = (zig.transpose() * &r * &zig)[(0, 0)];
         assert!(p_lin > 0.0 && p_lin < 1e-3 * p_zig, "{p_lin} vs {p_zig}");
+        // a bilinear net (the down skin turned against the upper, 0.1 mm at the corners)
+        // has no pure second differences, but the mixed ones charge it: exactly its
+        // 2 Σ (Δ_x Δ_z c)² / (h_x² h_z²) above the affine terms
+        let mut bil = DVector::zeros(3 * m);
+        for k in 0..4 {
+            for j in 0..4 {
+                for i in 0..6 {
+                    let idx = i + 6 * (j + 4 * k);
+                    bil[3 * idx + 2] = 0.1 * (i as f64 / 5.0 - 0.5) * (k as f64 / 3.0 - 0.5);
+                }
+            }
+        }
+        let p_bil = (bil.transpose() * &r * &bil)[(0, 0)];
+        let cells = (5 * 4 * 3) as f64;
+        let want = cells * 2.0 * (0.1 / 15.0_f64).powi(2) / (h[0] * h[0] * h[2] * h[2]);
+        assert!(p_bil > 100.0 * p_lin, "{p_bil} vs {p_lin}");
+        assert!(
+            (p_bil - want).abs() < 0.01 * want + 2.0 * p_lin,
+            "{p_bil} vs {want}"
+        );
         // symmetric, and its null space is the constants only
         assert!((&r - r.transpose()).abs().max() == 0.0);
         let eig = r.clone().symmetric_eigen();

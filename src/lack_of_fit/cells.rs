@@ -9,7 +9,8 @@
 //! residual is *significantly* structured when `z > Z_THRESHOLD` **and** the structured
 //! part is large enough to matter: its RMS `√(max(0, Σ_c n_c m_c² − Σ_c σ_f²) / N)` above
 //! `max(FLOOR_MM, FLOOR_NOISE · σ)` — a scan of 10⁶ points makes a micron statistically
-//! significant, and nobody compensates a micron.
+//! significant, and nobody compensates a micron. The test is made over the whole part and
+//! over each face direction's cells ([`significant_anywhere`]).
 
 use std::collections::BTreeMap;
 
@@ -174,6 +175,17 @@ pub fn is_significant(s: &Structure, sigma: f64) -> bool {
     s.z > Z_THRESHOLD && s.structured_rms > floor(sigma)
 }
 
+/// Whether the cells are significantly structured over the whole part or on any one face
+/// direction (at that face's noise): a field on the narrow faces alone (a sideways bow of a
+/// bar) is diluted below the floor by the large faces' clean cells.
+pub fn significant_anywhere(cells: &[Cell], noise: &NoiseEstimate) -> bool {
+    is_significant(&structure(cells), noise.sigma)
+        || (0..6).any(|f| {
+            let s = structure(cells.iter().filter(|c| c.face == f));
+            s.cells > 0 && is_significant(&s, noise.for_face(f))
+        })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -250,5 +262,45 @@ mod tests {
             !is_significant(&s, 0.015),
             "but it is below the floor: {s:?}"
         );
+    }
+
+    /// A bow of 0.02 mm on a narrow side face alone: diluted by the clean top face, the
+    /// whole part's structured RMS is under the floor, but that face is flagged; noise alone
+    /// on both faces is not (20 seeds).
+    #[test]
+    fn a_field_on_one_narrow_face_is_flagged_by_its_face() {
+        let grid = CellGrid::for_part(&Cuboid::new([0.0; 3], [100.0, 20.0, 8.0]).unwrap());
+        let side = |seed: u64, bow: f64| {
+            let mut pts = top_face(seed, 0.015, 40_000, |_| 0.0);
+            let mut rng = ChaCha8Rng::seed_from_u64(seed + 1000);
+            let nd = Normal::new(0.0, 0.015).unwrap();
+            for i in 0..400 {
+                for k in 0..10 {
+                    let foot = Point3::new(0.125 + 0.25 * i as f64, 20.0, 0.4 + 0.8 * k as f64);
+                    let xi = (foot.x - 50.0) / 50.0;
+                    let r = nd.sample(&mut rng) + bow * (1.0 - xi * xi);
+                    pts.push(ResidualPoint {
+                        view: 0,
+                        q: foot,
+                        foot,
+                        face_normal: Vector3::y(),
+                        normal: Vector3::y(),
+                        deviation: r,
+                        residual: r,
+                    });
+                }
+            }
+            bin(&pts, &grid, &noise(0.015), |p, _| p.residual)
+        };
+        for seed in 0..20 {
+            assert!(
+                !significant_anywhere(&side(seed, 0.0), &noise(0.015)),
+                "seed {seed}"
+            );
+        }
+        let cells = side(7, 0.02);
+        let all = structure(&cells);
+        assert!(!is_significant(&all, 0.015), "diluted: {all:?}");
+        assert!(significant_anywhere(&cells, &noise(0.015)));
     }
 }

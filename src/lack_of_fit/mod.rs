@@ -8,7 +8,9 @@
 //!    fitted pose against the fitted, warped surface;
 //! 3. [`cells`] — the residual binned per face direction on a grid over the part, cell means
 //!    against `σ²/n`: a χ² statistic, `z = (χ² − C)/√(2C) > 4`, and a floor on the RMS of the
-//!    structured part (`max(0.005 mm, σ/4)`), so that huge scans do not flag microns.
+//!    structured part (`max(0.005 mm, σ/4)`), so that huge scans do not flag microns; over
+//!    the whole part or over any one face direction's cells (a field on the narrow faces
+//!    alone is diluted by the large faces' clean cells).
 //!
 //! The *share of the deviation the effects explain* is `1 − S_res / S_dev`, with `S` the
 //! structured energy (cell means squared, weighted by their counts, less the noise's share)
@@ -205,13 +207,13 @@ fn summarise(
         })
         .collect();
     LackOfFit {
-        significant: cells::is_significant(&all, sigma),
+        significant: cells::significant_anywhere(cells, noise),
         rms_mm: rms(points.iter().map(|p| p.residual)),
         noise_mm: sigma,
         structured_rms_mm: all.structured_rms,
         explained_share: explained_share(&all),
         test: TestRecord {
-            method: "residual binned per face direction on a grid over the part; cell means against sigma^2/n; chi2 over the cells, z = (chi2 - C)/sqrt(2C); significant when z > z_threshold and the structured RMS exceeds floor_mm",
+            method: "residual binned per face direction on a grid over the part; cell means against sigma^2/n; chi2 over the cells, z = (chi2 - C)/sqrt(2C); significant when, over the whole part or over one face direction's cells (at that face's noise), z > z_threshold and the structured RMS exceeds floor_mm",
             points: all.points,
             cells: all.cells,
             cell_size_mm: grid.size(),
@@ -250,7 +252,7 @@ pub fn after_field(
     let s = cells::structure(&cells);
     (
         AfterRecord {
-            significant: cells::is_significant(&s, a.noise.sigma),
+            significant: cells::significant_anywhere(&cells, &a.noise),
             rms_mm: rms(left.iter().copied()),
             structured_rms_mm: s.structured_rms,
             z: s.z,
