@@ -49,6 +49,8 @@ pub enum CurveShape {
     Linear,
     /// Natural cubic spline.
     Spline,
+    /// Monotone piecewise cubic Hermite (PCHIP), slopes frozen from fitted knot values.
+    Pchip,
 }
 
 impl CurveShape {
@@ -57,6 +59,7 @@ impl CurveShape {
         match self {
             CurveShape::Linear => "piecewise linear",
             CurveShape::Spline => "natural cubic spline",
+            CurveShape::Pchip => "monotone cubic Hermite (PCHIP)",
         }
     }
 }
@@ -70,6 +73,11 @@ pub struct KnotCurve {
     pub base: f64,
     #[serde(default)]
     pub shape: CurveShape,
+    /// PCHIP only: the frozen slope weights per group (one per material when the curve is
+    /// per material, else one), each one `[a, b]` per knot ([`pchip_slope_weights`]).
+    /// Empty until frozen: then the weights of equal-sign secants.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub frozen: Vec<Vec<[f64; 2]>>,
 }
 
 impl KnotCurve {
@@ -99,7 +107,12 @@ impl KnotCurve {
                 "base level {base} is outside the knots [{lo}, {hi}]"
             ));
         }
-        Ok(KnotCurve { knots, base, shape })
+        Ok(KnotCurve {
+            knots,
+            base,
+            shape,
+            frozen: Vec::new(),
+        })
     }
 
     /// Number of knots `K`.
@@ -153,6 +166,110 @@ impl KnotCurve {
         g
     }
 
+    /// The PCHIP's slopes at the knots per unit knot value for its frozen weights: `d = S V`,
+    /// `S` as `K × K` (weights of the first group; those of the line `V = t` when not frozen).
+    fn slope_map(&self) -> DMatrix<f64> {
+        let k = self.knots.len();
+        let unfrozen;
+        let weights = match self.frozen.first() {
+            Some(w) if w.len() == k => w,
+            _ => {
+                unfrozen = pchip_slope_weights(&self.knots, &self.knots);
+                &unfrozen
+            }
+        };
+        let h: Vec<f64> = self.knots.windows(2).map(|w| w[1] - w[0]).collect();
+        let mut s = DMatrix::zeros(k, k);
+        for (kk, [a, b]) in weights.iter().enumerate() {
+            let secants = match kk {
+                0 => [Some(0), Some(1)],
+                _ if kk == k - 1 => [Some(k - 2), k.checked_sub(3)],
+                _ => [Some(kk - 1), Some(kk)],
+            };
+            for (i, c) in secants.iter().zip([a, b]) {
+                // δ_i = (V_{i+1} − V_i) / h_i
+                if let Some(i) = i.filter(|i| *i + 1 < k) {
+                    s[(kk, i + 1)] += c / h[i];
+                    s[(kk, i)] -= c / h[i];
+                }
+            }
+        }
+        s
+    }
+
+    /// `H_k(x)` of the PCHIP: the cubic Hermite of each segment with slopes `S V`, the end
+    /// slope's line beyond the end knots.
+    fn hermite_weights(&self, x: f64) -> Vec<f64> {
+        let k = self.knots.len();
+        let s = self.slope_map();
+        let mut w = vec![0.0; k];
+        let line = |end: usize, w: &mut Vec<f64>| {
+            let dx = x - self.knots[end];
+            for (kk, wk) in w.iter_mut().enumerate() {
+                *wk = dx * s[(end, kk)];
+            }
+            w[end] += 1.0;
+        };
+        if x < self.knots[0] {
+            line(0, &mut w);
+            return w;
+        }
+        if x > self.knots[k - 1] {
+            line(k - 1, &mut w);
+            return w;
+        }
+        let j = self.segment(x);
+        let h = self.knots[j + 1] - self.knots[j];
+        let u = (x - self.knots[j]) / h;
+        let (h10, h11) = (u * (1.0 - u).powi(2), u * u * (u - 1.0));
+        for (kk, wk) in w.iter_mut().enumerate() {
+            *wk = h * (h10 * s[(j, kk)] + h11 * s[(j + 1, kk)]);
+        }
+        w[j] += (1.0 + 2.0 * u) * (1.0 - u).powi(2);
+        w[j + 1] += u * u * (3.0 - 2.0 * u);
+        w
+    }
+
+    /// `F''` of the PCHIP per unit knot value at both ends of segment `j` (from inside it).
+    fn hermite_second_derivatives(&self, s: &DMatrix<f64>, j: usize) -> (Vec<f64>, Vec<f64>) {
+        let k = self.knots.len();
+        let h = self.knots[j + 1] - self.knots[j];
+        let mut lo = vec![0.0; k];
+        let mut hi = vec![0.0; k];
+        for kk in 0..k {
+            lo[kk] = (-4.0 * s[(j, kk)] - 2.0 * s[(j + 1, kk)]) / h;
+            hi[kk] = (2.0 * s[(j, kk)] + 4.0 * s[(j + 1, kk)]) / h;
+        }
+        let c = 6.0 / (h * h);
+        lo[j] -= c;
+        lo[j + 1] += c;
+        hi[j] += c;
+        hi[j + 1] -= c;
+        (lo, hi)
+    }
+
+    /// This curve with only group `g`'s frozen PCHIP weights (itself when it has at most
+    /// one group).
+    pub fn for_group(&self, g: usize) -> KnotCurve {
+        let mut c = self.clone();
+        if self.frozen.len() > 1 {
+            c.frozen = vec![self.frozen[g.min(self.frozen.len() - 1)].clone()];
+        }
+        c
+    }
+
+    /// This curve with the PCHIP weights frozen at the knot values `values` of each group
+    /// (all knots, not the free values).
+    pub fn frozen_at(&self, values: &[Vec<f64>]) -> KnotCurve {
+        KnotCurve {
+            frozen: values
+                .iter()
+                .map(|v| pchip_slope_weights(&self.knots, v))
+                .collect(),
+            ..self.clone()
+        }
+    }
+
     /// The cardinal weights `H_k(x)` of every knot.
     pub fn weights(&self, x: f64) -> Vec<f64> {
         let k = self.knots.len();
@@ -161,6 +278,7 @@ impl KnotCurve {
         let h = t1 - t0;
         let mut w = vec![0.0; k];
         let g = match self.shape {
+            CurveShape::Pchip => return self.hermite_weights(x),
             CurveShape::Spline if k >= 3 => self.second_derivative_map(),
             _ => {
                 let u = (x - t0) / h;
@@ -293,6 +411,22 @@ impl KnotCurve {
         let k = self.n_knots();
         let range = self.knots[k - 1] - self.knots[0];
         let mut rows = Vec::new();
+        if self.shape == CurveShape::Pchip && k >= 3 {
+            let s = self.slope_map();
+            let scale = range * (range / (k - 1) as f64).sqrt();
+            for j in 0..k - 1 {
+                let h = self.knots[j + 1] - self.knots[j];
+                let (lo, hi) = self.hermite_second_derivatives(&s, j);
+                // F'' is linear on the segment: h/3 (lo² + lo hi + hi²), as for the spline
+                let a = (h / 3.0).sqrt() * scale;
+                let first: Vec<f64> = lo.iter().zip(&hi).map(|(l, u)| a * (l + 0.5 * u)).collect();
+                rows.push(self.affine_row(&first));
+                let b = 0.5 * h.sqrt() * scale;
+                let second: Vec<f64> = hi.iter().map(|u| b * u).collect();
+                rows.push(self.affine_row(&second));
+            }
+            return rows;
+        }
         if self.shape == CurveShape::Spline && k >= 3 {
             let g = self.second_derivative_map();
             let scale = range * (range / (k - 1) as f64).sqrt();
@@ -325,15 +459,79 @@ impl KnotCurve {
         rows
     }
 
-    /// `F''` at the knots for free values `v` (zero for the linear shape; the spline's `M`).
+    /// `F''` at the knots for free values `v` (zero for the linear shape; the spline's `M`;
+    /// for the PCHIP, whose `F''` jumps at the knots, the limit from the right, at the last
+    /// knot from the left).
     pub fn second_derivatives(&self, v: &[f64]) -> Vec<f64> {
-        if self.shape == CurveShape::Linear {
-            return vec![0.0; self.n_knots()];
-        }
-        let g = self.second_derivative_map();
+        let k = self.n_knots();
+        let g = match self.shape {
+            CurveShape::Linear => return vec![0.0; k],
+            CurveShape::Pchip => {
+                let s = self.slope_map();
+                let mut g = DMatrix::zeros(k, k);
+                for j in 0..k - 1 {
+                    let (lo, hi) = self.hermite_second_derivatives(&s, j);
+                    for kk in 0..k {
+                        g[(j, kk)] = lo[kk];
+                        if j + 2 == k {
+                            g[(j + 1, kk)] = hi[kk];
+                        }
+                    }
+                }
+                g
+            }
+            CurveShape::Spline => self.second_derivative_map(),
+        };
         let kv = DVector::from_vec(self.knot_values(v));
         (g * kv).iter().copied().collect()
     }
+}
+
+/// `np.sign`: −1, 0 or 1.
+fn sign(x: f64) -> i8 {
+    (x > 0.0) as i8 - (x < 0.0) as i8
+}
+
+/// The end slope of the PCHIP as weights `[a, b]` of the end secant `m0` (over `h0`) and the
+/// next `m1` (over `h1`): the 3-point one-sided formula `((2h0 + h1) m0 − h0 m1)/(h0 + h1)`,
+/// zero when its sign is not that of `m0`, `3 m0` when the secants change sign and it is
+/// steeper than that (scipy's `PchipInterpolator`).
+fn pchip_end_weights(h0: f64, h1: f64, m0: f64, m1: f64) -> [f64; 2] {
+    let (a, b) = ((2.0 * h0 + h1) / (h0 + h1), -h0 / (h0 + h1));
+    let d = a * m0 + b * m1;
+    if sign(d) != sign(m0) {
+        [0.0, 0.0]
+    } else if sign(m0) != sign(m1) && d.abs() > 3.0 * m0.abs() {
+        [3.0, 0.0]
+    } else {
+        [a, b]
+    }
+}
+
+/// The PCHIP's slopes at `knots` for knot values `v`, as the weights `[a, b]` per knot of
+/// the two secants it combines (module doc): at an interior knot `d_k = a δ_{k−1} + b δ_k`,
+/// at the first `d_0 = a δ_0 + b δ_1`, at the last `d = a δ_{K−2} + b δ_{K−3}`. With these
+/// weights the slopes are those of Fritsch–Butland at `v`; frozen, they are linear in `V`.
+pub fn pchip_slope_weights(knots: &[f64], v: &[f64]) -> Vec<[f64; 2]> {
+    let k = knots.len();
+    if k < 3 {
+        return vec![[1.0, 0.0]; k];
+    }
+    let h: Vec<f64> = knots.windows(2).map(|w| w[1] - w[0]).collect();
+    let m: Vec<f64> = (0..k - 1).map(|i| (v[i + 1] - v[i]) / h[i]).collect();
+    let mut out = vec![[0.0; 2]; k];
+    out[0] = pchip_end_weights(h[0], h[1], m[0], m[1]);
+    out[k - 1] = pchip_end_weights(h[k - 2], h[k - 3], m[k - 2], m[k - 3]);
+    for j in 1..k - 1 {
+        let (a, b) = (m[j - 1], m[j]);
+        if a * b > 0.0 {
+            // the weighted harmonic mean (w1 + w2)/(w1/a + w2/b) = p a + q b with
+            // p ∝ w1/a, q ∝ w2/b, p + q = 1
+            let (p, q) = ((2.0 * h[j] + h[j - 1]) / a, (h[j] + 2.0 * h[j - 1]) / b);
+            out[j] = [p / (p + q), q / (p + q)];
+        }
+    }
+    out
 }
 
 /// `k` knots from the sorted distinct `levels` (at least 2): evenly spaced in rank, always
@@ -570,6 +768,236 @@ mod tests {
         let vo = [v[0], v[1], v[3], v[4]];
         let (got, want) = (c.eval(&v0, 20.0), others.eval(&vo, 20.0));
         assert!((got - want).abs() < 1e-9, "seed {seed}: {got} vs {want}");
+    }
+
+    /// A PCHIP through `(t, y)` with its weights frozen there, `y` 1 at `base`; and the free
+    /// values (every knot but the base's).
+    fn pchip_through(t: &[f64], y: &[f64], base: f64) -> (KnotCurve, Vec<f64>) {
+        let c = KnotCurve::with_shape(t.to_vec(), base, CurveShape::Pchip)
+            .unwrap()
+            .frozen_at(&[y.to_vec()]);
+        let v = t
+            .iter()
+            .zip(y)
+            .filter(|(x, _)| **x != base)
+            .map(|(_, y)| *y)
+            .collect();
+        (c, v)
+    }
+
+    #[test]
+    fn the_pchip_is_scipys_pchip_interpolator() {
+        // expected values from scipy 1.17.1:
+        // PchipInterpolator(t, y)(x) and .derivative()(t) (the end slopes)
+        let cases: [(&[f64], &[f64], f64, &[(f64, f64)], [f64; 2]); 3] = [
+            (
+                // a steep drop, a flat run, a peak, turns: every interior rule
+                &[0.0, 5.0, 15.0, 30.0, 45.0, 60.0, 75.0, 85.0, 90.0],
+                &[1.0, 0.62, 0.60, 0.66, 0.9, 0.7, 0.7, 0.3, 0.35],
+                0.0,
+                &[
+                    (1.0, 0.8967504033970276),
+                    (3.0, 0.7085768152866242),
+                    (5.0, 0.62),
+                    (7.5, 0.6107484076433121),
+                    (10.0, 0.6045541401273885),
+                    (22.0, 0.6158542222222222),
+                    (40.0, 0.8448888888888889),
+                    (50.0, 0.8481481481481482),
+                    (70.0, 0.7),
+                    (80.0, 0.5),
+                    (87.0, 0.30479999999999996),
+                ],
+                [-0.10066666666666667, 0.02666666666666666],
+            ),
+            (
+                // the end slope limited to 3 secants where the secants change sign
+                &[0.0, 1.0, 3.0, 4.0],
+                &[0.0, 1.0, -10.0, -9.0],
+                1.0,
+                &[(0.25, 0.578125), (0.5, 0.875), (2.0, -4.5), (3.5, -9.875)],
+                [3.0, 3.0],
+            ),
+            (
+                // the end slope zeroed where the 3-point formula has the wrong sign
+                &[0.0, 1.0, 2.0],
+                &[0.0, 1.0, 5.0],
+                1.0,
+                &[
+                    (0.3, 0.1152),
+                    (0.5, 0.3),
+                    (1.5, 2.5125),
+                    (1.9, 4.456899999999999),
+                ],
+                [0.0, 5.5],
+            ),
+        ];
+        for (t, y, base, want, ends) in cases {
+            let (c, v) = pchip_through(t, y, base);
+            for (x, want) in want {
+                let got = c.eval(&v, *x);
+                assert!((got - want).abs() < 1e-12, "{t:?} at {x}: {got} vs {want}");
+            }
+            // beyond the ends: the line of the end slope
+            let k = t.len();
+            let lo = c.eval(&v, t[0] - 2.0);
+            let hi = c.eval(&v, t[k - 1] + 3.0);
+            assert!((lo - (y[0] - 2.0 * ends[0])).abs() < 1e-12, "{t:?}: {lo}");
+            assert!(
+                (hi - (y[k - 1] + 3.0 * ends[1])).abs() < 1e-12,
+                "{t:?}: {hi}"
+            );
+        }
+    }
+
+    #[test]
+    fn the_pchip_of_monotone_values_is_monotone_without_overshoot() {
+        let seed = 15;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        for case in 0..200 {
+            let k = rng.random_range(3..10);
+            let mut t = vec![rng.random_range(-5.0..5.0)];
+            let mut y = vec![rng.random_range(0.1..1.0)];
+            let rising = rng.random_bool(0.5);
+            for _ in 1..k {
+                t.push(t[t.len() - 1] + rng.random_range(0.1..20.0));
+                // steps of very different sizes, some flat
+                let step = if rng.random_bool(0.2) {
+                    0.0
+                } else {
+                    rng.random_range(0.0..1.0f64).powi(3) * 5.0
+                };
+                y.push(y[y.len() - 1] + if rising { step } else { -step });
+            }
+            let b = rng.random_range(0..k);
+            let yb = y[b];
+            let y: Vec<f64> = y.iter().map(|v| v / yb).collect();
+            let (c, v) = pchip_through(&t, &y, t[b]);
+            // (dividing by a negative base value turns falling data rising)
+            let sign = if rising == (yb > 0.0) { 1.0 } else { -1.0 };
+            for j in 0..k - 1 {
+                let (lo, hi) = (y[j].min(y[j + 1]), y[j].max(y[j + 1]));
+                let mut last = y[j];
+                for i in 1..=50 {
+                    let x = t[j] + (t[j + 1] - t[j]) * i as f64 / 50.0;
+                    let f = c.eval(&v, x);
+                    let tol = 1e-12 * (1.0 + hi.abs());
+                    assert!(
+                        f >= lo - tol && f <= hi + tol,
+                        "seed {seed}, case {case}: {f} outside [{lo}, {hi}] at {x}"
+                    );
+                    assert!(
+                        sign * (f - last) >= -tol,
+                        "seed {seed}, case {case}: not monotone at {x}"
+                    );
+                    last = f;
+                }
+            }
+        }
+    }
+
+    /// An independent Fritsch–Butland PCHIP at `x` in `[t_0, t_{K−1}]`, straight from the
+    /// nonlinear slope formulas, each segment's cubic in powers of `x − t_j`.
+    fn brute_pchip(t: &[f64], y: &[f64], x: f64) -> f64 {
+        let k = t.len();
+        let h: Vec<f64> = (0..k - 1).map(|j| t[j + 1] - t[j]).collect();
+        let m: Vec<f64> = (0..k - 1).map(|j| (y[j + 1] - y[j]) / h[j]).collect();
+        let end = |h0: f64, h1: f64, m0: f64, m1: f64| {
+            let d = ((2.0 * h0 + h1) * m0 - h0 * m1) / (h0 + h1);
+            if d.signum() != m0.signum() || m0 == 0.0 {
+                0.0
+            } else if m0.signum() != m1.signum() && d.abs() > 3.0 * m0.abs() {
+                3.0 * m0
+            } else {
+                d
+            }
+        };
+        let mut d = vec![end(h[0], h[1], m[0], m[1])];
+        for j in 1..k - 1 {
+            d.push(if m[j - 1] * m[j] > 0.0 {
+                let (w1, w2) = (2.0 * h[j] + h[j - 1], h[j] + 2.0 * h[j - 1]);
+                (w1 + w2) / (w1 / m[j - 1] + w2 / m[j])
+            } else {
+                0.0
+            });
+        }
+        d.push(end(h[k - 2], h[k - 3], m[k - 2], m[k - 3]));
+        let j = t.windows(2).position(|w| x <= w[1]).unwrap_or(k - 2);
+        let u = x - t[j];
+        let c2 = (3.0 * m[j] - 2.0 * d[j] - d[j + 1]) / h[j];
+        let c3 = (d[j] + d[j + 1] - 2.0 * m[j]) / (h[j] * h[j]);
+        y[j] + u * (d[j] + u * (c2 + u * c3))
+    }
+
+    #[test]
+    fn the_frozen_linearisation_is_the_pchip_at_its_values_and_linear_elsewhere() {
+        let seed = 16;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let t = vec![0.0, 5.0, 15.0, 30.0, 45.0, 60.0, 75.0, 85.0, 90.0];
+        let c0 = KnotCurve::with_shape(t.clone(), 15.0, CurveShape::Pchip).unwrap();
+        for case in 0..50 {
+            let v: Vec<f64> = (0..c0.n_free())
+                .map(|_| rng.random_range(-2.0..2.0))
+                .collect();
+            let kv = c0.knot_values(&v);
+            let c = c0.frozen_at(&[kv.clone()]);
+            let w: Vec<f64> = (0..c.n_free())
+                .map(|_| rng.random_range(-2.0..2.0))
+                .collect();
+            let vw: Vec<f64> = v.iter().zip(&w).map(|(a, b)| a + b).collect();
+            for i in 0..=180 {
+                let x = 0.5 * i as f64;
+                let (got, want) = (c.eval(&v, x), brute_pchip(&t, &kv, x));
+                assert!(
+                    (got - want).abs() < 1e-12,
+                    "seed {seed}, case {case}, x {x}: {got} vs {want}"
+                );
+                // with the weights frozen, F is affine in the free values
+                let mid: Vec<f64> = v.iter().zip(&w).map(|(a, b)| a + 0.5 * b).collect();
+                let lin = 0.5 * (c.eval(&v, x) + c.eval(&vw, x));
+                assert!((c.eval(&mid, x) - lin).abs() < 1e-12, "seed {seed}");
+            }
+            // the roughness rows: Σ D² = R² h̄ ∫F''², by 2-point Gauss–Legendre per segment
+            // (exact: F'' is linear on each), F'' by central differences inside
+            let d2 = |x: f64| {
+                let e = 1e-4;
+                (c.eval(&v, x + e) - 2.0 * c.eval(&v, x) + c.eval(&v, x - e)) / (e * e)
+            };
+            let g = 0.5 / 3f64.sqrt();
+            let integral: f64 = t
+                .windows(2)
+                .map(|s| {
+                    let (a, h) = (s[0], s[1] - s[0]);
+                    0.5 * h * (d2(a + (0.5 - g) * h).powi(2) + d2(a + (0.5 + g) * h).powi(2))
+                })
+                .sum();
+            let want = 90.0 * 90.0 * (90.0 / 8.0) * integral;
+            let rough: f64 = c
+                .curvature_rows()
+                .iter()
+                .map(|(c0, a)| (c0 + a.iter().zip(&v).map(|(x, y)| x * y).sum::<f64>()).powi(2))
+                .sum();
+            assert!(
+                (rough - want).abs() < 1e-5 * want.max(1e-3),
+                "seed {seed}, case {case}: {rough} vs {want}"
+            );
+        }
+    }
+
+    #[test]
+    fn pchip_curves_read_and_write_and_old_curves_read_as_linear() {
+        let (c, v) = pchip_through(&[0.0, 5.0, 15.0], &[1.0, 0.6, 0.55], 0.0);
+        let text = serde_json::to_string(&c).unwrap();
+        assert!(text.contains("\"shape\":\"pchip\""), "{text}");
+        let back: KnotCurve = serde_json::from_str(&text).unwrap();
+        assert_eq!(back, c);
+        assert_eq!(back.eval(&v, 3.0), c.eval(&v, 3.0));
+        // a curve written before the spline and the PCHIP
+        let old: KnotCurve = serde_json::from_str(r#"{"knots": [0, 5], "base": 0}"#).unwrap();
+        assert_eq!(old.shape, CurveShape::Linear);
+        assert!(old.frozen.is_empty());
+        let spline = KnotCurve::with_shape(vec![0.0, 5.0, 9.0], 0.0, CurveShape::Spline).unwrap();
+        assert!(!serde_json::to_string(&spline).unwrap().contains("frozen"));
     }
 
     #[test]

@@ -228,9 +228,14 @@ fn a_representable_truth_is_recovered_exactly_with_per_material_curves() {
     // the planted values at the levels, joined by the shape the model chose
     let joined = |points: &[(f64, f64)], base: f64, shape: CurveShape, x: f64| match shape {
         CurveShape::Linear => interp(points, x),
-        CurveShape::Spline => {
+        CurveShape::Spline | CurveShape::Pchip => {
             let knots: Vec<f64> = points.iter().map(|p| p.0).collect();
+            let values: Vec<f64> = points.iter().map(|p| p.1).collect();
             let c = KnotCurve::with_shape(knots, base, shape).unwrap();
+            let c = match shape {
+                CurveShape::Pchip => c.frozen_at(&[values]),
+                _ => c,
+            };
             let v: Vec<f64> = points.iter().filter(|p| p.0 != base).map(|p| p.1).collect();
             c.eval(&v, x)
         }
