@@ -6,7 +6,7 @@
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
-use super::curve::KnotCurve;
+use super::curve::{CurveShape, KnotCurve};
 use crate::stats::median;
 
 /// Prior standard deviation of a curve's curvature `D_j` (change of slope per range, or the
@@ -106,20 +106,17 @@ impl Structure {
     }
 
     pub(crate) fn basis(&self, material: usize, x: [f64; 3]) -> PointBasis {
-        let (b0, b) = match &self.binder {
+        // a PCHIP curve has its slope weights frozen per group
+        let curve_basis = |curve: &Option<KnotCurve>, per_material: bool, x: f64| match curve {
             Some(c) => {
+                let c = c.for_group(if per_material { material } else { 0 });
                 let mut phi = vec![0.0; c.n_free()];
-                (c.basis(x[0], &mut phi), phi)
+                (c.basis(x, &mut phi), phi)
             }
             None => (1.0, vec![]),
         };
-        let (o0, o) = match &self.orientation {
-            Some(c) => {
-                let mut phi = vec![0.0; c.n_free()];
-                (c.basis(x[1], &mut phi), phi)
-            }
-            None => (1.0, vec![]),
-        };
+        let (b0, b) = curve_basis(&self.binder, self.per_material_binder, x[0]);
+        let (o0, o) = curve_basis(&self.orientation, self.per_material_orientation, x[1]);
         PointBasis {
             material,
             b0,
@@ -186,8 +183,8 @@ impl Structure {
         let mut rows: Vec<(f64, Vec<(usize, f64)>)> = Vec::new();
         let mut curve_rows = |curve: &Option<KnotCurve>, start: usize, n: usize, groups: usize| {
             if let Some(c) = curve {
-                let curv = c.curvature_rows();
                 for g in 0..groups {
+                    let curv = c.for_group(g).curvature_rows();
                     let o = start + g * n;
                     for (c0, a) in &curv {
                         rows.push((
@@ -228,6 +225,81 @@ impl Structure {
             }
         }
         (c, pm)
+    }
+
+    /// Whether a curve is a PCHIP (whose slope weights are frozen from fitted values).
+    pub(super) fn has_pchip(&self) -> bool {
+        [&self.binder, &self.orientation]
+            .into_iter()
+            .flatten()
+            .any(|c| c.shape == CurveShape::Pchip)
+    }
+
+    /// This structure with every PCHIP curve turned piecewise linear (the start of
+    /// [`Structure::frozen_at`]'s iteration).
+    pub(super) fn linearised(&self) -> Structure {
+        let lin = |c: &Option<KnotCurve>| {
+            c.as_ref().map(|c| match c.shape {
+                CurveShape::Pchip => KnotCurve {
+                    shape: CurveShape::Linear,
+                    frozen: Vec::new(),
+                    ..c.clone()
+                },
+                _ => c.clone(),
+            })
+        };
+        Structure {
+            binder: lin(&self.binder),
+            orientation: lin(&self.orientation),
+            ..self.clone()
+        }
+    }
+
+    /// This structure with the slope weights of every PCHIP curve frozen at the knot values
+    /// of `theta` (a fit of a structure with the same layout), per group; and the largest
+    /// change of a weight.
+    pub(super) fn frozen_at(&self, theta: &[f64]) -> (Structure, f64) {
+        let off = self.offsets();
+        let mut change: f64 = 0.0;
+        let mut freeze = |c: &Option<KnotCurve>, start: usize, n: usize, groups: usize| {
+            c.as_ref().map(|c| {
+                if c.shape != CurveShape::Pchip {
+                    return c.clone();
+                }
+                let values: Vec<Vec<f64>> = (0..groups)
+                    .map(|g| {
+                        c.for_group(g)
+                            .knot_values(&theta[start + g * n..start + (g + 1) * n])
+                    })
+                    .collect();
+                let new = c.frozen_at(&values);
+                if new.frozen.len() != c.frozen.len() {
+                    change = f64::INFINITY;
+                }
+                for (a, b) in new.frozen.iter().flatten().zip(c.frozen.iter().flatten()) {
+                    change = change.max((a[0] - b[0]).abs()).max((a[1] - b[1]).abs());
+                }
+                new
+            })
+        };
+        let binder = freeze(
+            &self.binder,
+            off.binder,
+            off.n_binder,
+            self.groups(self.per_material_binder),
+        );
+        let orientation = freeze(
+            &self.orientation,
+            off.orientation,
+            off.n_orientation,
+            self.groups(self.per_material_orientation),
+        );
+        let st = Structure {
+            binder,
+            orientation,
+            ..self.clone()
+        };
+        (st, change)
     }
 
     /// A starting point: amplitudes from the data, flat curves, no size dependence.
@@ -323,7 +395,6 @@ pub(super) fn param_base(levels: &[Vec<f64>; 3], base: [f64; 3]) -> [f64; 3] {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::regression::curve::CurveShape;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 

@@ -155,7 +155,7 @@ pub struct ModelFile {
 }
 
 const METHOD: &str = "Per (effect, param): value = A[material] · F_b(binder) · F_o(orientation) · F_s(scale); \
-F_b, F_o piecewise linear or natural cubic splines through knots at studied levels, 1 at the base; F_s = exp(Σ α_d ln^d(scale/base)). \
+F_b, F_o piecewise linear, natural cubic splines or monotone cubic Hermite (PCHIP, slopes frozen from the fitted knot values) through knots at studied levels, 1 at the base; F_s = exp(Σ α_d ln^d(scale/base)). \
 Weighted least squares (Levenberg–Marquardt) with row variance std_error² + κ²·(value² + (0.1·A)²), κ by Paule–Mandel. \
 Knots and shape of each curve, size degree and per-material curves chosen by leave-one-setting-out cross-validation. \
 90 % prediction interval: value ± t(0.95, n − p_eff) · sqrt(gᵀCg + (κ² + ρ²)·(value² + (0.1·A)²)), ρ the typical relative std_error.";

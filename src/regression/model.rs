@@ -8,10 +8,10 @@ use indexmap::IndexMap;
 use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 
-use super::curve::KnotCurve;
+use super::curve::{CurveShape, KnotCurve};
 use super::design::{param_base, ParamData};
 use super::diagnostics::{cross_validate, measurement_sd_relative, replicate_sd_relative, row_fit};
-use super::selection::{select, structure_for};
+use super::selection::{fit_frozen, select, structure_for};
 use super::solver::fit_with_kappa;
 use super::stats::student_t_quantile;
 use super::study::{Setting, FACTOR_NAMES};
@@ -170,8 +170,30 @@ impl ParamModel {
         if st.materials.is_empty() {
             return Err("no materials".into());
         }
-        for c in [&st.binder, &st.orientation].into_iter().flatten() {
+        let curves = [
+            (&st.binder, st.per_material_binder),
+            (&st.orientation, st.per_material_orientation),
+        ];
+        for (c, per) in curves {
+            let Some(c) = c else { continue };
             KnotCurve::new(c.knots.clone(), c.base)?;
+            let groups = st.groups(per);
+            let frozen_ok = match c.shape {
+                CurveShape::Pchip => {
+                    c.frozen.len() == groups
+                        && c.frozen.iter().all(|w| {
+                            w.len() == c.n_knots() && w.iter().flatten().all(|x| x.is_finite())
+                        })
+                }
+                _ => c.frozen.is_empty(),
+            };
+            if !frozen_ok {
+                return Err(format!(
+                    "the {} curve's frozen slope weights do not match it ({groups} group(s) of {} knots)",
+                    c.shape.describe(),
+                    c.n_knots()
+                ));
+            }
         }
         if !st.size_base.is_finite() || st.size_base <= 0.0 || st.size_degree > MAX_SIZE_DEGREE {
             return Err("bad size law".into());
@@ -244,9 +266,13 @@ pub(crate) fn fit_param(
     let chosen = selection.chosen;
     let st = structure_for(data, base, &levels, &chosen)
         .ok_or_else(|| err("cannot build the chosen model".into()))?;
+    let (st, fit) = fit_frozen(
+        &st,
+        |st, _| fit_with_kappa(st, data, &st.points(data)),
+        |f| &f.theta,
+    )
+    .ok_or_else(|| err("the chosen model's fit is singular".into()))?;
     let pts = st.points(data);
-    let fit = fit_with_kappa(&st, data, &pts)
-        .ok_or_else(|| err("the chosen model's fit is singular".into()))?;
     let n_rows = data.n_rows();
     let dof = (n_rows as f64 - fit.p_eff).max(1.0);
     let t90 = student_t_quantile(0.95, dof);

@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 
 use super::curve::{choose_knots, CurveShape, KnotCurve};
 use super::design::{ParamData, Structure, MAX_KNOTS, MAX_SIZE_DEGREE};
-use super::solver::{fit_with_kappa, levenberg_marquardt, loso, weighted, Weighted};
+use super::solver::{fit_with_kappa, levenberg_marquardt, loso, weighted, LmOutcome, Weighted};
 
 /// The complexity of a model: what cross-validation chooses.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -68,6 +68,36 @@ pub(super) fn structure_for(
         per_material_orientation: c.per_material_orientation,
         per_material_size: c.per_material_size,
     })
+}
+
+/// Most refits of a PCHIP structure with its slope weights frozen anew.
+const PCHIP_ROUNDS: usize = 5;
+
+/// Fits `st` by `fit` (given the previous fit to start from, if any); with a PCHIP curve by
+/// iteration ([`super::curve`]): the piecewise-linear fit first, then the PCHIP with its
+/// slope weights frozen at the last fit's knot values, refrozen and refitted until no weight
+/// changes by 1e-9 (at most [`PCHIP_ROUNDS`] fits). Returns the structure as frozen for the
+/// last fit, and that fit.
+pub(super) fn fit_frozen<T>(
+    st: &Structure,
+    mut fit: impl FnMut(&Structure, Option<&T>) -> Option<T>,
+    theta: impl Fn(&T) -> &[f64],
+) -> Option<(Structure, T)> {
+    if !st.has_pchip() {
+        return fit(st, None).map(|f| (st.clone(), f));
+    }
+    let line = fit(&st.linearised(), None)?;
+    let (mut cur, _) = st.frozen_at(theta(&line));
+    let mut last = fit(&cur, Some(&line))?;
+    for _ in 1..PCHIP_ROUNDS {
+        let (next, change) = cur.frozen_at(theta(&last));
+        if change < 1e-9 {
+            break;
+        }
+        cur = next;
+        last = fit(&cur, Some(&last))?;
+    }
+    Some((cur, last))
 }
 
 /// One candidate tried by the selection, with its cross-validation score.
@@ -162,8 +192,8 @@ impl Limits {
 
     /// The options of dimension `dim` (binder curve, orientation curve, size degree), all
     /// else as in `cur`. A curve's options are its number of knots, piecewise linear, and the
-    /// natural cubic spline through a knot at every studied level (from 3 levels; with 2 it
-    /// is the same line). The spline is only the interpolant between the levels: its values
+    /// natural cubic spline and the PCHIP through a knot at every studied level (from 3
+    /// levels; with 2 both are the same line). The spline is only the interpolant between the levels: its values
     /// at the levels are fitted there as the line's are, so it changes the shape between
     /// levels and nothing else. Fewer knots than levels stay the line's way to smooth.
     fn options(&self, dim: usize, cur: Complexity) -> Vec<Complexity> {
@@ -171,6 +201,7 @@ impl Limits {
             (2..=max)
                 .map(|k| (k, CurveShape::Linear))
                 .chain((max >= 3).then_some((max, CurveShape::Spline)))
+                .chain((max >= 3).then_some((max, CurveShape::Pchip)))
         };
         match dim {
             0 if self.knots[0] >= 2 => curves(self.knots[0])
@@ -248,13 +279,31 @@ impl Scorer<'_> {
             return *v;
         }
         let wd = self.weights;
-        let v = match structure_for(self.data, self.base, self.levels, c) {
-            Some(st) => {
-                let pts = st.points(self.data);
-                let prior = st.prior();
-                let theta0 = st.initial_theta(self.data);
-                let full = levenberg_marquardt(&st, &prior, &pts, wd, None, &theta0, 200);
-                let preds = loso(&st, self.data, &pts, wd, &full.theta);
+        let data = self.data;
+        let frozen = structure_for(data, self.base, self.levels, c).and_then(|st| {
+            let theta0 = st.initial_theta(data);
+            fit_frozen(
+                &st,
+                |st, prev: Option<&LmOutcome>| {
+                    let start = prev.map_or(&theta0, |p| &p.theta);
+                    let pts = st.points(data);
+                    Some(levenberg_marquardt(
+                        st,
+                        &st.prior(),
+                        &pts,
+                        wd,
+                        None,
+                        start,
+                        200,
+                    ))
+                },
+                |f| &f.theta,
+            )
+        });
+        let v = match frozen {
+            Some((st, full)) => {
+                let pts = st.points(data);
+                let preds = loso(&st, data, &pts, wd, &full.theta);
                 preds
                     .iter()
                     .enumerate()
