@@ -6,7 +6,8 @@
 use serde::{Deserialize, Serialize};
 
 use super::design::{ParamData, PointBasis, Structure, RELATIVE_FLOOR};
-use super::solver::{levenberg_marquardt, loso, FullFit, Stop, Weighted};
+use super::selection::loso_frozen;
+use super::solver::{levenberg_marquardt, FullFit, Stop, Weighted};
 use crate::stats::median;
 
 /// Leave-one-setting-out prediction of a setting where two or more factors differ from the
@@ -81,7 +82,7 @@ pub(super) fn cross_validate(
 ) -> CrossValidation {
     let prior = st.prior();
     let full_fixed = levenberg_marquardt(st, &prior, pts, wd, None, &fit.theta, 200);
-    let preds = loso(st, data, pts, wd, &full_fixed.theta);
+    let preds = loso_frozen(st, data, wd, &full_fixed.theta);
     let amp = |m: usize| fit.theta[m].abs();
     let mut rel = Vec::new();
     let mut mixed = Vec::new();

@@ -100,6 +100,49 @@ pub(super) fn fit_frozen<T>(
     Some((cur, last))
 }
 
+/// Leave-one-setting-out predictions ([`loso`]) of `st` fitted as `theta_full`; with a PCHIP
+/// curve each fold refreezes the slope weights at its own fit (as [`fit_frozen`] does), so
+/// that the left-out setting does not shape the curve that predicts it.
+pub(super) fn loso_frozen(
+    st: &Structure,
+    data: &ParamData,
+    wd: &Weighted,
+    theta_full: &[f64],
+) -> Vec<Option<f64>> {
+    let pts = st.points(data);
+    if !st.has_pchip() {
+        return loso(st, data, &pts, wd, theta_full);
+    }
+    let counts = data.material_counts();
+    let fold = |s: usize| {
+        let fit = |cur: &Structure, start: &[f64]| {
+            let pts = cur.points(data);
+            levenberg_marquardt(cur, &cur.prior(), &pts, wd, Some(s), start, 60).theta
+        };
+        let mut cur = st.clone();
+        let mut theta = fit(&cur, theta_full);
+        for _ in 1..PCHIP_ROUNDS {
+            let (next, change) = cur.frozen_at(&theta);
+            if change < 1e-9 {
+                break;
+            }
+            cur = next;
+            theta = fit(&cur, &theta);
+        }
+        let sd = &data.settings[s];
+        cur.eval(&theta, &cur.basis(sd.material, sd.x), None)
+    };
+    (0..pts.len())
+        .map(|s| {
+            if counts[data.settings[s].material] < 2 {
+                return None;
+            }
+            let mu = fold(s);
+            mu.is_finite().then_some(mu)
+        })
+        .collect()
+}
+
 /// One candidate tried by the selection, with its cross-validation score.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Candidate {
@@ -302,8 +345,7 @@ impl Scorer<'_> {
         });
         let v = match frozen {
             Some((st, full)) => {
-                let pts = st.points(data);
-                let preds = loso(&st, data, &pts, wd, &full.theta);
+                let preds = loso_frozen(&st, data, wd, &full.theta);
                 preds
                     .iter()
                     .enumerate()
