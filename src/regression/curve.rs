@@ -1,5 +1,5 @@
 //! Response curves of one process factor through knots, normalised to 1 at the base level:
-//! piecewise linear, or a natural cubic spline.
+//! piecewise linear, a natural cubic spline, or a monotone cubic Hermite (PCHIP).
 //!
 //! With knots `t_0 < … < t_{K−1}` and cardinal functions `H_k` (`H_k(t_j) = δ_kj`), a curve is
 //! `F(x) = Σ_k V_k H_k(x)`, `V_k` the value at knot `k`. Two shapes ([`CurveShape`]):
@@ -10,14 +10,33 @@
 //!   spline's tridiagonal system, solved once per curve for the unit vectors), so the curve is
 //!   still linear in the knot values. It is the interpolant of least `∫F''²` through the
 //!   knot values: the smooth counterpart of the curvature prior (below), not a shape chosen
-//!   for any one response.
+//!   for any one response;
+//! - **PCHIP**: the piecewise cubic Hermite through the knot values with the slopes `d_k` of
+//!   Fritsch–Carlson in the form of Fritsch–Butland (scipy's `PchipInterpolator`): at an
+//!   interior knot the weighted harmonic mean `(w₁ + w₂)/(w₁/δ_{k−1} + w₂/δ_k)` of the
+//!   adjacent secants `δ` (`w₁ = 2h_k + h_{k−1}`, `w₂ = h_k + 2h_{k−1}`) when they have the
+//!   same sign, else 0; at an end the 3-point one-sided `((2h₀ + h₁)δ₀ − h₀δ₁)/(h₀ + h₁)`, 0
+//!   when its sign is not `δ₀`'s, `3δ₀` when the secants change sign and it is steeper. It is
+//!   local (a knot value moves the curve over its two neighbouring segments only) and
+//!   shape-preserving: monotone knot values give a monotone curve, an extremum sits at a
+//!   knot, nothing rings. Its slopes depend nonlinearly on `V`, but the harmonic mean is the
+//!   convex combination `p δ_{k−1} + q δ_k`, `p ∝ w₁/δ_{k−1}`, `q ∝ w₂/δ_k`, and each end
+//!   formula is a fixed combination of `δ₀, δ₁`; with these weights **frozen** at given knot
+//!   values ([`pchip_slope_weights`]; per material when the curve is) the slopes are
+//!   `d = S V` and the curve is linear in `V` again, equal to the PCHIP at the frozen values.
+//!   The regression keeps its linear form by iteration ([`super::selection::fit_frozen`]):
+//!   the piecewise-linear fit gives the first knot values, the weights are frozen there,
+//!   the PCHIP refitted, refrozen, until no weight moves by 1e-9 (at most 5 fits); each
+//!   cross-validation fold refreezes at its own fit, so the left-out setting does not shape
+//!   the curve that predicts it. The model file stores the frozen weights.
 //!
-//! Both continue linearly beyond the end knots (for the spline with its end slope, so it stays
+//! All three continue linearly beyond the end knots with their end slope (so the spline stays
 //! C² there): a cubic is never extrapolated. Which shape a factor gets, like its number of
-//! knots, is chosen by cross-validation ([`super::selection`]; the spline only with a knot
-//! at every studied level, so that it changes the curve between the levels and not the
-//! values fitted at them); that is also the guard against a spline ringing between levels
-//! where the response turns sharply (an overshoot there predicts the left-out level badly).
+//! knots, is chosen by cross-validation ([`super::selection`]; the spline and the PCHIP only
+//! with a knot at every studied level, so that they change the curve between the levels and
+//! not the values fitted at them); that is also the guard against a spline ringing between
+//! levels where the response turns sharply (an overshoot there predicts the left-out level
+//! badly).
 //!
 //! The normalisation `F(x₀) = 1` at the base level `x₀` is imposed by eliminating the knot
 //! `e` that carries the largest weight at `x₀`: `V_e = (1 − Σ_{k≠e} V_k H_k(x₀)) / H_e(x₀)`.
@@ -35,7 +54,11 @@
 //!   does). `∫F''² = Σ_j h_j/3 (M_j² + M_j M_{j+1} + M_{j+1}²)` gives two rows per segment.
 //!   Because the spline is the least-`∫F''²` interpolant, a knot without data (a
 //!   cross-validation fold) takes the value of the spline through the other knots, so
-//!   cross-validation tests the spline's shape between levels, as it tests the line's.
+//!   cross-validation tests the spline's shape between levels, as it tests the line's;
+//! - PCHIP: the spline's roughness `R² h̄ ∫F''²` reused, of the PCHIP's own `F''` for its frozen
+//!   weights (linear on each segment, discontinuous at the knots: two rows for every
+//!   segment). The line's kinks would fill a knot without data as the line does, and the
+//!   spline's as the spline does, so cross-validation could not tell the PCHIP from either.
 
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};

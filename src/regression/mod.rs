@@ -13,8 +13,9 @@
 //!   the most frequent level of each factor in the study (for a one-factor-at-a-time study,
 //!   its centre point: PolyPor/PolyDens at 15 %, 0°, scale 1 for the sample).
 //! - `F_b`, `F_o` are curves through `K` knots at studied levels, with `F(x₀) = 1`
-//!   ([`curve`]): piecewise linear or a natural cubic spline between the knots (both linear
-//!   in the knot values, both continued linearly beyond the end knots). They represent what §3 reports: non-monotone responses (curling
+//!   ([`curve`]): piecewise linear, a natural cubic spline or a monotone cubic Hermite
+//!   (PCHIP) between the knots (all linear in the knot values, the PCHIP for slope weights
+//!   frozen by iteration; all continued linearly beyond the end knots). They represent what §3 reports: non-monotone responses (curling
 //!   rising with binder entry to 20 %, flat to 25 %, falling beyond; the trapezoid peaking near
 //!   45°), abrupt ones (5° of tilt cutting curling by 30 %) and sign changes (a knot value may
 //!   be negative: the pincushion depth at high binder entry).
@@ -54,7 +55,7 @@
 //! ## Complexity
 //!
 //! The knots of each curve (`K = 2` … the number of studied levels, evenly spaced in rank)
-//! and its shape (piecewise linear or, from 3 knots, a natural cubic spline),
+//! and its shape (piecewise linear or, from 3 knots, a natural cubic spline or a PCHIP),
 //! the size degree `D` (0, 1, 2) and the per-material flags are chosen by leave-one-setting-out
 //! cross-validation (all replicates of a setting left out together): the weighted PRESS
 //! `Σ_s W_s (ȳ_s − μ̂_{−s})²`, with the weights of a flexible reference fit shared by all
