@@ -332,7 +332,9 @@ fn off_study_errors_compound_from_the_one_factor_curves_and_the_gap_at_five_degr
 }
 
 /// The gap at 5° of `off_study_errors_compound…`: the curl between 0° and 5°, and what the
-/// spline through the same fitted levels would do there.
+/// spline and the PCHIP through the same fitted levels would do there (cross-validation
+/// offers both and keeps the line: no setting lies inside the gap, so no fold can tell them
+/// apart there).
 #[test]
 fn off_study_curl_between_0_and_5_degrees_is_the_line_and_a_spline_would_ring() {
     let seed = 20_251;
@@ -394,6 +396,18 @@ fn off_study_curl_between_0_and_5_degrees_is_the_line_and_a_spline_would_ring() 
                     off(10.0, p(10.0)),
                     (0..=100).map(|i| s(5.0 + 0.1 * i as f64)).fold(f64::INFINITY, f64::min),
                     p(15.0)
+                );
+                // and the PCHIP, its slopes frozen at those values
+                let kv: Vec<f64> = pts.iter().map(|k| k[1]).collect();
+                let knots: Vec<f64> = pts.iter().map(|k| k[0]).collect();
+                let pc = KnotCurve::with_shape(knots, 0.0, CurveShape::Pchip)
+                    .unwrap()
+                    .frozen_at(&[kv]);
+                let q = |deg: f64| p(0.0) * pc.eval(&v, deg);
+                eprintln!(
+                    "  the PCHIP through the same level values: 3° {:+.1} %, 10° {:+.1} %",
+                    off(3.0, q(3.0)),
+                    off(10.0, q(10.0)),
                 );
             }
         }

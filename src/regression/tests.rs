@@ -286,3 +286,53 @@ fn the_model_file_does_not_depend_on_the_thread_count() {
         "seed {seed}: MODEL.json differs between 1 and 3 threads"
     );
 }
+
+#[test]
+fn a_model_file_with_a_pchip_curve_reads_back_and_predicts_the_same() {
+    let seed = 44;
+    let trends: Vec<_> = trends()
+        .into_iter()
+        .filter(|t| t.effect == "curling")
+        .collect();
+    let mut model = regress(&generate(&Design::sample(), &trends, seed)).unwrap();
+    // the first model's orientation curve made a PCHIP, frozen at its fitted knot values
+    let pm = &mut model.models[0];
+    let off = pm.structure.offsets();
+    let groups = pm.structure.groups(pm.structure.per_material_orientation);
+    let c = pm.structure.orientation.clone().unwrap();
+    let pchip = KnotCurve {
+        shape: CurveShape::Pchip,
+        ..c.clone()
+    };
+    let values: Vec<Vec<f64>> = (0..groups)
+        .map(|g| {
+            let o = off.orientation + g * off.n_orientation;
+            c.knot_values(&pm.theta[o..o + off.n_orientation])
+        })
+        .collect();
+    pm.structure.orientation = Some(pchip.frozen_at(&values));
+    pm.complexity.orientation_shape = CurveShape::Pchip;
+    pm.validate().unwrap();
+    let probes = probe_settings(40, seed);
+    let before: Vec<f64> = probes
+        .iter()
+        .map(|s| model.models[0].predict(s).unwrap().value)
+        .collect();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("MODEL.json");
+    model.write(&path).unwrap();
+    let text = std::fs::read_to_string(&path).unwrap();
+    assert!(text.contains("\"pchip\"") && text.contains("\"frozen\""));
+    let back = ModelFile::read(&path).unwrap();
+    assert_eq!(back.models[0].structure, model.models[0].structure);
+    for (s, want) in probes.iter().zip(&before) {
+        assert_eq!(back.models[0].predict(s).unwrap().value, *want, "{s:?}");
+    }
+    // a PCHIP without its frozen weights, or a line with some, does not read
+    let mut bad = model.models[0].clone();
+    bad.structure.orientation.as_mut().unwrap().frozen.clear();
+    assert!(bad.validate().unwrap_err().contains("frozen slope weights"));
+    let mut bad = model.models[0].clone();
+    bad.structure.orientation.as_mut().unwrap().shape = CurveShape::Linear;
+    assert!(bad.validate().is_err());
+}
