@@ -812,7 +812,9 @@ mod tests {
     fn the_pchip_is_scipys_pchip_interpolator() {
         // expected values from scipy 1.17.1:
         // PchipInterpolator(t, y)(x) and .derivative()(t) (the end slopes)
-        let cases: [(&[f64], &[f64], f64, &[(f64, f64)], [f64; 2]); 3] = [
+        // knots, values, base, (x, PchipInterpolator(x)), the end slopes
+        type Case<'a> = (&'a [f64], &'a [f64], f64, &'a [(f64, f64)], [f64; 2]);
+        let cases: [Case; 3] = [
             (
                 // a steep drop, a flat run, a peak, turns: every interior rule
                 &[0.0, 5.0, 15.0, 30.0, 45.0, 60.0, 75.0, 85.0, 90.0],
@@ -963,7 +965,7 @@ mod tests {
                 .map(|_| rng.random_range(-2.0..2.0))
                 .collect();
             let kv = c0.knot_values(&v);
-            let c = c0.frozen_at(&[kv.clone()]);
+            let c = c0.frozen_at(std::slice::from_ref(&kv));
             let w: Vec<f64> = (0..c.n_free())
                 .map(|_| rng.random_range(-2.0..2.0))
                 .collect();
