@@ -299,8 +299,9 @@ fn check(name: &str, extra: fn(&Point3) -> Vector3, seed: u64, planted: bool) {
     assert!(ok, "{report}");
 }
 
-/// Measured: d 25.005, h1 0.3001, h2 0.1999 (alone 24.29, 0.2977, 0.1529) after 3 rounds;
-/// compensated 5.9 % RMS, 2.1 % max of the uncompensated print.
+/// Measured: flagged (z 1.1e5, structured 0.042 mm; none after the net); d 25.021, h1 0.3004,
+/// h2 0.1994 (alone 24.29, 0.2977, 0.1529); compensated 2.0 % RMS, 2.1 % max of the
+/// uncompensated print.
 #[test]
 fn twist_is_flagged_fitted_and_compensated() {
     check("twist", twist, 1301, true);
