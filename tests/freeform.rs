@@ -308,19 +308,19 @@ fn twist_is_flagged_fitted_and_compensated() {
 }
 
 #[test]
-#[ignore = "known open failure (issue 13): flagged (z 2.1e5) and the whole model fits the scan (structured 0.0004 mm after the net), but compensated only to 57 % RMS, 26 % max of the uncompensated print, and h2 0.2102 (alone 0.1988): the rounds stop after the first, the second's nets fitting worse (scale 0.0124 -> 0.0127); without that stop (4 rounds) h2 0.2078 and 65 % RMS"]
+#[ignore = "known open failure (issue 13): flagged (z 2.1e5) and the whole model explains the scan (no structure after the net), but h2 0.2107 (alone 0.1988) and compensated only to 45.9 % RMS, 21.3 % max: truth minus the fitted model is 0.037 mm RMS on the top and bottom, which the two views' relative pose and the curl's two skin heights describe as well as the S-bend does"]
 fn s_bend_is_flagged_fitted_and_compensated() {
     check("s-bend", s_bend, 1302, true);
 }
 
 #[test]
-#[ignore = "known open failure (issue 13): flagged (z 4.0e4); -A xi^2 is the curl at d = L/2, so the effects take that part (d 30.55, h1 0.238, h2 0.143 after round 1) and the parameters cannot meet the planted curl; the second round's nets fit worse (scale 0.019 -> 0.081) and the rounds stop, but the net kept compensates wildly (1.47 mm RMS, 47 times the uncompensated print)"]
+#[ignore = "known open failure (issue 13): flagged (z 4.0e4); its -A xi^2 part is the curl at d = L/2, so the effects take it (d 20.68, h1 0.226, h2 0.062) and the planted curl cannot be met; compensated to 55.8 % RMS, 15.6 % max (before the net's bound: 18 mm of control displacement, 45 times the uncompensated print)"]
 fn saddle_is_flagged_fitted_and_compensated() {
     check("saddle", saddle, 1303, true);
 }
 
 #[test]
-#[ignore = "known open failure (issue 13, held out): not flagged (z 1.5e4 but structured 0.0047 mm, under the 0.005 mm floor: the bow lies on the narrow side faces and the ends); with the net the curl stays within tolerance (d 25.18, h1 0.3072, h2 0.1907) only because the rounds stop after the first (the second's nets fit worse, scale 0.0151 -> 0.0218; without that stop they ran away, 60 % of a view within the gate); compensated 44 % RMS, 40 % max"]
+#[ignore = "known open failure (issue 13, held out): flagged on its side and end faces (0.012 mm structured on each side face, 0.0047 mm over the part), the curl within tolerance (d 25.18, h1 0.3071, h2 0.1909), but the net does not take the bow on the side faces (0.052 mm RMS of truth minus fitted model there, after the net still significant): compensated 44.6 % RMS, 40.1 % max"]
 fn held_out_camber_is_flagged_fitted_and_compensated() {
     check("camber", camber, 1305, true);
 }

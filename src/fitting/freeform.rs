@@ -5,7 +5,7 @@
 //! A round fits the net afresh to what the effects alone leave at their present values
 //! (the residual of the whole model plus the present net's prediction), jointly with a
 //! linearised step of the effects and poses, its prediction orthogonal to every effect
-//! parameter's and the rigid directions over the part's nominal surface (by area), with
+//! parameter's and the rigid directions over the part's seen nominal surface (by area), with
 //! Huber weights from the residual of the whole model; then it refits the effects and poses
 //! on every point with the net in place as a fixed field, within a gate set from the whole
 //! model's residual (the new net in place).
@@ -19,7 +19,7 @@
 //! the scanned points unweighted, which sample the part unevenly (on the twisted bar of
 //! `tests/freeform.rs` the planted twist, orthogonal to the curl over the whole surface,
 //! projects on the scanned points onto the curl's `d` by −1.0 mm and `h2` by −0.030 mm).
-//! Hence the metric of the nominal surface for the constraint, and the joint step, which
+//! Hence the metric of the seen nominal surface for the constraint, and the joint step, which
 //! gives the effects' present error to them rather than to the net. The refit, with the net in place, then sees every
 //! point, and the gate and weights of the whole model's residual. Rounds stop when, after
 //! the second, no effect parameter moves by more than a tenth of its fit tolerance, or

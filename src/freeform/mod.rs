@@ -14,9 +14,9 @@
 //! already owns — each effect parameter's `n · ∂u/∂θ` and the 6 rigid directions of each
 //! view — is in the fit as a linearised nuisance step, solved jointly with the net
 //! ([`normal_equations::profile`]), so what the effects can still describe goes to them; and
-//! the net's prediction is constrained to be orthogonal to all of them over the part's
-//! nominal surface, by area ([`Surface`], [`normal_equations::constrain`], a null-space
-//! solve), so the split between effects and net is a property of the field on the part,
+//! the net's prediction is constrained to be orthogonal to the effect directions and the
+//! part's 6 rigid directions over its nominal surface where the scan saw it, by area
+//! ([`Surface::seen`], [`normal_equations::constrain`], a null-space solve), so the split between effects and net is a property of the field on the part,
 //! not of where and how densely the views sampled it nor of the fit's robust weights. What
 //! the effects can describe stays theirs; the net takes only the rest.
 

@@ -13,7 +13,7 @@
 //! equations with the nuisance's weighted least-squares part taken out, so whatever the
 //! effects can still describe in `r` (their error at the present values) goes to `δ`, not to
 //! the net. Which net is the net is then fixed by a constraint in the metric of the part's
-//! nominal surface ([`constrain`]): its prediction is orthogonal to every nuisance direction
+//! seen nominal surface ([`constrain`]): its prediction is orthogonal to every nuisance direction
 //! integrated over the surface by area, not over the scanned points with the fit's robust
 //! weights, which are those of a fit (the points a biased fit cuts where an out-of-family
 //! field is large) and of a scanner (where it saw the part, how densely), and would make the
