@@ -171,7 +171,7 @@ fn deviation(pts: &[Point3], nominal: &MeshDistance) -> ((f64, f64), (f64, f64))
 fn align(cur: &mut [Point3], nominal: &MeshDistance) {
     let c0 = Point3::new(XC, YC, ZC);
     for _ in 0..15 {
-        let cl = nominal.closest_batch(&cur);
+        let cl = nominal.closest_batch(cur);
         let (mut h, mut g) = (Matrix6::zeros(), Vector6::zeros());
         for (p, c) in cur.iter().zip(&cl) {
             let n = c.normal;
