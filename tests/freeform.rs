@@ -21,6 +21,8 @@ use warpfit::effects::{effect_by_name, EffectInstance};
 use warpfit::ffd::DisplacementField;
 use warpfit::fitting::{fit, Fit, FitOptions, View};
 use warpfit::geometry::{Matrix3, Point3, Vector3};
+use warpfit::lack_of_fit::cells::FACE_NAMES;
+use warpfit::lack_of_fit::noise::face_of;
 use warpfit::mesh::TriMesh;
 use warpfit::recipe::Recipe;
 use warpfit::simulate::{simulate_scan, ScanOptions, TablePose};
@@ -197,20 +199,15 @@ fn by_face(pts: &[Point3], nominal: &MeshDistance) -> String {
     align(&mut cur, nominal);
     let mut acc = [(0.0, 0usize); 6];
     for c in nominal.closest_batch(&cur) {
-        let n = c.normal;
-        let a = (0..3)
-            .max_by(|&i, &j| n[i].abs().total_cmp(&n[j].abs()))
-            .unwrap();
-        let f = 2 * a + usize::from(n[a] > 0.0);
+        let f = face_of(&c.normal);
         acc[f].0 += c.signed_distance.powi(2);
         acc[f].1 += 1;
     }
-    let names = ["-X", "+X", "-Y", "+Y", "-Z", "+Z"];
     (0..6)
         .map(|f| {
             format!(
                 "{} {:.4}",
-                names[f],
+                FACE_NAMES[f],
                 (acc[f].0 / acc[f].1.max(1) as f64).sqrt()
             )
         })

@@ -87,15 +87,27 @@ pub(super) fn fit_frozen<T>(
         return fit(st, None).map(|f| (st.clone(), f));
     }
     let line = fit(&st.linearised(), None)?;
-    let (mut cur, _) = st.frozen_at(theta(&line));
-    let mut last = fit(&cur, Some(&line))?;
+    let (cur, _) = st.frozen_at(theta(&line));
+    let last = fit(&cur, Some(&line))?;
+    refrozen(cur, last, |c, l| fit(c, Some(l)), theta)
+}
+
+/// The refits of [`fit_frozen`] and the folds of [`loso_frozen`]: from `cur` fitted as
+/// `last`, the slope weights refrozen at the last fit and refitted by `fit` until no
+/// weight changes by 1e-9 (at most [`PCHIP_ROUNDS`] fits in all).
+fn refrozen<T>(
+    mut cur: Structure,
+    mut last: T,
+    mut fit: impl FnMut(&Structure, &T) -> Option<T>,
+    theta: impl Fn(&T) -> &[f64],
+) -> Option<(Structure, T)> {
     for _ in 1..PCHIP_ROUNDS {
         let (next, change) = cur.frozen_at(theta(&last));
         if change < 1e-9 {
             break;
         }
         cur = next;
-        last = fit(&cur, Some(&last))?;
+        last = fit(&cur, &last)?;
     }
     Some((cur, last))
 }
@@ -119,26 +131,17 @@ pub(super) fn loso_frozen(
             let pts = cur.points(data);
             levenberg_marquardt(cur, &cur.prior(), &pts, wd, Some(s), start, 60).theta
         };
-        let mut cur = st.clone();
-        let mut theta = fit(&cur, theta_full);
-        for _ in 1..PCHIP_ROUNDS {
-            let (next, change) = cur.frozen_at(&theta);
-            if change < 1e-9 {
-                break;
-            }
-            cur = next;
-            theta = fit(&cur, &theta);
-        }
+        let first = fit(st, theta_full);
+        let (cur, theta) = refrozen(st.clone(), first, |c, t| Some(fit(c, t)), |t| t)?;
         let sd = &data.settings[s];
-        cur.eval(&theta, &cur.basis(sd.material, sd.x), None)
+        Some(cur.eval(&theta, &cur.basis(sd.material, sd.x), None))
     };
     (0..pts.len())
         .map(|s| {
             if counts[data.settings[s].material] < 2 {
                 return None;
             }
-            let mu = fold(s);
-            mu.is_finite().then_some(mu)
+            fold(s).filter(|mu| mu.is_finite())
         })
         .collect()
 }
