@@ -18,7 +18,6 @@ pub mod register;
 pub mod regress;
 pub mod serve;
 pub mod simulate;
-pub mod simulate_scene;
 pub mod table;
 pub mod warp;
 

@@ -14,7 +14,7 @@ use warpfit::scene::{
 };
 use warpfit::simulate::{ScanOptions, SensorModel};
 
-use super::simulate::Args;
+use super::Args;
 
 fn other_object(name: &str) -> anyhow::Result<TriMesh> {
     if name.to_ascii_lowercase().ends_with(".stl") {
@@ -142,7 +142,7 @@ fn write_truth(
 ) -> anyhow::Result<()> {
     let registration = Registration::from_isometry(&scene.scan_to_cad[0]);
     let (mut truth, scan_name) =
-        super::simulate::truth_file(recipe, registration, &args.output, scene.points.len());
+        super::truth::truth_file(recipe, registration, &args.output, scene.points.len());
     let count = |l: SceneLabel| scene.label.iter().filter(|x| **x == l).count();
     let parts_json: Vec<_> = scene
         .scan_to_cad
