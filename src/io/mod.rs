@@ -55,10 +55,8 @@ pub mod xyz;
 
 pub use grid::GridSpec;
 pub use ply::write_ply;
-pub use scan::{
-    read_scan, read_scan_with, scan_format, E57Mode, ScanFormat, ScanOptions, ScanRead, ScanSource,
-    ScanView,
-};
+pub use scan::{scan_format, E57Mode, ScanFormat, ScanOptions, ScanRead, ScanSource, ScanView};
+pub use scan_formats::{read_scan, read_scan_with};
 pub use stl::{write_stl, MeshRead};
 pub use units::LengthUnit;
 

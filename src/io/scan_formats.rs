@@ -1,5 +1,23 @@
-//! One reader per scan format, each giving a [`ScanRead`] in the file's own units (the
-//! caller, [`super::scan::read_scan_with`], scales into mm).
+//! Reading a scan of any supported format into points in mm, scanner frame.
+//!
+//! The extension decides (`.ply`, `.e57`, `.pcd`, `.stl`, `.obj`, `.xyz`, `.txt`, `.csv`,
+//! `.asc`, any case); a file with another extension is recognised by its first bytes (`ply`
+//! magic, the `ASTM-E57` signature, a PCD header, or text). Then:
+//!
+//! - point clouds (PLY without faces, PCD, E57, XYZ text) give their points;
+//! - scanned meshes (STL, PLY with faces, OBJ) are sampled on their surface
+//!   ([`super::surface`]: area-weighted, deterministic, at the mesh's own density);
+//! - a text file is a laser-profiler height grid when [`ScanOptions::grid`] gives its
+//!   pitches ([`super::grid`]); without them, a text file of many columns is an error that
+//!   says it looks like a grid;
+//! - an E57 file with several scans gives one view per scan or one merged cloud
+//!   ([`E57Mode`]; default merged: the file's poses put the scans in one frame).
+//!
+//! Coordinates are scaled into mm from [`ScanOptions::units`], by default the format's own
+//! unit: metres for E57 (its standard), mm for every other format (they carry none).
+//!
+//! One reader per scan format gives a [`ScanRead`] in the file's own units;
+//! [`read_scan_with`] scales it into mm.
 
 use std::path::Path;
 
@@ -8,10 +26,52 @@ use crate::geometry::Point3;
 use crate::mesh::{MeshError, TriMesh};
 
 use super::scan::{
-    grid_without_pitch, mesh_scan, point_scan, E57Mode, ScanFormat, ScanOptions, ScanRead,
-    ScanSource, ScanView,
+    grid_without_pitch, mesh_scan, point_scan, scan_format, E57Mode, ScanFormat, ScanOptions,
+    ScanRead, ScanSource, ScanView,
 };
 use super::units::LengthUnit;
+
+/// Reads a scan with default options (the format's unit, E57 clouds merged, no grid) as
+/// one list of points in mm.
+pub fn read_scan(path: &Path) -> Result<Vec<Point3>, IoError> {
+    Ok(read_scan_with(path, &ScanOptions::default())?.merged_points())
+}
+
+/// Reads a scan (see the module doc): views in mm, with what the file was.
+pub fn read_scan_with(path: &Path, opts: &ScanOptions) -> Result<ScanRead, IoError> {
+    let format = scan_format(path)?;
+    if opts.grid.is_some() && format != ScanFormat::Xyz {
+        return Err(IoError::format(
+            path,
+            format!(
+                "--grid-pitch reads text height grids (.csv, .txt, …); this file is {}",
+                format.name()
+            ),
+        ));
+    }
+    let units = opts.units.unwrap_or(format.default_unit());
+    let mut read = read_in_file_units(path, format, opts)?;
+    read.units = units;
+    let k = units.mm_per_unit();
+    if k != 1.0 {
+        for v in &mut read.views {
+            units.to_mm(&mut v.points);
+        }
+        if let ScanSource::Mesh { mesh, sampling, .. } = &mut read.source {
+            *mesh = scaled_mesh(mesh, k);
+            sampling.mean_edge_mm *= k;
+            sampling.area_mm2 *= k * k;
+        }
+    }
+    Ok(read)
+}
+
+fn scaled_mesh(mesh: &TriMesh, k: f64) -> TriMesh {
+    // scaling by k > 0 keeps every triangle valid unless it underflows its area: then the
+    // unscaled mesh is kept for reporting (the points are scaled regardless)
+    mesh.map_vertices(|p| Point3::from(p.coords * k))
+        .unwrap_or_else(|_| mesh.clone())
+}
 
 pub(crate) fn read_in_file_units(
     path: &Path,
