@@ -12,8 +12,8 @@ use axum::http::{header, HeaderMap, HeaderValue, Method, StatusCode};
 use axum::middleware::Next;
 use axum::response::{IntoResponse, Redirect, Response};
 
-use super::http::{ApiError, Shared};
-use super::web::{esc, page};
+use super::html::{esc, page};
+use super::state::{ApiError, Shared};
 
 /// The cookie of the web page's login (the token, hex-encoded).
 pub const COOKIE: &str = "warpfit_token";

@@ -15,9 +15,9 @@ use axum::response::{IntoResponse, Response};
 use indexmap::IndexMap;
 
 use super::fits::{find_job, not_done};
-use super::http::{blocking, clip, ApiError, Budget, Shared};
 use super::jobs::{client_message, PLOT_KINDS};
 use super::query::Params;
+use super::state::{blocking, clip, ApiError, Budget, Shared};
 use super::store::{JobRecord, Status, Store};
 use crate::compensation::{Method, DEFAULT_TOLERANCE};
 use crate::error::one_line;

@@ -9,9 +9,9 @@ use axum::Json;
 use indexmap::IndexMap;
 use serde::Serialize;
 
-use super::http::{blocking, clip, ApiError, AppState, Shared};
 use super::jobs::Jobs;
 use super::query::Params;
+use super::state::{blocking, clip, ApiError, AppState, Shared};
 use super::store::{iso_utc, valid_id, Deleted, FitSummary, JobRecord, ScanRecord, Status, Store};
 use crate::error::one_line;
 use crate::fitfile::FitFile;

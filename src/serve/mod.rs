@@ -17,11 +17,13 @@
 pub mod auth;
 pub mod files;
 pub mod fits;
+pub mod html;
 pub mod http;
 pub mod jobs;
 pub mod ops;
 pub mod query;
 pub mod recipes;
+pub mod state;
 pub mod store;
 pub mod study;
 pub mod upload;
@@ -110,11 +112,11 @@ pub fn run(config: Config) -> Result<(), ServeError> {
     if let Some(keep) = config.retention {
         ops::start_retention(store.clone(), keep).map_err(ServeError::Workers)?;
     }
-    let state = Arc::new(http::AppState {
+    let state = Arc::new(state::AppState {
         store: store.clone(),
         jobs: jobs.clone(),
         token: config.token.clone(),
-        budget: http::Budget {
+        budget: state::Budget {
             max_upload: config.max_upload_bytes,
             max_triangles: config.max_triangles,
             compensated_cache_bytes: config.compensated_cache_bytes,
@@ -174,7 +176,7 @@ fn report_recovery(recovery: &store::Recovery) {
 async fn serve(
     config: &Config,
     store: &store::Store,
-    state: http::Shared,
+    state: state::Shared,
     jobs: jobs::Jobs,
     signalled: Arc<Mutex<Option<Instant>>>,
 ) -> Result<(), ServeError> {

@@ -10,7 +10,7 @@ use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
 use axum::Json;
 
-use super::http::{blocking, Shared};
+use super::state::{blocking, Shared};
 use super::store::{now_unix, Store};
 use crate::error::one_line;
 

@@ -5,7 +5,7 @@
 use axum::extract::FromRequestParts;
 use axum::http::request::Parts;
 
-use super::http::{clip, ApiError};
+use super::state::{clip, ApiError};
 use super::store::{parse_time, ListFilter, Page, Status, MAX_PAGE};
 
 /// The decoded `name=value` pairs of a query string, taken one by one; [`Params::finish`]

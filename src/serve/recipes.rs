@@ -23,8 +23,8 @@ use axum::Json;
 use super::files::{
     compensate_to_stl, evict_oldest, file_response, with_cache_status, Compensation,
 };
-use super::http::{blocking, clip, ApiError, Budget, Shared};
 use super::jobs::client_message;
+use super::state::{blocking, clip, ApiError, Budget, Shared};
 use super::store::{ListFilter, Store};
 use super::study::model_json;
 use super::upload::multipart_error;

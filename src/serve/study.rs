@@ -13,9 +13,9 @@ use axum::http::StatusCode;
 use axum::response::Response;
 
 use super::files::{file_response, with_cache_status};
-use super::http::{blocking, ApiError, Shared};
 use super::jobs::client_message;
 use super::query::Params;
+use super::state::{blocking, ApiError, Shared};
 use super::store::{ListFilter, Status, Store};
 use crate::error::one_line;
 use crate::fitfile::FitFile;

@@ -13,8 +13,8 @@ use axum::response::{IntoResponse, Response};
 use axum::Json;
 use indexmap::IndexMap;
 
-use super::http::{blocking, clip, ApiError, AppState, Shared};
 use super::jobs::client_message;
+use super::state::{blocking, clip, ApiError, AppState, Shared};
 use super::store::{new_id, NewJob, ScanRecord, Store};
 use crate::error::one_line;
 

@@ -14,40 +14,12 @@ use axum::http::{HeaderMap, StatusCode};
 use axum::response::{Html, IntoResponse, Redirect, Response};
 
 use super::fits::{find_job, progress_of};
-use super::http::{blocking, Shared};
+use super::html::{esc, page};
 use super::query::Params;
+use super::state::{blocking, ApiError, AppState, Shared};
 use super::store::{iso_utc, FitSummary, JobRecord, ListFilter, Page, Status};
 use super::study::table_csv;
 use crate::regression::table::format_sig;
-
-/// Escapes text for HTML content and attribute values.
-pub fn esc(s: &str) -> String {
-    let mut out = String::with_capacity(s.len());
-    for c in s.chars() {
-        match c {
-            '&' => out.push_str("&amp;"),
-            '<' => out.push_str("&lt;"),
-            '>' => out.push_str("&gt;"),
-            '"' => out.push_str("&quot;"),
-            '\'' => out.push_str("&#39;"),
-            _ => out.push(c),
-        }
-    }
-    out
-}
-
-const STYLE: &str = "body{font-family:sans-serif;margin:1.5em;color:#222}table{border-collapse:collapse;margin:.5em 0}\
-td,th{border:1px solid #ccc;padding:.25em .5em;text-align:left;vertical-align:top}th{background:#f3f3f3}\
-td.num{text-align:right;font-variant-numeric:tabular-nums}.failed{color:#b00}.done{color:#070}\
-img{max-width:100%;border:1px solid #ddd;margin:.3em 0}form{margin:.5em 0}code{background:#f6f6f6}";
-
-/// A whole page around `body`.
-pub fn page(title: &str, body: &str) -> Html<String> {
-    Html(format!(
-        "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>{}</title><style>{STYLE}</style></head>\n<body>\n<p><a href=\"/\">fits</a> · <a href=\"/study\">study table</a> · <a href=\"/login\">log in</a></p>\n{body}\n</body></html>\n",
-        esc(title)
-    ))
-}
 
 fn error_page(status: StatusCode, message: &str) -> Response {
     (
@@ -112,7 +84,7 @@ fn params_html(summary: &FitSummary) -> String {
     out
 }
 
-fn status_html(s: &super::http::AppState, job: &JobRecord) -> String {
+fn status_html(s: &AppState, job: &JobRecord) -> String {
     match job.status {
         Status::Running => format!("running {:.0} %", 100.0 * progress_of(&s.jobs, job)),
         st => format!("<span class=\"{0}\">{0}</span>", st.as_str()),
@@ -158,7 +130,7 @@ scan <input type=\"file\" name=\"scan\"> effects <input name=\"effects\" value=\
     )
 }
 
-fn fit_row(s: &super::http::AppState, job: &JobRecord) -> String {
+fn fit_row(s: &AppState, job: &JobRecord) -> String {
     let params = job.summary.as_ref().map(params_html).unwrap_or_default();
     let rms = job
         .summary
@@ -188,7 +160,7 @@ pub async fn index(State(s): State<Shared>, headers: HeaderMap, mut params: Para
         let since = params.text("since")?.unwrap_or_default();
         let filter = params.filter()?;
         let page = params.page()?;
-        Ok::<_, super::http::ApiError>((since, filter, page))
+        Ok::<_, ApiError>((since, filter, page))
     })();
     let (since, filter, at) = match parsed.and_then(|p| params.finish().map(|_| p)) {
         Ok(p) => p,
