@@ -9,17 +9,15 @@
 //!    clusters given to N bodies);
 //! 2. each body's points of every view, the body's own mesh (CAD frame) and the effects of
 //!    its regions go to the single-part fit, which registers and fits that body alone;
-//! 3. the fit file ([`BodiesFit::fit_file`]) lists `bodies`, one record per body, and at the
+//! 3. the fit file ([`BodiesFit::fit_file`], made by [`crate::report`]) lists `bodies`, one record per body, and at the
 //!    top level every body's effects in the order of the regions file (so it stays one
 //!    recipe for the whole job) with body 0's registration.
 //!
 //! A CAD of one body is the single-part fit unchanged. CAD frame, mm.
 
-use indexmap::IndexMap;
-
 use super::spec::{on_regions, EffectSpec};
 use super::{fit_effects, Fit, FitError, FitOptions, LeftOut, View};
-use crate::fitfile::{BodyRecord, FitFile, ResidualSummary};
+
 use crate::geometry::{Cuboid, Point3};
 use crate::mesh::TriMesh;
 use crate::progress::Progress;
@@ -254,98 +252,6 @@ impl BodiesFit {
                 fit,
             }],
         }
-    }
-
-    /// The fit file: with one body, the single-part fit file; with several, the `bodies`
-    /// records, every body's effects at the top level in the regions file's order, body 0's
-    /// registration and views, and the residual over all bodies.
-    pub fn fit_file(
-        &self,
-        cad_name: &str,
-        factors: IndexMap<String, serde_json::Value>,
-    ) -> FitFile {
-        if let [only] = self.bodies.as_slice() {
-            return crate::report::fit_file(&only.fit, cad_name, factors);
-        }
-        let files: Vec<FitFile> = self
-            .bodies
-            .iter()
-            .map(|b| crate::report::fit_file(&b.fit, cad_name, IndexMap::new()))
-            .collect();
-        let mut placed: Vec<(usize, crate::fitfile::EffectRecord)> = self
-            .bodies
-            .iter()
-            .zip(&files)
-            .flat_map(|(b, f)| b.order.iter().copied().zip(f.effects.iter().cloned()))
-            .collect();
-        placed.sort_by_key(|(k, _)| *k);
-        let mut file = FitFile::new(placed.into_iter().map(|(_, e)| e).collect());
-        file.registration = files[0].registration;
-        file.views = files[0].views.clone();
-        file.residual = Some(joint_residual(&self.bodies));
-        file.factors = factors;
-        file.extra.insert("cad".into(), serde_json::json!(cad_name));
-        file.bodies = self
-            .bodies
-            .iter()
-            .zip(files)
-            .map(|(b, f)| {
-                let mut extra = f.extra;
-                extra.shift_remove("cad");
-                BodyRecord {
-                    index: b.index,
-                    bounds: b.bounds,
-                    registration: f.registration,
-                    views: f.views,
-                    effects: f.effects,
-                    residual: f.residual,
-                    extra,
-                }
-            })
-            .collect();
-        file
-    }
-
-    /// The summary on the terminal: each body's, headed by its index.
-    pub fn summary(&self, output: &std::path::Path) -> String {
-        if let [only] = self.bodies.as_slice() {
-            return crate::report::summary(&only.fit, output);
-        }
-        let mut s = String::new();
-        for b in &self.bodies {
-            s.push_str(&format!(
-                "body {} ({:.1} × {:.1} × {:.1} mm):\n",
-                b.index,
-                b.bounds.extent()[0],
-                b.bounds.extent()[1],
-                b.bounds.extent()[2]
-            ));
-            for line in crate::report::summary(&b.fit, output).lines() {
-                if !line.starts_with("wrote ") {
-                    s.push_str(&format!("  {line}\n"));
-                }
-            }
-        }
-        s.push_str(&format!("wrote {}\n", output.display()));
-        s
-    }
-}
-
-/// The residual over all bodies: points and inliers summed, RMS over all inliers.
-fn joint_residual(bodies: &[BodyFit]) -> ResidualSummary {
-    let n_inliers: usize = bodies.iter().map(|b| b.fit.n_inliers).sum();
-    let mean_sq = |f: &dyn Fn(&Fit) -> f64| {
-        let s: f64 = bodies
-            .iter()
-            .map(|b| f(&b.fit).powi(2) * b.fit.n_inliers as f64)
-            .sum();
-        (s / n_inliers.max(1) as f64).sqrt()
-    };
-    ResidualSummary {
-        rms: mean_sq(&|f| f.rms),
-        n_points: bodies.iter().map(|b| b.fit.n_points).sum(),
-        n_inliers,
-        rms_before: Some(mean_sq(&|f| f.rms_rigid)),
     }
 }
 
