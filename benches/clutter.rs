@@ -13,14 +13,14 @@
 
 use std::time::Instant;
 
-use warpfit::effects::{effect_by_name, EffectInstance};
-use warpfit::fitting::{fit, FitOptions, View};
-use warpfit::parts::reference_part;
+use warpfit::fit::fitting::{fit, FitOptions, View};
+use warpfit::model::effects::{effect_by_name, EffectInstance};
+use warpfit::model::parts::reference_part;
+use warpfit::model::recipe::Recipe;
 use warpfit::progress::NoProgress;
-use warpfit::recipe::Recipe;
-use warpfit::scene::{simulate_scene, Rest, SceneOptions, ScenePart};
-use warpfit::segment::{segment, BodySize, SegmentOptions};
-use warpfit::simulate::{simulate_scan, ScanOptions, TablePose};
+use warpfit::scan::scene::{simulate_scene, Rest, SceneOptions, ScenePart};
+use warpfit::scan::segment::{segment, BodySize, SegmentOptions};
+use warpfit::scan::simulate::{simulate_scan, ScanOptions, TablePose};
 
 const SEED: u64 = 2026;
 /// Profile spacing of the clean scan (about 10⁶ points), mm.
@@ -99,14 +99,14 @@ fn main() {
     let coarse = scene_at(1.0).points.len();
     let spacing = coarse as f64 / TARGET_POINTS;
     // only the points and labels are needed: the rays and range-image indices go at once
-    let warpfit::scene::SceneScan {
+    let warpfit::scan::scene::SceneScan {
         points: scene_points,
         label,
         ..
     } = scene_at(spacing);
     let table = label
         .iter()
-        .filter(|l| **l == warpfit::scene::SceneLabel::Table)
+        .filter(|l| **l == warpfit::scan::scene::SceneLabel::Table)
         .count();
     drop(label);
     println!(

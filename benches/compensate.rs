@@ -9,12 +9,12 @@ use std::path::Path;
 use std::time::Instant;
 
 use rayon::prelude::*;
-use warpfit::compensation::{
+use warpfit::geometry::Point3;
+use warpfit::model::fitfile::FitFile;
+use warpfit::model::recipe::Recipe;
+use warpfit::produce::compensation::{
     compensate, predict, CompensateOptions, CompensationMap, Method, PredictOptions,
 };
-use warpfit::fitfile::FitFile;
-use warpfit::geometry::Point3;
-use warpfit::recipe::Recipe;
 
 /// Median wall time of `runs` calls, seconds.
 fn median_time<T>(runs: usize, mut f: impl FnMut() -> T) -> (f64, T) {
@@ -33,7 +33,7 @@ fn main() {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("scans/bar-curl-shrink.truth.json");
     let fit = FitFile::read(&path).expect("truth file");
     let recipe = Recipe::from_fit(&fit, &path).expect("complete truth recipe");
-    let bar = warpfit::parts::reference_part("tensile-bar").expect("reference part");
+    let bar = warpfit::model::parts::reference_part("tensile-bar").expect("reference part");
     // 12 n² triangles with n = 289: 1,002,252
     let diagonal = (95.0f64.powi(2) + 20.0f64.powi(2)).sqrt();
     let cad = bar.refined_uniform(diagonal / 289.0 * 1.0000001);

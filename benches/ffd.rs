@@ -22,9 +22,9 @@ use std::time::Instant;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
-use warpfit::effects::{effect_by_name, EffectInstance};
-use warpfit::ffd::DisplacementField;
+use warpfit::geometry::ffd::DisplacementField;
 use warpfit::geometry::{Cuboid, Point3, Vector3};
+use warpfit::model::effects::{effect_by_name, EffectInstance};
 
 const POINTS: usize = 1_000_000;
 const REPEATS: usize = 7;
@@ -117,7 +117,7 @@ fn main() {
                 pool.install(|| {
                     best_of(|| {
                         pts.par_iter()
-                            .with_min_len(warpfit::ffd::BATCH_CHUNK)
+                            .with_min_len(warpfit::geometry::ffd::BATCH_CHUNK)
                             .map(f)
                             .collect()
                     })

@@ -22,14 +22,14 @@
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use warpfit::distance::MeshDistance;
-use warpfit::effects::{effect_by_name, EffectInstance};
-use warpfit::fitting::{fit, FitOptions, View};
+use warpfit::fit::fitting::{fit, FitOptions, View};
+use warpfit::fit::registration::{coarse_register, icp_point_to_plane, IcpOptions};
+use warpfit::geometry::distance::MeshDistance;
 use warpfit::geometry::{Isometry3, Point3, Vector3};
+use warpfit::model::effects::{effect_by_name, EffectInstance};
+use warpfit::model::recipe::Recipe;
 use warpfit::progress::NoProgress;
-use warpfit::recipe::Recipe;
-use warpfit::registration::{coarse_register, icp_point_to_plane, IcpOptions};
-use warpfit::simulate::{simulate_scan, ScanOptions, TablePose};
+use warpfit::scan::simulate::{simulate_scan, ScanOptions, TablePose};
 
 const SEED: u64 = 2026;
 /// Profile spacing (mm) that gives about 10⁶ points for the two merged scans.
@@ -75,7 +75,7 @@ fn timed<T>(f: impl FnOnce() -> T) -> (f64, f64, T) {
 }
 
 /// The truth: curling and shrinkage on the bar's bounding box.
-fn truth(cad: &warpfit::mesh::TriMesh) -> Recipe {
+fn truth(cad: &warpfit::geometry::mesh::TriMesh) -> Recipe {
     let bbox = cad.bounding_box();
     let inst = |name: &str, p: Vec<f64>| {
         EffectInstance::new(effect_by_name(name).expect("known effect"), bbox, p)
@@ -88,7 +88,10 @@ fn truth(cad: &warpfit::mesh::TriMesh) -> Recipe {
 }
 
 /// The all-round scan (scanner frame) and its true `scan_to_cad`.
-fn all_round_scan(cad: &warpfit::mesh::TriMesh, recipe: &Recipe) -> (Vec<Point3>, Isometry3) {
+fn all_round_scan(
+    cad: &warpfit::geometry::mesh::TriMesh,
+    recipe: &Recipe,
+) -> (Vec<Point3>, Isometry3) {
     let scan = |upside_down: bool, seed: u64| {
         let opts = ScanOptions {
             seed,
@@ -144,7 +147,7 @@ fn run_cli(cad: &Path, scan: &Path, out: &Path) -> (f64, f64, Option<f64>) {
 }
 
 fn main() {
-    let cad = warpfit::parts::reference_part("tensile-bar").expect("reference part");
+    let cad = warpfit::model::parts::reference_part("tensile-bar").expect("reference part");
     let recipe = truth(&cad);
     let (t_sim, _, (points, scan_to_cad)) = timed(|| all_round_scan(&cad, &recipe));
     println!(

@@ -17,33 +17,14 @@
 //!    [`scene`] — simulated scenes (table, fixtures, other parts, any pose, handheld).
 //! 5. [`segment`] — input conditioning of a scan: the table, other objects and the part's
 //!    cluster(s), before [`registration`] and the [`fitting`].
-pub mod bspline;
-pub mod calibrate;
-pub mod compensation;
-pub mod composites;
-pub mod distance;
-pub mod effects;
 pub mod error;
-pub mod ffd;
-pub mod fitfile;
-pub mod fitting;
-pub mod freeform;
+pub mod fit;
 pub mod geometry;
 pub mod io;
-pub mod lack_of_fit;
-pub mod mesh;
-pub mod parts;
+pub mod model;
 pub mod plot;
-pub mod production;
+pub mod produce;
 pub mod progress;
-pub mod recipe;
-pub mod regions;
-pub mod registration;
-pub mod regression;
-pub mod report;
-pub mod scan_mesh;
-pub mod scene;
-pub mod segment;
+pub mod scan;
 pub mod serve;
-pub mod simulate;
 pub mod stats;

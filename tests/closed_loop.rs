@@ -7,11 +7,11 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use warpfit::distance::MeshDistance;
-use warpfit::ffd::DisplacementField;
-use warpfit::fitfile::FitFile;
-use warpfit::mesh::TriMesh;
-use warpfit::recipe::Recipe;
+use warpfit::geometry::distance::MeshDistance;
+use warpfit::geometry::ffd::DisplacementField;
+use warpfit::geometry::mesh::TriMesh;
+use warpfit::model::fitfile::FitFile;
+use warpfit::model::recipe::Recipe;
 
 fn scans() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("scans")
@@ -159,14 +159,14 @@ fn fitted_curl_and_trapezoid_from_two_views_compensate_the_slab() {
 /// fit, printed through the true warpage.
 #[test]
 fn fresh_simulated_two_view_scan_fit_compensates_the_bar() {
-    use warpfit::compensation::{compensate, CompensateOptions};
-    use warpfit::effects::{effect_by_name, EffectInstance};
-    use warpfit::fitting::{fit, FitOptions, View};
+    use warpfit::fit::fitting::{fit, FitOptions, View};
+    use warpfit::model::effects::{effect_by_name, EffectInstance};
+    use warpfit::produce::compensation::{compensate, CompensateOptions};
     use warpfit::progress::NoProgress;
-    use warpfit::simulate::{simulate_scan, ScanOptions, TablePose};
+    use warpfit::scan::simulate::{simulate_scan, ScanOptions, TablePose};
 
     const SEED: u64 = 4242;
-    let cad = warpfit::parts::reference_part("tensile-bar").unwrap();
+    let cad = warpfit::model::parts::reference_part("tensile-bar").unwrap();
     let bbox = cad.bounding_box();
     let truth = Recipe::new(vec![EffectInstance::new(
         effect_by_name("curling").unwrap(),

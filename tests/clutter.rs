@@ -1,20 +1,20 @@
-//! Scenes from the simulator (`warpfit::scene`) against segmentation (`warpfit::segment`):
+//! Scenes from the simulator (`warpfit::scan::scene`) against segmentation (`warpfit::scan::segment`):
 //! the bar on a table with a clamp block and another part, in several poses; a build job of
 //! two parts; a handheld scan; a clean scan that must pass unchanged; a scene without the
 //! part. Planted truth: the simulator labels every point with the object it lies on and
 //! gives each part's true `scan_to_cad`. Spacings of 0.5 mm keep each case to seconds.
 
-use warpfit::distance::MeshDistance;
-use warpfit::effects::{effect_by_name, EffectInstance};
+use warpfit::geometry::distance::MeshDistance;
+use warpfit::geometry::mesh::TriMesh;
 use warpfit::geometry::Point3;
-use warpfit::mesh::TriMesh;
-use warpfit::parts::reference_part;
-use warpfit::recipe::Recipe;
-use warpfit::scene::{
+use warpfit::model::effects::{effect_by_name, EffectInstance};
+use warpfit::model::parts::reference_part;
+use warpfit::model::recipe::Recipe;
+use warpfit::scan::scene::{
     bodies, simulate_handheld, simulate_scene, Rest, SceneLabel, SceneOptions, ScenePart, SceneScan,
 };
-use warpfit::segment::{segment, BodySize, PointClass, SegmentError, SegmentOptions};
-use warpfit::simulate::{simulate_scan, ScanOptions, SensorModel};
+use warpfit::scan::segment::{segment, BodySize, PointClass, SegmentError, SegmentOptions};
+use warpfit::scan::simulate::{simulate_scan, ScanOptions, SensorModel};
 
 fn scan_opts(seed: u64) -> ScanOptions {
     ScanOptions {
@@ -75,7 +75,12 @@ fn check_truth(scene: &SceneScan, cads: &[&TriMesh]) {
 
 /// Kept points against the truth: at least `recall` of body `b`'s points are kept, and at
 /// most 1 % of what is kept is not the part (outliers excepted).
-fn check_kept(scene: &SceneScan, seg: &warpfit::segment::Segmentation, b: usize, recall: f64) {
+fn check_kept(
+    scene: &SceneScan,
+    seg: &warpfit::scan::segment::Segmentation,
+    b: usize,
+    recall: f64,
+) {
     let want = SceneLabel::Part(b as u16);
     let (mut hit, mut truth, mut wrong) = (0usize, 0usize, 0usize);
     for (l, c) in scene.label.iter().zip(&seg.class) {
@@ -140,7 +145,7 @@ fn the_bar_is_picked_from_table_clamp_and_frame_in_every_rest() {
         // the clamp block and the frame are clusters of about their size (the table's
         // tolerance band and the trimmed rim take up to 2.5 mm)
         for want in [[30.0, 30.0, 20.0], [60.0, 24.0, 10.0]] {
-            let near = |c: &&warpfit::segment::Cluster| {
+            let near = |c: &&warpfit::scan::segment::Cluster| {
                 c.body.is_none() && (0..3).all(|i| (c.extent_mm[i] - want[i]).abs() < 2.5)
             };
             assert!(
@@ -321,7 +326,7 @@ fn the_sample_scans_pass_unchanged() {
 /// 97 % of the part's points (90 % for a part standing on its side; the table's band and
 /// sparse grazing faces take the rest) with under 1 % foreign points among them, and leave
 /// out at least 99 % of the table's.
-fn check_table_left_out(scene: &SceneScan, seg: &warpfit::segment::Segmentation, case: &str) {
+fn check_table_left_out(scene: &SceneScan, seg: &warpfit::scan::segment::Segmentation, case: &str) {
     let table_pts = scene
         .label
         .iter()

@@ -3,7 +3,7 @@
 //! — the poses the current coarse registration handles; lying on its side waits for the
 //! global registration — fitted within the tolerances of issue 3; the fit file's `input`
 //! says what was left out. A scene without the bar: one line on stderr naming the scan and
-//! what was found, non-zero exit, no fit file. Scenes from `warpfit::scene` (seeded, planted
+//! what was found, non-zero exit, no fit file. Scenes from `warpfit::scan::scene` (seeded, planted
 //! poses), written as PLY.
 
 mod common;
@@ -13,13 +13,13 @@ use common::warpfit;
 use std::path::Path;
 
 use serde_json::Value;
-use warpfit::effects::{effect_by_name, EffectInstance, ParamKind};
-use warpfit::fitfile::FitFile;
-use warpfit::mesh::TriMesh;
-use warpfit::parts::reference_part;
-use warpfit::recipe::Recipe;
-use warpfit::scene::{simulate_scene, Rest, SceneOptions, ScenePart};
-use warpfit::simulate::{ScanOptions, SensorModel};
+use warpfit::geometry::mesh::TriMesh;
+use warpfit::model::effects::{effect_by_name, EffectInstance, ParamKind};
+use warpfit::model::fitfile::FitFile;
+use warpfit::model::parts::reference_part;
+use warpfit::model::recipe::Recipe;
+use warpfit::scan::scene::{simulate_scene, Rest, SceneOptions, ScenePart};
+use warpfit::scan::simulate::{ScanOptions, SensorModel};
 
 fn s(p: &Path) -> &str {
     p.to_str().unwrap()

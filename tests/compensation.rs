@@ -6,12 +6,12 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use warpfit::compensation::{compensate, CompensateOptions, Method};
-use warpfit::ffd::DisplacementField;
-use warpfit::fitfile::FitFile;
+use warpfit::geometry::ffd::DisplacementField;
+use warpfit::geometry::mesh::TriMesh;
 use warpfit::geometry::{Point3, Vector3};
-use warpfit::mesh::TriMesh;
-use warpfit::recipe::Recipe;
+use warpfit::model::fitfile::FitFile;
+use warpfit::model::recipe::Recipe;
+use warpfit::produce::compensation::{compensate, CompensateOptions, Method};
 
 const CASES: [&str; 6] = [
     "bar-curl",
@@ -168,8 +168,8 @@ fn the_simulated_print_of_every_sample_case_comes_out_nominal() {
 #[test]
 fn fresh_random_recipes_come_out_nominal_too() {
     use rand::{Rng, SeedableRng};
-    use warpfit::effects::{effect_by_name, EffectInstance};
     use warpfit::geometry::Cuboid;
+    use warpfit::model::effects::{effect_by_name, EffectInstance};
     let seed = 2024;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let sets: [&[&str]; 4] = [
@@ -185,7 +185,7 @@ fn fresh_random_recipes_come_out_nominal_too() {
             rng.random_range(6.0..14.0),
         ];
         let region = Cuboid::new([0.0; 3], size).unwrap();
-        let cad = warpfit::parts::reference_part("tensile-bar")
+        let cad = warpfit::model::parts::reference_part("tensile-bar")
             .unwrap()
             .map_vertices(|p| {
                 Point3::new(
@@ -203,7 +203,8 @@ fn fresh_random_recipes_come_out_nominal_too() {
             for (v, spec) in theta.iter_mut().zip(effect.params()) {
                 if matches!(
                     spec.kind,
-                    warpfit::effects::ParamKind::Amplitude | warpfit::effects::ParamKind::Strain
+                    warpfit::model::effects::ParamKind::Amplitude
+                        | warpfit::model::effects::ParamKind::Strain
                 ) {
                     *v *= rng.random_range(0.5..1.5);
                 }

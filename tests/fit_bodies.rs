@@ -13,16 +13,16 @@ use common::ok;
 
 use std::path::Path;
 
-use warpfit::effects::{effect_by_name, EffectInstance};
-use warpfit::fitting::bodies::fit_bodies;
-use warpfit::fitting::{FitError, FitOptions, View};
+use warpfit::fit::fitting::bodies::fit_bodies;
+use warpfit::fit::fitting::{FitError, FitOptions, View};
+use warpfit::geometry::mesh::TriMesh;
 use warpfit::geometry::{Cuboid, Isometry3, Point3};
-use warpfit::mesh::TriMesh;
+use warpfit::model::effects::{effect_by_name, EffectInstance};
+use warpfit::model::recipe::Recipe;
+use warpfit::model::regions::Regions;
 use warpfit::progress::NoProgress;
-use warpfit::recipe::Recipe;
-use warpfit::regions::Regions;
-use warpfit::scene::{simulate_scene, Rest, SceneOptions, ScenePart};
-use warpfit::simulate::ScanOptions;
+use warpfit::scan::scene::{simulate_scene, Rest, SceneOptions, ScenePart};
+use warpfit::scan::simulate::ScanOptions;
 
 fn c(min: [f64; 3], max: [f64; 3]) -> Cuboid {
     Cuboid { min, max }
@@ -165,7 +165,7 @@ fn a_build_job_of_three_loose_parts_is_fitted_body_by_body_and_compensated_as_on
         assert!(Path::new(&d(&format!("fit_body{k}.deviation.png"))).exists());
     }
     assert!(Path::new(&d("fit_scene1.png")).exists());
-    let file = warpfit::fitfile::FitFile::read(Path::new(&fit)).unwrap();
+    let file = warpfit::model::fitfile::FitFile::read(Path::new(&fit)).unwrap();
 
     // the top level is one recipe for the job, in the regions file's order
     let names: Vec<_> = file
@@ -275,7 +275,7 @@ fn a_build_job_of_three_loose_parts_is_fitted_body_by_body_and_compensated_as_on
         .unwrap()
         .mesh;
     assert!(mesh.is_closed());
-    assert_eq!(warpfit::regions::bodies(&mesh).len(), 3);
+    assert_eq!(warpfit::model::regions::bodies(&mesh).len(), 3);
 }
 
 /// A job's mistakes are errors before any work: a body without a region, the segmentation

@@ -14,8 +14,8 @@ use std::process::Output;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde_json::Value;
-use warpfit::fitfile::FitFile;
 use warpfit::geometry::Point3;
+use warpfit::model::fitfile::FitFile;
 
 fn scans() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("scans")
@@ -146,7 +146,7 @@ fn fit_of_the_bar_sample_writes_the_interface_layout_with_factors() {
 fn bar_fit_against_truth(fit: &Path, truth: &Path) -> (FitFile, FitFile) {
     let fitted = FitFile::read(fit).unwrap();
     let truth = FitFile::read(truth).unwrap();
-    let bbox = warpfit::parts::reference_part("tensile-bar")
+    let bbox = warpfit::model::parts::reference_part("tensile-bar")
         .unwrap()
         .bounding_box();
     let (err, _) = common::corner_error(

@@ -8,14 +8,14 @@ mod common;
 
 use common::{ok, warpfit};
 
-use warpfit::effects::{effect_by_name, EffectInstance, Frame};
-use warpfit::fitting::{fit_effects, EffectSpec, FitOptions, View};
+use warpfit::fit::fitting::{fit_effects, EffectSpec, FitOptions, View};
+use warpfit::geometry::mesh::TriMesh;
 use warpfit::geometry::{Cuboid, Point3, Vector3};
-use warpfit::mesh::TriMesh;
+use warpfit::model::effects::{effect_by_name, EffectInstance, Frame};
+use warpfit::model::recipe::Recipe;
+use warpfit::model::regions::Regions;
 use warpfit::progress::NoProgress;
-use warpfit::recipe::Recipe;
-use warpfit::regions::Regions;
-use warpfit::simulate::{simulate_scan, ScanOptions, TablePose};
+use warpfit::scan::simulate::{simulate_scan, ScanOptions, TablePose};
 
 const REGIONS: &str = r#"{ "regions": [
     { "name": "bar",   "min": [0, 0, 0],  "max": [95, 20, 8],  "effects": ["curling"] },
@@ -66,7 +66,7 @@ fn bar_with_tower() -> TriMesh {
 /// --regions` places them (main's regions file and resolver).
 fn specs_of(text: &str, cad: &TriMesh) -> Vec<EffectSpec> {
     let regions = Regions::parse(std::path::Path::new("regions.json"), text).unwrap();
-    warpfit::fitting::spec::on_regions(&regions.resolve(cad).unwrap())
+    warpfit::fit::fitting::spec::on_regions(&regions.resolve(cad).unwrap())
 }
 
 fn scan(cad: &TriMesh, truth: &Recipe, pose: TablePose, seed: u64) -> View {
@@ -80,7 +80,12 @@ fn scan(cad: &TriMesh, truth: &Recipe, pose: TablePose, seed: u64) -> View {
         ..ScanOptions::default()
     };
     // the truth as `warpfit simulate` plants it: faded where regions meet
-    let s = simulate_scan(cad, &warpfit::regions::blend_recipe(cad, truth), &opts).unwrap();
+    let s = simulate_scan(
+        cad,
+        &warpfit::model::regions::blend_recipe(cad, truth),
+        &opts,
+    )
+    .unwrap();
     View {
         name: format!("view seed {seed}"),
         points: s.points,
@@ -160,7 +165,7 @@ fn bar_with_tower_curling_on_the_bar_trapezoid_on_the_tower_two_views() {
         fit.effects[1].instance.region(),
         &Cuboid::new([25.0, 0.0, 8.0], [50.0, 20.0, 30.0]).unwrap()
     );
-    let file = warpfit::report::fit_file(&fit, "bar-with-tower.stl", Default::default());
+    let file = warpfit::fit::report::fit_file(&fit, "bar-with-tower.stl", Default::default());
     assert_eq!(file.effects[0].name.as_deref(), Some("bar"));
     assert_eq!(file.effects[1].name.as_deref(), Some("tower"));
 
@@ -221,7 +226,7 @@ const TURNED: &str = r#"{ "regions": [
 /// Every fitted parameter within the tolerances of issue 3 of its truth, except those listed
 /// in `nulls` (effect index, parameter), which must be null with a reason.
 fn check_by_region(
-    fit: &warpfit::fitting::Fit,
+    fit: &warpfit::fit::fitting::Fit,
     truth: &Recipe,
     nulls: &[(usize, &str)],
 ) -> Result<String, String> {
@@ -375,7 +380,7 @@ fn cli_regions_fit_compensate_round_trip() {
         .unwrap()
         .mesh;
     let regions = Regions::load(std::path::Path::new(&d("regions.json"))).unwrap();
-    let specs = warpfit::fitting::spec::on_regions(&regions.resolve(&cad).unwrap());
+    let specs = warpfit::fit::fitting::spec::on_regions(&regions.resolve(&cad).unwrap());
     let truth = truth_on(&specs);
     let mut scans = Vec::new();
     for (i, p) in [
@@ -432,7 +437,7 @@ fn cli_regions_fit_compensate_round_trip() {
     assert!(String::from_utf8_lossy(&res.stderr).contains("--effects"));
 
     ok(&[&base[..], &["--regions", &d("regions.json")]].concat());
-    let file = warpfit::fitfile::FitFile::read(std::path::Path::new(&fit)).unwrap();
+    let file = warpfit::model::fitfile::FitFile::read(std::path::Path::new(&fit)).unwrap();
     let names: Vec<_> = file
         .effects
         .iter()

@@ -3,10 +3,10 @@
 
 mod common;
 
-use warpfit::fitfile::FitFile;
-use warpfit::fitting::{fit, FitOptions, View};
+use warpfit::fit::fitting::{fit, FitOptions, View};
+use warpfit::model::fitfile::FitFile;
+use warpfit::model::recipe::Recipe;
 use warpfit::progress::NoProgress;
-use warpfit::recipe::Recipe;
 
 fn scans() -> std::path::PathBuf {
     std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scans")

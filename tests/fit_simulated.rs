@@ -1,4 +1,4 @@
-//! The fit on freshly simulated scans (`warpfit::simulate`): seeds, parameters, table poses
+//! The fit on freshly simulated scans (`warpfit::scan::simulate`): seeds, parameters, table poses
 //! and coverage other than the sample scans', checked against the planted truth with the
 //! tolerances of issue 3 (`common::check_params`, `common::corner_error`).
 //!
@@ -14,14 +14,14 @@ mod common;
 
 use common::{corner_error_square, quarter_turn};
 
-use warpfit::effects::{effect_by_name, EffectInstance};
-use warpfit::fitting::{fit, Fit, FitOptions, View};
+use warpfit::fit::fitting::{fit, Fit, FitOptions, View};
+use warpfit::geometry::mesh::TriMesh;
 use warpfit::geometry::{Cuboid, Isometry3, Point3, Vector3};
-use warpfit::mesh::TriMesh;
-use warpfit::parts::reference_part;
+use warpfit::model::effects::{effect_by_name, EffectInstance};
+use warpfit::model::parts::reference_part;
+use warpfit::model::recipe::Recipe;
 use warpfit::progress::NoProgress;
-use warpfit::recipe::Recipe;
-use warpfit::simulate::{simulate_scan, ScanOptions, TablePose};
+use warpfit::scan::simulate::{simulate_scan, ScanOptions, TablePose};
 
 /// Noise, outliers and profile spacing of a simulated scan.
 #[derive(Clone, Copy)]

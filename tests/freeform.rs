@@ -15,17 +15,17 @@
 mod common;
 
 use nalgebra::{Matrix6, Vector6};
-use warpfit::compensation::{compensate, CompensateOptions};
-use warpfit::distance::MeshDistance;
-use warpfit::effects::{effect_by_name, EffectInstance};
-use warpfit::ffd::DisplacementField;
-use warpfit::fitting::{fit, Fit, FitOptions, View};
+use warpfit::fit::fitting::{fit, Fit, FitOptions, View};
+use warpfit::fit::lack_of_fit::cells::FACE_NAMES;
+use warpfit::fit::lack_of_fit::noise::face_of;
+use warpfit::geometry::distance::MeshDistance;
+use warpfit::geometry::ffd::DisplacementField;
+use warpfit::geometry::mesh::TriMesh;
 use warpfit::geometry::{Matrix3, Point3, Vector3};
-use warpfit::lack_of_fit::cells::FACE_NAMES;
-use warpfit::lack_of_fit::noise::face_of;
-use warpfit::mesh::TriMesh;
-use warpfit::recipe::Recipe;
-use warpfit::simulate::{simulate_scan, ScanOptions, TablePose};
+use warpfit::model::effects::{effect_by_name, EffectInstance};
+use warpfit::model::recipe::Recipe;
+use warpfit::produce::compensation::{compensate, CompensateOptions};
+use warpfit::scan::simulate::{simulate_scan, ScanOptions, TablePose};
 
 const CURL: [f64; 3] = [25.0, 0.3, 0.2];
 
@@ -217,7 +217,7 @@ fn by_face(pts: &[Point3], nominal: &MeshDistance) -> String {
 
 /// Checks every target of the module doc on one planted field.
 fn check(name: &str, extra: fn(&Point3) -> Vector3, seed: u64, planted: bool) {
-    let cad = warpfit::parts::reference_part("tensile-bar").unwrap();
+    let cad = warpfit::model::parts::reference_part("tensile-bar").unwrap();
     let truth = Planted {
         recipe: curl(&cad),
         extra,

@@ -12,10 +12,10 @@ use std::path::{Path, PathBuf};
 use std::process::Output;
 
 use serde_json::Value;
-use warpfit::effects::{effect_by_name, EffectInstance, Frame, Freeform, DEFAULT_MARGIN};
-use warpfit::ffd::Ffd;
-use warpfit::fitfile::{EffectRecord, FitFile};
+use warpfit::geometry::ffd::Ffd;
 use warpfit::geometry::Vector3;
+use warpfit::model::effects::{effect_by_name, EffectInstance, Frame, Freeform, DEFAULT_MARGIN};
+use warpfit::model::fitfile::{EffectRecord, FitFile};
 
 fn s(p: &Path) -> &str {
     p.to_str().unwrap()

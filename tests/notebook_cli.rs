@@ -256,7 +256,7 @@ fn register_finds_the_true_pose_of_an_unwarped_scan() {
         s(&reg),
     ]);
     let read = |p: &Path| {
-        warpfit::fitfile::FitFile::read(p)
+        warpfit::model::fitfile::FitFile::read(p)
             .unwrap()
             .registration
             .to_isometry()

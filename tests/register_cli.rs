@@ -11,9 +11,9 @@ use std::path::{Path, PathBuf};
 use std::process::Output;
 
 use nalgebra::{Translation3, UnitQuaternion};
-use warpfit::fitfile::FitFile;
+use warpfit::geometry::mesh::TriMesh;
 use warpfit::geometry::{Isometry3, Point3, Vector3};
-use warpfit::mesh::TriMesh;
+use warpfit::model::fitfile::FitFile;
 
 fn scans() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("scans")
@@ -84,7 +84,7 @@ fn register_finds_a_handheld_pose() {
         .to_isometry()
         .unwrap()
         * m.inverse();
-    let bbox = warpfit::parts::reference_part("tensile-bar")
+    let bbox = warpfit::model::parts::reference_part("tensile-bar")
         .unwrap()
         .bounding_box();
     let (e, _) = common::corner_error(&bbox, &got, &truth);

@@ -12,17 +12,19 @@ use nalgebra::{Translation3, UnitQuaternion};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, UnitSphere};
-use warpfit::distance::MeshDistance;
-use warpfit::effects::{effect_by_name, EffectInstance};
-use warpfit::fitting::{fit, FitOptions, View};
+use warpfit::fit::fitting::{fit, FitOptions, View};
+use warpfit::fit::registration::candidates::box_symmetries;
+use warpfit::fit::registration::{
+    coarse_register, verify::pose_distance, ScoredPose, MAX_CANDIDATES,
+};
+use warpfit::geometry::distance::MeshDistance;
+use warpfit::geometry::mesh::TriMesh;
 use warpfit::geometry::{Cuboid, Isometry3, Point3, Vector3};
-use warpfit::mesh::TriMesh;
-use warpfit::parts::reference_part;
+use warpfit::model::effects::{effect_by_name, EffectInstance};
+use warpfit::model::parts::reference_part;
+use warpfit::model::recipe::Recipe;
 use warpfit::progress::NoProgress;
-use warpfit::recipe::Recipe;
-use warpfit::registration::candidates::box_symmetries;
-use warpfit::registration::{coarse_register, verify::pose_distance, ScoredPose, MAX_CANDIDATES};
-use warpfit::simulate::{simulate_scan, ScanOptions, TablePose};
+use warpfit::scan::simulate::{simulate_scan, ScanOptions, TablePose};
 
 fn formats() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/formats")

@@ -5,7 +5,7 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use warpfit::regression::synth::{generate, probe_settings, trends, Design, MATERIALS};
+use warpfit::produce::regression::synth::{generate, probe_settings, trends, Design, MATERIALS};
 
 const BIN: &str = env!("CARGO_BIN_EXE_warpfit");
 
@@ -327,8 +327,8 @@ fn study_from_fit_files_gives_the_same_model_as_its_csv() {
         m2.to_str().unwrap(),
         "--no-plots",
     ]);
-    let a = warpfit::regression::ModelFile::read(&m1).unwrap();
-    let b = warpfit::regression::ModelFile::read(&m2).unwrap();
+    let a = warpfit::produce::regression::ModelFile::read(&m1).unwrap();
+    let b = warpfit::produce::regression::ModelFile::read(&m2).unwrap();
     assert_eq!(a.models.len(), 3);
     for p in probe_settings(40, seed) {
         for x in &a.models {

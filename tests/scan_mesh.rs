@@ -1,4 +1,4 @@
-//! Scanned-mesh output of the simulators (`warpfit::scan_mesh`): a simulated scan written as
+//! Scanned-mesh output of the simulators (`warpfit::scan::scan_mesh`): a simulated scan written as
 //! its triangulated range image (STL, PLY with faces), read back as a scan (sampled on its
 //! surface, area-weighted: `warpfit::io::read_scan`) and fitted, within the tolerances of
 //! issue 3 that the point scan meets (`common::check_params`, corner error ≤ 0.02 mm).
@@ -6,18 +6,18 @@
 
 mod common;
 
-use warpfit::distance::MeshDistance;
-use warpfit::effects::{effect_by_name, EffectInstance};
-use warpfit::fitting::{fit, FitOptions, View};
+use warpfit::fit::fitting::{fit, FitOptions, View};
+use warpfit::geometry::distance::MeshDistance;
 use warpfit::geometry::{Point3, Vector3};
-use warpfit::parts::reference_part;
+use warpfit::model::effects::{effect_by_name, EffectInstance};
+use warpfit::model::parts::reference_part;
+use warpfit::model::recipe::Recipe;
 use warpfit::progress::NoProgress;
-use warpfit::recipe::Recipe;
-use warpfit::scan_mesh::{triangulate, write_scan, MeshOptions};
-use warpfit::scene::{simulate_scene, Rest, SceneLabel, SceneOptions, ScenePart};
-use warpfit::simulate::{simulate_scan, ScanOptions, TablePose};
+use warpfit::scan::scan_mesh::{triangulate, write_scan, MeshOptions};
+use warpfit::scan::scene::{simulate_scene, Rest, SceneLabel, SceneOptions, ScenePart};
+use warpfit::scan::simulate::{simulate_scan, ScanOptions, TablePose};
 
-fn curled(cad: &warpfit::mesh::TriMesh) -> Recipe {
+fn curled(cad: &warpfit::geometry::mesh::TriMesh) -> Recipe {
     Recipe::new(vec![EffectInstance::new(
         effect_by_name("curling").unwrap(),
         cad.bounding_box(),
@@ -74,7 +74,7 @@ fn a_scanned_mesh_of_the_curled_bar_fits_like_its_points() {
     // 8 mm drop has its centroid millimetres off; one cutting a corner of the bar, as a
     // scanner's mesh does, a few tenths)
     let mesh = triangulate(&scan.points, &scan.ray_dirs, &scan.image, &mesh_opts).unwrap();
-    let (_, warped) = warpfit::simulate::warped_mesh(&cad, &truth, 1.0, 6_000_000).unwrap();
+    let (_, warped) = warpfit::scan::simulate::warped_mesh(&cad, &truth, 1.0, 6_000_000).unwrap();
     let index = MeshDistance::new(&warped).unwrap();
     let mut off: Vec<f64> = (0..mesh.triangles().len())
         .map(|t| {

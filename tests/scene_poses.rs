@@ -1,4 +1,4 @@
-//! The fit from any pose, on scenes from the simulator (`warpfit::scene`, planted poses and
+//! The fit from any pose, on scenes from the simulator (`warpfit::scan::scene`, planted poses and
 //! warpage): the curled bar lying on its side and on its end on a table with a clamp block
 //! and the frame beside it, and handheld (turned anyhow, seen from two sides, no table).
 //! The segmentation leaves the table and the other objects out, the global registration
@@ -13,16 +13,16 @@ use common::warpfit;
 
 use std::path::Path;
 
-use warpfit::effects::{effect_by_name, EffectInstance, ParamKind};
-use warpfit::fitfile::FitFile;
-use warpfit::fitting::{fit, FitOptions, View};
+use warpfit::fit::fitting::{fit, FitOptions, View};
+use warpfit::geometry::mesh::TriMesh;
 use warpfit::geometry::Isometry3;
-use warpfit::mesh::TriMesh;
-use warpfit::parts::reference_part;
+use warpfit::model::effects::{effect_by_name, EffectInstance, ParamKind};
+use warpfit::model::fitfile::FitFile;
+use warpfit::model::parts::reference_part;
+use warpfit::model::recipe::Recipe;
 use warpfit::progress::NoProgress;
-use warpfit::recipe::Recipe;
-use warpfit::scene::{simulate_handheld, simulate_scene, Rest, SceneOptions, ScenePart};
-use warpfit::simulate::{ScanOptions, SensorModel};
+use warpfit::scan::scene::{simulate_handheld, simulate_scene, Rest, SceneOptions, ScenePart};
+use warpfit::scan::simulate::{ScanOptions, SensorModel};
 
 /// The planted curl: `d`, `h1`, `h2`.
 const TRUTH: [f64; 3] = [24.5, 0.38, 0.22];

@@ -4,9 +4,9 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use warpfit::fitfile::FitFile;
 use warpfit::geometry::{Point3, Vector3};
-use warpfit::recipe::Recipe;
+use warpfit::model::fitfile::FitFile;
+use warpfit::model::recipe::Recipe;
 
 fn scans() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("scans")
@@ -72,11 +72,12 @@ fn a_posed_scan_and_its_truth_map_back_onto_the_warped_part() {
     let x_scan = scan_to_cad.rotation.inverse() * Vector3::x();
     assert!((x_scan.y.atan2(x_scan.x).to_degrees() + 25.0).abs() < 0.2);
     // noise-free points (PLY holds float32) land on the nominal bar after the inverse warp
-    let opts = warpfit::ffd::InverseOptions::default();
+    let opts = warpfit::geometry::ffd::InverseOptions::default();
     let mut worst: f64 = 0.0;
     for p in &points {
         let q: Point3 =
-            warpfit::ffd::DisplacementField::inverse(&recipe, &(scan_to_cad * p), &opts).unwrap();
+            warpfit::geometry::ffd::DisplacementField::inverse(&recipe, &(scan_to_cad * p), &opts)
+                .unwrap();
         let c = [47.5, 10.0, 4.0];
         let h = [47.5, 10.0, 4.0];
         let d: Vec<f64> = (0..3).map(|a| (q[a] - c[a]).abs() - h[a]).collect();

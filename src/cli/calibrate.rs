@@ -4,8 +4,8 @@
 
 use std::path::PathBuf;
 
-use warpfit::calibrate::{calibrate, read_reprints, reprints_from_fits};
-use warpfit::fitfile::FitFile;
+use warpfit::model::fitfile::FitFile;
+use warpfit::produce::calibrate::{calibrate, read_reprints, reprints_from_fits};
 
 #[derive(clap::Args)]
 pub struct Args {

@@ -10,16 +10,16 @@ use std::time::Instant;
 
 use anyhow::Context;
 use serde_json::json;
-use warpfit::compensation::composite::RegionPrediction;
-use warpfit::compensation::plan::{read_fits, FactorSource, Plan};
-use warpfit::compensation::plot::plot_profile;
-use warpfit::compensation::predict::Prediction;
-use warpfit::compensation::{
+use warpfit::io::MeshRead;
+use warpfit::plot::compensation::plot_profile;
+use warpfit::produce::compensation::composite::RegionPrediction;
+use warpfit::produce::compensation::plan::{read_fits, FactorSource, Plan};
+use warpfit::produce::compensation::predict::Prediction;
+use warpfit::produce::compensation::{
     blend_plan, check_regions, compensate, parse_factor_list, plan, predict, predict_regions,
     CompensateOptions, Compensated, CompensationError, Method, PlanOptions, PredictOptions,
     DEFAULT_MAX_TRIANGLES, DEFAULT_TOLERANCE,
 };
-use warpfit::io::MeshRead;
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -162,7 +162,7 @@ fn report_json(
 ) -> serde_json::Value {
     let (rms_ratio, max_ratio) = pred.ratios();
     let cad = &read.mesh;
-    let shares = warpfit::compensation::shares::correction_shares(cad, &plan.compensation);
+    let shares = warpfit::produce::compensation::shares::correction_shares(cad, &plan.compensation);
     let st = &comp.stats;
     json!({
         "schema": "warpfit.compensation/1",
@@ -300,19 +300,20 @@ fn print_plan(plan: &Plan) -> anyhow::Result<()> {
 }
 
 /// With `freeform` in the compensation, how much of the correction it makes.
-fn print_freeform_share(cad: &warpfit::mesh::TriMesh, plan: &Plan) -> anyhow::Result<()> {
+fn print_freeform_share(cad: &warpfit::geometry::mesh::TriMesh, plan: &Plan) -> anyhow::Result<()> {
     if !plan
         .effects
         .iter()
-        .any(|e| e.compensated && e.effect == warpfit::effects::FREEFORM)
+        .any(|e| e.compensated && e.effect == warpfit::model::effects::FREEFORM)
     {
         return Ok(());
     }
-    let freeform: f64 = warpfit::compensation::shares::correction_shares(cad, &plan.compensation)
-        .iter()
-        .filter(|(e, _)| e == warpfit::effects::FREEFORM)
-        .map(|(_, s)| s)
-        .sum();
+    let freeform: f64 =
+        warpfit::produce::compensation::shares::correction_shares(cad, &plan.compensation)
+            .iter()
+            .filter(|(e, _)| e == warpfit::model::effects::FREEFORM)
+            .map(|(_, s)| s)
+            .sum();
     outln!(
         "  of the correction, {:.1} % comes from freeform and {:.1} % from the paper's effects",
         100.0 * freeform,

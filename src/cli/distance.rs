@@ -1,5 +1,5 @@
 //! `warpfit distance --mesh MESH.stl --points POINTS -o OUT.csv`: the signed distance of
-//! every given point to a mesh (`warpfit::distance::MeshDistance`: exact closest point on
+//! every given point to a mesh (`warpfit::geometry::distance::MeshDistance`: exact closest point on
 //! the BVH, sign from the angle-weighted pseudo-normal, positive outside the solid), in the
 //! mesh's frame, mm. The points are read as a scan (PLY float or double, XYZ text, E57) and
 //! are not registered: they must already be in the mesh's frame.
@@ -11,7 +11,7 @@
 use std::io::Write;
 use std::path::PathBuf;
 
-use warpfit::distance::MeshDistance;
+use warpfit::geometry::distance::MeshDistance;
 
 #[derive(clap::Args)]
 pub struct Args {

@@ -1,7 +1,7 @@
 //! `warpfit effects [--json]`: the effect catalogue (INTERFACE.md).
 
-use warpfit::effects::{catalogue, Effect, Freeform};
 use warpfit::geometry::Cuboid;
+use warpfit::model::effects::{catalogue, Effect, Freeform};
 
 #[derive(clap::Args)]
 pub struct Args {

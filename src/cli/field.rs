@@ -14,9 +14,9 @@ use std::io::Write;
 use std::path::PathBuf;
 
 use serde_json::json;
-use warpfit::ffd::DisplacementField;
-use warpfit::fitfile::FitFile;
-use warpfit::recipe::Recipe;
+use warpfit::geometry::ffd::DisplacementField;
+use warpfit::model::fitfile::FitFile;
+use warpfit::model::recipe::Recipe;
 
 #[derive(clap::Args)]
 pub struct Args {

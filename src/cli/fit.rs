@@ -8,10 +8,10 @@ use super::progress::Bar;
 use anyhow::Context;
 use indexmap::IndexMap;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
-use warpfit::fitfile::FitFile;
-use warpfit::fitting::{self, bodies::BodiesFit, FitOptions, View};
+use warpfit::fit::fitting::{self, bodies::BodiesFit, FitOptions, View};
+use warpfit::model::fitfile::FitFile;
 use warpfit::plot::scene::write_scene_plot;
-use warpfit::segment::{BodySize, SegmentOptions};
+use warpfit::scan::segment::{BodySize, SegmentOptions};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -117,7 +117,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         });
     }
     let factors = match &args.factors {
-        Some(t) => warpfit::report::parse_factors(t, "--factors")?,
+        Some(t) => warpfit::fit::report::parse_factors(t, "--factors")?,
         None => IndexMap::new(),
     };
     let bar = progress(args.quiet);
@@ -129,7 +129,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     // whose parts are found, registered and fitted each on its own
     let job = match &args.regions {
         Some(path) => {
-            let regions = warpfit::regions::Regions::load(path)?.resolve(&cad)?;
+            let regions = warpfit::model::regions::Regions::load(path)?.resolve(&cad)?;
             fitting::bodies::fit_bodies(&cad, &views, &regions, &opts, &bar)?
         }
         None => BodiesFit::single(
@@ -196,7 +196,7 @@ fn write_plots(
                 .filter(|p| p.iter().all(|c| c.is_finite()))
                 .copied()
                 .collect();
-            let seg = warpfit::segment::segment(&finite, &sizes, seg_opts)?;
+            let seg = warpfit::scan::segment::segment(&finite, &sizes, seg_opts)?;
             let path = dir.join(format!("{stem}_scene{i}.png"));
             let title = format!("{}: what was kept and left out", view.name);
             write_scene_plot(&path, &finite, &seg, &title)?;

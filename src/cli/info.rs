@@ -6,9 +6,9 @@
 use std::path::PathBuf;
 
 use serde_json::json;
+use warpfit::geometry::mesh::TriMesh;
 use warpfit::geometry::Cuboid;
 use warpfit::io::{is_mesh_path, E57Mode, ScanRead, ScanSource};
-use warpfit::mesh::TriMesh;
 
 #[derive(clap::Args)]
 pub struct Args {

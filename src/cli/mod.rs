@@ -26,7 +26,7 @@ pub mod warp;
 /// part, a reconstruction). The one-line error names the file and what needs it.
 pub fn require_closed_cad(
     path: &std::path::Path,
-    mesh: &warpfit::mesh::TriMesh,
+    mesh: &warpfit::geometry::mesh::TriMesh,
     needed_by: &str,
 ) -> anyhow::Result<()> {
     if mesh.is_closed() {

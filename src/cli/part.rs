@@ -3,8 +3,8 @@
 
 use std::path::PathBuf;
 
-use warpfit::composites::{composite_description, composite_part, COMPOSITE_NAMES};
-use warpfit::parts::{part_description, reference_part, PART_NAMES};
+use warpfit::model::composites::{composite_description, composite_part, COMPOSITE_NAMES};
+use warpfit::model::parts::{part_description, reference_part, PART_NAMES};
 
 #[derive(clap::Args)]
 #[command(after_help = parts_help())]

@@ -5,10 +5,10 @@
 
 use std::path::PathBuf;
 
-use warpfit::calibrate::Calibration;
-use warpfit::production::{production_recipe, Settings};
-use warpfit::regions::Regions;
-use warpfit::regression::ModelFile;
+use warpfit::model::regions::Regions;
+use warpfit::produce::calibrate::Calibration;
+use warpfit::produce::production::{production_recipe, Settings};
+use warpfit::produce::regression::ModelFile;
 
 #[derive(clap::Args)]
 pub struct Args {

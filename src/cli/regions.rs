@@ -3,8 +3,8 @@
 
 use std::path::PathBuf;
 
+use warpfit::model::regions::propose;
 use warpfit::plot::regions::plot_regions;
-use warpfit::regions::propose;
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -87,8 +87,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             f3(c.min),
             f3(c.max),
             match r.frame {
-                warpfit::regions::RegionFrame::Cad => "cad",
-                warpfit::regions::RegionFrame::Turned => "turned",
+                warpfit::model::regions::RegionFrame::Cad => "cad",
+                warpfit::model::regions::RegionFrame::Turned => "turned",
             },
             r.effects.join(", ")
         );

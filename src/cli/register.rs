@@ -14,11 +14,11 @@
 use std::path::PathBuf;
 
 use serde_json::json;
-use warpfit::distance::MeshDistance;
-use warpfit::fitfile::{FitFile, Registration, ViewRecord};
-use warpfit::registration::{coarse_register, icp_point_to_plane, subsample, IcpOptions};
-use warpfit::segment::condition::condition_view;
-use warpfit::segment::SegmentOptions;
+use warpfit::fit::registration::{coarse_register, icp_point_to_plane, subsample, IcpOptions};
+use warpfit::geometry::distance::MeshDistance;
+use warpfit::model::fitfile::{FitFile, Registration, ViewRecord};
+use warpfit::scan::segment::condition::condition_view;
+use warpfit::scan::segment::SegmentOptions;
 
 /// Points of the ICP's subsample stage.
 pub const FINISH_SUBSAMPLE: usize = 50_000;
@@ -130,7 +130,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if let Some(c) = &conditioned {
         file.extra.insert(
             "input".into(),
-            warpfit::segment::condition::input_record(std::slice::from_ref(c)),
+            warpfit::scan::segment::condition::input_record(std::slice::from_ref(c)),
         );
     }
     file.write(&args.output)?;

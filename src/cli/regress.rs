@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 
-use warpfit::regression::{regress, summary_lines, Study};
+use warpfit::produce::regression::{regress, summary_lines, Study};
 
 #[derive(clap::Args)]
 pub struct Args {

@@ -3,9 +3,9 @@
 
 use std::path::PathBuf;
 
-use warpfit::calibrate::Calibration;
-use warpfit::regression::table::{build_table, read_grid, TableOptions};
-use warpfit::regression::ModelFile;
+use warpfit::produce::calibrate::Calibration;
+use warpfit::produce::regression::table::{build_table, read_grid, TableOptions};
+use warpfit::produce::regression::ModelFile;
 
 #[derive(clap::Args)]
 pub struct Args {

@@ -6,9 +6,9 @@
 
 use std::path::PathBuf;
 
-use warpfit::ffd::DisplacementField;
-use warpfit::fitfile::FitFile;
-use warpfit::recipe::Recipe;
+use warpfit::geometry::ffd::DisplacementField;
+use warpfit::model::fitfile::FitFile;
+use warpfit::model::recipe::Recipe;
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -36,7 +36,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let cad = warpfit::io::read_mesh(&args.cad)?.mesh;
     let fit = FitFile::read(&args.recipe)?;
     // where regions meet, the fields fade out as `fit` and `compensate` model them
-    let recipe = warpfit::regions::blend_recipe(&cad, &Recipe::from_fit(&fit, &args.recipe)?);
+    let recipe =
+        warpfit::model::regions::blend_recipe(&cad, &Recipe::from_fit(&fit, &args.recipe)?);
     let refined = cad.refined_uniform(args.max_edge);
     let warped = refined.map_vertices(|p| recipe.map(p)).map_err(|e| {
         anyhow::anyhow!("{}: the warped mesh is invalid: {e}", args.recipe.display())

@@ -486,7 +486,7 @@ impl PropertyAccess for PlyTriangle {
 /// Writes a mesh (a scanned mesh) as a binary little-endian PLY: a `vertex` element of
 /// `float x, y, z` (mm) and a `face` element of `list uchar uint vertex_indices`, through
 /// [`super::write_atomic_with`].
-pub fn write_ply_mesh(path: &Path, mesh: &crate::mesh::TriMesh) -> Result<(), IoError> {
+pub fn write_ply_mesh(path: &Path, mesh: &crate::geometry::mesh::TriMesh) -> Result<(), IoError> {
     let mut header = Header::new();
     header.encoding = Encoding::BinaryLittleEndian;
     header.comments.push("written by warpfit (mm)".to_string());

@@ -7,8 +7,8 @@ use std::path::Path;
 use std::str::FromStr;
 
 use crate::error::IoError;
+use crate::geometry::mesh::TriMesh;
 use crate::geometry::Point3;
-use crate::mesh::TriMesh;
 
 use super::grid::{self, GridSpec};
 use super::surface::{self, SurfaceSampling};
@@ -234,6 +234,7 @@ pub(crate) fn grid_without_pitch(text: &str) -> Option<String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::io::read_scan;
 
     #[test]
     fn unknown_extensions_are_sniffed() {

@@ -22,8 +22,8 @@
 use std::path::Path;
 
 use crate::error::IoError;
+use crate::geometry::mesh::{MeshError, TriMesh};
 use crate::geometry::Point3;
-use crate::mesh::{MeshError, TriMesh};
 
 use super::scan::{
     grid_without_pitch, mesh_scan, point_scan, scan_format, E57Mode, ScanFormat, ScanOptions,

@@ -12,15 +12,15 @@
 //!
 //! Binary vertices are `f32` in the file and `f64` here (exact); ASCII ones are parsed as
 //! `f64`. Corners with bit-identical coordinates are welded ([`TriMesh::from_soup`]);
-//! degenerate triangles (collapsed or of area below [`crate::mesh::MIN_TRIANGLE_AREA`]) are
+//! degenerate triangles (collapsed or of area below [`crate::geometry::mesh::MIN_TRIANGLE_AREA`]) are
 //! dropped and counted. The file's normals are ignored: the winding defines the outside.
 //! Triangle indices in errors are 0-based, in file order.
 
 use std::path::Path;
 
 use crate::error::IoError;
+use crate::geometry::mesh::{MeshError, TriMesh};
 use crate::geometry::Point3;
-use crate::mesh::{MeshError, TriMesh};
 
 /// A mesh read from a file, with what was dropped on the way.
 #[derive(Clone, Debug)]

@@ -17,8 +17,8 @@
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use crate::geometry::mesh::TriMesh;
 use crate::geometry::Point3;
-use crate::mesh::TriMesh;
 
 /// Fewest samples a scanned mesh gives.
 pub const MIN_MESH_SAMPLES: usize = 20_000;

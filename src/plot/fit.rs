@@ -27,8 +27,8 @@ use std::path::{Path, PathBuf};
 
 use super::{write_png_atomic, PlotError};
 use crate::error::IoError;
-use crate::fitting::Fit;
-use crate::mesh::TriMesh;
+use crate::fit::fitting::Fit;
+use crate::geometry::mesh::TriMesh;
 use draw::{
     draw_deviation, draw_histogram, draw_profiles, effects_title, map_title, MapLayout, HIST_SIZE,
 };

@@ -1,5 +1,5 @@
 //! The lack-of-fit plot: the residual left by the fitted effects, binned on the part's
-//! faces (the cells of [`crate::lack_of_fit::cells`]), one panel per face direction, each
+//! faces (the cells of [`crate::fit::lack_of_fit::cells`]), one panel per face direction, each
 //! cell coloured by its mean residual (mm; blue below, red above the fitted surface, the
 //! scale clipped at the largest |mean|). A cell whose mean is within 2 σ/√n of zero (what
 //! noise alone gives) is drawn pale. CAD frame, mm.
@@ -9,8 +9,8 @@ use std::path::Path;
 use plotters::prelude::*;
 
 use super::{write_png_atomic, PlotError, FONT};
-use crate::lack_of_fit::cells::{Cell, FACE_NAMES};
-use crate::lack_of_fit::Assessment;
+use crate::fit::lack_of_fit::cells::{Cell, FACE_NAMES};
+use crate::fit::lack_of_fit::Assessment;
 
 const SIZE: (u32, u32) = (1200, 720);
 
@@ -79,7 +79,7 @@ fn draw_face(
     let scale = (w / ext[u].max(1e-9)).min(h / ext[v].max(1e-9));
     let size = a.grid.size();
     let cells: Vec<&Cell> = a.cells.iter().filter(|c| c.face == face).collect();
-    let s = crate::lack_of_fit::cells::structure(cells.iter().copied());
+    let s = crate::fit::lack_of_fit::cells::structure(cells.iter().copied());
     let label = format!(
         "{} face: {} cells, {} points, z = {:.1}, structured {:.4} mm",
         FACE_NAMES[face], s.cells, s.points, s.z, s.structured_rms

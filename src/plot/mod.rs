@@ -2,6 +2,7 @@
 //! DejaVu Sans (no system fonts needed). Every plot is written atomically: drawn into a
 //! temporary file next to the target, then renamed.
 
+pub mod compensation;
 pub mod fit;
 pub mod lack_of_fit;
 pub mod regions;

@@ -7,8 +7,8 @@ use std::path::Path;
 use plotters::prelude::*;
 
 use super::{write_png_atomic, PlotError, FONT};
+use crate::geometry::mesh::TriMesh;
 use crate::geometry::Cuboid;
-use crate::mesh::TriMesh;
 
 /// Most triangles drawn (a finer mesh is drawn by a regular subset: the grey is context).
 const MAX_TRIANGLES: usize = 200_000;
@@ -99,14 +99,14 @@ mod tests {
 
     #[test]
     fn the_regions_plot_is_a_png_with_the_regions_drawn() {
-        let cad = crate::composites::composite_part("bar-with-tower")
+        let cad = crate::model::composites::composite_part("bar-with-tower")
             .unwrap()
             .unwrap();
         let dir = tempfile::tempdir().unwrap();
         let bare = dir.path().join("bare.png");
         let drawn = dir.path().join("drawn.png");
         plot_regions(&bare, &cad, &[], "bar with tower").unwrap();
-        let regions: Vec<(String, Cuboid)> = crate::regions::propose(&cad)
+        let regions: Vec<(String, Cuboid)> = crate::model::regions::propose(&cad)
             .regions
             .regions
             .iter()

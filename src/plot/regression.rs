@@ -8,8 +8,8 @@ use plotters::prelude::*;
 
 use super::tick_label;
 use super::{write_png_atomic, PlotError, FONT};
-use crate::regression::study::FACTOR_NAMES;
-use crate::regression::{ModelFile, ParamModel, Setting, Study};
+use crate::produce::regression::study::FACTOR_NAMES;
+use crate::produce::regression::{ModelFile, ParamModel, Setting, Study};
 
 const PANEL: (u32, u32) = (430, 300);
 const TITLE_H: u32 = 44;

@@ -9,7 +9,7 @@ use plotters::prelude::*;
 
 use super::{write_png_atomic, PlotError, FONT};
 use crate::geometry::{Point3, Vector3};
-use crate::segment::{PointClass, Segmentation};
+use crate::scan::segment::{PointClass, Segmentation};
 
 /// Points drawn at most (every k-th, so the picture is the same for the same input).
 const MAX_DRAWN: usize = 150_000;

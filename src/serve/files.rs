@@ -19,8 +19,8 @@ use super::jobs::{client_message, PLOT_KINDS};
 use super::query::Params;
 use super::state::{blocking, clip, ApiError, Budget, Shared};
 use super::store::{JobRecord, Status, Store};
-use crate::compensation::{Method, DEFAULT_TOLERANCE};
 use crate::error::one_line;
+use crate::produce::compensation::{Method, DEFAULT_TOLERANCE};
 
 /// The finest chordal tolerance the service refines to, mm.
 pub const MIN_TOLERANCE: f64 = 0.001;
@@ -61,15 +61,15 @@ pub struct Compensation {
 impl Compensation {
     /// Reads `method`, `tolerance`, `factor` from the query.
     pub fn from_query(params: &mut Params) -> Result<Compensation, ApiError> {
-        let method = match params.text("method")? {
-            Some(m) => m
-                .trim()
-                .parse()
-                .map_err(|e: crate::compensation::CompensationError| {
-                    ApiError::bad_field("method", e.to_string())
-                })?,
-            None => Method::Invert,
-        };
+        let method =
+            match params.text("method")? {
+                Some(m) => m.trim().parse().map_err(
+                    |e: crate::produce::compensation::CompensationError| {
+                        ApiError::bad_field("method", e.to_string())
+                    },
+                )?,
+                None => Method::Invert,
+            };
         let tolerance = params.f64("tolerance")?.unwrap_or(DEFAULT_TOLERANCE);
         if tolerance < MIN_TOLERANCE {
             return Err(ApiError::bad_field(
@@ -80,7 +80,7 @@ impl Compensation {
             ));
         }
         let factors = match params.text("factor")? {
-            Some(list) => crate::compensation::parse_factor_list(&list)
+            Some(list) => crate::produce::compensation::parse_factor_list(&list)
                 .map_err(|e| ApiError::bad_field("factor", e.to_string()))?,
             None => IndexMap::new(),
         };
@@ -213,13 +213,15 @@ fn compensated_stl(
 /// `unprocessable` words the errors of the fit and the mesh for the client.
 pub(super) fn compensate_to_stl(
     store: &Store,
-    cad: &crate::mesh::TriMesh,
+    cad: &crate::geometry::mesh::TriMesh,
     fit_path: &Path,
     q: &Compensation,
     budget: &Budget,
     unprocessable: &dyn Fn(&(dyn std::error::Error + 'static)) -> ApiError,
 ) -> Result<(tempfile::TempDir, PathBuf), ApiError> {
-    use crate::compensation::{compensate, plan, plan::read_fits, CompensateOptions, PlanOptions};
+    use crate::produce::compensation::{
+        compensate, plan, plan::read_fits, CompensateOptions, PlanOptions,
+    };
     let fits = read_fits(&[fit_path]).map_err(|e| unprocessable(&e))?;
     let plan = plan(
         &fits,
@@ -235,7 +237,7 @@ pub(super) fn compensate_to_stl(
         max_triangles: budget.max_triangles,
     };
     let comp = compensate(cad, &plan.compensation, &opts).map_err(|e| match e {
-        crate::compensation::CompensationError::TooManyTriangles { .. } => ApiError::bad_field(
+        crate::produce::compensation::CompensationError::TooManyTriangles { .. } => ApiError::bad_field(
             "tolerance",
             format!(
                 "tolerance={}: the compensated mesh would need more than this server's budget of {} triangles (raise the tolerance)",
@@ -304,7 +306,7 @@ mod tests {
         );
         assert_eq!(
             options("").unwrap().tolerance,
-            crate::compensation::DEFAULT_TOLERANCE
+            crate::produce::compensation::DEFAULT_TOLERANCE
         );
     }
 

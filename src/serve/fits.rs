@@ -14,7 +14,7 @@ use super::query::Params;
 use super::state::{blocking, clip, ApiError, AppState, Shared};
 use super::store::{iso_utc, valid_id, Deleted, FitSummary, JobRecord, ScanRecord, Status, Store};
 use crate::error::one_line;
-use crate::fitfile::FitFile;
+use crate::model::fitfile::FitFile;
 
 /// A job as the API shows it.
 #[derive(Serialize)]

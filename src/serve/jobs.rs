@@ -1,7 +1,7 @@
 //! The fit workers: a bounded pool of threads (default one per core) takes jobs from the
 //! store's queue ([`crate::serve::store::Index::claim`]: the oldest queued job, or one whose
 //! process died) and runs exactly what `warpfit fit` runs (read the CAD and the scans,
-//! [`crate::fitting::fit`], [`crate::report::fit_file`], the plots). A job is held under a
+//! [`crate::fit::fitting::fit`], [`crate::fit::report::fit_file`], the plots). A job is held under a
 //! lease that a renewer thread extends while the fit runs; the end is recorded only while
 //! the lease is held. The fit's progress goes to a [`Counter`], which gives the poll its
 //! progress `pos / len`. A panic inside a fit fails that job, never the server.
@@ -17,7 +17,7 @@ use std::time::{Duration, Instant};
 
 use super::store::{Claim, FitSummary, JobRecord, NewFit, Store, StoreError};
 use crate::error::one_line;
-use crate::fitting::{self, FitOptions, View};
+use crate::fit::fitting::{self, FitOptions, View};
 use crate::progress::Counter;
 
 /// The kinds of plot a fit has, as `warpfit fit` names them.
@@ -312,7 +312,7 @@ fn execute(store: &Store, job: &JobRecord, bar: &Counter) -> Result<NewFit, Stri
     let fit = fitting::fit(&cad, &views, &job.effects, &FitOptions::default(), bar)
         .map_err(|e| fail(&e, &names))?;
     bar.finish();
-    let file = crate::report::fit_file(&fit, &job.cad_name, job.factors.clone());
+    let file = crate::fit::report::fit_file(&fit, &job.cad_name, job.factors.clone());
     let fit_rel = format!("store/fits/{}.json", job.id);
     file.write(&store.path(&fit_rel))
         .map_err(|e| fail(&e, &names))?;

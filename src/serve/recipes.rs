@@ -28,10 +28,10 @@ use super::state::{blocking, clip, ApiError, Budget, Shared};
 use super::store::{ListFilter, Store};
 use super::study::model_json;
 use super::upload::multipart_error;
-use crate::compensation::{Method, DEFAULT_TOLERANCE};
 use crate::error::one_line;
-use crate::production::{production_recipe, Settings};
-use crate::regions::Regions;
+use crate::model::regions::Regions;
+use crate::produce::compensation::{Method, DEFAULT_TOLERANCE};
+use crate::produce::production::{production_recipe, Settings};
 
 /// The fields of a recipe request, as posted.
 #[derive(Default)]
@@ -208,10 +208,10 @@ fn make_recipe(
         ),
         None => None,
     };
-    let model: crate::regression::ModelFile = serde_json::from_slice(&model_bytes)
+    let model: crate::produce::regression::ModelFile = serde_json::from_slice(&model_bytes)
         .map_err(|e| ApiError::internal(format!("the cached model: {e}")))?;
     let r = production_recipe(&model, &cad, regions.as_ref(), &settings, None).map_err(|e| {
-        use crate::production::ProductionError as P;
+        use crate::produce::production::ProductionError as P;
         match &e {
             P::Settings { .. } | P::Material(_) => ApiError::bad_field("factors", one_line(&e)),
             P::Regions(_) => ApiError::bad_field("regions", one_line(&e)),

@@ -18,7 +18,7 @@ use super::query::Params;
 use super::state::{blocking, ApiError, Shared};
 use super::store::{ListFilter, Status, Store};
 use crate::error::one_line;
-use crate::fitfile::FitFile;
+use crate::model::fitfile::FitFile;
 
 /// The most rows of a posted grid.
 pub const MAX_GRID_ROWS: usize = 10_000;
@@ -28,7 +28,7 @@ pub const MAX_GRID_ROWS: usize = 10_000;
 pub fn stored_study(
     store: &Store,
     filter: &ListFilter,
-) -> Result<(crate::regression::Study, usize), ApiError> {
+) -> Result<(crate::produce::regression::Study, usize), ApiError> {
     let jobs = store.list_all(&ListFilter {
         status: Some(Status::Done),
         ..filter.clone()
@@ -41,7 +41,7 @@ pub fn stored_study(
         let Ok(fit) = FitFile::read(&path) else {
             continue;
         };
-        if crate::regression::study::setting_of_fit(&fit).is_err() {
+        if crate::produce::regression::study::setting_of_fit(&fit).is_err() {
             continue;
         }
         let link = dir.path().join(format!("{}.json", job.id));
@@ -57,7 +57,7 @@ pub fn stored_study(
         ));
     }
     let shown = format!("the {n} stored fits");
-    let mut study = crate::regression::Study::from_fit_dir(dir.path()).map_err(|e| {
+    let mut study = crate::produce::regression::Study::from_fit_dir(dir.path()).map_err(|e| {
         ApiError::new(
             StatusCode::CONFLICT,
             client_message(
@@ -99,7 +99,7 @@ pub fn study_csv(store: &Store, filter: &ListFilter) -> Result<(Vec<u8>, bool), 
 pub fn model_json(store: &Store, filter: &ListFilter) -> Result<(Vec<u8>, bool), ApiError> {
     cached(store, &format!("model|{}", filter.key()), || {
         let (study, _) = stored_study(store, filter)?;
-        let model = crate::regression::regress(&study).map_err(|e| {
+        let model = crate::produce::regression::regress(&study).map_err(|e| {
             ApiError::new(
                 StatusCode::UNPROCESSABLE_ENTITY,
                 format!("regression on the stored study: {}", one_line(&e)),
@@ -113,18 +113,18 @@ pub fn model_json(store: &Store, filter: &ListFilter) -> Result<(Vec<u8>, bool),
 pub fn stored_model(
     store: &Store,
     filter: &ListFilter,
-) -> Result<crate::regression::ModelFile, ApiError> {
+) -> Result<crate::produce::regression::ModelFile, ApiError> {
     let (json, _) = model_json(store, filter)?;
     serde_json::from_slice(&json).map_err(|e| ApiError::internal(format!("the cached model: {e}")))
 }
 
 /// `warpfit table` of the model on a grid CSV.
 fn table_on(
-    model: &crate::regression::ModelFile,
+    model: &crate::produce::regression::ModelFile,
     grid: &[u8],
     grid_name: &str,
 ) -> Result<Vec<u8>, ApiError> {
-    use crate::regression::table::{build_table, parse_grid, TableOptions};
+    use crate::produce::regression::table::{build_table, parse_grid, TableOptions};
     let grid_path = Path::new(grid_name);
     let rows =
         parse_grid(grid_path, grid).map_err(|e| ApiError::bad_field("grid", one_line(&e)))?;
@@ -152,7 +152,7 @@ pub fn table_csv(store: &Store, filter: &ListFilter) -> Result<(Vec<u8>, bool), 
 }
 
 /// The distinct settings of a study as a grid CSV (the grid of `GET /api/table`).
-pub fn study_grid(study: &crate::regression::Study) -> Vec<u8> {
+pub fn study_grid(study: &crate::produce::regression::Study) -> Vec<u8> {
     let mut seen: Vec<String> = Vec::new();
     let mut out = String::from("material,binder_entry_pct,orientation_deg,scale\n");
     for r in &study.rows {

@@ -206,16 +206,16 @@ fn parse_effects(text: &str) -> Result<Vec<String>, ApiError> {
     if names.is_empty() {
         return Err(ApiError::bad_field(
             "effects",
-            crate::fitting::FitError::NoEffects.to_string(),
+            crate::fit::fitting::FitError::NoEffects.to_string(),
         ));
     }
     for (i, n) in names.iter().enumerate() {
-        crate::effects::effect_by_name(n)
+        crate::model::effects::effect_by_name(n)
             .map_err(|e| ApiError::bad_field("effects", e.to_string()))?;
         if names[..i].contains(n) {
             return Err(ApiError::bad_field(
                 "effects",
-                crate::fitting::FitError::DuplicateEffect(n.clone()).to_string(),
+                crate::fit::fitting::FitError::DuplicateEffect(n.clone()).to_string(),
             ));
         }
     }
@@ -229,12 +229,12 @@ fn accept(store: &Store, up: Upload) -> Result<NewJob, ApiError> {
         ApiError::bad_field("effects", "field 'effects' is missing (comma list of curling, trapezoid, blocked_shrinkage, pincushion, shrinkage)")
     })?)?;
     let factors = match &up.factors {
-        Some(t) => crate::report::parse_factors(t, "factors")
+        Some(t) => crate::fit::report::parse_factors(t, "factors")
             .map_err(|e| ApiError::bad_field("factors", e.to_string()))?,
         None => IndexMap::new(),
     };
     let named = |f: &UploadedFile| (f.tmp.path().display().to_string(), f.name.clone());
-    let cad_mesh: Option<crate::mesh::TriMesh> = match (&up.cad, &up.part) {
+    let cad_mesh: Option<crate::geometry::mesh::TriMesh> = match (&up.cad, &up.part) {
         (Some(_), Some(_)) => {
             return Err(ApiError::bad(
                 "give either a CAD file ('cad') or a reference part ('part'), not both",
@@ -243,7 +243,7 @@ fn accept(store: &Store, up: Upload) -> Result<NewJob, ApiError> {
         (None, None) => {
             return Err(ApiError::bad(format!(
                 "field 'cad' (STL file) or 'part' (one of {}) is missing",
-                crate::parts::PART_NAMES.join(", ")
+                crate::model::parts::PART_NAMES.join(", ")
             )))
         }
         (Some(f), None) => {
@@ -253,7 +253,7 @@ fn accept(store: &Store, up: Upload) -> Result<NewJob, ApiError> {
             None
         }
         (None, Some(p)) => Some(
-            crate::parts::reference_part(p.trim())
+            crate::model::parts::reference_part(p.trim())
                 .map_err(|e| ApiError::bad_field("part", e.to_string()))?,
         ),
     };

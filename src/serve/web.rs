@@ -19,7 +19,7 @@ use super::query::Params;
 use super::state::{blocking, ApiError, AppState, Shared};
 use super::store::{iso_utc, FitSummary, JobRecord, ListFilter, Page, Status};
 use super::study::table_csv;
-use crate::regression::table::format_sig;
+use crate::produce::regression::table::format_sig;
 
 fn error_page(status: StatusCode, message: &str) -> Response {
     (
@@ -54,7 +54,7 @@ fn params_html(summary: &FitSummary) -> String {
         let name = e.get("effect").and_then(|v| v.as_str()).unwrap_or("?");
         out.push_str(&format!("<b>{}</b>", esc(name)));
         if let Some(params) = e.get("params").and_then(|v| v.as_object()) {
-            let specs = crate::effects::effect_by_name(name)
+            let specs = crate::model::effects::effect_by_name(name)
                 .map(|e| e.params())
                 .unwrap_or(&[]);
             // in the order of EFFECTS.md (the summary's maps are sorted by name)
@@ -123,7 +123,7 @@ fn post_form(s: &Shared, headers: &HeaderMap) -> String {
         "<h2>Post a scan</h2>\n<form method=\"post\" action=\"/fits\" enctype=\"multipart/form-data\" id=\"post\">\
 CAD (STL) <input type=\"file\" name=\"cad\"> or reference part <select name=\"part\"><option value=\"\"></option>{}</select><br>\
 scan <input type=\"file\" name=\"scan\"> effects <input name=\"effects\" value=\"curling\"> factors <input name=\"factors\" placeholder=\"material=PolyPor,binder_entry_pct=15,orientation_deg=0,scale=1\" size=\"50\"> <button>fit</button></form>\n<p>API: <code>curl -F part=tensile-bar -F scan=@SCAN.ply -F effects=curling http://HOST/api/fits</code>, then <code>GET /api/fits/ID</code>.</p>\n",
-        crate::parts::PART_NAMES
+        crate::model::parts::PART_NAMES
             .iter()
             .map(|p| format!("<option>{p}</option>"))
             .collect::<String>()

@@ -2,10 +2,10 @@
 //! poses), with the tolerances of issue 3.
 #![allow(dead_code)]
 
-use warpfit::effects::ParamKind;
-use warpfit::fitting::Fit;
+use warpfit::fit::fitting::Fit;
 use warpfit::geometry::{Cuboid, Isometry3, Point3};
-use warpfit::recipe::Recipe;
+use warpfit::model::effects::ParamKind;
+use warpfit::model::recipe::Recipe;
 
 /// Tolerance of a fitted parameter against the truth (issue 3 "Done when").
 pub fn tolerance(effect: &str, param: &str, kind: ParamKind) -> f64 {

@@ -1,6 +1,6 @@
 //! `warpfit simulate --cad CAD.stl --recipe R.json -o SCAN.ply [--noise MM]
 //! [--outliers FRACTION] [--seed N] …` (INTERFACE.md): a synthetic laser-line scan of the
-//! part warped by the recipe (see `warpfit::simulate`). Points in the CAD frame, or in the
+//! part warped by the recipe (see `warpfit::scan::simulate`). Points in the CAD frame, or in the
 //! scanner's frame when a pose on the table is given.
 
 mod part;
@@ -9,9 +9,9 @@ mod truth;
 
 use std::path::PathBuf;
 
-use warpfit::fitfile::FitFile;
 use warpfit::geometry::Vector3;
-use warpfit::recipe::Recipe;
+use warpfit::model::fitfile::FitFile;
+use warpfit::model::recipe::Recipe;
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -104,8 +104,8 @@ impl Args {
                 self.output.display()
             );
         }
-        let opts = warpfit::scan_mesh::MeshOptions::for_spacing(self.spacing);
-        let written = warpfit::scan_mesh::write_scan(
+        let opts = warpfit::scan::scan_mesh::MeshOptions::for_spacing(self.spacing);
+        let written = warpfit::scan::scan_mesh::write_scan(
             &self.output,
             points,
             ray_dirs,
@@ -134,7 +134,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let cad = warpfit::io::read_mesh(&args.cad)?.mesh;
     let fit = FitFile::read(&args.recipe)?;
     // where regions meet, the fields fade out as `fit` and `compensate` model them
-    let recipe = warpfit::regions::blend_recipe(&cad, &Recipe::from_fit(&fit, &args.recipe)?);
+    let recipe =
+        warpfit::model::regions::blend_recipe(&cad, &Recipe::from_fit(&fit, &args.recipe)?);
     if args.scene_given() {
         return scene::run(&args, &cad, &recipe);
     }

@@ -3,11 +3,11 @@
 
 use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::json;
-use warpfit::fitfile::Registration;
+use warpfit::geometry::mesh::TriMesh;
 use warpfit::geometry::Vector3;
-use warpfit::mesh::TriMesh;
-use warpfit::recipe::Recipe;
-use warpfit::simulate::{simulate_scan_with_progress, ScanOptions, SensorModel, TablePose};
+use warpfit::model::fitfile::Registration;
+use warpfit::model::recipe::Recipe;
+use warpfit::scan::simulate::{simulate_scan_with_progress, ScanOptions, SensorModel, TablePose};
 
 use super::truth::truth_file;
 use super::Args;

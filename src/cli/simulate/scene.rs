@@ -1,18 +1,18 @@
 //! `warpfit simulate … --table | --clamp | --other-part P | --rest FACE | --bodies |
-//! --handheld RX,RY,RZ`: a scene rather than the part alone (see `warpfit::scene`). Writes
+//! --handheld RX,RY,RZ`: a scene rather than the part alone (see `warpfit::scan::scene`). Writes
 //! the scan (scene frame, table top at z = 0) and, with `--truth`, each part's true
 //! registration (`parts`, the first also as `registration`) and the scene's objects.
 
 use anyhow::Context;
 use indicatif::ProgressBar;
 use serde_json::json;
-use warpfit::fitfile::Registration;
-use warpfit::mesh::TriMesh;
-use warpfit::recipe::Recipe;
-use warpfit::scene::{
+use warpfit::geometry::mesh::TriMesh;
+use warpfit::model::fitfile::Registration;
+use warpfit::model::recipe::Recipe;
+use warpfit::scan::scene::{
     bodies, simulate_handheld, simulate_scene, Rest, SceneLabel, SceneOptions, ScenePart, SceneScan,
 };
-use warpfit::simulate::{ScanOptions, SensorModel};
+use warpfit::scan::simulate::{ScanOptions, SensorModel};
 
 use super::Args;
 
@@ -20,7 +20,7 @@ fn other_object(name: &str) -> anyhow::Result<TriMesh> {
     if name.to_ascii_lowercase().ends_with(".stl") {
         Ok(warpfit::io::read_mesh(std::path::Path::new(name))?.mesh)
     } else {
-        warpfit::parts::reference_part(name)
+        warpfit::model::parts::reference_part(name)
             .with_context(|| format!("--other-part {name}: not an STL file nor a reference part"))
     }
 }

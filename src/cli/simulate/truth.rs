@@ -1,7 +1,7 @@
 //! The truth file of a simulated scan, shared by the part alone and the scene.
 
-use warpfit::fitfile::{EffectRecord, FitFile, Registration, ViewRecord};
-use warpfit::recipe::Recipe;
+use warpfit::model::fitfile::{EffectRecord, FitFile, Registration, ViewRecord};
+use warpfit::model::recipe::Recipe;
 
 /// The truth file of a simulated scan: the recipe's effects (with their factors) as a fit
 /// file, `registration` for the scan and its one view, and the scan's file name.

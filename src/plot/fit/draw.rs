@@ -7,9 +7,9 @@ use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use super::reduce::{DeviationMap, FaceProfile, Grid, Histogram, Profiles, View};
-use crate::effects::{Frame, ParamKind};
-use crate::fitting::Fit;
+use crate::fit::fitting::Fit;
 use crate::geometry::{axis_name, Cuboid};
+use crate::model::effects::{Frame, ParamKind};
 use crate::plot::{tick_label, FONT};
 
 pub(super) type Area<'a> = DrawingArea<BitMapBackend<'a>, Shift>;

@@ -3,8 +3,8 @@
 //! colour scale's clip, the binned profiles along X with the model curve, and the residual
 //! histogram. No drawing here (see [`super::draw`]). CAD frame, mm.
 
-use crate::ffd::DisplacementField;
-use crate::fitting::{Fit, ResidualSample};
+use crate::fit::fitting::{Fit, ResidualSample};
+use crate::geometry::ffd::DisplacementField;
 use crate::geometry::{axis_name, Cuboid, Point3, Vector3};
 
 /// A face counts as seen with at least this many samples.

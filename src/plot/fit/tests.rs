@@ -4,13 +4,13 @@
 use super::draw::*;
 use super::reduce::*;
 use super::*;
-use crate::effects::ParamKind;
-use crate::effects::{effect_by_name, EffectInstance};
-use crate::ffd::DisplacementField;
-use crate::fitting::ResidualSample;
-use crate::fitting::{FittedEffect, Termination, ViewFit};
+use crate::fit::fitting::ResidualSample;
+use crate::fit::fitting::{FittedEffect, Termination, ViewFit};
+use crate::geometry::ffd::DisplacementField;
 use crate::geometry::Isometry3;
 use crate::geometry::{Point3, Vector3};
+use crate::model::effects::ParamKind;
+use crate::model::effects::{effect_by_name, EffectInstance};
 use crate::plot::register_font;
 use nalgebra::DMatrix;
 use plotters::prelude::{BitMapBackend, IntoDrawingArea, RGBColor, WHITE};
@@ -22,7 +22,7 @@ const SEED: u64 = 20_240_605;
 const NOISE: f64 = 0.01;
 
 fn bar() -> TriMesh {
-    crate::parts::reference_part("tensile-bar").unwrap()
+    crate::model::parts::reference_part("tensile-bar").unwrap()
 }
 
 /// Samples on the faces of the bar `[0,95]×[0,20]×[0,8]` warped by `inst`: deviation =

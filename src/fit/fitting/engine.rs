@@ -1,0 +1,289 @@
+//! The state of the joint fit and what is measured at it (CAD frame, mm): the poses of the
+//! views, the effect instances and which of their parameters are free; the correspondences
+//! of the points within a gate ([`Engine::correspondences`]) and the robust cost at the
+//! current state. The stages move this state: [`super::solve`] by outer iterations,
+//! [`super::observe`] by freezing parameters.
+
+use nalgebra::DVector;
+use rayon::prelude::*;
+
+use super::model::{self, apply, Corr, Layout};
+use crate::geometry::distance::MeshDistance;
+use crate::geometry::edges;
+use crate::geometry::ffd::DisplacementField;
+use crate::geometry::{Cuboid, Isometry3, Point3, Vector3};
+use crate::model::effects::EffectInstance;
+
+#[derive(Clone)]
+pub(super) struct Engine<'a> {
+    pub(super) target: &'a MeshDistance,
+    pub(super) edges: &'a edges::SharpEdges,
+    /// Points whose foot lies closer than this to a sharp edge are left out (mm).
+    pub(super) edge_margin: f64,
+    pub(super) pivot: Point3,
+    pub(super) radius: f64,
+    pub(super) views: Vec<Vec<Point3>>,
+    pub(super) poses: Vec<Isometry3>,
+    pub(super) effects: Vec<EffectInstance>,
+    pub(super) free: Vec<Vec<bool>>,
+    pub(super) huber_k: f64,
+}
+
+/// Correspondences and the robust scale at the current state.
+pub(super) struct CorrSet {
+    pub(super) corr: Vec<Corr>,
+    pub(super) sigma: f64,
+    pub(super) n_points: Vec<usize>,
+    /// Points left out because their foot lies at a sharp edge.
+    pub(super) edge_excluded: usize,
+}
+
+pub(super) fn median(mut v: Vec<f64>) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    let k = v.len() / 2;
+    let (_, m, _) = v.select_nth_unstable_by(k, |a, b| a.total_cmp(b));
+    *m
+}
+
+impl<'a> Engine<'a> {
+    /// The state every stage starts from: the effects at their start values, no views yet.
+    pub(super) fn new(
+        target: &'a MeshDistance,
+        edges: &'a edges::SharpEdges,
+        bbox: &Cuboid,
+        effects: Vec<EffectInstance>,
+        huber_k: f64,
+    ) -> Engine<'a> {
+        Engine {
+            target,
+            edges,
+            edge_margin: 0.3,
+            pivot: bbox.center(),
+            radius: 0.5 * bbox.diagonal(),
+            views: vec![],
+            poses: vec![],
+            effects,
+            free: vec![],
+            huber_k,
+        }
+    }
+
+    /// Every parameter of every effect free (`free = false`: all frozen).
+    pub(super) fn all(&self, free: bool) -> Vec<Vec<bool>> {
+        self.effects
+            .iter()
+            .map(|e| vec![free; e.params().len()])
+            .collect()
+    }
+}
+
+impl Engine<'_> {
+    pub(super) fn field(&self, p: &Point3) -> (Vector3, nalgebra::Matrix3<f64>) {
+        let mut u = Vector3::zeros();
+        let mut j = nalgebra::Matrix3::zeros();
+        for e in &self.effects {
+            if e.applies_at(p) {
+                let (ue, je) = e.displacement_and_jacobian(p);
+                u += ue;
+                j += je;
+            }
+        }
+        (u, j)
+    }
+
+    /// Correspondences of every point within `gate` mm (distance from the pulled-back point
+    /// to the nominal surface).
+    pub(super) fn correspondences(&self, gate: f64) -> CorrSet {
+        let mut corr = Vec::new();
+        let mut abs_r = Vec::new();
+        let mut n_points = Vec::new();
+        let mut edge_excluded = 0;
+        for (v, pts) in self.views.iter().enumerate() {
+            n_points.push(pts.len());
+            let pose = self.poses[v];
+            // per chunk: the correspondences within the gate, their |r|, and the number of
+            // points at a sharp edge (chunks are concatenated in order)
+            let found: Vec<(Vec<Corr>, Vec<f64>, usize)> = pts
+                .par_chunks(model::CHUNK)
+                .map(|chunk| {
+                    let mut cs = Vec::with_capacity(chunk.len());
+                    let mut rs = Vec::with_capacity(chunk.len());
+                    let mut at_edge = 0;
+                    for p in chunk {
+                        let q = pose * p;
+                        let pulled = q - self.displacement(&q);
+                        let c = self.target.closest(&pulled);
+                        if (pulled - c.point).norm() > gate {
+                            continue;
+                        }
+                        if self.edges.distance(&c.point) < self.edge_margin {
+                            at_edge += 1;
+                            continue;
+                        }
+                        let (u, ju) = self.field(&c.point);
+                        let normal = model::warped_normal(&c.normal, &ju);
+                        rs.push(normal.dot(&(q - c.point - u)).abs());
+                        cs.push(Corr {
+                            view: v as u32,
+                            q,
+                            foot: c.point,
+                            normal,
+                            face_normal: c.normal,
+                        });
+                    }
+                    (cs, rs, at_edge)
+                })
+                .collect();
+            let total: usize = found.iter().map(|f| f.0.len()).sum();
+            corr.reserve(total);
+            abs_r.reserve(total);
+            for (cs, rs, at_edge) in found {
+                corr.extend_from_slice(&cs);
+                abs_r.extend_from_slice(&rs);
+                edge_excluded += at_edge;
+            }
+        }
+        let sigma = (1.4826 * median(abs_r)).max(1e-4);
+        CorrSet {
+            corr,
+            sigma,
+            n_points,
+            edge_excluded,
+        }
+    }
+
+    pub(super) fn displacement(&self, p: &Point3) -> Vector3 {
+        let mut u = Vector3::zeros();
+        for e in &self.effects {
+            u += e.displacement(p);
+        }
+        u
+    }
+
+    pub(super) fn layout(&self) -> Layout {
+        Layout::new(self.views.len(), &self.effects, &self.free, self.radius)
+    }
+
+    /// The robust cost per point at the current state (correspondences included).
+    pub(super) fn cost(&self, gate: f64) -> f64 {
+        let cs = self.correspondences(gate);
+        let layout = self.layout();
+        // a fixed Huber threshold so that candidates compare on one scale
+        let k = 0.05;
+        let applied = apply(&layout, &self.effects, &DVector::zeros(layout.len()))
+            .expect("zero step is feasible");
+        let total: f64 = cs
+            .corr
+            .par_chunks(model::CHUNK)
+            .map(|chunk| {
+                let mut rates = Vec::new();
+                let mut row = Vec::new();
+                chunk
+                    .iter()
+                    .map(|c| {
+                        model::huber(
+                            model::residual_row(
+                                c,
+                                &applied,
+                                &layout,
+                                &self.pivot,
+                                &mut rates,
+                                &mut row,
+                            ),
+                            k,
+                        )
+                        .0
+                    })
+                    .sum::<f64>()
+            })
+            .collect::<Vec<_>>()
+            .iter()
+            .sum();
+        // points beyond the gate count as at the gate; points at sharp edges do not count
+        let n: usize = cs.n_points.iter().sum::<usize>() - cs.edge_excluded;
+        let missing = n.saturating_sub(cs.corr.len()) as f64;
+        if std::env::var_os("WARPFIT_DEBUG").is_some() {
+            eprintln!(
+                "cost: n={n} matched={} missing={missing} edge={} sigma={:.4} effects={:?}",
+                cs.corr.len(),
+                cs.edge_excluded,
+                cs.sigma,
+                self.effects
+                    .iter()
+                    .map(|e| e.params().to_vec())
+                    .collect::<Vec<_>>()
+            );
+        }
+        (total + missing * (k * gate - 0.5 * k * k)) / n.max(1) as f64
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::testkit::{bar, engine, face_points, instance};
+    use crate::geometry::{Isometry3, Point3, Vector3};
+
+    /// Points 0.1 mm above the top face, none elsewhere: within a 0.5 mm gate every one away
+    /// from the sharp edges corresponds, with |r| = 0.1 mm (σ̂ = 1.4826 · 0.1); within a
+    /// 0.05 mm gate none does.
+    #[test]
+    fn correspondences_within_the_gate() {
+        let c = bar();
+        let pts: Vec<Point3> = face_points(&c, &[5], 0.5, &[], 0.0, 1)
+            .into_iter()
+            .map(|p| p + Vector3::new(0.0, 0.0, 0.1))
+            .collect();
+        let n = pts.len();
+        let eng = engine(
+            &c,
+            vec![instance("curling", &c, &[27.0, 0.0, 0.0])],
+            pts.clone(),
+            Isometry3::identity(),
+        );
+        let cs = eng.correspondences(0.5);
+        // brute force: the feet closer than the edge margin (0.3 mm) to an edge are left out
+        let at_edge = pts
+            .iter()
+            .filter(|p| p.x < 0.3 || p.x > 94.7 || p.y < 0.3 || p.y > 19.7)
+            .count();
+        assert_eq!(cs.edge_excluded, at_edge);
+        assert_eq!(cs.corr.len(), n - at_edge);
+        assert_eq!(cs.n_points, vec![n]);
+        for k in &cs.corr {
+            assert!((k.q.z - k.foot.z - 0.1).abs() < 1e-12);
+            assert!((k.normal - Vector3::z()).norm() < 1e-12);
+        }
+        assert!((cs.sigma - 1.4826 * 0.1).abs() < 1e-9, "{}", cs.sigma);
+        assert!(eng.correspondences(0.05).corr.is_empty());
+    }
+
+    /// Points beyond the gate count as at the gate: with every point 1 mm off and a 0.5 mm
+    /// gate, the cost per point is Huber's `k·gate − k²/2` at k = 0.05 mm.
+    #[test]
+    fn cost_counts_missing_points_at_the_gate() {
+        let c = bar();
+        let pts: Vec<Point3> = face_points(&c, &[5], 1.0, &[], 0.0, 2)
+            .into_iter()
+            .map(|p| p + Vector3::new(0.0, 0.0, 1.0))
+            .collect();
+        let eng = engine(
+            &c,
+            vec![instance("shrinkage", &c, &[0.0, 0.0, 0.0])],
+            pts,
+            Isometry3::identity(),
+        );
+        let cost = eng.cost(0.5);
+        let expected = 0.05 * 0.5 - 0.5 * 0.05 * 0.05;
+        assert!((cost - expected).abs() < 1e-12, "{cost} vs {expected}");
+        // on the surface the cost vanishes
+        let on = engine(
+            &c,
+            vec![instance("shrinkage", &c, &[0.0, 0.0, 0.0])],
+            face_points(&c, &[5], 1.0, &[], 0.0, 2),
+            Isometry3::identity(),
+        );
+        assert!(on.cost(0.5).abs() < 1e-20);
+    }
+}

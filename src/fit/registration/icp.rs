@@ -1,0 +1,219 @@
+//! A short robust ICP loop in the manner of Open3D's (scan frame → CAD frame, mm): closest
+//! points on the mesh within a maximum distance, a point-to-plane Gauss–Newton step with
+//! Huber weights on the MAD scale of the residuals, a result with fitness and inlier RMSE.
+//!
+//! The transform is `scan_to_cad: p_cad = R · p_scan + t`. Each step linearises the
+//! rotation about the centroid of the moved points (well conditioned), and the normal
+//! equations are summed over fixed chunks in order, so the result does not depend on the
+//! thread count.
+
+use nalgebra::{Matrix6, Translation3, UnitQuaternion, Vector6};
+use rayon::prelude::*;
+
+use crate::geometry::distance::MeshDistance;
+use crate::geometry::{Cuboid, Isometry3, Point3, Vector3};
+
+/// The surface point an ICP step pairs a query point with (surface frame, mm).
+#[derive(Clone, Copy, Debug)]
+pub struct SurfaceMatch {
+    pub point: Point3,
+    /// Unit normal there (either sign: the point-to-plane residual does not care).
+    pub normal: Vector3,
+    /// Distance of the query point from the surface, mm (what the gates compare).
+    pub dist: f64,
+}
+
+/// What an ICP registers against: the exact mesh ([`MeshDistance`]) or a sampled stand-in
+/// ([`super::sample::SampledSurface`], a k-d tree: the cheap one for coarse hypotheses).
+pub trait Surface: Sync {
+    /// The match of every query point, in order.
+    fn matches(&self, points: &[Point3]) -> Vec<SurfaceMatch>;
+}
+
+impl Surface for MeshDistance {
+    fn matches(&self, points: &[Point3]) -> Vec<SurfaceMatch> {
+        self.closest_batch(points)
+            .iter()
+            .zip(points)
+            .map(|(c, p)| SurfaceMatch {
+                point: c.point,
+                normal: c.normal,
+                dist: (p - c.point).norm(),
+            })
+            .collect()
+    }
+}
+
+/// The `q`-quantile of `values` (reorders them; [`crate::stats`]' definition), 0 when there
+/// is none (empty, or all NaN).
+pub(crate) fn quantile(values: &mut [f64], q: f64) -> f64 {
+    crate::stats::quantile_in_place(values, q).unwrap_or(0.0)
+}
+
+/// Convergence criteria and limits of [`icp_point_to_plane`].
+#[derive(Clone, Copy, Debug)]
+pub struct IcpOptions {
+    /// Correspondences farther than this (mm) are ignored.
+    pub max_correspondence_distance: f64,
+    pub max_iterations: usize,
+    /// Stop when an iteration moves every point of the part by less than this (mm).
+    pub motion_tolerance: f64,
+    /// Huber threshold in units of the robust residual scale (0 = plain least squares).
+    pub huber_k: f64,
+}
+
+impl Default for IcpOptions {
+    fn default() -> Self {
+        IcpOptions {
+            max_correspondence_distance: 3.0,
+            max_iterations: 40,
+            motion_tolerance: 1e-5,
+            huber_k: 1.345,
+        }
+    }
+}
+
+/// The outcome of an ICP run, as Open3D reports it.
+#[derive(Clone, Copy, Debug)]
+pub struct IcpResult {
+    pub scan_to_cad: Isometry3,
+    /// Fraction of points with a correspondence within the maximum distance.
+    pub fitness: f64,
+    /// RMS distance (mm) of those correspondences.
+    pub inlier_rmse: f64,
+    /// Robust cost per point: mean of min(d², 0.2²) (mm²), used to rank candidates.
+    pub trimmed_cost: f64,
+    pub iterations: usize,
+    pub converged: bool,
+}
+
+const CHUNK: usize = 4096;
+
+/// Robust point-to-plane ICP of scan points (scanner frame) against the nominal surface.
+pub fn icp_point_to_plane<S: Surface + ?Sized>(
+    points: &[Point3],
+    target: &S,
+    init: &Isometry3,
+    opts: &IcpOptions,
+) -> IcpResult {
+    let mut pose = *init;
+    // rotate about the scan's centroid in the CAD frame (well conditioned)
+    let mut iterations = 0;
+    let mut converged = false;
+    let radius = {
+        let bb = Cuboid::bounding(points)
+            .map(|b| b.diagonal())
+            .unwrap_or(1.0);
+        0.5 * bb
+    };
+    for it in 0..opts.max_iterations {
+        iterations = it + 1;
+        let q: Vec<Point3> = points.par_iter().map(|p| pose * p).collect();
+        let centre = mean_point(&q);
+        let corr = target.matches(&q);
+        let mut abs_r: Vec<f64> = corr
+            .iter()
+            .zip(&q)
+            .filter(|(c, _)| c.dist <= opts.max_correspondence_distance)
+            .map(|(c, p)| c.normal.dot(&(p - c.point)).abs())
+            .collect();
+        if abs_r.len() < 6 {
+            break;
+        }
+        let sigma = (1.4826 * quantile(&mut abs_r, 0.5)).max(1e-5);
+        let k = opts.huber_k * sigma;
+        let partial: Vec<(Matrix6<f64>, Vector6<f64>)> = q
+            .par_chunks(CHUNK)
+            .zip(corr.par_chunks(CHUNK))
+            .map(|(qs, cs)| {
+                let mut a = Matrix6::zeros();
+                let mut b = Vector6::zeros();
+                for (p, c) in qs.iter().zip(cs) {
+                    if c.dist > opts.max_correspondence_distance {
+                        continue;
+                    }
+                    let n = c.normal;
+                    let r = n.dot(&(p - c.point));
+                    let w = if opts.huber_k > 0.0 && r.abs() > k {
+                        k / r.abs()
+                    } else {
+                        1.0
+                    };
+                    let arm = (p - centre).cross(&n);
+                    let j = Vector6::new(arm.x, arm.y, arm.z, n.x, n.y, n.z);
+                    a += j * j.transpose() * w;
+                    b += j * (w * r);
+                }
+                (a, b)
+            })
+            .collect();
+        let (mut a, mut b) = (Matrix6::zeros(), Vector6::zeros());
+        for (pa, pb) in partial {
+            a += pa;
+            b += pb;
+        }
+        for i in 0..6 {
+            a[(i, i)] += 1e-12 * (1.0 + a[(i, i)]);
+        }
+        let Some(x) = a.cholesky().map(|ch| ch.solve(&(-b))) else {
+            break;
+        };
+        let omega = Vector3::new(x[0], x[1], x[2]);
+        let delta = Vector3::new(x[3], x[4], x[5]);
+        pose = increment(&centre, &omega, &delta) * pose;
+        if omega.norm() * radius + delta.norm() < opts.motion_tolerance {
+            converged = true;
+            break;
+        }
+    }
+    let q: Vec<Point3> = points.par_iter().map(|p| pose * p).collect();
+    let corr = target.matches(&q);
+    let (mut n_in, mut sum_sq, mut trimmed) = (0usize, 0.0, 0.0);
+    for c in &corr {
+        let d = c.dist;
+        if d <= opts.max_correspondence_distance {
+            n_in += 1;
+            sum_sq += d * d;
+        }
+        trimmed += (d * d).min(0.04);
+    }
+    let n = points.len().max(1) as f64;
+    IcpResult {
+        scan_to_cad: pose,
+        fitness: n_in as f64 / n,
+        inlier_rmse: if n_in > 0 {
+            (sum_sq / n_in as f64).sqrt()
+        } else {
+            f64::INFINITY
+        },
+        trimmed_cost: trimmed / n,
+        iterations,
+        converged,
+    }
+}
+
+/// The rigid motion `x ↦ c + R(ω)(x − c) + δ` (CAD frame): a rotation by the vector `ω`
+/// about `c`, then a shift `δ`.
+pub fn increment(c: &Point3, omega: &Vector3, delta: &Vector3) -> Isometry3 {
+    let r = UnitQuaternion::from_scaled_axis(*omega);
+    let t = c.coords + delta - r * c.coords;
+    Isometry3::from_parts(Translation3::from(t), r)
+}
+
+pub fn mean_point(points: &[Point3]) -> Point3 {
+    let n = points.len().max(1) as f64;
+    let mut s = Vector3::zeros();
+    for p in points {
+        s += p.coords;
+    }
+    Point3::from(s / n)
+}
+
+/// Every `k`-th point, so that at most `max` remain (deterministic).
+pub fn subsample(points: &[Point3], max: usize) -> Vec<Point3> {
+    if points.len() <= max {
+        return points.to_vec();
+    }
+    let k = points.len().div_ceil(max);
+    points.iter().step_by(k).copied().collect()
+}

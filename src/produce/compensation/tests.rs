@@ -1,0 +1,462 @@
+//! Unit tests of compensation: refinement against dense oracles, the two maps, recipe
+//! planning and the predicted loop.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use super::predict::sub_centroids;
+use super::*;
+use crate::geometry::{Cuboid, Vector3};
+use crate::model::effects::{effect_by_name, EffectInstance};
+use crate::model::fitfile::{EffectRecord, FitFile};
+
+/// A closed, outward-oriented box of 12 triangles (as a CAD system exports it).
+fn box_mesh(min: [f64; 3], max: [f64; 3]) -> TriMesh {
+    TriMesh::cuboid(&Cuboid::new(min, max).unwrap())
+}
+
+fn opts(tolerance: f64) -> RefineOptions {
+    RefineOptions {
+        tolerance,
+        min_edge: tolerance,
+        max_triangles: 1_000_000,
+        sample_spacing: 5.0,
+    }
+}
+
+/// `|n̂ · (M(X) − L)|` at many points of every output triangle, the oracle of the estimator.
+fn dense_chordal_error(r: &Refined, map: &impl PointMap) -> f64 {
+    let mut worst = 0.0f64;
+    for tri in &r.triangles {
+        let x: Vec<Point3> = tri.iter().map(|&v| r.nominal[v as usize]).collect();
+        let y: Vec<Point3> = tri.iter().map(|&v| r.mapped[v as usize]).collect();
+        let n = (y[1] - y[0]).cross(&(y[2] - y[0])).normalize();
+        let mut ws: Vec<[f64; 3]> = sub_centroids(6).collect();
+        for k in 1..12 {
+            let t = k as f64 / 12.0;
+            ws.extend([[1.0 - t, t, 0.0], [0.0, 1.0 - t, t], [t, 0.0, 1.0 - t]]);
+        }
+        for w in ws {
+            let p = Point3::from(x[0].coords * w[0] + x[1].coords * w[1] + x[2].coords * w[2]);
+            let l = y[0].coords * w[0] + y[1].coords * w[1] + y[2].coords * w[2];
+            let e = n.dot(&(map.map_point(&p).unwrap().coords - l)).abs();
+            worst = worst.max(e);
+        }
+    }
+    worst
+}
+
+fn on_box_surface(p: &Point3, min: [f64; 3], max: [f64; 3]) -> bool {
+    let inside = (0..3).all(|a| p[a] >= min[a] - 1e-12 && p[a] <= max[a] + 1e-12);
+    let on_face = (0..3).any(|a| (p[a] - min[a]).abs() < 1e-12 || (p[a] - max[a]).abs() < 1e-12);
+    inside && on_face
+}
+
+#[test]
+fn a_quadratic_bend_is_refined_to_the_tolerance_without_cracks() {
+    let (min, max) = ([0.0; 3], [100.0, 20.0, 10.0]);
+    let cad = box_mesh(min, max);
+    // bends the top and bottom faces: z += κ/2 (x − 50)², κ = 1e-3 /mm (1.25 mm at the ends)
+    let map = |p: &Point3| -> Result<Point3, ModelError> {
+        Ok(p + Vector3::new(0.0, 0.0, 0.5e-3 * (p.x - 50.0).powi(2)))
+    };
+    let r = refine(&cad, &map, &opts(0.005)).unwrap();
+    let out = TriMesh::new(r.mapped.clone(), r.triangles.clone()).unwrap();
+    let nominal = TriMesh::new(r.nominal.clone(), r.triangles.clone()).unwrap();
+    assert!(out.is_closed(), "{} open edges", out.open_edge_count());
+    assert!(nominal.is_closed());
+    assert!((nominal.signed_volume() - 20_000.0).abs() < 1e-8);
+    assert!((nominal.total_area() - cad.total_area()).abs() < 1e-8);
+    assert!(r.nominal.iter().all(|p| on_box_surface(p, min, max)));
+    // the estimator is exact for a field quadratic along one axis (edge midpoints hold the max)
+    let dense = dense_chordal_error(&r, &map);
+    assert!(dense <= 0.005 * (1.0 + 1e-9), "dense chordal error {dense}");
+    assert!(r.stats.max_chordal_error <= 0.005);
+    assert_eq!(r.stats.unresolved_triangles, 0);
+    assert_eq!(r.stats.output_triangles, r.triangles.len());
+    // κℓ²/8 ≤ tol asks for x-steps ≤ 6.3 mm; longest-edge bisection stays within a few times
+    // the ideal count (2 faces × 100×20 mm of right triangles with 6.3 mm legs ≈ 200)
+    assert!(r.stats.output_triangles < 3000, "{:?}", r.stats);
+    // every output triangle keeps the orientation of its nominal face
+    for t in 0..out.triangles().len() {
+        assert!(out.normal(t).dot(&nominal.normal(t)) > 0.99);
+    }
+}
+
+#[test]
+fn a_flat_region_keeps_its_large_triangles() {
+    let (min, max) = ([0.0; 3], [95.0, 20.0, 8.0]);
+    let cad = box_mesh(min, max);
+    // curl-like lift of the left end only: z += 0.4 (1 − x/25)² for x < 25
+    let map = |p: &Point3| -> Result<Point3, ModelError> {
+        let s = (1.0 - p.x / 25.0).max(0.0);
+        Ok(p + Vector3::new(0.0, 0.0, 0.4 * s * s))
+    };
+    let r = refine(&cad, &map, &opts(0.005)).unwrap();
+    let nominal = TriMesh::new(r.nominal.clone(), r.triangles.clone()).unwrap();
+    let (mut far_area, mut near_area) = (0.0f64, f64::INFINITY);
+    for t in 0..nominal.triangles().len() {
+        let [a, b, c] = nominal.triangle(t);
+        let xmin = a.x.min(b.x).min(c.x);
+        let xmax = a.x.max(b.x).max(c.x);
+        let horizontal = nominal.normal(t).z.abs() > 0.5;
+        if horizontal && xmin >= 30.0 {
+            far_area = far_area.max(nominal.area(t));
+        }
+        if horizontal && xmax <= 10.0 {
+            near_area = near_area.min(nominal.area(t));
+        }
+    }
+    assert!(
+        far_area > 100.0,
+        "largest flat-region triangle {far_area} mm²"
+    );
+    assert!(
+        near_area < 10.0,
+        "smallest curled-region triangle {near_area} mm²"
+    );
+    assert!(dense_chordal_error(&r, &map) <= 0.005 * 1.05);
+}
+
+#[test]
+fn an_affine_map_needs_no_refinement() {
+    let cad = box_mesh([0.0; 3], [95.0, 20.0, 8.0]);
+    let map = |p: &Point3| -> Result<Point3, ModelError> {
+        Ok(Point3::new(
+            1.003 * p.x + 0.01 * p.z,
+            1.004 * p.y,
+            0.995 * p.z - 0.02 * p.x,
+        ))
+    };
+    let r = refine(&cad, &map, &opts(0.005)).unwrap();
+    assert_eq!(r.triangles, cad.triangles());
+    assert_eq!(r.stats.passes, 0);
+    assert!(r.stats.max_chordal_error < 1e-12);
+}
+
+#[test]
+fn refinement_does_not_depend_on_the_thread_count() {
+    let cad = box_mesh([0.0; 3], [60.0, 24.0, 10.0]);
+    let map = |p: &Point3| -> Result<Point3, ModelError> {
+        Ok(p + Vector3::new(
+            0.002 * (p.z * 0.3).sin(),
+            0.3 * (p.x / 20.0).sin() * (p.y / 24.0 - 0.5),
+            0.2 * (p.x / 15.0).cos(),
+        ))
+    };
+    let run = |threads: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| refine(&cad, &map, &opts(0.002)).unwrap())
+    };
+    let (a, b) = (run(1), run(2));
+    assert!(a.triangles.len() > 100);
+    assert_eq!(a.triangles, b.triangles);
+    assert_eq!(a.mapped, b.mapped);
+    assert_eq!(a.stats, b.stats);
+}
+
+#[test]
+fn a_jump_is_refined_down_to_the_shortest_edge_and_reported() {
+    let cad = box_mesh([0.0; 3], [100.0, 20.0, 10.0]);
+    let map = |p: &Point3| -> Result<Point3, ModelError> {
+        Ok(p + Vector3::new(0.0, 0.0, if p.x > 50.3 { 0.1 } else { 0.0 }))
+    };
+    let o = RefineOptions {
+        min_edge: 0.5,
+        ..opts(0.005)
+    };
+    let r = refine(&cad, &map, &o).unwrap();
+    let out = TriMesh::new(r.mapped.clone(), r.triangles.clone()).unwrap();
+    assert!(out.is_closed());
+    assert!(r.stats.unresolved_triangles > 0);
+    assert!(r.stats.max_chordal_error > 0.005);
+    // only triangles that can no longer be split on their own stay above the tolerance
+    let nominal = TriMesh::new(r.nominal.clone(), r.triangles.clone()).unwrap();
+    for t in 0..nominal.triangles().len() {
+        let [a, b, c] = nominal.triangle(t);
+        let longest = (b - a).norm().max((c - b).norm()).max((a - c).norm());
+        let x = [a.x, b.x, c.x];
+        let straddles = x.iter().any(|v| *v > 50.3) && x.iter().any(|v| *v <= 50.3);
+        if straddles && nominal.normal(t).z.abs() > 0.5 {
+            assert!(
+                longest < 0.5,
+                "triangle {t} straddles the jump with edge {longest}"
+            );
+        }
+    }
+}
+
+#[test]
+fn the_triangle_limit_is_an_error_not_a_hang() {
+    let cad = box_mesh([0.0; 3], [100.0, 20.0, 10.0]);
+    let map = |p: &Point3| -> Result<Point3, ModelError> {
+        Ok(p + Vector3::new(0.0, 0.0, 0.5e-3 * (p.x - 50.0).powi(2)))
+    };
+    let o = RefineOptions {
+        max_triangles: 100,
+        ..opts(0.005)
+    };
+    assert!(matches!(
+        refine(&cad, &map, &o),
+        Err(CompensationError::TooManyTriangles { limit: 100, .. })
+    ));
+    let o = RefineOptions {
+        tolerance: 0.0,
+        ..opts(0.005)
+    };
+    assert!(matches!(
+        refine(&cad, &map, &o),
+        Err(CompensationError::Tolerance(_))
+    ));
+}
+
+#[test]
+fn a_map_failure_names_the_vertex() {
+    let cad = box_mesh([0.0; 3], [100.0, 20.0, 10.0]);
+    let map = |p: &Point3| -> Result<Point3, ModelError> {
+        if p.x > 90.0 && p.y > 10.0 {
+            Err(ModelError::Basis("test failure".into()))
+        } else {
+            Ok(*p)
+        }
+    };
+    let first = cad
+        .vertices()
+        .iter()
+        .position(|p| p.x > 90.0 && p.y > 10.0)
+        .unwrap();
+    match refine(&cad, &map, &opts(0.005)) {
+        Err(e @ CompensationError::Vertex { vertex, .. }) => {
+            assert_eq!(vertex, first);
+            assert!(e.to_string().contains(&format!("vertex {first}")), "{e}");
+        }
+        other => panic!("expected a vertex error, got {other:?}"),
+    }
+}
+
+fn curl_shrink_recipe(factor: f64) -> Recipe {
+    let c = Cuboid::new([0.0; 3], [95.0, 20.0, 8.0]).unwrap();
+    let curl = EffectInstance::new(
+        effect_by_name("curling").unwrap(),
+        c,
+        vec![27.5, 0.42, 0.24],
+    )
+    .unwrap();
+    let shrink = EffectInstance::new(
+        effect_by_name("shrinkage").unwrap(),
+        c,
+        vec![0.0034, 0.0038, 0.0052],
+    )
+    .unwrap();
+    let mut r = Recipe::new(vec![curl, shrink]);
+    for it in &mut r.items {
+        it.factor = factor;
+    }
+    r
+}
+
+#[test]
+fn invert_is_undone_by_the_forward_model_and_negate_subtracts() {
+    let seed = 11;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let forward = curl_shrink_recipe(1.0);
+    let inv = CompensationMap::new(&forward, Method::Invert);
+    let neg = CompensationMap::new(&forward, Method::Negate);
+    let scaled = curl_shrink_recipe(2.2);
+    let inv_scaled = CompensationMap::new(&scaled, Method::Invert);
+    for _ in 0..2000 {
+        let x = Point3::new(
+            rng.random_range(0.0..95.0),
+            rng.random_range(0.0..20.0),
+            rng.random_range(0.0..8.0),
+        );
+        let y = inv.compensate_point(&x).unwrap();
+        assert!((forward.map(&y) - x).norm() < 1e-8, "seed {seed}: {x}");
+        let y = inv_scaled.compensate_point(&x).unwrap();
+        assert!((scaled.map(&y) - x).norm() < 1e-8, "seed {seed}: {x}");
+        let y = neg.compensate_point(&x).unwrap();
+        assert_eq!(y, x - forward.displacement(&x));
+        // negate leaves the second-order residual −J u (small against u)
+        let residual = (forward.map(&y) - x).norm();
+        assert!(
+            residual <= 0.05 * forward.displacement(&x).norm() + 1e-12,
+            "seed {seed}: {x}"
+        );
+    }
+}
+
+#[test]
+fn factor_zero_gives_back_the_input_geometry() {
+    let cad = box_mesh([0.0; 3], [95.0, 20.0, 8.0]);
+    for method in [Method::Invert, Method::Negate] {
+        let c = compensate(
+            &cad,
+            &curl_shrink_recipe(0.0),
+            &CompensateOptions {
+                method,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        assert_eq!(c.mesh, cad, "{method}");
+        assert_eq!(c.stats.output_triangles, 12);
+    }
+}
+
+#[test]
+fn sample_spacing_is_half_the_shortest_knot_span() {
+    // curling on 95×20×8 with d = 27.5: spans 27.5, 40, 27.5 (X), 20 (Y), 8 (Z)
+    assert_eq!(sample_spacing(&curl_shrink_recipe(1.0)), 4.0);
+    assert_eq!(sample_spacing(&Recipe::default()), f64::INFINITY);
+}
+
+#[test]
+fn sub_centroids_split_a_triangle_into_equal_parts() {
+    for n in 1..7 {
+        let w: Vec<[f64; 3]> = sub_centroids(n).collect();
+        assert_eq!(w.len(), n * n);
+        let mut mean = [0.0; 3];
+        for wi in &w {
+            assert!((wi.iter().sum::<f64>() - 1.0).abs() < 1e-12);
+            assert!(wi.iter().all(|v| *v > 0.0));
+            for k in 0..3 {
+                mean[k] += wi[k] / (n * n) as f64;
+            }
+        }
+        // equal parts: their centroids average to the triangle's centroid
+        for m in mean {
+            assert!((m - 1.0 / 3.0).abs() < 1e-12, "n = {n}: {mean:?}");
+        }
+    }
+}
+
+#[test]
+fn factor_lists_parse_and_bad_entries_say_which() {
+    let f = parse_factor_list("curling=2.2, blocked_shrinkage=0.7").unwrap();
+    assert_eq!(f.get("curling"), Some(&2.2));
+    assert_eq!(f.get("blocked_shrinkage"), Some(&0.7));
+    for (text, needle) in [
+        ("curling", "entry 1"),
+        ("curling=2,trapezoid=x", "entry 2"),
+        ("warp=1", "names no effect"),
+        ("curling=-1", "non-negative"),
+        ("curling=1,curling=2", "repeats"),
+        ("curling=inf", "finite"),
+    ] {
+        let e = parse_factor_list(text).unwrap_err().to_string();
+        assert!(e.contains(needle), "{text}: {e}");
+    }
+}
+
+fn record(effect: &str, region: Cuboid, params: &[(&str, Option<f64>)]) -> EffectRecord {
+    let inst = EffectInstance::new(
+        effect_by_name(effect).unwrap(),
+        region,
+        effect_by_name(effect).unwrap().example(&region),
+    )
+    .unwrap();
+    let mut r = EffectRecord::from_instance(&inst);
+    for (k, v) in params {
+        r.params.insert(k.to_string(), *v);
+    }
+    r
+}
+
+#[test]
+fn a_plan_applies_factors_drops_and_reports_what_it_leaves_out() {
+    let c = Cuboid::new([0.0; 3], [95.0, 20.0, 8.0]).unwrap();
+    let mut curl = record("curling", c, &[("h1", None), ("h2", Some(0.3))]);
+    curl.reasons
+        .insert("h1".into(), "the down skin was not scanned".into());
+    let trap = record("trapezoid", c, &[("h", None)]);
+    let mut shrink = record("shrinkage", c, &[]);
+    shrink.factor = Some(1.5);
+    let a = (
+        std::path::PathBuf::from("a.json"),
+        FitFile::new(vec![curl, trap]),
+    );
+    let b = (
+        std::path::PathBuf::from("b.json"),
+        FitFile::new(vec![shrink]),
+    );
+    let fits = vec![a, b];
+    let mut o = PlanOptions::default();
+    o.factors.insert("curling".into(), 2.2);
+    let p = plan(&fits, &o).unwrap();
+    // curling (h1 zeroed) at 2.2, trapezoid left out (break-point unknown), shrinkage at 1.5
+    assert_eq!(p.compensation.items.len(), 2);
+    assert_eq!(p.compensation.items[0].factor, 2.2);
+    assert_eq!(p.compensation.items[0].instance.params()[1], 0.0);
+    assert_eq!(p.compensation.items[1].factor, 1.5);
+    assert!(p.forward.items.iter().all(|it| it.factor == 1.0));
+    let h1 = p
+        .uncompensated
+        .iter()
+        .find(|u| u.param.as_deref() == Some("h1"))
+        .unwrap();
+    assert_eq!(h1.reason, "the down skin was not scanned");
+    assert!(p
+        .uncompensated
+        .iter()
+        .any(|u| u.effect == "trapezoid" && u.param.is_none()));
+    // dropping keeps the effect in the forward model (the print still warps so)
+    o.drop.push("shrinkage".into());
+    let p = plan(&fits, &o).unwrap();
+    assert_eq!(p.compensation.items.len(), 1);
+    assert_eq!(p.forward.items.len(), 2);
+    assert!(
+        !p.effects
+            .iter()
+            .find(|e| e.effect == "shrinkage")
+            .unwrap()
+            .compensated
+    );
+    // names must be known and fitted
+    let mut bad = PlanOptions::default();
+    bad.factors.insert("pincushion".into(), 1.0);
+    let e = plan(&fits, &bad).unwrap_err().to_string();
+    assert!(e.contains("no fit contains the effect 'pincushion'"), "{e}");
+    let bad = PlanOptions {
+        drop: vec!["warp".into()],
+        ..Default::default()
+    };
+    assert!(plan(&fits, &bad)
+        .unwrap_err()
+        .to_string()
+        .contains("unknown effect"));
+}
+
+#[test]
+fn the_predicted_loop_of_invert_is_near_zero_and_before_matches_the_field() {
+    let cad = box_mesh([0.0; 3], [95.0, 20.0, 8.0]);
+    let forward = curl_shrink_recipe(1.0);
+    let c = compensate(&cad, &forward, &CompensateOptions::default()).unwrap();
+    let p = predict(&cad, &c, &forward, &PredictOptions::default()).unwrap();
+    // material-point deviation before is |u|, largest at a bottom corner (vertex)
+    let corner = cad
+        .vertices()
+        .iter()
+        .map(|v| forward.displacement(v).norm())
+        .fold(0.0, f64::max);
+    assert!((p.before.material.max - corner).abs() < 1e-12);
+    assert!(p.before.surface.max > 0.2, "{:?}", p.before);
+    // invert with f = 1: exact at the vertices, chordal error in between
+    assert!(p.after.surface.max <= 0.0075, "{:?}", p.after);
+    let (rms_ratio, max_ratio) = p.ratios();
+    assert!(
+        rms_ratio < 0.05 && max_ratio < 0.05,
+        "{rms_ratio} {max_ratio}"
+    );
+    assert_eq!(p.profile.len(), 120);
+    assert_eq!(
+        p.profile.iter().map(|b| b.samples).sum::<usize>(),
+        p.samples
+    );
+    // the curl is at the ends: uncompensated, the middle slab deviates only by the
+    // shrinkage there, largest on the side faces (inward by sy · W/2)
+    let mid = &p.profile[60];
+    assert!((mid.before_max - 0.0038 * 10.0).abs() < 1e-9, "{mid:?}");
+}
