@@ -202,7 +202,7 @@ fn main() {
     drop(views);
 
     // the whole command on the scan written as binary PLY
-    // WARPFIT_BENCH_DIR keeps the files (for profiling, and for `bench/` to reuse)
+    // WARPFIT_BENCH_DIR keeps the files (for profiling, and for `benches/run` to reuse)
     let dir = tempfile::tempdir().expect("a temporary folder");
     let keep = std::env::var_os("WARPFIT_BENCH_DIR").map(std::path::PathBuf::from);
     let out_dir = keep.as_deref().unwrap_or(dir.path());

@@ -47,7 +47,7 @@ fn json(p: &Path) -> serde_json::Value {
 fn cad_and_settings_to_a_compensated_stl_in_two_commands() {
     let dir = tempfile::tempdir().unwrap();
     let d = |n: &str| -> PathBuf { dir.path().join(n) };
-    let study = Path::new(env!("CARGO_MANIFEST_DIR")).join("studies/polymer-study.csv");
+    let study = Path::new(env!("CARGO_MANIFEST_DIR")).join("scans/studies/polymer-study.csv");
     ok(&["part", "bar-with-tower", "-o", s(&d("part.stl"))]);
     let out = ok(&[
         "regions",
@@ -177,7 +177,7 @@ fn bad_regions_and_recipes_are_one_line_errors_naming_the_file_and_the_region() 
         &a.iter().map(String::as_str).collect::<Vec<_>>(),
         &["model.json", "not a warpfit model file"],
     );
-    let study = Path::new(env!("CARGO_MANIFEST_DIR")).join("studies/polymer-study.csv");
+    let study = Path::new(env!("CARGO_MANIFEST_DIR")).join("scans/studies/polymer-study.csv");
     ok(&["regress", "--study", s(&study), "-o", s(&d("model.json"))]);
     fails(
         &a.iter().map(String::as_str).collect::<Vec<_>>(),

@@ -9,8 +9,8 @@ use warpfit::produce::regression::synth::{generate, probe_settings, trends, Desi
 
 const BIN: &str = env!("CARGO_BIN_EXE_warpfit");
 
-/// A file of the repository (the sample studies are copies of `shared/studies`).
-fn shared(p: &str) -> PathBuf {
+/// A file of the repository (the sample studies are in `scans/studies/`).
+fn repo(p: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join(p)
 }
 
@@ -65,7 +65,7 @@ fn col(header: &[String], name: &str) -> usize {
 fn sample_study_regresses_and_the_table_round_trips() {
     let dir = tempfile::tempdir().unwrap();
     let d = |p: &str| dir.path().join(p).to_string_lossy().into_owned();
-    let study = shared("studies/polymer-study.csv");
+    let study = repo("scans/studies/polymer-study.csv");
     ok(&[
         "regress",
         "--study",
@@ -110,7 +110,7 @@ fn sample_study_regresses_and_the_table_round_trips() {
         assert!(png.len() > 20_000, "{e}: {} bytes", png.len());
     }
 
-    let table1 = shared("studies/table1-reprints.csv");
+    let table1 = repo("scans/studies/table1-reprints.csv");
     ok(&[
         "calibrate",
         "--reprints",
@@ -490,7 +490,7 @@ fn bad_studies_and_grids_give_one_line_errors_and_no_output() {
 fn calibrate_reproduces_table1_and_learns_a_planted_gain_from_fits() {
     let dir = tempfile::tempdir().unwrap();
     let d = |p: &str| dir.path().join(p).to_string_lossy().into_owned();
-    let table1 = shared("studies/table1-reprints.csv");
+    let table1 = repo("scans/studies/table1-reprints.csv");
     ok(&[
         "calibrate",
         "--reprints",

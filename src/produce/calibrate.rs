@@ -291,7 +291,7 @@ mod tests {
     fn table1_gives_the_papers_factors() {
         let text = std::fs::read(concat!(
             env!("CARGO_MANIFEST_DIR"),
-            "/studies/table1-reprints.csv"
+            "/scans/studies/table1-reprints.csv"
         ))
         .unwrap();
         let rows = parse_reprints(Path::new("table1-reprints.csv"), &text).unwrap();

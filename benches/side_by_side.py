@@ -16,7 +16,7 @@ frame), σ = 0.015 mm, 0.5 % outliers, turned 30° and tilted.
 
 Corner errors are against the true registration (largest distance at the CAD's corners;
 the bar turned 180° about Z is the same warped part, so that twin counts as right).
-Run: bench/run (makes the notebooks' environment and the release binary first).
+Run: benches/run (makes the notebooks' environment and the release binary first).
 """
 
 import argparse
