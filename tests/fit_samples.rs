@@ -1,5 +1,5 @@
-//! The fit on the sample scans of `shared/scans` (copies in `scans/`), made by an
-//! implementation independent of this project, against their truth files.
+//! The fit on the sample scans of `scans/` (made by an implementation independent of this
+//! project), against their truth files.
 
 mod common;
 

@@ -1,5 +1,5 @@
-//! The third-party format corpus (`tests/data/formats/`, a copy of `../shared/formats`):
-//! every row of its `MANIFEST.tsv` goes through the readers and must come out as the
+//! The third-party format corpus (`tests/data/formats/`, 150 files from public
+//! repositories): every row of its `MANIFEST.tsv` goes through the readers and must come out as the
 //! manifest says.
 //!
 //! - `points N`: the scan reader gives N valid points (a point cloud), or the file holds N

@@ -27,7 +27,7 @@ use warpfit::progress::NoProgress;
 use warpfit::scan::simulate::{simulate_scan, ScanOptions, TablePose};
 
 fn formats() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/formats")
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/formats")
 }
 
 fn random_rotation(rng: &mut ChaCha8Rng) -> Isometry3 {

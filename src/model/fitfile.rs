@@ -1,7 +1,7 @@
 //! The fit file and recipe layout of INTERFACE.md (`warpfit.fit/1`), with serde.
 //!
 //! A fit file is also a *recipe*: `simulate --recipe` and `compensate` read its `effects`.
-//! Truth files of `shared/scans` parse as fit files too (unknown keys are ignored).
+//! Truth files of `scans/` (`*.truth.json`) parse as fit files too (unknown keys are ignored).
 //! Regions are in the CAD frame, mm; `registration` maps scan into CAD coordinates:
 //! `p_cad = R · p_scan + t`.
 

@@ -1,5 +1,5 @@
 //! The influence-factor study: one row per print, effect and parameter (the long format of
-//! `shared/studies/polymer-study.csv`), read from CSV or from a folder of fit files that carry
+//! `scans/studies/polymer-study.csv`), read from CSV or from a folder of fit files that carry
 //! their process factors.
 //!
 //! Columns (CSV, header names; order free, other columns such as `print_id` and `part` are

@@ -1,5 +1,5 @@
 //! A synthetic influence-factor study generated from known trend curves — the oracle of the
-//! regression tests, made to mimic `shared/studies/polymer-study.csv` (section 3 of the paper).
+//! regression tests, made to mimic `scans/studies/polymer-study.csv` (section 3 of the paper).
 //!
 //! The truth is `μ = A_m · T_b(b) · T_o(o) · T_s(s)` with smooth curves that are *not* of the
 //! regression's form (so the tests measure approximation, not an exact refit):
@@ -289,7 +289,7 @@ pub struct Design {
 }
 
 impl Design {
-    /// The design of `shared/studies/polymer-study.csv`.
+    /// The design of `scans/studies/polymer-study.csv`.
     pub fn sample() -> Design {
         Design {
             binder_levels: vec![10.0, 12.5, 15.0, 17.5, 20.0, 22.5, 25.0, 27.5, 30.0, 35.0],
