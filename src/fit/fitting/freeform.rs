@@ -1,4 +1,4 @@
-//! Stage 9 of the fit, when `freeform` is asked for: the net fitted to what the effects
+//! Stage 7 of the fit, when `freeform` is asked for: the net fitted to what the effects
 //! leave ([`crate::fit::freeform`]), alternated with the effects to a joint fixed point (CAD
 //! frame, mm).
 //!

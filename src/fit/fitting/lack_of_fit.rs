@@ -1,4 +1,4 @@
-//! Stage 8 of the fit: the model check. Does the fitted model leave spatially structured
+//! Stage 6 of the fit: the model check. Does the fitted model leave spatially structured
 //! deviation beyond the scanner's noise? The work is [`crate::fit::lack_of_fit`]; this stage
 //! hands it the views at their fitted poses and the fitted effects (CAD frame, mm).
 

@@ -16,13 +16,13 @@
 //!    [`model`].
 //! 5. [`observe`] — observability: parameters the views cannot determine are frozen, `null`
 //!    with the reason, and the rest refitted.
-//! 6. [`uncertainty`] — covariance, standard errors and correlation.
-//! 7. [`outcome`] — the [`Fit`]: views, effects, figures, residual samples.
-//! 8. [`lack_of_fit`] — the model check: structure in the residual beyond the scanner's
-//!    noise ([`crate::fit::lack_of_fit`]), in every fit.
-//! 9. [`freeform`] — when `freeform` is among the specs: the net fitted to what the effects
-//!    leave, in rounds with the effects ([`crate::fit::freeform`]); stages 5–7 then run again
-//!    with the net in place.
+//! 6. [`lack_of_fit`] — the model check: structure in the residual beyond the scanner's
+//!    noise ([`crate::fit::lack_of_fit`]), in every fit, of the effects alone.
+//! 7. [`freeform`] — only when `freeform` is among the specs: the net fitted to what the
+//!    effects leave, in rounds with the effects ([`crate::fit::freeform`]); observability
+//!    (5) then runs again with the net in place.
+//! 8. [`uncertainty`] — covariance, standard errors and correlation.
+//! 9. [`outcome`] — the [`Fit`]: views, effects, figures, residual samples.
 //!
 //! What to fit is a list of [`EffectSpec`]s (an effect on a cuboid of the CAD frame); [`fit`]
 //! takes effect names and places each on the CAD's bounding box.
@@ -177,7 +177,7 @@ pub fn fit_effects(
     opts: &FitOptions,
     progress: &dyn Progress,
 ) -> Result<Fit, FitError> {
-    // `freeform` specs are nets of stage 9, not parametric effects
+    // `freeform` specs are nets of stage 7, not parametric effects
     let (net_specs, specs): (Vec<EffectSpec>, Vec<EffectSpec>) = specs
         .iter()
         .cloned()
@@ -225,17 +225,17 @@ pub fn fit_effects(
     let reasons = observe::merge_reasons(frozen_sub, settled.reasons.clone());
     progress.inc(opts.final_outer as u64);
     trace.stage("all points fitted");
-    // 8. lack of fit of the effects (before stages 6–7 when nets follow: the view checks
-    // of the outcome apply to the whole model, the part outside the effects' family included)
+    // 6. lack of fit of the effects (before the nets: the view checks of the outcome apply to
+    // the whole model, the part outside the effects' family included)
     let check = lack_of_fit::check(&eng, &bbox, settled.cs.sigma);
     trace.stage("lack of fit assessed");
     if net_specs.is_empty() {
-        // 6.–7. uncertainty and the outcome
+        // 8.–9. uncertainty and the outcome
         let mut fit = assemble(&eng, &views, &specs, settled, reasons, &last, &rigid_poses)?;
         fit.check = check;
         return Ok(fit);
     }
-    // 9. the freeform nets, then 5.–7. with them in place
+    // 7. the freeform nets, then 5., 8. and 9. with them in place
     let cuboids: Vec<_> = net_specs.iter().map(|s| s.cuboid).collect();
     let effects_alone = eng.effects.clone();
     let surface = crate::fit::freeform::Surface::of(cad);
