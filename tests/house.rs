@@ -7,6 +7,9 @@
 //! - A file's code lines are the lines that carry a token: blank lines, comments and doc
 //!   comments do not count.
 //!
+//! The layering of the tree (issue 20) is in [`layers`]: no import runs up a layer, no two
+//! modules import each other, only the shared files sit at the root of `src/`.
+//!
 //! `PENDING` names the pieces a sibling task is splitting now; a piece named there that has
 //! come under the limit is reported so that the list shrinks.
 
@@ -15,6 +18,9 @@ use std::path::{Path, PathBuf};
 
 use proc_macro2::{TokenStream, TokenTree};
 use syn::visit::Visit;
+
+#[path = "house/layers.rs"]
+mod layers;
 
 const MAX_FN_LINES: usize = 120;
 const MAX_FILE_CODE_LINES: usize = 700;
@@ -332,4 +338,213 @@ fn the_checker_finds_what_is_planted_and_skips_tests() {
             ("lib.rs".to_string(), "method".to_string(), 127),
         ]
     );
+}
+
+#[test]
+fn no_module_imports_a_higher_layer_and_no_two_import_each_other() {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let edges = layers::edges(&layers::sources(&src));
+    assert!(
+        edges.len() > 300,
+        "the walk found only {} imports",
+        edges.len()
+    );
+    let mut wrong = layers::upward(&edges);
+    wrong.extend(layers::circles(&edges));
+    assert!(
+        wrong.is_empty(),
+        "the layering (tests/house/layers.rs):\n{}",
+        wrong.join("\n")
+    );
+}
+
+#[test]
+fn only_lib_main_and_the_shared_files_sit_at_the_root_of_src() {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let mut loose: Vec<String> = std::fs::read_dir(&src)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.is_file())
+        .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
+        .filter(|n| !layers::ROOT_FILES.contains(&n.as_str()))
+        .collect();
+    loose.sort();
+    assert!(
+        loose.is_empty(),
+        "loose files at the root of src/, move them into a layer: {loose:?}"
+    );
+    for dir in std::fs::read_dir(&src).unwrap().map(|e| e.unwrap().path()) {
+        if dir.is_dir() {
+            let name = dir.file_name().unwrap().to_string_lossy().into_owned();
+            assert!(
+                layers::LAYERS.contains(&name.as_str()),
+                "src/{name}/ is not in LAYERS"
+            );
+        }
+    }
+}
+
+/// The layer checker on a planted tree: an import up a layer, a circle of three rooms, a
+/// mutual import of two folders, and what must not count (a parent's glob, a test module, a
+/// test function, the binary's `warpfit::` paths down, a path in an expression).
+#[test]
+fn the_layer_checker_finds_what_is_planted() {
+    let src = |module: &str, text: &str| layers::Source {
+        module: module
+            .split("::")
+            .filter(|s| !s.is_empty())
+            .map(str::to_string)
+            .collect(),
+        text: text.to_string(),
+    };
+    let tree = vec![
+        src("", "pub mod geometry; pub mod fit; pub mod produce;"),
+        src(
+            "geometry",
+            "pub mod a; pub fn g() { crate::fit::solve::run(); }",
+        ),
+        src(
+            "geometry::a",
+            "use super::*; #[cfg(test)] mod tests { use crate::produce::x; }",
+        ),
+        src(
+            "fit",
+            "pub mod solve; pub mod stage; pub mod cells; pub use solve::run;",
+        ),
+        src("fit::solve", "use super::stage::S; pub fn run() {}"),
+        src("fit::stage", "use crate::fit::cells::C; pub struct S;"),
+        src(
+            "fit::cells",
+            "pub struct C; fn f() { let _ = super::solve::run; }",
+        ),
+        src(
+            "produce",
+            "pub mod x; pub mod y; use crate::{geometry::a, fit::run};",
+        ),
+        src(
+            "produce::x",
+            "use super::y::Y; #[cfg(test)] fn t() { crate::main::go(); }",
+        ),
+        src(
+            "produce::y",
+            "pub struct Y; fn f() -> super::x::X { todo!() }",
+        ),
+        src("main", "mod cli; fn go() { warpfit::produce::x::f(); }"),
+        src(
+            "cli",
+            "use warpfit::{fit::run, geometry::a}; use crate::Cli;",
+        ),
+    ];
+    let edges = layers::edges(&tree);
+    assert_eq!(
+        layers::upward(&edges),
+        vec![
+            "cli:1 imports main, a higher layer".to_string(),
+            "geometry:1 imports fit::solve, a higher layer".to_string(),
+        ]
+    );
+    assert_eq!(
+        layers::circles(&edges),
+        vec![
+            "in fit: cells, solve, stage import each other".to_string(),
+            "in produce: x, y import each other".to_string(),
+        ]
+    );
+    let cli: Vec<_> = edges
+        .iter()
+        .filter(|e| e.from == ["cli"])
+        .map(|e| e.to.join("::"))
+        .collect();
+    assert_eq!(cli, ["fit", "geometry::a", "main"]);
+}
+
+#[test]
+fn the_readme_is_for_users_at_most_300_lines() {
+    let readme =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("README.md")).unwrap();
+    let lines = readme.lines().count();
+    assert!(
+        lines <= 300,
+        "README.md has {lines} lines (at most 300): design notes go to GUIDE.md"
+    );
+}
+
+/// Every link of the README and the GUIDE to a file points inside the repository, at a file
+/// that is there: a clone stands alone.
+#[test]
+fn the_readme_and_guide_link_only_files_of_the_repository() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut broken = Vec::new();
+    for doc in [
+        "README.md",
+        "GUIDE.md",
+        "benches/README.md",
+        "scans/README.md",
+    ] {
+        let text = std::fs::read_to_string(root.join(doc)).unwrap();
+        let dir = root.join(doc).parent().unwrap().to_path_buf();
+        for target in text.split("](").skip(1).filter_map(|s| s.split(')').next()) {
+            let file = target.split('#').next().unwrap();
+            if file.is_empty() || file.contains("://") {
+                continue;
+            }
+            if file.contains("shared/") || !dir.join(file).exists() {
+                broken.push(format!("{doc}: ({target})"));
+            }
+        }
+    }
+    assert!(
+        broken.is_empty(),
+        "links to files that a clone does not have:\n{}",
+        broken.join("\n")
+    );
+}
+
+/// No file of the repository reads or links the folder beside it that a clone does not have.
+#[test]
+fn nothing_reads_the_folder_beside_the_repository() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let needle = ["..", "shared"].join("/");
+    let mut files = Vec::new();
+    for dir in [
+        "src",
+        "tests",
+        "benches",
+        "notebooks",
+        "fits",
+        "scans",
+        "docs",
+        ".ci",
+    ] {
+        text_files(&root.join(dir), &mut files);
+    }
+    let named: Vec<String> = files
+        .iter()
+        .filter(|p| std::fs::read_to_string(p).is_ok_and(|t| t.contains(&needle)))
+        .map(|p| p.strip_prefix(root).unwrap().display().to_string())
+        .collect();
+    assert!(named.is_empty(), "these files name {needle}: {named:?}");
+}
+
+/// The text files under `dir` (sources, scripts, notebooks, docs), data and build outputs
+/// skipped.
+fn text_files(dir: &Path, out: &mut Vec<PathBuf>) {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for entry in entries {
+        let path = entry.unwrap().path();
+        let name = path.file_name().unwrap().to_string_lossy().into_owned();
+        if path.is_dir() {
+            if !matches!(name.as_str(), "data" | "node_modules" | ".venv" | "target") {
+                text_files(&path, out);
+            }
+        } else if [".rs", ".sh", ".py", ".md", ".ipynb", ".toml", ".js", ".mjs"]
+            .iter()
+            .any(|e| name.ends_with(e))
+            || !name.contains('.')
+        {
+            out.push(path);
+        }
+    }
 }
