@@ -45,8 +45,13 @@ pub struct Args {
     #[arg(short = 'o', long)]
     output: PathBuf,
     /// A fit or truth file whose registration(s) start the fit instead of the search.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "rest")]
     init: Option<PathBuf>,
+    /// The face of the CAD that lay on the table (-x, +x, -y, +y, -z, +z; -z: as printed),
+    /// one per --scan: only poses that put it down are compared, where a symmetric part
+    /// would otherwise tie (down: the table the segmentation found, else the scanner's −Z).
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true, value_parser = parse_face)]
+    rest: Vec<fitting::Face>,
     /// Process factors of the print, stored in the fit (`material=PolyPor,binder_entry_pct=15,…`
     /// or a JSON object).
     #[arg(long)]
@@ -63,6 +68,15 @@ pub struct Args {
     /// No summary on the terminal.
     #[arg(long, short = 'q')]
     quiet: bool,
+}
+
+fn parse_face(text: &str) -> Result<fitting::Face, String> {
+    fitting::Face::parse(text).ok_or_else(|| {
+        format!(
+            "'{text}' is not a face of the CAD: one of {}",
+            fitting::tie::FACE_NAMES
+        )
+    })
 }
 
 fn progress(quiet: bool) -> Bar {
@@ -121,8 +135,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         None => IndexMap::new(),
     };
     let bar = progress(args.quiet);
+    if !args.rest.is_empty() && args.rest.len() != views.len() {
+        anyhow::bail!(
+            "--rest gives {} face(s) for {} view(s): give one per --scan, in their order (e.g. --rest -z,+z)",
+            args.rest.len(),
+            views.len()
+        );
+    }
     let opts = FitOptions {
         segment: (!args.keep_clutter).then(SegmentOptions::default),
+        rest: args.rest.iter().map(|f| Some(*f)).collect(),
         ..FitOptions::default()
     };
     // a regions file places effects on regions, and a CAD of several bodies is a build job

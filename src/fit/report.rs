@@ -158,6 +158,10 @@ pub fn fit_file(
     for (key, value) in fit.check.file_entries() {
         file.extra.insert(key, value);
     }
+    // poses that explained the scan equally well, and how one was chosen
+    if let Some(tie) = &fit.tie {
+        file.extra.insert("pose_tie".into(), serde_json::json!(tie));
+    }
     file.extra.insert(
         "warpfit_version".into(),
         serde_json::json!(env!("CARGO_PKG_VERSION")),
@@ -200,6 +204,10 @@ pub fn summary(fit: &Fit, output: &Path) -> String {
         }
     }
     s.push_str(&fit.check.summary());
+    if let Some(tie) = &fit.tie {
+        s.push_str(&tie.summary());
+        s.push('\n');
+    }
     s.push_str(&format!(
         "rms against the nominal after rigid registration {:.4} mm; against the fitted warpage {:.4} mm ({} of {} points inliers; stopped: {:?})\nwrote {}\n",
         fit.rms_rigid,

@@ -5,15 +5,15 @@
 //! table and other objects already left out): a global search (FPFH-like features matched
 //! and solved by RANSAC, principal-axis and extent alignments, the box's symmetries), each
 //! hypothesis verified by the robust ICP over what the scan saw. Of its distinct candidates
-//! those within 1.5× the best cost are kept (at most 4 a view). Candidates of the views that
-//! tie (a symmetric box seen from one side) are told apart by a short joint fit of each
-//! combination on a small subsample: by the cost, and where the cost cannot tell (curling
-//! seen on one face looks the same upside down with the sign turned), by the physical sign
-//! of the warpage ([`crate::model::effects::Effect::plausibility`]), then by the views lying as
-//! printed (fewer views with the scanner's +Z on the CAD's −Z half, the earlier ones
-//! upright), then by the poses turned least from the scanners' frames (so that which of a
-//! symmetric part's poses is reported does not depend on the order the search found them
-//! in).
+//! those within 1.5× the best cost are kept (at most 4 a view); with `--rest FACE`, those and
+//! their box symmetries that put that face of the CAD on the table instead. Every
+//! combination of the views' candidates gets a short joint fit on a small subsample; those
+//! that tie in cost (a symmetric part) go to [`super::tie::resolve`], which looks at what the
+//! tie changes: harmless ties go to the views lying as printed, then to the poses turned
+//! least from the scanners' frames (so that which of a symmetric part's poses is reported
+//! does not depend on the order the search found them in); ties the sign conventions of
+//! EFFECTS.md break go to the defined sign; ties that change parameters stop the fit unless
+//! a hint was given.
 
 use rayon::prelude::*;
 
@@ -21,8 +21,12 @@ use super::condition::ConditionedView;
 use super::engine::Engine;
 use super::observe::settle;
 use super::start::variable_projection_starts;
+use super::tie::{self, Face, Param, PoseTie, TrialOutcome};
+use super::uncertainty::uncertainty;
 use super::FitError;
 use crate::fit::registration;
+use crate::fit::registration::candidates::box_symmetries;
+use crate::fit::registration::verify::{pose_distance, upside_down};
 use crate::geometry::distance::MeshDistance;
 use crate::geometry::{Cuboid, Isometry3, Point3, Vector3};
 use crate::model::effects::EffectInstance;
@@ -39,14 +43,16 @@ pub struct Candidate {
 pub const MAX_COMBINATIONS: usize = 16;
 
 /// The candidate poses of every view: the user's initial pose where given, else the tied
-/// results of the coarse registration, best first.
+/// results of the coarse registration, best first; with a `rest` face for the view, those
+/// and their box symmetries that put that face down (see [`on_face`]).
 pub(super) fn candidates(
     views: &[ConditionedView],
     target: &MeshDistance,
     bbox: &Cuboid,
+    rest: &[Option<Face>],
 ) -> Result<Vec<Vec<Candidate>>, FitError> {
     let mut out = Vec::new();
-    for v in views {
+    for (k, v) in views.iter().enumerate() {
         if let Some(init) = v.initial {
             out.push(vec![Candidate {
                 scan_to_cad: init,
@@ -61,19 +67,72 @@ pub(super) fn candidates(
             }
         })?;
         let best = ranked[0].icp.trimmed_cost;
-        out.push(
-            ranked
-                .iter()
-                .filter(|s| s.icp.trimmed_cost <= 1.5 * best + 1e-4)
-                .take(4)
-                .map(|s| Candidate {
-                    scan_to_cad: s.icp.scan_to_cad,
-                    upside_down: s.flipped,
-                })
-                .collect(),
-        );
+        let window: Vec<Candidate> = ranked
+            .iter()
+            .filter(|s| s.icp.trimmed_cost <= 1.5 * best + 1e-4)
+            .map(|s| Candidate {
+                scan_to_cad: s.icp.scan_to_cad,
+                upside_down: s.flipped,
+            })
+            .collect();
+        match rest.get(k).copied().flatten() {
+            None => out.push(window.into_iter().take(4).collect()),
+            Some(face) => out.push(on_face(&window, face, &v.up(), bbox).map_err(|found| {
+                FitError::RestNotFound {
+                    view: v.name.clone(),
+                    face: face.name().to_string(),
+                    found,
+                }
+            })?),
+        }
     }
     Ok(out)
+}
+
+/// The poses among `window` and their box symmetries that put `face` of the CAD down (by the
+/// scan's `up`), distinct, at most 4, in the order of `window` (each one's symmetries in the
+/// order of [`box_symmetries`], the identity first); else the faces they put down.
+fn on_face(
+    window: &[Candidate],
+    face: Face,
+    up: &Vector3,
+    bbox: &Cuboid,
+) -> Result<Vec<Candidate>, String> {
+    let tol = (0.01 * bbox.diagonal()).max(0.5);
+    let symmetries = box_symmetries(bbox, 0.02);
+    let mut kept: Vec<Candidate> = Vec::new();
+    let mut faces: Vec<&str> = Vec::new();
+    for c in window {
+        for s in &symmetries {
+            let pose = s * c.scan_to_cad;
+            let down = tie::down_face(&pose, up);
+            if let Some(f) = down {
+                if !faces.contains(&f.name()) {
+                    faces.push(f.name());
+                }
+            }
+            if down == Some(face)
+                && kept.len() < 4
+                && kept
+                    .iter()
+                    .all(|k| pose_distance(&k.scan_to_cad, &pose, bbox) > tol)
+            {
+                kept.push(Candidate {
+                    scan_to_cad: pose,
+                    upside_down: upside_down(&pose),
+                });
+            }
+        }
+    }
+    if kept.is_empty() {
+        let found = if faces.is_empty() {
+            "none of its faces".to_string()
+        } else {
+            faces.join(" or ")
+        };
+        return Err(found);
+    }
+    Ok(kept)
 }
 
 /// Combinations of the views' candidates (an index per view), in lexicographic order, at
@@ -96,16 +155,16 @@ pub(super) fn combinations(candidates: &[Vec<Candidate>]) -> Vec<Vec<usize>> {
 }
 
 /// The chosen combination: the poses after a rigid refinement (effects at zero), a plain
-/// robust ICP.
+/// robust ICP; and the tie it was chosen from, if any.
 #[derive(Clone, Debug)]
 pub(super) struct Chosen {
     pub(super) rigid_poses: Vec<Isometry3>,
+    pub(super) tie: Option<PoseTie>,
 }
 
 /// How one combination fared.
 struct Trial {
-    cost: f64,
-    plausibility: f64,
+    outcome: TrialOutcome,
     rigid_poses: Vec<Isometry3>,
 }
 
@@ -132,22 +191,45 @@ fn try_combination(
         .unwrap_or_else(|| base.effects.clone());
     base.effects = first;
     let sigma = base.run(8, 1e-4)?.3;
-    settle(&mut base, 2, (6.0 * sigma).max(0.05), None)?;
+    let settled = settle(&mut base, 2, (6.0 * sigma).max(0.05), None)?;
+    let se = uncertainty(&base.effects, &settled.layout, &settled.cov).std_errors;
     // freezing moves the part (a strain taken isotropic shifts it): converge again
     base.run(4, 1e-4)?;
+    let params = base
+        .effects
+        .iter()
+        .enumerate()
+        .map(|(e, inst)| {
+            inst.params()
+                .iter()
+                .enumerate()
+                .map(|(m, v)| match settled.reasons[e][m] {
+                    Some(_) => Param::Unseen,
+                    None => Param::Fitted(*v, se[e][m]),
+                })
+                .collect()
+        })
+        .collect();
     Ok(Trial {
-        cost: base.cost(0.5),
-        plausibility: plausibility(&base.effects, &base.free),
+        outcome: TrialOutcome {
+            cost: base.cost(0.5),
+            signs: signs(&base.effects, &base.free, &se),
+            params,
+        },
         rigid_poses,
     })
 }
 
 /// Refines every combination of the candidates (in parallel, compared in their order) and
-/// chooses one.
+/// chooses one ([`tie::resolve`]); `views` name them and give their up direction, `bbox` is
+/// the CAD's box.
 pub(super) fn choose(
     start: &Engine,
     candidates: &[Vec<Candidate>],
     small_views: &[Vec<Point3>],
+    views: &[ConditionedView],
+    rest: &[Option<Face>],
+    bbox: &Cuboid,
 ) -> Result<Chosen, FitError> {
     let combos = combinations(candidates);
     let trials: Vec<Trial> = combos
@@ -162,39 +244,34 @@ pub(super) fn choose(
         })
         .collect::<Result<_, _>>()?;
     let debug = std::env::var_os("WARPFIT_DEBUG").is_some();
-    // (upright score, turn) of the best so far, and its trial
-    let mut best: Option<((f64, f64), Trial)> = None;
-    for (combo, trial) in combos.iter().zip(trials) {
-        if debug {
+    if debug {
+        for (combo, trial) in combos.iter().zip(&trials) {
             eprintln!(
-                "candidate {combo:?}: cost {:.5e} plausibility {}",
-                trial.cost, trial.plausibility
+                "candidate {combo:?}: cost {:.5e} signs {:?}",
+                trial.outcome.cost, trial.outcome.signs
             );
         }
-        let upright = upright_score(combo, candidates);
-        let turn = turn_angle(combo, candidates);
-        // ties (a symmetric part) go to the physical sign of the warpage, then to the
-        // views lying as printed, then to the poses turned least from the scanners' frames
-        let better = match &best {
-            None => true,
-            Some(((bu, bt), b)) => {
-                if (trial.cost - b.cost).abs() <= 0.003 * b.cost {
-                    trial.plausibility > b.plausibility
-                        || (trial.plausibility == b.plausibility
-                            && (upright > *bu || (upright == *bu && turn < bt - TURN_TIE)))
-                } else {
-                    trial.cost < b.cost
-                }
-            }
-        };
-        if better {
-            best = Some(((upright, turn), trial));
-        }
     }
-    let (_, trial) =
-        best.ok_or_else(|| FitError::Solver("no candidate pose could be refined".into()))?;
+    let order: Vec<(f64, f64)> = combos
+        .iter()
+        .map(|c| (upright_score(c, candidates), turn_angle(c, candidates)))
+        .collect();
+    let ups: Vec<Vector3> = views.iter().map(ConditionedView::up).collect();
+    let outcomes: Vec<TrialOutcome> = trials.iter().map(|t| t.outcome.clone()).collect();
+    let names: Vec<String> = views.iter().map(|v| v.name.clone()).collect();
+    let input = tie::TieInput {
+        candidates,
+        combos: &combos,
+        ups: &ups,
+        rest,
+        effects: &start.effects,
+        bbox,
+        order: &order,
+    };
+    let (k, tie) = tie::resolve(&outcomes, &input, &names)?;
     Ok(Chosen {
-        rigid_poses: trial.rigid_poses,
+        rigid_poses: trials[k].rigid_poses.clone(),
+        tie,
     })
 }
 
@@ -218,10 +295,6 @@ fn upright_score(combo: &[usize], candidates: &[Vec<Candidate>]) -> f64 {
         .sum::<f64>()
 }
 
-/// Rotation angles (radians) that count as the same in the last tie-break: symmetric poses
-/// differ by a quarter turn or more.
-const TURN_TIE: f64 = 0.1;
-
 /// The views' rotation angles summed (radians): how far the combination turns the scanners'
 /// frames. The last tie-break, so that which of a symmetric part's poses is reported does
 /// not depend on the order the search found them in.
@@ -233,22 +306,43 @@ fn turn_angle(combo: &[usize], candidates: &[Vec<Candidate>]) -> f64 {
         .sum()
 }
 
-/// Physical sign of the warpage summed over the effects, from their free parameters (see
-/// [`crate::model::effects::Effect::plausibility`]).
-pub(super) fn plausibility(effects: &[EffectInstance], free: &[Vec<bool>]) -> f64 {
+/// The defined sign of each effect ([`crate::model::effects::Effect::plausibility`] of its
+/// free parameters, the frozen ones zero): ±1 where it lies beyond [`tie::SIGN_K`] of its
+/// standard error (from the parameters' standard errors `se`, correlations left aside),
+/// 0 where it does not (a shrinkage near zero has no sign to speak of).
+pub(super) fn signs(
+    effects: &[EffectInstance],
+    free: &[Vec<bool>],
+    se: &[Vec<Option<f64>>],
+) -> Vec<f64> {
     effects
         .iter()
         .zip(free)
-        .map(|(e, f)| {
+        .zip(se)
+        .map(|((e, f), se)| {
             let p: Vec<f64> = e
                 .params()
                 .iter()
                 .zip(f)
                 .map(|(v, free)| if *free { *v } else { 0.0 })
                 .collect();
-            e.effect().plausibility(&p).signum()
+            let value = e.effect().plausibility(&p);
+            let var: f64 = (0..p.len())
+                .filter(|&m| f[m])
+                .filter_map(|m| {
+                    let s = se.get(m).copied().flatten()?;
+                    let mut q = p.clone();
+                    q[m] += s;
+                    Some((e.effect().plausibility(&q) - value).powi(2))
+                })
+                .sum();
+            if value.abs() > tie::SIGN_K * var.sqrt() {
+                value.signum()
+            } else {
+                0.0
+            }
         })
-        .sum()
+        .collect()
 }
 
 #[cfg(test)]
@@ -338,21 +432,34 @@ mod tests {
         assert!((deg(&[1, 0]) - 100.0).abs() < 1e-9);
     }
 
-    /// The physical sign per effect, from the free parameters only: a curl that lifts the
-    /// ends counts +1, one that sinks them −1, and a frozen height does not count.
+    /// The defined sign per effect, from the free parameters only: a curl that lifts the
+    /// ends counts +1, one that sinks them −1, a frozen height does not count, and neither
+    /// does a sign within twice its standard error.
     #[test]
-    fn plausibility_counts_the_sign_of_each_effect() {
+    fn signs_count_the_defined_sign_of_each_effect_beyond_its_error() {
         let c = bar();
         let up = instance("curling", &c, &[25.0, 0.4, 0.2]);
         let down = instance("curling", &c, &[25.0, -0.4, -0.2]);
         let shrink = instance("shrinkage", &c, &[0.004, 0.004, 0.006]);
         let all = |e: &EffectInstance| vec![true; e.params().len()];
         let f = vec![all(&up), all(&shrink)];
-        assert_eq!(plausibility(&[up.clone(), shrink.clone()], &f), 2.0);
-        assert_eq!(plausibility(&[down.clone(), shrink], &f), 0.0);
+        let se = |n: usize, s: f64| vec![Some(s); n];
+        let small = vec![se(3, 0.01), se(3, 1e-4)];
+        assert_eq!(
+            signs(&[up.clone(), shrink.clone()], &f, &small),
+            vec![1.0, 1.0]
+        );
+        assert_eq!(
+            signs(&[down.clone(), shrink.clone()], &f, &small),
+            vec![-1.0, 1.0]
+        );
+        // h1 + h2 = 0.6 against √2 · 0.25: within 2 standard errors, no sign
+        let large = vec![se(3, 0.25), se(3, 0.005)];
+        assert_eq!(signs(&[down, shrink], &f, &large), vec![0.0, 0.0]);
         // only h1 free, and it is positive: +1 although h1 + h2 of all would be negative
         let mixed = instance("curling", &c, &[25.0, 0.1, -0.4]);
-        assert_eq!(plausibility(&[mixed], &[vec![true, true, false]]), 1.0);
+        let one = vec![vec![Some(0.01), Some(0.01), None]];
+        assert_eq!(signs(&[mixed], &[vec![true, true, false]], &one), vec![1.0]);
     }
 
     /// A view with an initial pose is not searched: its one candidate is that pose.
@@ -369,8 +476,9 @@ mod tests {
             points: vec![],
             initial: Some(turned),
             left_out: vec![],
+            table_normal: None,
         };
-        let k = candidates(&[v], target, &c).unwrap();
+        let k = candidates(&[v], target, &c, &[Some(Face::XPos)]).unwrap();
         assert_eq!(
             k,
             vec![vec![Candidate {

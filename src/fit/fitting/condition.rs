@@ -7,7 +7,7 @@ use serde::Serialize;
 
 use super::{FitError, View};
 use crate::geometry::mesh::TriMesh;
-use crate::geometry::{Isometry3, Point3};
+use crate::geometry::{Isometry3, Point3, Vector3};
 use crate::scan::segment::{BodySize, SegmentOptions};
 
 /// Points of a view the fit left out, and why.
@@ -25,6 +25,17 @@ pub struct ConditionedView {
     /// A user's initial `scan_to_cad`, if given.
     pub initial: Option<Isometry3>,
     pub left_out: Vec<LeftOut>,
+    /// The normal of the table the segmentation found in the view (scan frame, pointing up,
+    /// away from the table), if it found one.
+    pub table_normal: Option<Vector3>,
+}
+
+impl ConditionedView {
+    /// Up in the scan frame: the table's normal, or the scanner's +Z where the view holds
+    /// no table (a scanner looking down on the part).
+    pub fn up(&self) -> Vector3 {
+        self.table_normal.unwrap_or_else(Vector3::z)
+    }
 }
 
 /// Conditions every view: non-finite points only (see the module doc).
@@ -55,6 +66,7 @@ pub fn condition_scene(
             continue;
         }
         v.points = seg.body_points(&v.points, 0);
+        v.table_normal = seg.tables.first().map(|t| t.normal);
         v.left_out.extend(seg.left_out.iter().map(|l| LeftOut {
             count: l.points,
             reason: l.reason_text(),
@@ -83,6 +95,7 @@ fn condition_view(view: &View) -> ConditionedView {
         points,
         initial: view.initial,
         left_out,
+        table_normal: None,
     }
 }
 

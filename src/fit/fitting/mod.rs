@@ -7,7 +7,8 @@
 //! 1. [`condition`] — input conditioning: the points of each view the fit uses, and a record
 //!    of those it leaves out.
 //! 2. [`coarse`] — coarse registration of each view ([`crate::fit::registration`]) and the choice
-//!    among tied candidate poses, by a short joint fit of each combination.
+//!    among tied candidate poses, by a short joint fit of each combination; what a tie
+//!    changes and how it is broken is [`tie`].
 //! 3. [`start`] — start values of the effects: variable projection over the effects' grids
 //!    of break-point parameters, the best few refined (multi-start), on a subsample.
 //! 4. [`solve`] — the joint solve: outer iterations (correspondences, then argmin's trust
@@ -42,6 +43,7 @@ pub mod spec;
 pub mod start;
 #[cfg(test)]
 mod testkit;
+pub mod tie;
 mod trace;
 pub mod uncertainty;
 
@@ -57,6 +59,7 @@ pub use lack_of_fit::ModelCheck;
 pub use outcome::{Fit, FittedEffect, ResidualSample, ViewFit, MIN_INLIER_PCT};
 pub use solver::Termination;
 pub use spec::{initial_effects, on_bounding_box, start_instances, EffectSpec};
+pub use tie::{Face, PoseTie};
 
 /// Errors of the fit.
 #[derive(Debug, thiserror::Error)]
@@ -106,6 +109,16 @@ pub enum FitError {
     BodiesNotSeparated { view: String, bodies: usize },
     #[error("solver: {0}")]
     Solver(String),
+    /// Poses that differ by a symmetry of the CAD explain the scan equally well and give
+    /// different parameters, and no hint breaks the tie (the one line of [`tie`]).
+    #[error("{0}")]
+    PoseTie(String),
+    #[error("{view}: --rest {face}: no pose that explains the scan puts the CAD's {face} face on the table (the poses found put {found} there)")]
+    RestNotFound {
+        view: String,
+        face: String,
+        found: String,
+    },
     #[error("view {view}: only {inliers} of {points} points lie on the part after the fit ({pct:.1} %): the scan does not match the CAD (wrong part, or mostly outliers), or the part is warped in a way the effects cannot describe (add freeform to the effects)")]
     PoorFit {
         view: String,
@@ -139,6 +152,10 @@ pub struct FitOptions {
     /// Clutter removal in input conditioning (table planes, other objects); None: every
     /// finite point is the part's.
     pub segment: Option<crate::scan::segment::SegmentOptions>,
+    /// Per view, the face of the CAD that lay on the table (`--rest`): only poses that put
+    /// it down are compared (down: against the table's normal the segmentation found, else
+    /// the scanner's −Z). Views beyond the list, and `None`, are free.
+    pub rest: Vec<Option<Face>>,
 }
 
 impl Default for FitOptions {
@@ -150,6 +167,7 @@ impl Default for FitOptions {
             huber_k: 1.345,
             starts: 3,
             segment: Some(crate::scan::segment::SegmentOptions::default()),
+            rest: Vec::new(),
         }
     }
 }
@@ -197,7 +215,7 @@ pub fn fit_effects(
     // 1. input conditioning
     let views = condition::condition_scene(views, cad, opts.segment.as_ref())?;
     // 2. coarse registration, and the choice among tied candidates
-    let candidates = coarse::candidates(&views, &target, &bbox)?;
+    let candidates = coarse::candidates(&views, &target, &bbox, &opts.rest)?;
     progress.inc(1);
     trace.stage("coarse registration done");
     let start_state = engine::Engine::new(&target, &sharp, &bbox, effects, opts.huber_k);
@@ -205,6 +223,9 @@ pub fn fit_effects(
         &start_state,
         &candidates,
         &subsample(opts.subsample / 4, &views),
+        &views,
+        &opts.rest,
+        &bbox,
     )?;
     progress.inc(1);
     trace.stage("candidates compared");
@@ -233,6 +254,7 @@ pub fn fit_effects(
         // 8.–9. uncertainty and the outcome
         let mut fit = assemble(&eng, &views, &specs, settled, reasons, &last, &rigid_poses)?;
         fit.check = check;
+        fit.tie = chosen.tie;
         return Ok(fit);
     }
     // 7. the freeform nets, then 5., 8. and 9. with them in place
@@ -271,6 +293,7 @@ pub fn fit_effects(
     }
     fit.check.freeform = nets.nets.into_iter().next();
     fit.check.effects_alone = effects_alone;
+    fit.tie = chosen.tie;
     Ok(fit)
 }
 
@@ -300,5 +323,6 @@ fn assemble(
         n_inliers,
         samples: outcome::residual_samples(eng, &settled.cs, 200_000),
         check: ModelCheck::default(),
+        tie: None,
     })
 }

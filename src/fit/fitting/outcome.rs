@@ -79,6 +79,9 @@ pub struct Fit {
     pub samples: Vec<ResidualSample>,
     /// The model check: lack of fit, and the `freeform` net when asked for.
     pub check: super::lack_of_fit::ModelCheck,
+    /// The poses that explained the scan equally well and how the fit chose among them
+    /// (None: no tie).
+    pub tie: Option<super::tie::PoseTie>,
 }
 
 /// Share of a view's points (%) that must lie on the fitted surface for the fit to count.

@@ -214,6 +214,7 @@ mod tests {
             points: eng.views[0].clone(),
             initial: None,
             left_out: vec![],
+            table_normal: None,
         }];
         let last = on_every_point(&mut eng, &cv, sigma, 3).unwrap();
         assert!(last.outer_iterations >= 1 && last.outer_iterations <= 3);

@@ -163,6 +163,9 @@ impl Effect for BlockedShrinkage {
     fn plausibility(&self, theta: &[f64]) -> f64 {
         theta[0]
     }
+    fn sign_convention(&self) -> Option<&'static str> {
+        Some("EFFECTS.md §3: positive h is an outward bulge of both walls")
+    }
     fn example(&self, c: &Cuboid) -> Vec<f64> {
         let l = c.extent()[0];
         vec![0.3, 0.1 * l, 0.25 * l, 0.5]

@@ -108,6 +108,9 @@ impl Effect for Curling {
     fn plausibility(&self, theta: &[f64]) -> f64 {
         theta[1] + theta[2]
     }
+    fn sign_convention(&self) -> Option<&'static str> {
+        Some("EFFECTS.md §1: positive h1, h2 lift the ends (+Z)")
+    }
     fn example(&self, c: &Cuboid) -> Vec<f64> {
         vec![0.25 * c.extent()[0], 0.3, 0.2]
     }

@@ -172,6 +172,11 @@ pub trait Effect: Send + Sync + std::fmt::Debug {
     fn plausibility(&self, theta: &[f64]) -> f64 {
         theta.iter().sum()
     }
+    /// Where EFFECTS.md defines the sign [`Effect::plausibility`] measures: the section and
+    /// its words, for the fit file of a tie it broke.
+    fn sign_convention(&self) -> Option<&'static str> {
+        None
+    }
 }
 
 /// `base` with the listed `(index, value)` pairs replaced (for [`Effect::start_grid`]).

@@ -127,6 +127,9 @@ impl Effect for Pincushion {
     fn plausibility(&self, theta: &[f64]) -> f64 {
         theta[1..].iter().sum()
     }
+    fn sign_convention(&self) -> Option<&'static str> {
+        Some("EFFECTS.md §4: positive t is a subsidence")
+    }
     fn example(&self, c: &Cuboid) -> Vec<f64> {
         let e = c.extent();
         let m = e[0].min(e[1]).min(e[2]);

@@ -81,6 +81,9 @@ impl Effect for Shrinkage {
     fn control_point_count(&self) -> usize {
         8
     }
+    fn sign_convention(&self) -> Option<&'static str> {
+        Some("EFFECTS.md §5: positive values shrink")
+    }
     fn start(&self, _c: &Cuboid) -> Vec<f64> {
         vec![0.0; 3]
     }

@@ -137,6 +137,9 @@ impl Effect for Trapezoid {
     fn plausibility(&self, theta: &[f64]) -> f64 {
         theta[0]
     }
+    fn sign_convention(&self) -> Option<&'static str> {
+        Some("EFFECTS.md §2: the end faces move inward by b at the down skin")
+    }
     fn example(&self, c: &Cuboid) -> Vec<f64> {
         let h = 0.5 * c.extent()[2].min(c.extent()[0] / 2.0);
         vec![0.1 * h, h]
