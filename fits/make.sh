@@ -10,6 +10,6 @@ run bar-curl        --cad scans/bar-curl.stl        --scan scans/bar-curl.ply   
 run bar-curl-shrink --cad scans/bar-curl-shrink.stl --scan scans/bar-curl-shrink.ply --effects curling,shrinkage       -o fits/bar-curl-shrink.json
 run box-trapezoid   --cad scans/box-trapezoid.stl   --scan scans/box-trapezoid.ply   --effects trapezoid               -o fits/box-trapezoid.json
 run frame-blocked   --cad scans/frame-blocked.stl   --scan scans/frame-blocked.ply   --effects blocked_shrinkage       -o fits/frame-blocked.json
-run cube-pincushion --cad scans/cube-pincushion.stl --scan scans/cube-pincushion.ply --effects pincushion              -o fits/cube-pincushion.json
+run cube-pincushion --cad scans/cube-pincushion.stl --scan scans/cube-pincushion.ply --effects pincushion --rest -z    -o fits/cube-pincushion.json
 run slab-curl-trap  --cad scans/slab-curl-trap.stl  --scan scans/slab-curl-trap.top.ply --scan scans/slab-curl-trap.bottom.ply \
                     --effects curling,trapezoid -o fits/slab-curl-trap.json

@@ -385,11 +385,13 @@ pub fn resolve(
             }
         }
     }
-    broken_by.push(if kept.len() > 1 {
-        "the pose lying as printed, then the one turned least from the scanner's axes".into()
-    } else {
-        "nothing else (one pose left)".into()
-    });
+    if kept.len() > 1 {
+        broken_by.push(if hinted {
+            "the pose turned least from the scanner's axes".into()
+        } else {
+            "the pose lying as printed (the scanner's +Z on the CAD's +Z), then the one turned least from the scanner's axes".into()
+        });
+    }
     let record = record(trials, input, &tied, &kept, chosen, &names, &signs);
     let tie = PoseTie {
         poses: tied.len(),
@@ -478,26 +480,35 @@ fn record(
         .collect()
 }
 
-/// The one line of a tie no hint breaks: how many poses, which symmetries, which
-/// parameters they change, and how to break it.
+/// The one line of a tie no hint breaks: how many poses, which symmetries, which faces they
+/// put down, which parameters they change, and how to break it.
 fn tie_message(tie: &PoseTie, view_names: &[String]) -> String {
     let mut syms: Vec<String> = Vec::new();
-    for c in tie.candidates.iter().skip(1) {
+    let mut downs: Vec<String> = Vec::new();
+    for c in &tie.candidates {
+        let named = |v: usize, s: &str| match c.symmetry.len() {
+            1 => s.to_string(),
+            _ => format!("{} {s}", view_names.get(v).map_or("view", |n| n.as_str())),
+        };
         let s = c
             .symmetry
             .iter()
             .enumerate()
-            .map(|(v, s)| {
-                if c.symmetry.len() > 1 {
-                    format!("{} {s}", view_names.get(v).map_or("view", |n| n.as_str()))
-                } else {
-                    s.clone()
-                }
-            })
+            .map(|(v, s)| named(v, s))
             .collect::<Vec<_>>()
             .join(" with ");
-        if !syms.contains(&s) {
+        if c.outcome != "chosen" && !syms.contains(&s) {
             syms.push(s);
+        }
+        let d = c
+            .down
+            .iter()
+            .enumerate()
+            .map(|(v, d)| named(v, d.as_deref().unwrap_or("no face")))
+            .collect::<Vec<_>>()
+            .join(" with ");
+        if !downs.contains(&d) {
+            downs.push(d);
         }
     }
     let scans = match view_names {
@@ -505,11 +516,29 @@ fn tie_message(tie: &PoseTie, view_names: &[String]) -> String {
         many => format!("the views {}", many.join(", ")),
     };
     format!(
-        "{scans}: {} poses of the part that differ by symmetries of the CAD ({}) explain the scan equally well but give different {}: the scan cannot tell which face is which; give --rest FACE (the CAD face that lay on the table: {FACE_NAMES}; one per --scan) or --init FIT.json",
+        "{scans}: {} poses of the part explain the scan equally well (they differ by {}; they put {} down) but give different {}: the scan cannot tell which face is which; give --rest FACE (the CAD face that lay on the table: {FACE_NAMES}; one per --scan) or --init FIT.json",
         tie.poses,
         syms.join("; "),
-        tie.differs.join(", ")
+        downs.join(" or "),
+        grouped(&tie.differs)
     )
+}
+
+/// `effect.a, effect.b, other.c` as `effect a, b; other c`.
+fn grouped(names: &[String]) -> String {
+    let mut groups: Vec<(String, Vec<String>)> = Vec::new();
+    for n in names {
+        let (e, p) = n.split_once('.').unwrap_or(("", n.as_str()));
+        match groups.iter_mut().find(|(g, _)| g == e) {
+            Some((_, ps)) => ps.push(p.to_string()),
+            None => groups.push((e.to_string(), vec![p.to_string()])),
+        }
+    }
+    groups
+        .into_iter()
+        .map(|(e, ps)| format!("{e} {}", ps.join(", ")))
+        .collect::<Vec<_>>()
+        .join("; ")
 }
 
 #[cfg(test)]
