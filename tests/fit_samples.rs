@@ -21,6 +21,11 @@ type Figure = (&'static str, f64, f64);
 /// Fits a sample case and checks parameters and registrations against the truth, and the
 /// README's figures for it.
 fn check_case(case: &str, readme: &[Figure]) {
+    check_case_with(case, readme, &FitOptions::default())
+}
+
+/// [`check_case`] with these fit options.
+fn check_case_with(case: &str, readme: &[Figure], opts: &FitOptions) {
     let dir = scans();
     let truth_path = dir.join(format!("{case}.truth.json"));
     let truth = FitFile::read(&truth_path).unwrap();
@@ -43,7 +48,7 @@ fn check_case(case: &str, readme: &[Figure]) {
         .get("unobservable")
         .and_then(|v| serde_json::from_value(v.clone()).ok())
         .unwrap_or_default();
-    let f = fit(&cad, &views, &names, &FitOptions::default(), &NoProgress).unwrap();
+    let f = fit(&cad, &views, &names, opts, &NoProgress).unwrap();
     let bbox = cad.bounding_box();
     // a square footprint (the cube) may be registered turned by any quarter turn: when its
     // effects are as symmetric as the part, the scan cannot say which
@@ -160,8 +165,15 @@ fn slab_curling_and_trapezoid_two_views() {
 }
 
 /// From the top, the cube's side faces are seen and their pincushion depths are compared
-/// like the others; its down skin (`t_zneg`) is not seen and must be `null`.
+/// like the others; its down skin (`t_zneg`) is not seen and must be `null`. Every face of
+/// a cube may be the one on the table and the faces sink by different depths, so the fit
+/// needs to be told which lay there (`--rest -z`: as printed; without it, it stops,
+/// tests/ties.rs).
 #[test]
 fn cube_pincushion_top_only_reports_the_down_skin_null() {
-    check_case("cube-pincushion", &[]);
+    let opts = FitOptions {
+        rest: vec![Some(warpfit::fit::fitting::Face::ZNeg)],
+        ..FitOptions::default()
+    };
+    check_case_with("cube-pincushion", &[], &opts);
 }

@@ -14,7 +14,7 @@ mod common;
 
 use common::{corner_error_square, quarter_turn};
 
-use warpfit::fit::fitting::{fit, Fit, FitOptions, View};
+use warpfit::fit::fitting::{fit, Face, Fit, FitOptions, View};
 use warpfit::geometry::mesh::TriMesh;
 use warpfit::geometry::{Cuboid, Isometry3, Point3, Vector3};
 use warpfit::model::effects::{effect_by_name, EffectInstance};
@@ -102,6 +102,16 @@ fn all_round(
 
 /// Fits `names` to the views (no initial pose: the fit must find them).
 fn run_fit(cad: &TriMesh, views: &[(Vec<Point3>, Isometry3)], names: &[&str]) -> Fit {
+    run_fit_resting(cad, views, names, &[])
+}
+
+/// [`run_fit`] told which face of the CAD each view lay on (`--rest`).
+fn run_fit_resting(
+    cad: &TriMesh,
+    views: &[(Vec<Point3>, Isometry3)],
+    names: &[&str],
+    rest: &[Face],
+) -> Fit {
     let views: Vec<View> = views
         .iter()
         .enumerate()
@@ -112,7 +122,11 @@ fn run_fit(cad: &TriMesh, views: &[(Vec<Point3>, Isometry3)], names: &[&str]) ->
         })
         .collect();
     let names: Vec<String> = names.iter().map(|s| s.to_string()).collect();
-    fit(cad, &views, &names, &FitOptions::default(), &NoProgress).unwrap()
+    let opts = FitOptions {
+        rest: rest.iter().map(|f| Some(*f)).collect(),
+        ..FitOptions::default()
+    };
+    fit(cad, &views, &names, &opts, &NoProgress).unwrap()
 }
 
 /// Corner errors of every view (allowing the box's 180° turn) and whether the first view's
@@ -392,7 +406,8 @@ fn cube_pincushion_top_only_four_side_depths() {
         q,
         SEED,
     )];
-    let f = run_fit(&cad, &views, &["pincushion"]);
+    // a cube may lie on any face: it lay as printed
+    let f = run_fit_resting(&cad, &views, &["pincushion"], &[Face::ZNeg]);
     let bbox = cad.bounding_box();
     let (e, k) = corner_error_square(&bbox, &f.views[0].scan_to_cad, &views[0].1);
     let reg = format!(
@@ -482,9 +497,10 @@ fn the_fit_does_not_depend_on_the_thread_count() {
 
 /// A cube whose pincushion sinks the top but not the down skin, scanned upright and upside
 /// down. Turned over, the fit would explain the data equally well (the down skin sinking,
-/// the top flat: same cost, same physical sign); the first view is the one lying as
-/// printed, so the top is the top. (Before that tie-break, a −90° turn gave t_zneg 0.144
-/// and t_zpos 0.)
+/// the top flat: same cost, same physical sign), so the fit stops on the tie unless told
+/// which face each view lay on: `--rest -z,+z`, the first as printed, the second upside
+/// down. (Before ties were looked at, a −90° turn gave t_zneg 0.144 and t_zpos 0; then the
+/// first view was taken to lie as printed.)
 #[test]
 fn cube_two_views_the_first_lies_as_printed() {
     const SEED: u64 = 537;
@@ -512,7 +528,7 @@ fn cube_two_views_the_first_lies_as_printed() {
             SEED + 1,
         ),
     ];
-    let f = run_fit(&cad, &views, &["pincushion"]);
+    let f = run_fit_resting(&cad, &views, &["pincushion"], &[Face::ZNeg, Face::ZPos]);
     let bbox = cad.bounding_box();
     let mut reg = String::new();
     let mut reg_ok = true;

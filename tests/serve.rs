@@ -1007,3 +1007,98 @@ fn the_login_cookie_the_token_sources_delete_retention_health_and_the_log() {
     }
     assert!(check_store(data.path()).is_empty());
 }
+
+/// A tie the scan cannot break answers as a `failed` fit with `warpfit fit`'s line: a cube
+/// scanned from above (pincushion of the sample, its faces sinking by different depths) may
+/// lie on any face. With the form field `rest` (`--rest`) it is fitted, to the last digit as
+/// the CLI fits it; a `rest` that is not a face, or not one per scan, is a 400 with the
+/// CLI's words.
+#[test]
+fn a_tie_fails_with_the_cli_line_and_the_rest_field_breaks_it() {
+    let w = work();
+    let dir = w.path();
+    let truth = repo().join("scans/cube-pincushion.truth.json");
+    cli_ok(dir, &["part", "cube", "-o", "cube.stl"]);
+    let truth = truth.to_str().unwrap();
+    cli_ok(
+        dir,
+        &[
+            "simulate",
+            "--cad",
+            "cube.stl",
+            "--recipe",
+            truth,
+            "-o",
+            "cube.ply",
+            "--spacing",
+            "0.8",
+            "--seed",
+            "9",
+            "--turn-deg",
+            "12",
+        ],
+    );
+    let fields = |rest: Option<&str>| {
+        let mut f = vec![
+            Field::File("cad", "cube.stl".into(), read(dir, "cube.stl")),
+            Field::File("scan", "cube.ply".into(), read(dir, "cube.ply")),
+            Field::Text("effects", "pincushion".into()),
+        ];
+        if let Some(r) = rest {
+            f.push(Field::Text("rest", r.into()));
+        }
+        f
+    };
+    let fit_args = |rest: &'static [&'static str]| {
+        let mut a = vec![
+            "fit",
+            "--cad",
+            "cube.stl",
+            "--scan",
+            "cube.ply",
+            "--effects",
+            "pincushion",
+            "-o",
+            "cli.json",
+            "-q",
+            "--no-plots",
+        ];
+        a.extend_from_slice(rest);
+        a
+    };
+    let data = tempfile::tempdir().unwrap();
+    let server = Server::start(data.path(), &[]);
+    let tied = accepted(&server.post_fit(&fields(None), None));
+    let rested = accepted(&server.post_fit(&fields(Some("-z")), None));
+    for (rest, words) in [
+        ("+w", "'+w' is not a face of the CAD"),
+        ("-z,+z", "rest gives 2 face(s) for 1 scan(s)"),
+    ] {
+        let r = server.post_fit(&fields(Some(rest)), None);
+        assert_eq!(r.status, 400, "{}", r.text());
+        assert!(r.error().contains(words), "{}", r.error());
+    }
+    let out = cli(dir, &fit_args(&[]));
+    assert!(!out.status.success());
+    assert!(!dir.join("cli.json").exists());
+    let line = String::from_utf8_lossy(&out.stderr)
+        .trim()
+        .strip_prefix("warpfit: error: ")
+        .expect("CLI error line")
+        .to_string();
+    assert!(line.contains("--rest FACE"), "{line}");
+    let failed = server.wait(&tied, Duration::from_secs(180));
+    assert_eq!(failed["status"], "failed", "{failed}");
+    assert_eq!(failed["error"], line.as_str());
+    let done = server.wait(&rested, Duration::from_secs(180));
+    assert_eq!(done["status"], "done", "{done}");
+    assert_eq!(done["rest"], serde_json::json!(["-z"]));
+    cli_ok(dir, &fit_args(&["--rest", "-z"]));
+    let served = server.get(&format!("/api/fits/{rested}/fit.json"));
+    assert!(
+        served.body == read(dir, "cli.json"),
+        "the service's fit file differs from warpfit fit --rest -z's:\n{}",
+        served.text()
+    );
+    assert_eq!(done["fit"]["pose_tie"]["rest"], serde_json::json!(["-z"]));
+}

@@ -37,6 +37,12 @@ fn job(id: &str, material: &str, views: usize) -> NewJob {
                 bytes: 20_000 + v as u64,
             })
             .collect(),
+        // the face each view lay on: given for the two-view job
+        rest: if views == 2 {
+            vec!["-z".into(), "+z".into()]
+        } else {
+            vec![]
+        },
     }
 }
 
@@ -90,6 +96,8 @@ fn suite(store: &Store, data: &Path) {
         ("view1.ply", 1001, 20_001)
     );
     assert_eq!((j.attempts, j.owner.as_deref()), (0, None));
+    assert_eq!(j.rest, vec!["-z", "+z"]);
+    assert!(store.get(&ids[1]).unwrap().unwrap().rest.is_empty());
     assert!(store.get(&new_id()).unwrap().is_none());
     assert!(store.get("../etc").unwrap().is_none());
 

@@ -27,6 +27,9 @@ pub struct JobView {
     pub effects: Vec<String>,
     pub factors: IndexMap<String, serde_json::Value>,
     pub scans: Vec<ScanRecord>,
+    /// The face of the CAD each scan lay on, where the submission gave them.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub rest: Vec<String>,
     pub created: String,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub started: Option<String>,
@@ -79,6 +82,7 @@ pub fn job_view(s: &AppState, job: JobRecord, fit: Option<FitFile>) -> JobView {
         effects: job.effects,
         factors: job.factors,
         scans: job.scans,
+        rest: job.rest,
         created: iso_utc(job.created),
         started: job.started.map(iso_utc),
         finished: job.finished.map(iso_utc),

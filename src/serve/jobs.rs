@@ -286,7 +286,7 @@ pub fn client_message(message: &str, names: &[(String, String)]) -> String {
     m
 }
 
-/// What `warpfit fit --cad CAD --scan SCAN… --effects LIST --factors F -o ID.json` does,
+/// What `warpfit fit --cad CAD --scan SCAN… --effects LIST --factors F [--rest R] -o ID.json` does,
 /// on the stored files.
 fn execute(store: &Store, job: &JobRecord, bar: &Counter) -> Result<NewFit, String> {
     let mut names: Vec<(String, String)> = Vec::new();
@@ -309,8 +309,11 @@ fn execute(store: &Store, job: &JobRecord, bar: &Counter) -> Result<NewFit, Stri
             initial: None,
         });
     }
-    let fit = fitting::fit(&cad, &views, &job.effects, &FitOptions::default(), bar)
-        .map_err(|e| fail(&e, &names))?;
+    let opts = FitOptions {
+        rest: job.rest.iter().map(|f| fitting::Face::parse(f)).collect(),
+        ..FitOptions::default()
+    };
+    let fit = fitting::fit(&cad, &views, &job.effects, &opts, bar).map_err(|e| fail(&e, &names))?;
     bar.finish();
     let file = crate::fit::report::fit_file(&fit, &job.cad_name, job.factors.clone());
     let fit_rel = format!("store/fits/{}.json", job.id);

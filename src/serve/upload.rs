@@ -1,5 +1,6 @@
 //! Submission: `POST /api/fits` (multipart: `cad` STL file or `part` name, `scan` file —
-//! repeat for more views —, `effects`, optional `factors`). The upload streams to temporary
+//! repeat for more views —, `effects`, optional `factors` and `rest`: the face of the CAD
+//! each scan lay on, comma-separated, as `warpfit fit --rest`). The upload streams to temporary
 //! files (413 over the size limit, by `Content-Length` before a byte is read or while
 //! streaming), is checked as `warpfit fit` would read it (400 with the CLI's message), and is
 //! stored: files renamed into `store/`, then the job row, `queued`. A full queue gets 503.
@@ -63,6 +64,7 @@ struct Upload {
     scans: Vec<UploadedFile>,
     effects: Option<String>,
     factors: Option<String>,
+    rest: Option<String>,
 }
 
 fn too_large(max: u64) -> ApiError {
@@ -94,7 +96,7 @@ async fn read_upload(s: &AppState, req: Request) -> Result<Upload, ApiError> {
     let max = s.budget.max_upload;
     let mut mp = Multipart::from_request(req, &()).await.map_err(|e| {
         ApiError::bad(format!(
-            "expected a multipart/form-data upload (fields cad or part, scan, effects, factors): {}",
+            "expected a multipart/form-data upload (fields cad or part, scan, effects, factors, rest): {}",
             e.body_text()
         ))
     })?;
@@ -152,7 +154,7 @@ async fn read_upload(s: &AppState, req: Request) -> Result<Upload, ApiError> {
                     up.scans.push(file);
                 }
             }
-            "part" | "effects" | "factors" => {
+            "part" | "effects" | "factors" | "rest" => {
                 let mut text = Vec::new();
                 while let Some(chunk) = field.chunk().await.map_err(|e| multipart_error(e, max))? {
                     text.extend_from_slice(&chunk);
@@ -173,6 +175,7 @@ async fn read_upload(s: &AppState, req: Request) -> Result<Upload, ApiError> {
                 let slot = match name.as_str() {
                     "part" => &mut up.part,
                     "effects" => &mut up.effects,
+                    "rest" => &mut up.rest,
                     _ => &mut up.factors,
                 };
                 if slot.replace(text).is_some() {
@@ -186,7 +189,7 @@ async fn read_upload(s: &AppState, req: Request) -> Result<Upload, ApiError> {
                 return Err(ApiError::bad_field(
                     &clip(other),
                     format!(
-                        "unknown field '{}' (expected cad or part, scan, effects, factors)",
+                        "unknown field '{}' (expected cad or part, scan, effects, factors, rest)",
                         clip(other)
                     ),
                 ))
@@ -220,6 +223,34 @@ fn parse_effects(text: &str) -> Result<Vec<String>, ApiError> {
         }
     }
     Ok(names)
+}
+
+/// The `rest` field as `warpfit fit --rest` takes it: a face of the CAD per scan.
+fn parse_rest(text: &str, scans: usize) -> Result<Vec<String>, ApiError> {
+    let mut faces = Vec::new();
+    for t in text.split(',').map(str::trim).filter(|t| !t.is_empty()) {
+        let face = crate::fit::fitting::Face::parse(t).ok_or_else(|| {
+            ApiError::bad_field(
+                "rest",
+                format!(
+                    "rest: '{}' is not a face of the CAD: one of {}",
+                    clip(t),
+                    crate::fit::fitting::tie::FACE_NAMES
+                ),
+            )
+        })?;
+        faces.push(face.name().to_string());
+    }
+    if faces.len() != scans {
+        return Err(ApiError::bad_field(
+            "rest",
+            format!(
+                "rest gives {} face(s) for {scans} scan(s): give one per scan, in their order (e.g. -z,+z)",
+                faces.len()
+            ),
+        ));
+    }
+    Ok(faces)
 }
 
 /// Checks an upload as `warpfit fit` would read it, and stores it: files renamed into
@@ -263,6 +294,10 @@ fn accept(store: &Store, up: Upload) -> Result<NewJob, ApiError> {
             "field 'scan' is missing (a PLY, E57 or XYZ file)",
         ));
     }
+    let rest = match &up.rest {
+        Some(t) => parse_rest(t, up.scans.len())?,
+        None => Vec::new(),
+    };
     let mut points = Vec::new();
     for f in &up.scans {
         let n = crate::io::read_scan(f.tmp.path())
@@ -316,6 +351,7 @@ fn accept(store: &Store, up: Upload) -> Result<NewJob, ApiError> {
             effects,
             factors,
             scans,
+            rest,
         };
         store.index().insert_job(&job)?;
         Ok(job)

@@ -13,7 +13,8 @@ use postgres::{Client, NoTls};
 
 use super::index::Index;
 use super::records::{
-    Claim, Counts, Deleted, JobRecord, ListFilter, Listed, NewFit, NewJob, Page, RawJob,
+    rest_column, Claim, Counts, Deleted, JobRecord, ListFilter, Listed, NewFit, NewJob, Page,
+    RawJob,
 };
 use super::time::now_unix;
 use super::StoreError;
@@ -33,8 +34,10 @@ CREATE TABLE IF NOT EXISTS jobs (
     error TEXT,
     owner TEXT,
     lease_until BIGINT,
-    attempts INTEGER NOT NULL DEFAULT 0
+    attempts INTEGER NOT NULL DEFAULT 0,
+    rest TEXT
 );
+ALTER TABLE jobs ADD COLUMN IF NOT EXISTS rest TEXT;
 CREATE TABLE IF NOT EXISTS scans (
     job_id TEXT NOT NULL REFERENCES jobs(id),
     view INTEGER NOT NULL,
@@ -71,7 +74,7 @@ const NOW_MS: &str = "(extract(epoch from clock_timestamp()) * 1000)::bigint";
 const JOB_SELECT: &str = "SELECT j.id, j.status, j.part, j.cad_name, j.cad_file, j.effects, j.created, j.started, j.finished, j.error, j.attempts::bigint, j.owner,
  (SELECT coalesce(json_agg(json_build_array(s.file, s.name, s.points, s.bytes) ORDER BY s.view), '[]'::json)::text FROM scans s WHERE s.job_id = j.id),
  (SELECT coalesce(json_agg(json_build_array(f.name, f.value) ORDER BY f.position), '[]'::json)::text FROM factors f WHERE f.job_id = j.id),
- fi.file, fi.plots, fi.summary, count(*) OVER ()
+ fi.file, fi.plots, fi.summary, count(*) OVER (), j.rest
  FROM jobs j LEFT JOIN fits fi ON fi.job_id = j.id";
 
 const BUMP_GENERATION: &str = "INSERT INTO meta (key, value) VALUES ('generation', 1) ON CONFLICT (key) DO UPDATE SET value = meta.value + 1";
@@ -96,6 +99,7 @@ fn raw_job(r: &postgres::Row) -> Result<(RawJob, i64), postgres::Error> {
             fit_file: r.try_get(14)?,
             plots: r.try_get(15)?,
             summary: r.try_get(16)?,
+            rest: r.try_get(18)?,
         },
         r.try_get(17)?,
     ))
@@ -198,8 +202,8 @@ impl Index for PgIndex {
         let mut c = self.client()?;
         let mut tx = c.transaction().map_err(|e| self.db_err(e))?;
         tx.execute(
-            "INSERT INTO jobs (id, status, part, cad_name, cad_file, effects, created, attempts) VALUES ($1, 'queued', $2, $3, $4, $5, $6, 0)",
-            &[&job.id, &job.part, &job.cad_name, &job.cad_file, &job.effects.join(","), &now_unix()],
+            "INSERT INTO jobs (id, status, part, cad_name, cad_file, effects, created, attempts, rest) VALUES ($1, 'queued', $2, $3, $4, $5, $6, 0, $7)",
+            &[&job.id, &job.part, &job.cad_name, &job.cad_file, &job.effects.join(","), &now_unix(), &rest_column(&job.rest)],
         )
         .map_err(|e| self.db_err(e))?;
         for (i, s) in job.scans.iter().enumerate() {

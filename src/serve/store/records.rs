@@ -71,6 +71,8 @@ pub struct JobRecord {
     pub effects: Vec<String>,
     pub factors: IndexMap<String, serde_json::Value>,
     pub scans: Vec<ScanRecord>,
+    /// The face of the CAD each scan lay on (`rest`, one per scan), if given.
+    pub rest: Vec<String>,
     pub created: i64,
     pub started: Option<i64>,
     pub finished: Option<i64>,
@@ -96,6 +98,8 @@ pub struct NewJob {
     pub effects: Vec<String>,
     pub factors: IndexMap<String, serde_json::Value>,
     pub scans: Vec<ScanRecord>,
+    /// The face of the CAD each scan lay on (`rest`, one per scan; empty: not given).
+    pub rest: Vec<String>,
 }
 
 /// A finished fit (its files already in place).
@@ -182,6 +186,11 @@ pub enum Deleted {
     NotFound,
 }
 
+/// The `rest` column of a job: the faces comma-separated, NULL when none were given.
+pub fn rest_column(rest: &[String]) -> Option<String> {
+    (!rest.is_empty()).then(|| rest.join(","))
+}
+
 /// A job row as the single list query returns it: the job's columns, its scans and factors
 /// as JSON arrays, its fit columns.
 pub struct RawJob {
@@ -204,6 +213,8 @@ pub struct RawJob {
     pub fit_file: Option<String>,
     pub plots: Option<String>,
     pub summary: Option<String>,
+    /// The `rest` faces, comma-separated (NULL: not given).
+    pub rest: Option<String>,
 }
 
 impl RawJob {
@@ -252,6 +263,13 @@ impl RawJob {
                 .collect(),
             factors,
             scans,
+            rest: self
+                .rest
+                .unwrap_or_default()
+                .split(',')
+                .filter(|s| !s.is_empty())
+                .map(str::to_string)
+                .collect(),
             created: self.created,
             started: self.started,
             finished: self.finished,

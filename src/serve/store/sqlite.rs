@@ -11,7 +11,8 @@ use rusqlite::{params, Connection, OptionalExtension};
 
 use super::index::Index;
 use super::records::{
-    Claim, Counts, Deleted, JobRecord, ListFilter, Listed, NewFit, NewJob, Page, RawJob,
+    rest_column, Claim, Counts, Deleted, JobRecord, ListFilter, Listed, NewFit, NewJob, Page,
+    RawJob,
 };
 use super::time::{now_ms, now_unix};
 use super::StoreError;
@@ -58,10 +59,11 @@ CREATE INDEX IF NOT EXISTS factors_name ON factors(name, value);
 ";
 
 /// Columns added after the first release (a store made then gains them on open).
-const ADDED_COLUMNS: [(&str, &str); 3] = [
+const ADDED_COLUMNS: [(&str, &str); 4] = [
     ("owner", "TEXT"),
     ("lease_until", "INTEGER"),
     ("attempts", "INTEGER NOT NULL DEFAULT 0"),
+    ("rest", "TEXT"),
 ];
 
 /// The job columns, the views and factors as JSON arrays, the fit, and the count of all rows
@@ -69,7 +71,7 @@ const ADDED_COLUMNS: [(&str, &str); 3] = [
 const JOB_SELECT: &str = "SELECT j.id, j.status, j.part, j.cad_name, j.cad_file, j.effects, j.created, j.started, j.finished, j.error, j.attempts, j.owner,
  (SELECT json_group_array(json_array(s.file, s.name, s.points, s.bytes) ORDER BY s.view) FROM scans s WHERE s.job_id = j.id),
  (SELECT json_group_array(json_array(f.name, f.value) ORDER BY f.position) FROM factors f WHERE f.job_id = j.id),
- fi.file, fi.plots, fi.summary, count(*) OVER ()
+ fi.file, fi.plots, fi.summary, count(*) OVER (), j.rest
  FROM jobs j LEFT JOIN fits fi ON fi.job_id = j.id";
 
 fn raw_job(r: &rusqlite::Row<'_>) -> rusqlite::Result<(RawJob, i64)> {
@@ -92,6 +94,7 @@ fn raw_job(r: &rusqlite::Row<'_>) -> rusqlite::Result<(RawJob, i64)> {
             fit_file: r.get(14)?,
             plots: r.get(15)?,
             summary: r.get(16)?,
+            rest: r.get(18)?,
         },
         r.get(17)?,
     ))
@@ -195,8 +198,8 @@ impl Index for SqliteIndex {
         let mut conn = self.lock();
         let tx = conn.transaction().map_err(|e| self.db_err(e))?;
         tx.execute(
-            "INSERT INTO jobs (id, status, part, cad_name, cad_file, effects, created, attempts) VALUES (?1, 'queued', ?2, ?3, ?4, ?5, ?6, 0)",
-            params![job.id, job.part, job.cad_name, job.cad_file, job.effects.join(","), now_unix()],
+            "INSERT INTO jobs (id, status, part, cad_name, cad_file, effects, created, attempts, rest) VALUES (?1, 'queued', ?2, ?3, ?4, ?5, ?6, 0, ?7)",
+            params![job.id, job.part, job.cad_name, job.cad_file, job.effects.join(","), now_unix(), rest_column(&job.rest)],
         )
         .map_err(|e| self.db_err(e))?;
         for (i, s) in job.scans.iter().enumerate() {
