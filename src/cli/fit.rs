@@ -199,6 +199,14 @@ fn write_plots(
         written.extend(warpfit::plot::fit::write_fit_plots(
             &b.fit, &b.mesh, &dir, &name,
         )?);
+        // a tie the hint left: what each of its poses would have given
+        if let Some(tie) = b.fit.tie.as_ref().filter(|t| !t.harmless) {
+            let path = dir.join(format!("{name}.tie.png"));
+            let scans: Vec<&str> = b.fit.views.iter().map(|v| v.name.as_str()).collect();
+            let title = format!("{}: the poses of the tie, chosen first", scans.join(", "));
+            warpfit::plot::tie::write_tie_plot(tie, &title, &path)?;
+            written.push(path);
+        }
     }
     let sizes: Vec<BodySize> = job
         .bodies

@@ -8,6 +8,7 @@ pub mod lack_of_fit;
 pub mod regions;
 pub mod regression;
 pub mod scene;
+pub mod tie;
 
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
