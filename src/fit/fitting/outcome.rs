@@ -262,6 +262,7 @@ mod tests {
                 count: 3,
                 reason: "test".into(),
             }],
+            table_normal: None,
         };
         let views = vec![view("a.ply", 100), view("b.ply", 100)];
         let stat = |n: usize, sum_sq: f64| ViewStat {

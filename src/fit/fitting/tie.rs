@@ -72,7 +72,7 @@ impl Face {
     pub fn normal(self) -> Vector3 {
         let k = self as usize;
         let mut n = Vector3::zeros();
-        n[k / 2] = if k % 2 == 0 { -1.0 } else { 1.0 };
+        n[k / 2] = if k.is_multiple_of(2) { -1.0 } else { 1.0 };
         n
     }
 

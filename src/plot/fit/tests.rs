@@ -85,6 +85,7 @@ fn synthetic_fit(inst: EffectInstance, per_face: [usize; 6], seed: u64) -> Fit {
         n_inliers: n,
         samples,
         check: Default::default(),
+        tie: None,
     }
 }
 
