@@ -259,9 +259,17 @@ pub(super) fn choose(
     let ups: Vec<Vector3> = views.iter().map(ConditionedView::up).collect();
     let outcomes: Vec<TrialOutcome> = trials.iter().map(|t| t.outcome.clone()).collect();
     let names: Vec<String> = views.iter().map(|v| v.name.clone()).collect();
+    let poses: Vec<Vec<Isometry3>> = combos
+        .iter()
+        .map(|c| {
+            c.iter()
+                .enumerate()
+                .map(|(v, i)| candidates[v][*i].scan_to_cad)
+                .collect()
+        })
+        .collect();
     let input = tie::TieInput {
-        candidates,
-        combos: &combos,
+        poses: &poses,
         ups: &ups,
         rest,
         effects: &start.effects,

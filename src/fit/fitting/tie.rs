@@ -28,7 +28,6 @@
 use indexmap::IndexMap;
 use serde::Serialize;
 
-use super::coarse::Candidate;
 use super::FitError;
 use crate::fit::registration::candidates::box_symmetries;
 use crate::fit::registration::verify::pose_distance;
@@ -182,8 +181,8 @@ impl PoseTie {
 
 /// What [`resolve`] needs besides the trials.
 pub struct TieInput<'a> {
-    pub candidates: &'a [Vec<Candidate>],
-    pub combos: &'a [Vec<usize>],
+    /// Per combination, the pose (scan → CAD) of each view.
+    pub poses: &'a [Vec<Isometry3>],
     /// Per view: the scan frame's up (the table's normal, or the scanner's +Z).
     pub ups: &'a [Vector3],
     pub rest: &'a [Option<Face>],
@@ -425,20 +424,13 @@ fn record(
     names: &[Vec<String>],
     signs: &[String],
 ) -> Vec<TiedPose> {
-    let poses = |i: usize| -> Vec<Isometry3> {
-        input.combos[i]
-            .iter()
-            .enumerate()
-            .map(|(v, k)| input.candidates[v][*k].scan_to_cad)
-            .collect()
-    };
-    let from = poses(chosen);
+    let from = &input.poses[chosen];
     let mut order: Vec<usize> = vec![chosen];
     order.extend(tied.iter().copied().filter(|&i| i != chosen));
     order
         .into_iter()
         .map(|i| {
-            let to = poses(i);
+            let to = &input.poses[i];
             let outcome = if i == chosen {
                 "chosen".to_string()
             } else if !kept.contains(&i) {
@@ -463,7 +455,7 @@ fn record(
             TiedPose {
                 symmetry: from
                     .iter()
-                    .zip(&to)
+                    .zip(to)
                     .map(|(a, b)| describe_symmetry(a, b, input.bbox))
                     .collect(),
                 down: to
