@@ -122,7 +122,7 @@ fn post_form(s: &Shared, headers: &HeaderMap) -> String {
     format!(
         "<h2>Post a scan</h2>\n<form method=\"post\" action=\"/fits\" enctype=\"multipart/form-data\" id=\"post\">\
 CAD (STL) <input type=\"file\" name=\"cad\"> or reference part <select name=\"part\"><option value=\"\"></option>{}</select><br>\
-scan <input type=\"file\" name=\"scan\"> effects <input name=\"effects\" value=\"curling\"> factors <input name=\"factors\" placeholder=\"material=PolyPor,binder_entry_pct=15,orientation_deg=0,scale=1\" size=\"50\"> <button>fit</button></form>\n<p>API: <code>curl -F part=tensile-bar -F scan=@SCAN.ply -F effects=curling http://HOST/api/fits</code>, then <code>GET /api/fits/ID</code>.</p>\n",
+scan <input type=\"file\" name=\"scan\"> effects <input name=\"effects\" value=\"curling\"> factors <input name=\"factors\" placeholder=\"material=PolyPor,binder_entry_pct=15,orientation_deg=0,scale=1\" size=\"50\"> face on the table <input name=\"rest\" placeholder=\"-z\" size=\"6\" title=\"the CAD face each scan lay on (-x, +x, -y, +y, -z, +z), where a symmetric part ties\"> <button>fit</button></form>\n<p>API: <code>curl -F part=tensile-bar -F scan=@SCAN.ply -F effects=curling http://HOST/api/fits</code>, then <code>GET /api/fits/ID</code>.</p>\n",
         crate::model::parts::PART_NAMES
             .iter()
             .map(|p| format!("<option>{p}</option>"))
