@@ -495,4 +495,38 @@ mod tests {
             }]]
         );
     }
+
+    /// `--rest`: of a pose and its box symmetries, the distinct ones that put the face down,
+    /// brute-forced against every face: four for a cube (the turns about the table's normal),
+    /// each with that face down and the others not; a flat bar cannot lie on its end, and the
+    /// error names the faces it can lie on.
+    #[test]
+    fn rest_keeps_the_symmetric_poses_that_put_the_face_down() {
+        let pose = Isometry3::new(
+            Vector3::new(-80.0, 20.0, 3.0),
+            Vector3::new(0.02, -0.01, 0.7),
+        );
+        let window = [Candidate {
+            scan_to_cad: pose,
+            upside_down: false,
+        }];
+        let up = Vector3::z();
+        let cube = Cuboid::new([0.0; 3], [50.0; 3]).unwrap();
+        for face in Face::ALL {
+            let kept = on_face(&window, face, &up, &cube).unwrap();
+            assert_eq!(kept.len(), 4, "{face}");
+            for (i, k) in kept.iter().enumerate() {
+                assert_eq!(tie::down_face(&k.scan_to_cad, &up), Some(face));
+                for other in &kept[i + 1..] {
+                    assert!(pose_distance(&k.scan_to_cad, &other.scan_to_cad, &cube) > 1.0);
+                }
+            }
+        }
+        let bar = Cuboid::new([0.0; 3], [95.0, 20.0, 8.0]).unwrap();
+        assert_eq!(on_face(&window, Face::ZPos, &up, &bar).unwrap().len(), 2);
+        assert_eq!(
+            on_face(&window, Face::XPos, &up, &bar).unwrap_err(),
+            "-z or +z"
+        );
+    }
 }

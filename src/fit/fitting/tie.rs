@@ -666,4 +666,126 @@ mod tests {
         );
         assert_eq!(differences(&names, &a, &d), vec!["e.b"]);
     }
+
+    /// Four combinations of a bar's poses on a flat table (up +Z): the identity, a half turn
+    /// about Z (the same curl), and two turned over (the curl's sign turned).
+    fn bar_input<'a>(
+        poses: &'a [Vec<Isometry3>],
+        effects: &'a [EffectInstance],
+        (rest, ups): (&'a [Option<Face>], &'a [Vector3]),
+        bbox: &'a Cuboid,
+        order: &'a [(f64, f64)],
+    ) -> TieInput<'a> {
+        TieInput {
+            poses,
+            ups,
+            rest,
+            effects,
+            bbox,
+            order,
+        }
+    }
+
+    fn curl(v: &[(f64, f64)], unseen: &[usize]) -> Vec<Param> {
+        v.iter()
+            .enumerate()
+            .map(|(m, (x, s))| {
+                if unseen.contains(&m) {
+                    Param::Unseen
+                } else {
+                    Param::Fitted(*x, Some(*s))
+                }
+            })
+            .collect()
+    }
+
+    /// The rules on planted trials: the sign of curling rules the turned-over poses out, the
+    /// half turn left changes nothing (harmless, the upright one chosen); poses that give
+    /// different curls stop the fit without a hint (one line naming the tie and --rest) and
+    /// go on with one (the record says what differs); a cost beyond the window is no tie.
+    #[test]
+    fn ties_are_broken_by_sign_then_judged_by_what_they_change() {
+        use std::f64::consts::PI;
+        let bbox = Cuboid::new([0.0; 3], [95.0, 20.0, 8.0]).unwrap();
+        let effects = vec![EffectInstance::new(
+            crate::model::effects::effect_by_name("curling").unwrap(),
+            bbox,
+            vec![25.0, 0.3, 0.2],
+        )
+        .unwrap()];
+        let c = bbox.center().coords;
+        let about = |axis: Vector3, angle: f64| {
+            let r = nalgebra::UnitQuaternion::from_scaled_axis(axis * angle);
+            Isometry3::from_parts((c - r * c).into(), r)
+        };
+        let poses = vec![
+            vec![Isometry3::identity()],
+            vec![about(Vector3::z(), PI)],
+            vec![about(Vector3::x(), PI)],
+            vec![about(Vector3::y(), PI)],
+        ];
+        let order = [(0.0, 0.0), (0.0, PI), (-4.0, PI), (-4.0, PI)];
+        let up = curl(&[(25.0, 0.3), (0.0, 0.0), (0.24, 0.001)], &[1]);
+        let down = curl(&[(25.0, 0.3), (-0.24, 0.001), (0.0, 0.0)], &[2]);
+        let trial = |cost: f64, sign: f64, p: &Vec<Param>| TrialOutcome {
+            cost,
+            signs: vec![sign],
+            params: vec![p.clone()],
+        };
+        let names = vec!["bar.ply".to_string()];
+        let none = [None];
+        let ups = [Vector3::z()];
+        let input = bar_input(&poses, &effects, (&none, &ups), &bbox, &order);
+        let trials = vec![
+            trial(1.0, 1.0, &up),
+            trial(1.0 + 1e-12, 1.0, &up),
+            trial(1.0, -1.0, &down),
+            trial(1.0, -1.0, &down),
+        ];
+        let (k, tie) = resolve(&trials, &input, &names).unwrap();
+        let tie = tie.unwrap();
+        assert_eq!((k, tie.poses, tie.harmless), (0, 4, true));
+        assert!(
+            tie.broken_by[0].contains("the sign of curling (EFFECTS.md §1"),
+            "{tie:?}"
+        );
+        let outcomes: Vec<&str> = tie.candidates.iter().map(|c| c.outcome.as_str()).collect();
+        assert_eq!(outcomes[..2], ["chosen", "equal"]);
+        assert!(outcomes[2].starts_with("ruled out by the sign of curling"));
+        assert_eq!(tie.candidates[1].symmetry, vec!["a half turn about Z"]);
+        assert_eq!(tie.candidates[2].down, vec![Some("+z".to_string())]);
+        // no sign to go by (both within their errors): the curls differ, and no hint
+        let trials = vec![trial(1.0, 0.0, &up), trial(1.0, 0.0, &down)];
+        let two = &poses[..2];
+        let input = bar_input(two, &effects, (&none, &ups), &bbox, &order[..2]);
+        match resolve(&trials, &input, &names) {
+            Err(FitError::PoseTie(line)) => {
+                assert!(!line.contains('\n'));
+                for want in [
+                    "bar.ply: 2 poses",
+                    "curling h1, h2",
+                    "--rest FACE",
+                    "half turn about Z",
+                ] {
+                    assert!(line.contains(want), "{want}: {line}");
+                }
+            }
+            other => panic!("{other:?}"),
+        }
+        // with a hint the fit goes on, and the record says what the tie still changes
+        let rest = [Some(Face::ZNeg)];
+        let input = bar_input(two, &effects, (&rest, &ups), &bbox, &order[..2]);
+        let (k, tie) = resolve(&trials, &input, &names).unwrap();
+        let tie = tie.unwrap();
+        assert_eq!((k, tie.harmless), (0, false));
+        assert_eq!(tie.differs, vec!["curling.h1", "curling.h2"]);
+        assert_eq!(tie.broken_by[0], "--rest -z");
+        // a cost beyond the window: no tie, the cheaper one
+        let trials = vec![
+            trial(1.0, 0.0, &up),
+            trial(1.0 - 2.0 * TIE_WINDOW, 0.0, &down),
+        ];
+        let input = bar_input(two, &effects, (&none, &ups), &bbox, &order[..2]);
+        assert_eq!(resolve(&trials, &input, &names).unwrap(), (1, None));
+    }
 }
