@@ -260,7 +260,8 @@ fn the_cube_on_its_end_fits_with_rest_x_and_names_what_the_turn_changes() {
 /// like any cube: without a hint the fit stops; `--rest -z` fits it (tests/fit_samples.rs
 /// checks the numbers). Bad `--rest` is refused in one line: an unknown face, a face count
 /// that is not one per `--scan`, and a face the part cannot lie on in this scan (the bar
-/// lies flat; its poses put −z or +z down, never +x).
+/// lies flat; its poses put −z or +z down, never +x), and a face the scan saw (the bar
+/// scanned all round did not lie on its down skin).
 #[test]
 fn the_sample_cube_needs_rest_and_bad_rest_is_refused() {
     let dir = tempfile::tempdir().unwrap();
@@ -310,6 +311,14 @@ fn the_sample_cube_needs_rest_and_bad_rest_is_refused() {
         ),
         "{err}"
     );
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    assert!(!out.exists());
+    // the bar seen all round: its down skin was scanned, so it did not lie on it
+    let all = scans().join("bar-curl.ply");
+    let o = fit_cli("bar-curl", &all, "curling", &out, &["--rest", "-z"]);
+    let err = stderr(&o);
+    assert!(!o.status.success());
+    assert!(err.contains("--rest -z: the scan saw that face"), "{err}");
     assert_eq!(err.trim().lines().count(), 1, "{err}");
     assert!(!out.exists());
 }

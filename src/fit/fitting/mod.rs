@@ -113,6 +113,13 @@ pub enum FitError {
     /// different parameters, and no hint breaks the tie (the one line of [`tie`]).
     #[error("{0}")]
     PoseTie(String),
+    #[error("{view}: --rest {face}: the scan saw that face ({seen} of its {inliers} points on the part), so it did not lie on the table: leave --rest out for this view, or give --init")]
+    RestSeen {
+        view: String,
+        face: String,
+        seen: usize,
+        inliers: usize,
+    },
     #[error("{view}: --rest {face}: no pose that explains the scan puts the CAD's {face} face on the table (the poses found put {found} there)")]
     RestNotFound {
         view: String,
@@ -255,6 +262,7 @@ pub fn fit_effects(
         let mut fit = assemble(&eng, &views, &specs, settled, reasons, &last, &rigid_poses)?;
         fit.check = check;
         fit.tie = chosen.tie;
+        tie::check_rest_unseen(&fit.views, &opts.rest)?;
         return Ok(fit);
     }
     // 7. the freeform nets, then 5., 8. and 9. with them in place
@@ -294,6 +302,7 @@ pub fn fit_effects(
     fit.check.freeform = nets.nets.into_iter().next();
     fit.check.effects_alone = effects_alone;
     fit.tie = chosen.tie;
+    tie::check_rest_unseen(&fit.views, &opts.rest)?;
     Ok(fit)
 }
 

@@ -192,6 +192,32 @@ pub struct TieInput<'a> {
     pub order: &'a [(f64, f64)],
 }
 
+/// A face on the table is not seen: more than this share of a view's inliers on its `--rest`
+/// face (and more than [`REST_SEEN_MIN`] points) say the hint is wrong.
+pub const REST_SEEN_SHARE: f64 = 0.02;
+pub const REST_SEEN_MIN: usize = 100;
+
+/// [`FitError::RestSeen`] when a view saw the face its `--rest` put on the table (a hint
+/// that does not fit the scan: a handheld scan, or the wrong face).
+pub fn check_rest_unseen(
+    views: &[super::outcome::ViewFit],
+    rest: &[Option<Face>],
+) -> Result<(), FitError> {
+    for (v, face) in views.iter().zip(rest) {
+        let Some(face) = face else { continue };
+        let seen = v.face_coverage[*face as usize];
+        if seen > REST_SEEN_MIN && seen as f64 > REST_SEEN_SHARE * v.n_inliers as f64 {
+            return Err(FitError::RestSeen {
+                view: v.name.clone(),
+                face: face.name().to_string(),
+                seen,
+                inliers: v.n_inliers,
+            });
+        }
+    }
+    Ok(())
+}
+
 /// The CAD face view `v` puts down at `pose` (scan → CAD), by the scan's up `up`.
 pub fn down_face(pose: &Isometry3, up: &Vector3) -> Option<Face> {
     Face::facing(&(pose.rotation * (-up)))
@@ -787,5 +813,29 @@ mod tests {
         ];
         let input = bar_input(two, &effects, (&none, &ups), &bbox, &order[..2]);
         assert_eq!(resolve(&trials, &input, &names).unwrap(), (1, None));
+    }
+
+    /// A `--rest` face with more than 2 % of a view's inliers (and over 100 points) was seen:
+    /// the hint is refused; at or under either bound, or without a hint, it passes.
+    #[test]
+    fn a_rest_face_the_scan_saw_is_refused() {
+        let view = |on_down_skin: usize| super::super::outcome::ViewFit {
+            name: "v.ply".into(),
+            scan_to_cad: Isometry3::identity(),
+            upside_down: false,
+            n_points: 10_000,
+            n_inliers: 10_000,
+            rms: 0.01,
+            face_coverage: [2000, 2000, 2000, 2000 - on_down_skin, on_down_skin, 2000],
+            left_out: vec![],
+        };
+        let rest = [Some(Face::ZNeg)];
+        assert!(check_rest_unseen(&[view(0)], &rest).is_ok());
+        assert!(check_rest_unseen(&[view(200)], &rest).is_ok());
+        assert!(check_rest_unseen(&[view(201)], &[None]).is_ok());
+        let e = check_rest_unseen(&[view(201)], &rest)
+            .unwrap_err()
+            .to_string();
+        assert_eq!(e, "v.ply: --rest -z: the scan saw that face (201 of its 10000 points on the part), so it did not lie on the table: leave --rest out for this view, or give --init");
     }
 }
