@@ -262,7 +262,7 @@ pub fn fit_effects(
         let mut fit = assemble(&eng, &views, &specs, settled, reasons, &last, &rigid_poses)?;
         fit.check = check;
         fit.tie = chosen.tie;
-        tie::check_rest_unseen(&fit.views, &opts.rest)?;
+        check_rest(&fit, &opts.rest)?;
         return Ok(fit);
     }
     // 7. the freeform nets, then 5., 8. and 9. with them in place
@@ -302,8 +302,18 @@ pub fn fit_effects(
     fit.check.freeform = nets.nets.into_iter().next();
     fit.check.effects_alone = effects_alone;
     fit.tie = chosen.tie;
-    tie::check_rest_unseen(&fit.views, &opts.rest)?;
+    check_rest(&fit, &opts.rest)?;
     Ok(fit)
+}
+
+/// A `--rest` face the fitted views saw is refused ([`tie::check_rest_unseen`]).
+fn check_rest(fit: &Fit, rest: &[Option<Face>]) -> Result<(), FitError> {
+    let seen: Vec<tie::ViewCoverage> = fit
+        .views
+        .iter()
+        .map(|v| (v.name.as_str(), v.face_coverage, v.n_inliers))
+        .collect();
+    tie::check_rest_unseen(&seen, rest)
 }
 
 /// Stages 6 and 7: the uncertainty and the [`Fit`] at the engine's settled state.

@@ -197,21 +197,22 @@ pub struct TieInput<'a> {
 pub const REST_SEEN_SHARE: f64 = 0.02;
 pub const REST_SEEN_MIN: usize = 100;
 
+/// What [`check_rest_unseen`] reads of a fitted view: its name, its inliers per face of the
+/// CAD (−X, +X, −Y, +Y, −Z, +Z) and its inliers.
+pub type ViewCoverage<'a> = (&'a str, [usize; 6], usize);
+
 /// [`FitError::RestSeen`] when a view saw the face its `--rest` put on the table (a hint
 /// that does not fit the scan: a handheld scan, or the wrong face).
-pub fn check_rest_unseen(
-    views: &[super::outcome::ViewFit],
-    rest: &[Option<Face>],
-) -> Result<(), FitError> {
-    for (v, face) in views.iter().zip(rest) {
+pub fn check_rest_unseen(views: &[ViewCoverage], rest: &[Option<Face>]) -> Result<(), FitError> {
+    for ((name, faces, inliers), face) in views.iter().zip(rest) {
         let Some(face) = face else { continue };
-        let seen = v.face_coverage[*face as usize];
-        if seen > REST_SEEN_MIN && seen as f64 > REST_SEEN_SHARE * v.n_inliers as f64 {
+        let seen = faces[*face as usize];
+        if seen > REST_SEEN_MIN && seen as f64 > REST_SEEN_SHARE * *inliers as f64 {
             return Err(FitError::RestSeen {
-                view: v.name.clone(),
+                view: name.to_string(),
                 face: face.name().to_string(),
                 seen,
-                inliers: v.n_inliers,
+                inliers: *inliers,
             });
         }
     }
@@ -819,15 +820,9 @@ mod tests {
     /// the hint is refused; at or under either bound, or without a hint, it passes.
     #[test]
     fn a_rest_face_the_scan_saw_is_refused() {
-        let view = |on_down_skin: usize| super::super::outcome::ViewFit {
-            name: "v.ply".into(),
-            scan_to_cad: Isometry3::identity(),
-            upside_down: false,
-            n_points: 10_000,
-            n_inliers: 10_000,
-            rms: 0.01,
-            face_coverage: [2000, 2000, 2000, 2000 - on_down_skin, on_down_skin, 2000],
-            left_out: vec![],
+        let view = |on_down_skin: usize| {
+            let faces = [2000, 2000, 2000, 2000 - on_down_skin, on_down_skin, 2000];
+            ("v.ply", faces, 10_000)
         };
         let rest = [Some(Face::ZNeg)];
         assert!(check_rest_unseen(&[view(0)], &rest).is_ok());
