@@ -48,7 +48,7 @@ fn deviation(printed: &TriMesh, nominal: &MeshDistance) -> (f64, f64) {
     (rms, d.iter().copied().fold(0.0, f64::max))
 }
 
-/// What the README's closed-loop table states for a case: the uncompensated RMS and max
+/// What GUIDE.md's closed-loop table states for a case: the uncompensated RMS and max
 /// (mm, to ±0.0005: they depend on the truth alone) and the compensated RMS and max with the
 /// tolerance each is asserted to (a change of that size is a real one).
 struct Stated {
@@ -119,7 +119,7 @@ fn round_trip(case: &str, scan_args: &[&str], effects: &str, readme: Stated) {
             && near(max0, (readme.max0, 5e-4))
             && near(rms1, readme.rms1)
             && near(max1, readme.max1),
-        "{msg}: the README's table says {} / {} → {} / {} mm",
+        "{msg}: GUIDE.md's table says {} / {} → {} / {} mm",
         readme.rms0,
         readme.max0,
         readme.rms1.0,

@@ -134,10 +134,10 @@ fn the_simulated_print_of_every_sample_case_comes_out_nominal() {
                 100.0 * r_max
             );
             assert!(r_rms <= rms_limit, "{case} {method}: RMS ratio {r_rms}");
-            // the README: "every sample case prints at 1–4 % of the uncompensated RMS"
+            // GUIDE.md: "every sample case prints at 1–4 % of the uncompensated RMS"
             assert!(
                 (0.009..=0.04).contains(&r_rms),
-                "{case} {method}: RMS ratio {r_rms}, the README says 1–4 %"
+                "{case} {method}: RMS ratio {r_rms}, GUIDE.md says 1–4 %"
             );
             assert!(r_max <= max_limit, "{case} {method}: max ratio {r_max}");
             assert!(

@@ -322,7 +322,7 @@ fn a_fresh_top_only_scan_at_scanner_density_fits_with_h1_and_sz_null() {
         r.status.code(),
         String::from_utf8_lossy(&r.stderr)
     );
-    // the registration's z rests on sz = mean(sx, sy) from the top (README): 0.007 mm here
+    // the registration's z rests on sz = mean(sx, sy) from the top (GUIDE.md, Results): 0.007 mm here
     let (fitted, truth) = bar_fit_against_truth(&out, &truth_out);
     for (e, p, tol) in [
         (0, "d", 0.3),

@@ -12,14 +12,14 @@ fn scans() -> std::path::PathBuf {
     std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scans")
 }
 
-/// A figure the README's table of sample results states: a fitted parameter
+/// A figure GUIDE.md's table of sample results states: a fitted parameter
 /// (`effect.param`, in the fit's frame) or `corner` (the largest corner error of the first
 /// view, mm), and how far the fit may come out from it (about one standard error: a shift
 /// that large is a real change, and the table would then be stale).
 type Figure = (&'static str, f64, f64);
 
 /// Fits a sample case and checks parameters and registrations against the truth, and the
-/// README's figures for it.
+/// figures GUIDE.md gives for it.
 fn check_case(case: &str, readme: &[Figure]) {
     let dir = scans();
     let truth_path = dir.join(format!("{case}.truth.json"));
@@ -102,7 +102,7 @@ fn check_case(case: &str, readme: &[Figure]) {
         let ok = (got - stated).abs() <= tol;
         reg_ok &= ok;
         reg.push_str(&format!(
-            "README: {what} {stated} ± {tol}: fitted {got}{}\n",
+            "GUIDE.md: {what} {stated} ± {tol}: fitted {got}{}\n",
             if ok { "" } else { "   <-- FAIL" }
         ));
     }

@@ -97,7 +97,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         outln!("note: {note}");
     }
     outln!(
-        "wrote {}{} (edit it: the rules are in the README, 'Regions')",
+        "wrote {}{} (edit it: the rules are in GUIDE.md, 'The regions file')",
         output.display(),
         if args.no_plot {
             String::new()

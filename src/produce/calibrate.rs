@@ -311,7 +311,7 @@ mod tests {
         let se_g = ((r[0] * r[0] + r[1] * r[1]) / 1.0 / 0.125f64).sqrt();
         assert!((c.factors["curling"].gain_std_error.unwrap() - se_g).abs() < 1e-12);
         assert!((c.factors["curling"].std_error.unwrap() - se_g / (g * g)).abs() < 1e-12);
-        // the README's figures, to the digits it gives them: "curling 2.174 ± 0.095, blocked
+        // GUIDE.md's figures, to the digits it gives them: "curling 2.174 ± 0.095, blocked
         // shrinkage 0.696 ± 0.006, trapezoid 1.111"
         for (e, factor, se) in [
             ("curling", 2.174, Some(0.095)),
@@ -323,7 +323,7 @@ mod tests {
             match (got.std_error, se) {
                 (Some(g), Some(want)) => assert!((g - want).abs() <= 5e-4, "{e}: ± {g}"),
                 (None, None) => {}
-                (g, want) => panic!("{e}: standard error {g:?}, the README says {want:?}"),
+                (g, want) => panic!("{e}: standard error {g:?}, GUIDE.md says {want:?}"),
             }
         }
         assert_eq!(c.factors["trapezoid"].rows, 1);

@@ -247,7 +247,7 @@ fn at(material: &str, b: f64, o: f64, s: f64) -> Setting {
 }
 
 /// How a recipe with all three factors off the study follows the trend, and why the abrupt
-/// loss of curl between 0° and 5° is not followed (README, "What `warpfit recipe`
+/// loss of curl between 0° and 5° is not followed (GUIDE.md, "What `warpfit recipe`
 /// predicts"):
 ///
 /// - the model is a product `A · F_b · F_o · F_s` and so is the trend, with no interaction
@@ -413,6 +413,6 @@ fn off_study_curl_between_0_and_5_degrees_is_the_line_and_a_spline_would_ring() 
         }
     }
     eprintln!("worst at 3°: {:.1} %", 100.0 * worst);
-    // README: "`h1` … up to 11.4 % (PolyDens)"
+    // GUIDE.md: "`h1` … up to 11.4 % (PolyDens)"
     assert!((0.105..=0.125).contains(&worst), "{worst}");
 }

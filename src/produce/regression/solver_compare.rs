@@ -8,7 +8,7 @@
 //!
 //! `cargo test --release --lib regression::solver_compare -- --nocapture`
 //!
-//! The README's "Why the regression keeps its own Levenberg–Marquardt" quotes the figures.
+//! GUIDE.md ("Calibration and regression": its own Levenberg–Marquardt loop) quotes the figures.
 
 use std::time::{Duration, Instant};
 

@@ -114,19 +114,19 @@ fn planted_trends_are_predicted_at_unstudied_settings() {
     );
     assert!(med <= 0.06, "seed {seed}: median relative error {med}");
     if seed == 20_251 {
-        // the README's figures ("a median error of 1.5 % and a 90th percentile of 5.4 %,
+        // GUIDE.md's figures ("a median error of 1.5 % and a 90th percentile of 5.4 %,
         // … cover the truth 98 % of the time") are this seed's
         assert!(
             (0.0135..=0.0165).contains(&med),
-            "seed {seed}: median {med}, the README says 1.5 %"
+            "seed {seed}: median {med}, GUIDE.md says 1.5 %"
         );
         assert!(
             (0.050..=0.058).contains(&p90),
-            "seed {seed}: 90th percentile {p90}, the README says 5.4 %"
+            "seed {seed}: 90th percentile {p90}, GUIDE.md says 5.4 %"
         );
         assert!(
             (0.97..=0.99).contains(&coverage),
-            "seed {seed}: coverage {coverage}, the README says 98 %"
+            "seed {seed}: coverage {coverage}, GUIDE.md says 98 %"
         );
     }
     assert!(p90 <= 0.15, "seed {seed}: 90th percentile {p90}");
