@@ -1,5 +1,14 @@
 //! `warpfit` — the command-line layer. It parses arguments, calls the library and reports;
 //! all logic lives in the `warpfit` library (see `src/lib.rs`).
+//!
+//! Logging: the library never prints; its warnings, notes and diagnostics are `tracing`
+//! events, which the subscriber of [`cli::log`] writes to standard error as plain lines
+//! (`warning: …`, a note as itself, `warpfit serve: …` for the service). By default warnings
+//! and warpfit's info events show; `-v` adds warpfit's debug events (the fit's stage timing,
+//! the registration's and the segmentation's diagnostics, each line led by its target), `-vv`
+//! its trace events, and `-q` keeps errors alone (and, in `fit`, the progress bar and the
+//! summary away). `RUST_LOG`, when set, is the filter instead of the flags, e.g.
+//! `RUST_LOG=warpfit::fit=debug warpfit fit …` or `RUST_LOG=info,warpfit::scan=debug`.
 
 use std::process::ExitCode;
 
@@ -14,6 +23,13 @@ mod cli;
     about = "Fit, explain and compensate the warpage of 3D-printed parts (mm)"
 )]
 struct Cli {
+    /// More on stderr: -v warpfit's debug diagnostics, -vv its trace events (RUST_LOG, when
+    /// set, replaces -v and -q).
+    #[arg(short, long, global = true, action = clap::ArgAction::Count, conflicts_with = "quiet")]
+    verbose: u8,
+    /// Errors alone on stderr: no warnings or notes (fit: no progress bar and no summary).
+    #[arg(short, long, global = true)]
+    quiet: bool,
     #[command(subcommand)]
     command: Command,
 }
@@ -56,12 +72,13 @@ enum Command {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    cli::log::install(cli.verbose, cli.quiet);
     let result = match cli.command {
         Command::Info(a) => cli::info::run(a),
         Command::Effects(a) => cli::effects::run(a),
         Command::Part(a) => cli::part::run(a),
         Command::Simulate(a) => cli::simulate::run(a),
-        Command::Fit(a) => cli::fit::run(a),
+        Command::Fit(a) => cli::fit::run(a, cli.quiet),
         Command::Compensate(a) => cli::compensate::run(a),
         Command::Calibrate(a) => cli::calibrate::run(a),
         Command::Regress(a) => cli::regress::run(a),

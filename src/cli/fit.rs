@@ -60,14 +60,12 @@ pub struct Args {
     /// Keep every point: no search for the table, fixtures and other objects.
     #[arg(long)]
     keep_clutter: bool,
-    /// No summary on the terminal.
-    #[arg(long, short = 'q')]
-    quiet: bool,
 }
 
 fn progress(quiet: bool) -> Bar {
     let bar = ProgressBar::with_draw_target(Some(0), ProgressDrawTarget::stderr());
-    if quiet {
+    // debug lines on stderr would be drawn over
+    if quiet || super::log::debugging() {
         bar.set_draw_target(ProgressDrawTarget::hidden());
     }
     bar.set_style(
@@ -78,7 +76,8 @@ fn progress(quiet: bool) -> Bar {
     Bar(bar)
 }
 
-pub fn run(args: Args) -> anyhow::Result<()> {
+/// `quiet` (the global `-q`): no progress bar and no summary either.
+pub fn run(args: Args, quiet: bool) -> anyhow::Result<()> {
     let cad = args.cad_input.read(&args.cad)?.mesh;
     super::require_closed_cad(&args.cad, &cad, "the effects")?;
     let init = match &args.init {
@@ -120,7 +119,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Some(t) => warpfit::fit::report::parse_factors(t, "--factors")?,
         None => IndexMap::new(),
     };
-    let bar = progress(args.quiet);
+    let bar = progress(quiet);
     let opts = FitOptions {
         segment: (!args.keep_clutter).then(SegmentOptions::default),
         ..FitOptions::default()
@@ -143,7 +142,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if !args.no_plots {
         write_plots(&args, &job, &views, opts.segment.as_ref())?;
     }
-    if !args.quiet {
+    if !quiet {
         out!("{}", job.summary(&args.output));
     }
     Ok(())
@@ -203,10 +202,8 @@ fn write_plots(
             written.push(path);
         }
     }
-    if !args.quiet {
-        for w in written {
-            eprintln!("plot: {}", w.display());
-        }
+    for w in written {
+        tracing::info!(file = %w.display(), "plot: {}", w.display());
     }
     Ok(())
 }

@@ -47,11 +47,11 @@ impl ScanInput {
         })
     }
 
-    /// Reads one scan with these options, printing its warnings on stderr.
+    /// Reads one scan with these options, its warnings logged.
     pub fn read(&self, path: &Path, e57: E57Mode) -> anyhow::Result<ScanRead> {
         let read = warpfit::io::read_scan_with(path, &self.options(e57)?)?;
         for w in &read.warnings {
-            eprintln!("warning: {}: {w}", path.display());
+            tracing::warn!(file = %path.display(), "{}: {w}", path.display());
         }
         Ok(read)
     }
@@ -71,11 +71,11 @@ pub struct CadInput {
 }
 
 impl CadInput {
-    /// Reads an STL mesh in these units, scaled into mm, printing its warnings on stderr.
+    /// Reads an STL mesh in these units, scaled into mm, its warnings logged.
     pub fn read(&self, path: &Path) -> anyhow::Result<MeshRead> {
         let read = warpfit::io::read_mesh_in(path, self.cad_units.unwrap_or_default())?;
         for w in &read.warnings {
-            eprintln!("warning: {}: {w}", path.display());
+            tracing::warn!(file = %path.display(), "{}: {w}", path.display());
         }
         Ok(read)
     }

@@ -10,6 +10,7 @@ pub mod field;
 pub mod fit;
 pub mod info;
 pub mod input;
+pub mod log;
 pub mod part;
 pub mod progress;
 pub mod recipe;

@@ -54,7 +54,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     )?;
     r.fit.write(&args.output)?;
     for w in &r.warnings {
-        eprintln!("warning: {w}");
+        tracing::warn!("{w}");
     }
     outln!(
         "{}: {} effects on {} regions at {}{}",

@@ -39,8 +39,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if let Some(f) = &factors {
         for e in model.effects() {
             if !f.contains_key(&e) {
-                eprintln!(
-                    "warning: the factors file has no factor for {e}: its column stays empty"
+                tracing::warn!(
+                    effect = %e,
+                    "the factors file has no factor for {e}: its column stays empty"
                 );
             }
         }
@@ -56,11 +57,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     )?;
     warpfit::io::write_atomic(&args.output, &table.csv)?;
     for w in table.warnings.iter().take(MAX_WARNINGS) {
-        eprintln!("warning: {w}");
+        tracing::warn!("{w}");
     }
     if table.warnings.len() > MAX_WARNINGS {
-        eprintln!(
-            "warning: … and {} more extrapolated rows",
+        tracing::warn!(
+            "… and {} more extrapolated rows",
             table.warnings.len() - MAX_WARNINGS
         );
     }

@@ -60,16 +60,21 @@ pub fn router(state: Shared) -> Router {
         .with_state(state)
 }
 
-/// One line per request on standard error: `METHOD PATH STATUS TIME`.
+/// One info event per request (`warpfit serve: METHOD PATH STATUS TIME` on the binary's
+/// standard error).
 async fn log_request(req: Request, next: Next) -> Response {
     let start = Instant::now();
     let method = req.method().clone();
     let path = clip_path(req.uri().path());
     let r = next.run(req).await;
-    eprintln!(
-        "warpfit serve: {method} {path} {} {:.1} ms",
-        r.status().as_u16(),
-        start.elapsed().as_secs_f64() * 1e3
+    let status = r.status().as_u16();
+    let ms = start.elapsed().as_secs_f64() * 1e3;
+    tracing::info!(
+        %method,
+        path = %path,
+        status,
+        ms,
+        "{method} {path} {status} {ms:.1} ms"
     );
     r
 }

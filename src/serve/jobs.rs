@@ -157,7 +157,7 @@ impl Jobs {
             match self.inner.store.index().release(&id, &self.inner.owner) {
                 Ok(true) => released.push(id),
                 Ok(false) => {}
-                Err(e) => eprintln!("warpfit serve: job {id}: {}", one_line(&e)),
+                Err(e) => tracing::error!(job = %id, "job {id}: {}", one_line(&e)),
             }
         }
         Stopped { released }
@@ -194,7 +194,7 @@ fn worker(inner: &Inner) {
                 seen = *c;
             }
             Err(e) => {
-                eprintln!("warpfit serve: taking a job: {}", one_line(&e));
+                tracing::error!("taking a job: {}", one_line(&e));
                 std::thread::sleep(inner.config.poll);
             }
         }
@@ -217,7 +217,7 @@ fn renew(inner: &Inner) {
             .index()
             .renew(&inner.owner, inner.config.lease.as_millis() as i64)
         {
-            eprintln!("warpfit serve: renewing the leases: {}", one_line(&e));
+            tracing::error!("renewing the leases: {}", one_line(&e));
         }
     }
 }
@@ -232,7 +232,7 @@ fn run_one(inner: &Inner, claim: &Claim) {
             claim.attempts - 1
         );
         if let Err(e) = store.index().finish_failed(id, Some(owner), &message) {
-            eprintln!("warpfit serve: job {id}: {}", one_line(&e));
+            tracing::error!(job = %id, "job {id}: {}", one_line(&e));
         }
         return;
     }
@@ -264,15 +264,22 @@ fn run_one(inner: &Inner, claim: &Claim) {
         ),
     };
     match recorded {
-        Ok(true) => eprintln!(
-            "warpfit serve: fit {id} {what} in {:.1} s (attempt {})",
-            started.elapsed().as_secs_f64(),
-            claim.attempts
+        Ok(true) => {
+            let seconds = started.elapsed().as_secs_f64();
+            tracing::info!(
+                job = %id,
+                outcome = what,
+                seconds,
+                attempt = claim.attempts,
+                "fit {id} {what} in {seconds:.1} s (attempt {})",
+                claim.attempts
+            )
+        }
+        Ok(false) => tracing::warn!(
+            job = %id,
+            "fit {id}: this process lost its lease (another took the job); its result is dropped"
         ),
-        Ok(false) => eprintln!(
-            "warpfit serve: fit {id}: this process lost its lease (another took the job); its result is dropped"
-        ),
-        Err(e) => eprintln!("warpfit serve: job {id}: {}", one_line(&e)),
+        Err(e) => tracing::error!(job = %id, "job {id}: {}", one_line(&e)),
     }
     lock(&inner.progress).remove(id);
 }

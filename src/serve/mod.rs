@@ -142,10 +142,10 @@ pub fn run(config: Config) -> Result<(), ServeError> {
         .map_or(Duration::ZERO, |t| t.elapsed());
     let stopped = jobs.stop(config.grace.saturating_sub(since));
     if stopped.released.is_empty() {
-        eprintln!("warpfit serve: stopped");
+        tracing::info!("stopped");
     } else {
-        eprintln!(
-            "warpfit serve: stopped after the grace time; {} running fits go back to the queue: {}",
+        tracing::warn!(
+            "stopped after the grace time; {} running fits go back to the queue: {}",
             stopped.released.len(),
             stopped.released.join(", ")
         );
@@ -155,18 +155,18 @@ pub fn run(config: Config) -> Result<(), ServeError> {
 
 fn report_recovery(recovery: &store::Recovery) {
     if !recovery.freed.is_empty() {
-        eprintln!(
-            "warpfit serve: {} fits were running when their server died; they run again: {}",
+        tracing::info!(
+            "{} fits were running when their server died; they run again: {}",
             recovery.freed.len(),
             recovery.freed.join(", ")
         );
     }
     if recovery.queued > 0 {
-        eprintln!("warpfit serve: {} queued fits resume", recovery.queued);
+        tracing::info!("{} queued fits resume", recovery.queued);
     }
     if recovery.removed_orphans > 0 {
-        eprintln!(
-            "warpfit serve: removed {} files that no record pointed to",
+        tracing::info!(
+            "removed {} files that no record pointed to",
             recovery.removed_orphans
         );
     }
@@ -188,8 +188,8 @@ async fn serve(
         })?;
     let local = listener.local_addr().map_err(ServeError::Serve)?;
     println!("listening on http://{local}");
-    eprintln!(
-        "warpfit serve: data {}, index {} ({}), {} fit workers as {}, uploads up to {} MB{}",
+    tracing::info!(
+        "data {}, index {} ({}), {} fit workers as {}, uploads up to {} MB{}",
         config.data.display(),
         store.index().place(),
         store.index().kind(),
@@ -209,7 +209,7 @@ async fn serve(
     let on_signal = async move {
         shutdown_signal().await;
         *signalled.lock().unwrap_or_else(|p| p.into_inner()) = Some(Instant::now());
-        eprintln!("warpfit serve: stopping: no new jobs; running fits may finish");
+        tracing::info!("stopping: no new jobs; running fits may finish");
         stop_jobs.halt();
         let _ = tx.send(true);
     };
@@ -221,7 +221,7 @@ async fn serve(
     };
     tokio::select! {
         r = server => r.map_err(ServeError::Serve)?,
-        _ = deadline => eprintln!("warpfit serve: requests still in flight at the end of the grace time"),
+        _ = deadline => tracing::warn!("requests still in flight at the end of the grace time"),
     }
     Ok(())
 }

@@ -56,13 +56,13 @@ pub fn start_retention(store: Arc<Store>, keep: Duration) -> std::io::Result<()>
         .spawn(move || loop {
             let before = now_unix() - keep.as_secs() as i64;
             match store.remove_finished_before(before) {
-                Ok(gone) if !gone.is_empty() => eprintln!(
-                    "warpfit serve: retention: deleted {} fits finished before {}",
+                Ok(gone) if !gone.is_empty() => tracing::info!(
+                    "retention: deleted {} fits finished before {}",
                     gone.len(),
                     super::store::iso_utc(before)
                 ),
                 Ok(_) => {}
-                Err(e) => eprintln!("warpfit serve: retention: {}", one_line(&e)),
+                Err(e) => tracing::error!("retention: {}", one_line(&e)),
             }
             std::thread::sleep(sweep_interval(keep));
         })?;

@@ -54,6 +54,7 @@ pub(super) fn candidates(
             }]);
             continue;
         }
+        let _view = tracing::debug_span!("registration", view = %v.name).entered();
         let ranked = registration::coarse_register(&v.points, target, bbox).map_err(|source| {
             FitError::Registration {
                 view: v.name.clone(),
@@ -161,16 +162,15 @@ pub(super) fn choose(
             try_combination(start, poses, small_views)
         })
         .collect::<Result<_, _>>()?;
-    let debug = std::env::var_os("WARPFIT_DEBUG").is_some();
     // (upright score, turn) of the best so far, and its trial
     let mut best: Option<((f64, f64), Trial)> = None;
     for (combo, trial) in combos.iter().zip(trials) {
-        if debug {
-            eprintln!(
-                "candidate {combo:?}: cost {:.5e} plausibility {}",
-                trial.cost, trial.plausibility
-            );
-        }
+        tracing::debug!(
+            ?combo,
+            cost = trial.cost,
+            plausibility = trial.plausibility,
+            "candidate combination"
+        );
         let upright = upright_score(combo, candidates);
         let turn = turn_angle(combo, candidates);
         // ties (a symmetric part) go to the physical sign of the warpage, then to the

@@ -204,18 +204,20 @@ impl Engine<'_> {
         // points beyond the gate count as at the gate; points at sharp edges do not count
         let n: usize = cs.n_points.iter().sum::<usize>() - cs.edge_excluded;
         let missing = n.saturating_sub(cs.corr.len()) as f64;
-        if std::env::var_os("WARPFIT_DEBUG").is_some() {
-            eprintln!(
-                "cost: n={n} matched={} missing={missing} edge={} sigma={:.4} effects={:?}",
-                cs.corr.len(),
-                cs.edge_excluded,
-                cs.sigma,
-                self.effects
-                    .iter()
-                    .map(|e| e.params().to_vec())
-                    .collect::<Vec<_>>()
-            );
-        }
+        // every evaluation: trace, not debug
+        tracing::trace!(
+            n,
+            matched = cs.corr.len(),
+            missing,
+            edge = cs.edge_excluded,
+            sigma = cs.sigma,
+            effects = ?self
+                .effects
+                .iter()
+                .map(|e| e.params().to_vec())
+                .collect::<Vec<_>>(),
+            "cost"
+        );
         (total + missing * (k * gate - 0.5 * k * k)) / n.max(1) as f64
     }
 }

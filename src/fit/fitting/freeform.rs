@@ -72,6 +72,7 @@ pub(super) fn fit_nets(
     let mut scale = sigma;
     for _ in 0..MAX_ROUNDS {
         rounds += 1;
+        let _round = tracing::debug_span!("freeform_round", round = rounds).entered();
         let before: Vec<Vec<f64>> = eng.effects[..n_effects]
             .iter()
             .map(|e| e.params().to_vec())
@@ -123,16 +124,19 @@ pub(super) fn fit_nets(
         // the rounds, the previous state kept (seen on a held-out camber, where the rounds
         // run away from the second on)
         if scale_new > 1.02 * scale_before {
-            if std::env::var_os("WARPFIT_DEBUG").is_some() {
-                eprintln!("freeform round {rounds}: the new nets fit worse (scale {scale_before:.4} → {scale_new:.4}): previous state kept");
-            }
+            tracing::debug!(
+                round = rounds,
+                scale_before,
+                scale_new,
+                "the new nets fit worse: previous state kept"
+            );
             (eng.effects, fits) = kept;
             rounds -= 1;
             break;
         }
         scale = scale_new;
         let solved = solve::on_every_point(eng, views, scale, final_outer)?;
-        if std::env::var_os("WARPFIT_DEBUG").is_some() {
+        if tracing::enabled!(tracing::Level::DEBUG) {
             debug_round(eng, n_effects, rounds, scale, &solved);
         }
         last = Some(solved);
@@ -182,7 +186,7 @@ fn tolerance(kind: ParamKind) -> f64 {
     }
 }
 
-/// Diagnostics of a round (under `WARPFIT_DEBUG`): the whole model's scale with the new net,
+/// Diagnostics of a round (a debug event): the whole model's scale with the new net,
 /// the refit's gate, each view's share within it, and the effect parameters.
 fn debug_round(eng: &Engine, n_effects: usize, rounds: usize, scale: f64, solved: &LastSolve) {
     let cs = eng.correspondences(solved.gate);
@@ -199,12 +203,14 @@ fn debug_round(eng: &Engine, n_effects: usize, rounds: usize, scale: f64, solved
         .iter()
         .map(|e| format!("{}{:?}", e.effect().name(), e.params()))
         .collect();
-    eprintln!(
-        "freeform round {rounds}: scale {scale:.4} gate {:.3}; within the gate {}; sigma {:.4}; {}",
-        solved.gate,
-        within.join(", "),
-        cs.sigma,
-        params.join(" ")
+    tracing::debug!(
+        round = rounds,
+        scale,
+        gate = solved.gate,
+        within = %within.join(", "),
+        sigma = cs.sigma,
+        params = %params.join(" "),
+        "freeform round"
     );
 }
 

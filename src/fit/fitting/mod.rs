@@ -187,6 +187,7 @@ pub fn fit_effects(
     let sharp = crate::geometry::edges::SharpEdges::new(cad);
     let bbox = cad.bounding_box();
     progress.set_length((2 + opts.max_outer + opts.final_outer) as u64);
+    let _fit = tracing::debug_span!("fit", views = views.len(), effects = specs.len()).entered();
     let trace = trace::Trace::start();
     let subsample = |n: usize, vs: &[condition::ConditionedView]| -> Vec<_> {
         vs.iter()

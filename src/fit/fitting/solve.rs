@@ -63,22 +63,24 @@ impl Engine<'_> {
         .map_err(|e| FitError::Solver(e.to_string()))?;
         let cost = rep.evaluation.cost / cs.corr.len().max(1) as f64;
         let motion = self.commit(&layout, &rep.z)?;
-        if std::env::var_os("WARPFIT_DEBUG").is_some() {
-            let params: Vec<String> = self
+        tracing::debug!(
+            corr_s = t_corr,
+            total_s = t_start.elapsed().as_secs_f64(),
+            n = cs.corr.len(),
+            gate,
+            sigma = cs.sigma,
+            cost,
+            motion,
+            termination = ?rep.termination,
+            it = rep.iterations,
+            params = %self
                 .effects
                 .iter()
                 .map(|e| format!("{}{:?}", e.effect().name(), e.params()))
-                .collect();
-            eprintln!(
-                "outer: corr {t_corr:.3} s, total {:.3} s; n={} gate={gate:.3} sigma={:.4} cost={cost:.6e} motion={motion:.2e} {:?} it={} {}",
-                t_start.elapsed().as_secs_f64(),
-                cs.corr.len(),
-                cs.sigma,
-                rep.termination,
-                rep.iterations,
-                params.join(" ")
-            );
-        }
+                .collect::<Vec<_>>()
+                .join(" "),
+            "outer iteration"
+        );
         Ok((motion, cost, rep.termination, cs))
     }
 

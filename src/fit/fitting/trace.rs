@@ -1,34 +1,31 @@
-//! `WARPFIT_DEBUG` timing of the fit's stages on stderr (wall and CPU seconds).
+//! Timing of the fit's stages (wall and CPU seconds since the fit began), as debug events
+//! of this module's target (`warpfit::fit::fitting::trace`).
 
 use std::time::Instant;
 
-/// Prints the time at the end of each stage when `WARPFIT_DEBUG` is set.
+/// Logs the time at the end of each stage.
 pub(super) struct Trace {
     t0: Instant,
-    debug: bool,
 }
 
 impl Trace {
     pub(super) fn start() -> Trace {
-        Trace {
-            t0: Instant::now(),
-            debug: std::env::var_os("WARPFIT_DEBUG").is_some(),
-        }
+        Trace { t0: Instant::now() }
     }
 
     pub(super) fn stage(&self, name: &str) {
-        if self.debug {
-            eprintln!(
-                "stage {name}: {:.2} s wall, {:.2} CPU s",
-                self.t0.elapsed().as_secs_f64(),
-                process_cpu_s()
-            );
-        }
+        // the fields (and /proc) are read only when the event is shown
+        tracing::debug!(
+            stage = name,
+            wall_s = self.t0.elapsed().as_secs_f64(),
+            cpu_s = process_cpu_s(),
+            "stage done"
+        );
     }
 }
 
 /// CPU seconds of this process so far (utime + stime of all threads, Linux
-/// `/proc/self/stat`, 100 ticks per second); NaN elsewhere. For `WARPFIT_DEBUG` only.
+/// `/proc/self/stat`, 100 ticks per second); NaN elsewhere. For the stage timing only.
 fn process_cpu_s() -> f64 {
     let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else {
         return f64::NAN;

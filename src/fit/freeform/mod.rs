@@ -137,7 +137,7 @@ pub fn fit_freeform(
     };
     let mut sol = gcv::solve(&k, &b, rrp, &rz, ne.n, |y| largest(y) <= bound)?;
     sol.coefficients = &z * &sol.coefficients;
-    if std::env::var_os("WARPFIT_DEBUG").is_some() {
+    if tracing::enabled!(tracing::Level::DEBUG) {
         debug_split(&ne, &sol.coefficients, 6 * n_views);
     }
     let displacements: Vec<Vector3> = (0..net.control_point_count())
@@ -220,7 +220,7 @@ fn debug_split(ne: &normal_equations::NormalEquations, c: &DVector<f64>, skip: u
             .map(|p| p * (&ne.gr - ne.c.transpose() * c))
             .map(|v| v.iter().skip(skip).copied().collect())
             .unwrap_or_default();
-    eprintln!("freeform net: joint step of the effects {delta:?}");
+    tracing::debug!(?delta, "joint step of the effects with the net in place");
 }
 
 /// Samples of the part's nominal surface (CAD frame): triangle centroids of the CAD

@@ -219,15 +219,14 @@ fn hypotheses(scan_pts: &[Point3], reference: &Reference) -> Search {
             .map(|p| (p, Origin::Extents)),
     );
     let corr = correspond::match_features(&scan_d.desc, &ref_d.desc);
-    if std::env::var_os("WARPFIT_DEBUG").is_some() {
-        eprintln!(
-            "registration: voxel {voxel:.3} mm, {} scan and {} reference samples, {} matches ({} mutual)",
-            scan_d.desc.len(),
-            ref_d.desc.len(),
-            corr.len(),
-            corr.iter().filter(|c| c.mutual).count()
-        );
-    }
+    tracing::debug!(
+        voxel_mm = voxel,
+        scan_samples = scan_d.desc.len(),
+        reference_samples = ref_d.desc.len(),
+        matches = corr.len(),
+        mutual = corr.iter().filter(|c| c.mutual).count(),
+        "feature matches"
+    );
     let opts = RansacOptions {
         iterations: 10_000,
         inlier_distance: 1.5 * voxel,
@@ -351,11 +350,12 @@ pub fn coarse_register(
     cad: &Cuboid,
 ) -> Result<Vec<ScoredPose>, RegistrationError> {
     let t0 = std::time::Instant::now();
-    let debug = std::env::var_os("WARPFIT_DEBUG").is_some();
     let stage = |name: &str| {
-        if debug {
-            eprintln!("registration {name}: {:.3} s", t0.elapsed().as_secs_f64());
-        }
+        tracing::debug!(
+            stage = name,
+            wall_s = t0.elapsed().as_secs_f64(),
+            "stage done"
+        )
     };
     let finite: Vec<Point3> = subsample(points, 200_000)
         .into_iter()
@@ -380,13 +380,15 @@ pub fn coarse_register(
     stage("hypotheses");
     let ranked = verify_hypotheses(&finite, &reference, &search, &stage);
     stage("final refinement");
-    if debug {
-        for c in &ranked {
-            eprintln!(
-                "  {:?}: cost {:.3e} fitness {:.4} rmse {:.4} pose {:?}",
-                c.origin, c.icp.trimmed_cost, c.icp.fitness, c.icp.inlier_rmse, c.icp.scan_to_cad
-            );
-        }
+    for c in &ranked {
+        tracing::debug!(
+            origin = ?c.origin,
+            cost = c.icp.trimmed_cost,
+            fitness = c.icp.fitness,
+            rmse = c.icp.inlier_rmse,
+            pose = ?c.icp.scan_to_cad,
+            "candidate"
+        );
     }
     let best_fitness = ranked.iter().map(|c| c.icp.fitness).fold(0.0, f64::max);
     if ranked.is_empty() || best_fitness < MIN_FITNESS {

@@ -427,15 +427,14 @@ fn find_objects(
             }
         })
         .collect();
-    if plane::debug_on() {
-        for (c, m) in members.iter().enumerate().filter(|(c, _)| eligible[*c]) {
-            eprintln!(
-                "segment: cluster {c}: {} cells, {} points, {:.1?} mm",
-                m.len(),
-                counts[c],
-                extents[c]
-            );
-        }
+    for (c, m) in members.iter().enumerate().filter(|(c, _)| eligible[*c]) {
+        tracing::debug!(
+            cluster = c,
+            cells = m.len(),
+            points = counts[c],
+            extent_mm = ?extents[c],
+            "cluster"
+        );
     }
     Objects {
         cell_of: fine.cell_of,

@@ -100,10 +100,6 @@ impl FaceLimits {
     }
 }
 
-pub(crate) fn debug_on() -> bool {
-    std::env::var_os("WARPFIT_DEBUG").is_some()
-}
-
 /// The least-squares plane of `pts` (centroid, unit normal), or None when degenerate.
 pub fn fit_plane(pts: &[Point3]) -> Option<(Point3, Vector3)> {
     if pts.len() < 3 {
@@ -458,11 +454,17 @@ impl Candidate {
         let could_be_face = self.extent[0] <= limits.max_extent && self.area <= limits.max_area;
         let (sign, mine, other) = self.one_side(scene, opts);
         let one_sided = other as f64 <= opts.max_other_side * mine.max(1) as f64;
-        if debug_on() && self.members > 50 {
-            eprintln!(
-                "segment: plane n {:.4?} d {:.3}: patch {} reps, extent {:.1?} mm, area {:.0} mm², {mine} reps on its side, {other} beyond{}",
-                self.n, self.d, self.members, self.extent, self.area,
-                if could_be_face { " (could be a face of the part)" } else { "" }
+        if self.members > 50 {
+            tracing::debug!(
+                n = ?self.n.as_slice(),
+                d = self.d,
+                reps = self.members,
+                extent_mm = ?self.extent,
+                area_mm2 = self.area,
+                on_its_side = mine,
+                beyond = other,
+                could_be_face,
+                "plane patch"
             );
         }
         if !one_sided {
