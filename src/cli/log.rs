@@ -4,7 +4,7 @@
 //! What shows ([`directives`]): by default warnings and errors of every crate and warpfit's
 //! info events (the commands' notes, `warpfit serve`'s log); `-v` adds warpfit's debug events
 //! (the fit's stage timing, the registration's and segmentation's diagnostics), `-vv` its
-//! trace events (every cost evaluation), `-q` keeps errors alone. `RUST_LOG`, when set, is
+//! trace events (the robust cost of every start and candidate), `-q` keeps errors alone. `RUST_LOG`, when set, is
 //! the whole filter instead of the flags (env-filter syntax: `RUST_LOG=warpfit::fit=debug`,
 //! `RUST_LOG=info,warpfit::scan::segment=debug`).
 //!

@@ -204,7 +204,7 @@ impl Engine<'_> {
         // points beyond the gate count as at the gate; points at sharp edges do not count
         let n: usize = cs.n_points.iter().sum::<usize>() - cs.edge_excluded;
         let missing = n.saturating_sub(cs.corr.len()) as f64;
-        // every evaluation: trace, not debug
+        // the cost of every start and candidate combination: a trace event, the finest detail
         tracing::trace!(
             n,
             matched = cs.corr.len(),
