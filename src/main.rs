@@ -6,8 +6,8 @@
 //! (`warning: …`, a note as itself, `warpfit serve: …` for the service). By default warnings
 //! and warpfit's info events show; `-v` adds warpfit's debug events (the fit's stage timing,
 //! the registration's and the segmentation's diagnostics, each line led by its target), `-vv`
-//! its trace events, and `-q` keeps errors alone (and, in `fit`, the progress bar and the
-//! summary away). `RUST_LOG`, when set, is the filter instead of the flags, e.g.
+//! its trace events, and `-q` shows errors only (in `fit` also no progress bar and no
+//! summary). `RUST_LOG`, when set, is the filter instead of the flags, e.g.
 //! `RUST_LOG=warpfit::fit=debug warpfit fit …` or `RUST_LOG=info,warpfit::scan=debug`.
 
 use std::process::ExitCode;
@@ -27,7 +27,7 @@ struct Cli {
     /// set, replaces -v and -q).
     #[arg(short, long, global = true, action = clap::ArgAction::Count, conflicts_with = "quiet")]
     verbose: u8,
-    /// Errors alone on stderr: no warnings or notes (fit: no progress bar and no summary).
+    /// Only errors on stderr: no warnings or notes (fit: no progress bar and no summary).
     #[arg(short, long, global = true)]
     quiet: bool,
     #[command(subcommand)]

@@ -4,9 +4,11 @@
 //! What shows ([`directives`]): by default warnings and errors of every crate and warpfit's
 //! info events (the commands' notes, `warpfit serve`'s log); `-v` adds warpfit's debug events
 //! (the fit's stage timing, the registration's and segmentation's diagnostics), `-vv` its
-//! trace events (the robust cost of every start and candidate), `-q` keeps errors alone. `RUST_LOG`, when set, is
-//! the whole filter instead of the flags (env-filter syntax: `RUST_LOG=warpfit::fit=debug`,
-//! `RUST_LOG=info,warpfit::scan::segment=debug`).
+//! trace events (the robust cost of every start and candidate), `-q` shows errors only.
+//! `RUST_LOG`, when set, is the whole filter instead of the flags (env-filter syntax:
+//! `RUST_LOG=warpfit::fit=debug`, `RUST_LOG=info,warpfit::scan::segment=debug`; the fit's
+//! spans `fit`, `registration` (field `view`) and `freeform_round` (field `round`) select the
+//! events within them: `RUST_LOG='[registration]=debug'`).
 //!
 //! The lines are plain text, without time, colour or level columns, as the messages always
 //! were ([`Plain`]): a warning is `warning: <message>`, an info event is its message, a line
