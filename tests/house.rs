@@ -548,3 +548,118 @@ fn text_files(dir: &Path, out: &mut Vec<PathBuf>) {
         }
     }
 }
+
+/// The print macros a library must not call: its diagnostics are `tracing` events, shown by
+/// the binary's subscriber (`src/cli/log.rs`).
+const PRINTS: &[&str] = &["println", "eprintln", "print", "eprint", "dbg"];
+
+/// The print macro calls outside tests, with their lines.
+#[derive(Default)]
+struct Prints {
+    found: Vec<(usize, String)>,
+}
+
+impl<'a> Visit<'a> for Prints {
+    fn visit_item_mod(&mut self, m: &'a syn::ItemMod) {
+        if !is_cfg_test(&m.attrs) {
+            syn::visit::visit_item_mod(self, m);
+        }
+    }
+
+    fn visit_item_fn(&mut self, f: &'a syn::ItemFn) {
+        if !is_cfg_test(&f.attrs) {
+            syn::visit::visit_item_fn(self, f);
+        }
+    }
+
+    fn visit_macro(&mut self, m: &'a syn::Macro) {
+        let name = m.path.segments.last().map(|s| s.ident.to_string());
+        // the service's address on standard output is its interface to scripts and tests
+        let address = m.tokens.to_string().starts_with("\"listening on http://");
+        if let Some(name) = name.filter(|n| PRINTS.contains(&n.as_str()) && !address) {
+            self.found
+                .push((m.path.segments[0].ident.span().start().line, name));
+        }
+        syn::visit::visit_macro(self, m);
+    }
+}
+
+/// The print macros of the library's files under `src` (the binary's `main.rs` and `cli/`
+/// print; tests may).
+fn library_prints(src: &Path) -> Vec<String> {
+    let mut files = Vec::new();
+    rust_files(src, &mut files);
+    files.sort();
+    // the files of `#[cfg(test)] mod x;` declarations are tests too
+    let test_files: BTreeSet<PathBuf> = files.iter().flat_map(|p| check_file(src, p).1).collect();
+    let mut found = Vec::new();
+    for path in files {
+        let rel = path
+            .strip_prefix(src)
+            .unwrap()
+            .to_string_lossy()
+            .replace('\\', "/");
+        let binary = rel == "main.rs" || rel.starts_with("cli/");
+        if binary || rel.ends_with("tests.rs") || test_files.contains(&path) {
+            continue;
+        }
+        let file = syn::parse_file(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        let mut prints = Prints::default();
+        prints.visit_file(&file);
+        found.extend(
+            prints
+                .found
+                .into_iter()
+                .map(|(l, n)| format!("src/{rel}:{l}: {n}!")),
+        );
+    }
+    found
+}
+
+#[test]
+fn the_library_never_prints_and_one_way_to_trace() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let prints = library_prints(&root.join("src"));
+    assert!(
+        prints.is_empty(),
+        "the library prints (use tracing):\n{}",
+        prints.join("\n")
+    );
+    let needle = ["WARPFIT", "DEBUG"].join("_");
+    let mut files = Vec::new();
+    for dir in ["src", "tests", "benches", "notebooks", "docs"] {
+        text_files(&root.join(dir), &mut files);
+    }
+    files.extend(["README.md", "GUIDE.md"].map(|f| root.join(f)));
+    let named: Vec<String> = files
+        .iter()
+        .filter(|p| std::fs::read_to_string(p).is_ok_and(|t| t.contains(&needle)))
+        .map(|p| p.strip_prefix(root).unwrap().display().to_string())
+        .collect();
+    assert!(
+        named.is_empty(),
+        "{needle} is gone (RUST_LOG and -v trace now): {named:?}"
+    );
+}
+
+/// The print check on planted code: a library print is found; the binary's, a test's (inline
+/// or a test module's file) and the service's address line are not.
+#[test]
+fn the_print_check_finds_what_is_planted() {
+    let dir = tempfile::tempdir().unwrap();
+    let src = dir.path();
+    std::fs::create_dir(src.join("cli")).unwrap();
+    std::fs::write(src.join("cli/x.rs"), "fn f() { println!(\"ok\"); }").unwrap();
+    std::fs::write(
+        src.join("lib.rs"),
+        "fn f() {\n    eprintln!(\"x\");\n    println!(\"listening on http://{a}\");\n}\n\
+         #[cfg(test)]\nmod tests { fn t() { println!(\"t\"); } }\nfn g() { std::dbg!(1); }\n\
+         #[cfg(test)]\nmod compare;\n",
+    )
+    .unwrap();
+    std::fs::write(src.join("compare.rs"), "fn c() { eprintln!(\"table\"); }").unwrap();
+    assert_eq!(
+        library_prints(src),
+        ["src/lib.rs:2: eprintln!", "src/lib.rs:7: dbg!"]
+    );
+}
