@@ -998,12 +998,34 @@ fn the_login_cookie_the_token_sources_delete_retention_health_and_the_log() {
     // retention: a fit done longer ago than --retention-days is deleted with its files
     let server = Server::start(data.path(), &["--retention-days", "0.00003"]);
     let start = Instant::now();
-    while server.get(&format!("/api/fits/{kept}")).status != 404 {
+    // the sweep deletes the rows first, then the files: wait for both
+    loop {
+        let row_gone = server.get(&format!("/api/fits/{kept}")).status == 404;
+        let left = files_of(&data.path().join("store"), &kept);
+        if row_gone && left.is_empty() {
+            break;
+        }
         assert!(
             start.elapsed() < Duration::from_secs(20),
-            "retention did not delete {kept}"
+            "retention did not delete {kept}: row gone {row_gone}, files left {left:?}"
         );
         std::thread::sleep(Duration::from_millis(200));
     }
     assert!(check_store(data.path()).is_empty());
+}
+
+/// The store's files whose name starts with `id.`, in any of its folders.
+fn files_of(store: &Path, id: &str) -> Vec<String> {
+    let prefix = format!("{id}.");
+    let mut left = Vec::new();
+    for folder in std::fs::read_dir(store).unwrap().flatten() {
+        if folder.path().is_dir() {
+            left.extend(
+                count_files(&folder.path())
+                    .into_iter()
+                    .filter(|f| f.starts_with(&prefix)),
+            );
+        }
+    }
+    left
 }
