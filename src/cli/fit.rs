@@ -65,9 +65,6 @@ pub struct Args {
     /// Keep every point: no search for the table, fixtures and other objects.
     #[arg(long)]
     keep_clutter: bool,
-    /// No summary on the terminal.
-    #[arg(long, short = 'q')]
-    quiet: bool,
 }
 
 fn parse_face(text: &str) -> Result<fitting::Face, String> {
@@ -81,7 +78,8 @@ fn parse_face(text: &str) -> Result<fitting::Face, String> {
 
 fn progress(quiet: bool) -> Bar {
     let bar = ProgressBar::with_draw_target(Some(0), ProgressDrawTarget::stderr());
-    if quiet {
+    // debug lines on stderr would be drawn over
+    if quiet || super::log::debugging() {
         bar.set_draw_target(ProgressDrawTarget::hidden());
     }
     bar.set_style(
@@ -92,7 +90,8 @@ fn progress(quiet: bool) -> Bar {
     Bar(bar)
 }
 
-pub fn run(args: Args) -> anyhow::Result<()> {
+/// `quiet` (the global `-q`): no progress bar and no summary either.
+pub fn run(args: Args, quiet: bool) -> anyhow::Result<()> {
     let cad = args.cad_input.read(&args.cad)?.mesh;
     super::require_closed_cad(&args.cad, &cad, "the effects")?;
     let init = match &args.init {
@@ -134,7 +133,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Some(t) => warpfit::fit::report::parse_factors(t, "--factors")?,
         None => IndexMap::new(),
     };
-    let bar = progress(args.quiet);
+    let bar = progress(quiet);
     if !args.rest.is_empty() && args.rest.len() != views.len() {
         anyhow::bail!(
             "--rest gives {} face(s) for {} view(s): give one per --scan, in their order (e.g. --rest -z,+z)",
@@ -165,7 +164,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if !args.no_plots {
         write_plots(&args, &job, &views, opts.segment.as_ref())?;
     }
-    if !args.quiet {
+    if !quiet {
         out!("{}", job.summary(&args.output));
     }
     Ok(())
@@ -233,10 +232,8 @@ fn write_plots(
             written.push(path);
         }
     }
-    if !args.quiet {
-        for w in written {
-            eprintln!("plot: {}", w.display());
-        }
+    for w in written {
+        tracing::info!(file = %w.display(), "plot: {}", w.display());
     }
     Ok(())
 }

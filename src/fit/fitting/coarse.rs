@@ -60,6 +60,7 @@ pub(super) fn candidates(
             }]);
             continue;
         }
+        let _view = tracing::debug_span!("registration", view = %v.name).entered();
         let ranked = registration::coarse_register(&v.points, target, bbox).map_err(|source| {
             FitError::Registration {
                 view: v.name.clone(),
@@ -243,14 +244,13 @@ pub(super) fn choose(
             try_combination(start, poses, small_views)
         })
         .collect::<Result<_, _>>()?;
-    let debug = std::env::var_os("WARPFIT_DEBUG").is_some();
-    if debug {
-        for (combo, trial) in combos.iter().zip(&trials) {
-            eprintln!(
-                "candidate {combo:?}: cost {:.5e} signs {:?}",
-                trial.outcome.cost, trial.outcome.signs
-            );
-        }
+    for (combo, trial) in combos.iter().zip(&trials) {
+        tracing::debug!(
+            ?combo,
+            cost = trial.outcome.cost,
+            signs = ?trial.outcome.signs,
+            "candidate combination"
+        );
     }
     let order: Vec<(f64, f64)> = combos
         .iter()
