@@ -6,6 +6,7 @@ pub mod distance;
 pub mod edges;
 pub mod ffd;
 pub mod mesh;
+pub mod refine;
 
 use serde::{Deserialize, Serialize};
 

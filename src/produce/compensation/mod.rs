@@ -12,7 +12,7 @@
 //! With `f_e = 1`, printing `y` through the forward model `x' = y + Σ u_e(y)` gives back `x`
 //! exactly with `invert`, and up to `−J_u(x) u(x)` (second order) with `negate`.
 //!
-//! The map is carried by the mesh ([`refine`]): a CAD export has few large triangles, and
+//! The map is carried by the mesh ([`crate::geometry::refine`]): a CAD export has few large triangles, and
 //! only mapping its corners would carry no curl, so triangles are split where the map bends
 //! the surface until the chordal error is below the tolerance (default 0.005 mm).
 //! [`plan`] builds the recipes from fit files (factors, dropped effects, several fits of
@@ -23,7 +23,6 @@
 pub mod composite;
 pub mod plan;
 pub mod predict;
-pub mod refine;
 pub mod shares;
 
 use std::fmt;
@@ -32,18 +31,19 @@ use std::str::FromStr;
 use crate::error::ModelError;
 use crate::geometry::ffd::{DisplacementField, InverseOptions};
 use crate::geometry::mesh::{MeshError, TriMesh};
+use crate::geometry::refine::{refine, RefineError};
 use crate::geometry::Point3;
 use crate::model::recipe::Recipe;
 
+pub use crate::geometry::refine::{
+    PointMap, RefineOptions, RefineStats, Refined, DEFAULT_MAX_TRIANGLES,
+};
 pub use composite::{blend_plan, check_regions, predict_regions, NamedRegion, RegionPrediction};
 pub use plan::{parse_factor_list, plan, Plan, PlanOptions, PlannedEffect, Uncompensated};
 pub use predict::{predict, Deviation, DeviationStats, PredictOptions, Prediction, ProfileBin};
-pub use refine::{refine, PointMap, RefineOptions, RefineStats, Refined};
 
 /// Default chordal tolerance of the compensated mesh, mm (EFFECTS.md §6).
 pub const DEFAULT_TOLERANCE: f64 = 0.005;
-/// Default limit on the triangles of a compensated mesh.
-pub const DEFAULT_MAX_TRIANGLES: usize = 20_000_000;
 /// Floor of the error-sample spacing, mm.
 const MIN_SAMPLE_SPACING: f64 = 0.05;
 
@@ -82,6 +82,29 @@ pub enum CompensationError {
     Distance(#[from] crate::geometry::distance::DistanceError),
     #[error("{0}")]
     Option(String),
+}
+
+impl From<RefineError> for CompensationError {
+    fn from(e: RefineError) -> Self {
+        match e {
+            RefineError::Vertex { vertex, source } => CompensationError::Vertex { vertex, source },
+            RefineError::Sample {
+                triangle,
+                pass,
+                source,
+            } => CompensationError::Sample {
+                triangle,
+                pass,
+                source,
+            },
+            RefineError::Mesh(m) => CompensationError::Mesh(m),
+            RefineError::Tolerance(t) => CompensationError::Tolerance(t),
+            RefineError::TooManyTriangles {
+                limit, tolerance, ..
+            } => CompensationError::TooManyTriangles { limit, tolerance },
+            e @ RefineError::MaxEdge(_) => CompensationError::Option(e.to_string()),
+        }
+    }
 }
 
 /// How the compensated geometry is computed from the recipe (EFFECTS.md §6).

@@ -1,5 +1,10 @@
-//! Adaptive, crack-free refinement of a triangle mesh under a point map `M` (EFFECTS.md §6:
-//! "a curved field cannot be carried by large flat triangles").
+//! Crack-free refinement of a triangle mesh, by splitting edges at midpoints shared by both
+//! sides (the mesh stays closed), in `geometry` so that every command that refines a CAD
+//! shares it: to a longest edge ([`split_to_edge`]: `warp`, the simulator, the surface samples
+//! of the freeform net and of the correction shares; see [`mod@split`]), and adaptively to a
+//! chordal tolerance under a point map `M` ([`refine`]: compensation, EFFECTS.md §6: "a curved
+//! field cannot be carried by large flat triangles"; `warp --tolerance`). The rest of this
+//! page is the chordal refinement.
 //!
 //! Every vertex carries its nominal position `x` (on the input surface, mm) and its mapped
 //! position `M(x)`. The output surface is the flat triangle through the mapped corners; the
@@ -49,15 +54,25 @@
 
 use rayon::prelude::*;
 
-use super::CompensationError;
+mod chordal;
+pub mod split;
+mod table;
+
+pub use split::{refined_within, split_count, split_to_edge};
+
 use crate::error::ModelError;
-use crate::geometry::mesh::TriMesh;
-use crate::geometry::{Point3, Vector3};
+use crate::geometry::mesh::{MeshError, TriMesh};
+use crate::geometry::Point3;
+use chordal::{evaluate, TriangleEval};
+use table::{close_longest_edge, longest_edge, split, EdgeTable};
 
 /// Largest number of grid steps per edge of one triangle's error samples.
 pub const MAX_STEPS: usize = 64;
 
-/// A point map `x ↦ M(x)` (mm → mm), e.g. the compensation map.
+/// Default limit on the triangles of a refined mesh (`compensate` and `warp`).
+pub const DEFAULT_MAX_TRIANGLES: usize = 20_000_000;
+
+/// A point map `x ↦ M(x)` (mm → mm), e.g. the compensation map or a recipe's warp.
 pub trait PointMap: Sync {
     /// `M(x)`, to full accuracy: used for every vertex of the output.
     fn map_point(&self, x: &Point3) -> Result<Point3, ModelError>;
@@ -112,6 +127,56 @@ pub struct Refined {
     pub stats: RefineStats,
 }
 
+/// Why a mesh could not be refined. Each names the vertex or triangle concerned, or the
+/// limit and the criterion that exceeds it.
+#[derive(Debug, thiserror::Error)]
+pub enum RefineError {
+    #[error("mapping vertex {vertex} of the mesh: {source}")]
+    Vertex {
+        vertex: usize,
+        #[source]
+        source: ModelError,
+    },
+    /// A point inside a triangle of the mesh being refined (`triangle` indexes the mesh after
+    /// `pass` splitting passes; pass 0 is the input itself).
+    #[error("mapping a point on triangle {triangle} of the mesh after {pass} refinement passes: {source}")]
+    Sample {
+        triangle: usize,
+        pass: usize,
+        #[source]
+        source: ModelError,
+    },
+    #[error("the refined mesh is not valid: {0}")]
+    Mesh(#[from] MeshError),
+    #[error("tolerance {0} mm must be a positive, finite length")]
+    Tolerance(f64),
+    #[error("longest edge {0} mm must be a positive, finite length, above a millionth of the part's coordinates")]
+    MaxEdge(f64),
+    /// More than `limit` triangles needed, refining to edges of `max_edge` or to the chordal
+    /// error `tolerance` (the other infinite); `input`: the triangles of the input mesh.
+    #[error("{}", too_many(*.limit, *.input, *.max_edge, *.tolerance))]
+    TooManyTriangles {
+        limit: usize,
+        input: usize,
+        max_edge: f64,
+        tolerance: f64,
+    },
+}
+
+fn too_many(limit: usize, input: usize, max_edge: f64, tolerance: f64) -> String {
+    if input > limit {
+        return format!("the mesh has {input} triangles, more than the limit of {limit}");
+    }
+    let criterion = if max_edge.is_finite() {
+        format!("edges of at most {max_edge} mm")
+    } else {
+        format!("a chordal error of {tolerance} mm")
+    };
+    format!(
+        "refining the mesh of {input} triangles to {criterion} needs more than {limit} triangles"
+    )
+}
+
 /// Maps every vertex of `mesh` and refines until every output triangle's chordal error is at
 /// most `opts.tolerance` (or its edges are below `opts.min_edge`). The topology of `mesh` is
 /// kept: a closed, consistently oriented input gives a closed, consistently oriented output.
@@ -119,9 +184,9 @@ pub fn refine(
     mesh: &TriMesh,
     map: &impl PointMap,
     opts: &RefineOptions,
-) -> Result<Refined, CompensationError> {
+) -> Result<Refined, RefineError> {
     if !(opts.tolerance.is_finite() && opts.tolerance > 0.0) {
-        return Err(CompensationError::Tolerance(opts.tolerance));
+        return Err(RefineError::Tolerance(opts.tolerance));
     }
     let spacing = if opts.sample_spacing.is_finite() && opts.sample_spacing > 0.0 {
         opts.sample_spacing
@@ -130,7 +195,7 @@ pub fn refine(
     };
     let nominal = mesh.vertices().to_vec();
     let mapped: Vec<Point3> = map_all(map, &nominal, false)
-        .map_err(|(vertex, source)| CompensationError::Vertex { vertex, source })?;
+        .map_err(|(vertex, source)| RefineError::Vertex { vertex, source })?;
     let n_triangles = mesh.triangles().len();
     let mut state = Refinement {
         evaluations: nominal.len(),
@@ -139,6 +204,7 @@ pub fn refine(
         triangles: mesh.triangles().to_vec(),
         fresh: vec![true; n_triangles],
         error: vec![0.0f64; n_triangles],
+        input_triangles: n_triangles,
         passes: 0,
     };
     loop {
@@ -180,6 +246,7 @@ struct Refinement {
     fresh: Vec<bool>,
     error: Vec<f64>,
     evaluations: usize,
+    input_triangles: usize,
     passes: usize,
 }
 
@@ -190,7 +257,7 @@ impl Refinement {
         &mut self,
         edges: &EdgeTable,
         map: &impl PointMap,
-    ) -> Result<Vec<Option<Point3>>, CompensationError> {
+    ) -> Result<Vec<Option<Point3>>, RefineError> {
         let wanted: Vec<u32> = (0..edges.len() as u32)
             .filter(|&e| {
                 edges
@@ -203,13 +270,12 @@ impl Refinement {
             .iter()
             .map(|&e| edges.midpoint(e, &self.nominal))
             .collect();
-        let wanted_mapped = map_all(map, &wanted_points, true).map_err(|(i, source)| {
-            CompensationError::Sample {
+        let wanted_mapped =
+            map_all(map, &wanted_points, true).map_err(|(i, source)| RefineError::Sample {
                 triangle: edges.first_triangle(wanted[i]),
                 pass: self.passes,
                 source,
-            }
-        })?;
+            })?;
         self.evaluations += wanted.len();
         let mut edge_mid: Vec<Option<Point3>> = vec![None; edges.len()];
         for (e, m) in wanted.iter().zip(wanted_mapped) {
@@ -227,13 +293,13 @@ impl Refinement {
         map: &impl PointMap,
         opts: &RefineOptions,
         spacing: f64,
-    ) -> Result<Vec<bool>, CompensationError> {
+    ) -> Result<Vec<bool>, RefineError> {
         let todo: Vec<usize> = (0..self.triangles.len())
             .filter(|&t| self.fresh[t])
             .collect();
         let (nominal, mapped, triangles) = (&self.nominal, &self.mapped, &self.triangles);
         let passes = self.passes;
-        let evals: Vec<Result<TriangleEval, CompensationError>> = todo
+        let evals: Vec<Result<TriangleEval, RefineError>> = todo
             .par_iter()
             .map(|&t| {
                 let tri = triangles[t];
@@ -242,7 +308,7 @@ impl Refinement {
                     edge_mid[e as usize]
                 });
                 evaluate(&tri, nominal, mapped, &mids, map, opts, spacing).map_err(|source| {
-                    CompensationError::Sample {
+                    RefineError::Sample {
                         triangle: t,
                         pass: passes,
                         source,
@@ -274,7 +340,7 @@ impl Refinement {
         edge_marked: &[bool],
         map: &impl PointMap,
         opts: &RefineOptions,
-    ) -> Result<(), CompensationError> {
+    ) -> Result<(), RefineError> {
         let extra: usize = (0..self.triangles.len())
             .map(|t| {
                 (0..3)
@@ -283,8 +349,10 @@ impl Refinement {
             })
             .sum();
         if self.triangles.len() + extra > opts.max_triangles {
-            return Err(CompensationError::TooManyTriangles {
+            return Err(RefineError::TooManyTriangles {
                 limit: opts.max_triangles,
+                input: self.input_triangles,
+                max_edge: f64::INFINITY,
                 tolerance: opts.tolerance,
             });
         }
@@ -295,13 +363,12 @@ impl Refinement {
             .iter()
             .map(|&e| edges.midpoint(e, &self.nominal))
             .collect();
-        let split_mapped = map_all(map, &split_points, false).map_err(|(i, source)| {
-            CompensationError::Sample {
+        let split_mapped =
+            map_all(map, &split_points, false).map_err(|(i, source)| RefineError::Sample {
                 triangle: edges.first_triangle(split_edges[i]),
                 pass: self.passes,
                 source,
-            }
-        })?;
+            })?;
         self.evaluations += split_edges.len();
         let mut mid_vertex = vec![u32::MAX; edges.len()];
         for ((e, p), m) in split_edges.iter().zip(split_points).zip(split_mapped) {
@@ -323,8 +390,9 @@ impl Refinement {
                 continue;
             }
             let l = longest_edge(tri, &self.nominal);
-            for child in split(tri, &mids, l) {
-                next.push(child);
+            let (children, count) = split(tri, &mids, l);
+            for child in &children[..count] {
+                next.push(*child);
                 next_fresh.push(true);
                 next_error.push(0.0);
             }
@@ -368,266 +436,5 @@ fn map_all(
     }
 }
 
-/// The undirected edges of a triangle list: half-edge `3t + i` runs from corner `i` to
-/// corner `i + 1` of triangle `t`. Edge ids follow the sorted vertex pair `(lo, hi)`.
-struct EdgeTable {
-    /// Edge id of every half-edge.
-    edge_of: Vec<u32>,
-    /// Vertex pair `(lo, hi)` of every edge.
-    ends: Vec<[u32; 2]>,
-    /// Half-edges grouped by edge: those of edge `e` are `grouped[start[e]..start[e+1]]`.
-    grouped: Vec<u32>,
-    start: Vec<u32>,
-}
-
-impl EdgeTable {
-    fn build(triangles: &[[u32; 3]], n_vertices: usize) -> EdgeTable {
-        let n_half = 3 * triangles.len();
-        let ends_of = |h: usize| -> (u32, u32) {
-            let tri = &triangles[h / 3];
-            let (a, b) = (tri[h % 3], tri[(h + 1) % 3]);
-            if a < b {
-                (a, b)
-            } else {
-                (b, a)
-            }
-        };
-        // counting sort of the half-edges by their lower vertex, then a stable sort of each
-        // (small) bucket by the upper one: half-edges grouped by (lo, hi), in index order
-        let mut bucket = vec![0u32; n_vertices + 1];
-        for h in 0..n_half {
-            bucket[ends_of(h).0 as usize + 1] += 1;
-        }
-        for v in 0..n_vertices {
-            bucket[v + 1] += bucket[v];
-        }
-        let mut order = vec![0u32; n_half];
-        let mut fill = bucket.clone();
-        for h in 0..n_half {
-            let lo = ends_of(h).0 as usize;
-            order[fill[lo] as usize] = h as u32;
-            fill[lo] += 1;
-        }
-        for v in 0..n_vertices {
-            let group = &mut order[bucket[v] as usize..bucket[v + 1] as usize];
-            if group.len() > 1 {
-                group.sort_by_key(|&h| ends_of(h as usize).1);
-            }
-        }
-        let mut edge_of = vec![0u32; n_half];
-        let mut ends: Vec<[u32; 2]> = Vec::with_capacity(n_half / 2 + 1);
-        let mut start = Vec::with_capacity(n_half / 2 + 2);
-        for (k, &h) in order.iter().enumerate() {
-            let (lo, hi) = ends_of(h as usize);
-            if ends.last() != Some(&[lo, hi]) {
-                start.push(k as u32);
-                ends.push([lo, hi]);
-            }
-            edge_of[h as usize] = (ends.len() - 1) as u32;
-        }
-        start.push(n_half as u32);
-        EdgeTable {
-            edge_of,
-            ends,
-            grouped: order,
-            start,
-        }
-    }
-    fn len(&self) -> usize {
-        self.ends.len()
-    }
-    #[inline]
-    fn edge_of(&self, half_edge: usize) -> u32 {
-        self.edge_of[half_edge]
-    }
-    /// The first triangle (in index order) that has edge `e`.
-    fn first_triangle(&self, e: u32) -> usize {
-        self.half_edges(e)
-            .iter()
-            .map(|&h| (h / 3) as usize)
-            .min()
-            .unwrap_or(0)
-    }
-    fn half_edges(&self, e: u32) -> &[u32] {
-        let e = e as usize;
-        &self.grouped[self.start[e] as usize..self.start[e + 1] as usize]
-    }
-    /// Nominal midpoint, computed from the ordered pair so both sides get the same bits.
-    fn midpoint(&self, e: u32, nominal: &[Point3]) -> Point3 {
-        let [lo, hi] = self.ends[e as usize];
-        nominal[lo as usize] + (nominal[hi as usize] - nominal[lo as usize]) * 0.5
-    }
-}
-
-/// Local index `i` of the longest edge (corner `i` → `i + 1`) in nominal coordinates; ties
-/// go to the lowest index.
-fn longest_edge(tri: &[u32; 3], nominal: &[Point3]) -> usize {
-    let len_sq =
-        |i: usize| (nominal[tri[(i + 1) % 3] as usize] - nominal[tri[i] as usize]).norm_squared();
-    let (l0, l1, l2) = (len_sq(0), len_sq(1), len_sq(2));
-    if l0 >= l1 && l0 >= l2 {
-        0
-    } else if l1 >= l2 {
-        1
-    } else {
-        2
-    }
-}
-
-/// Rivara's closure: a triangle with a marked edge has its longest edge marked, propagated
-/// across neighbours until stable.
-fn close_longest_edge(
-    triangles: &[[u32; 3]],
-    nominal: &[Point3],
-    edges: &EdgeTable,
-    marked: &mut [bool],
-) {
-    let has_mark =
-        |t: usize, marked: &[bool]| (0..3).any(|i| marked[edges.edge_of(3 * t + i) as usize]);
-    let mut stack: Vec<usize> = (0..triangles.len())
-        .filter(|&t| has_mark(t, marked))
-        .rev()
-        .collect();
-    while let Some(t) = stack.pop() {
-        let l = longest_edge(&triangles[t], nominal);
-        let e = edges.edge_of(3 * t + l) as usize;
-        if marked[e] || !has_mark(t, marked) {
-            continue;
-        }
-        marked[e] = true;
-        for &h in edges.half_edges(e as u32) {
-            stack.push((h / 3) as usize);
-        }
-    }
-}
-
-/// The children of `tri` whose edges have midpoint vertices `mids[i]` (`u32::MAX`: not
-/// split); the longest edge `l` is split whenever any is. Longest-edge bisection patterns,
-/// with the triangle rotated to `(a, b, c)` so that `ab` is the longest edge, `m` its
-/// midpoint, `n` that of `bc` and `k` that of `ca`. Orientation is kept.
-fn split(tri: &[u32; 3], mids: &[u32; 3], l: usize) -> Vec<[u32; 3]> {
-    let a = tri[l];
-    let b = tri[(l + 1) % 3];
-    let c = tri[(l + 2) % 3];
-    let m = mids[l];
-    let n = mids[(l + 1) % 3];
-    let k = mids[(l + 2) % 3];
-    debug_assert_ne!(m, u32::MAX, "closure marks the longest edge");
-    match (n != u32::MAX, k != u32::MAX) {
-        (false, false) => vec![[a, m, c], [m, b, c]],
-        (true, false) => vec![[a, m, c], [m, b, n], [m, n, c]],
-        (false, true) => vec![[a, m, k], [k, m, c], [m, b, c]],
-        (true, true) => vec![[a, m, k], [k, m, c], [m, b, n], [m, n, c]],
-    }
-}
-
-/// The error estimate of one triangle and the edges it wants split.
-struct TriangleEval {
-    marks: [bool; 3],
-    error: f64,
-    evaluations: usize,
-}
-
-/// Estimates the chordal error of `tri` (see the module doc). `mids[i]` is the mapped
-/// midpoint of edge `i` where already known.
-fn evaluate(
-    tri: &[u32; 3],
-    nominal: &[Point3],
-    mapped: &[Point3],
-    mids: &[Option<Point3>; 3],
-    map: &impl PointMap,
-    opts: &RefineOptions,
-    spacing: f64,
-) -> Result<TriangleEval, ModelError> {
-    let x: [Point3; 3] = std::array::from_fn(|i| nominal[tri[i] as usize]);
-    let y: [Point3; 3] = std::array::from_fn(|i| mapped[tri[i] as usize]);
-    let normal = (y[1] - y[0]).cross(&(y[2] - y[0]));
-    let longest = (0..3)
-        .map(|i| (x[(i + 1) % 3] - x[i]).norm())
-        .fold(0.0, f64::max);
-    let splittable = longest >= opts.min_edge;
-    let nn = normal.norm();
-    if !(nn > 0.0 && nn.is_finite()) {
-        // the map collapsed this triangle: split it if it can be, else the mesh check reports it
-        return Ok(TriangleEval {
-            marks: [splittable; 3],
-            error: f64::INFINITY,
-            evaluations: 0,
-        });
-    }
-    let n_hat: Vector3 = normal / nn;
-    let steps = if longest / spacing > MAX_STEPS as f64 {
-        MAX_STEPS
-    } else {
-        (2 * ((longest / (2.0 * spacing)).ceil() as usize)).clamp(2, MAX_STEPS)
-    };
-    let mut evaluations = 0;
-    let mut err_at = |w: [f64; 3]| -> Result<f64, ModelError> {
-        let p = Point3::from(x[0].coords * w[0] + x[1].coords * w[1] + x[2].coords * w[2]);
-        let lin = y[0].coords * w[0] + y[1].coords * w[1] + y[2].coords * w[2];
-        evaluations += 1;
-        Ok(n_hat.dot(&(map.sample_point(&p)?.coords - lin)))
-    };
-    let mut edge_err = [0.0f64; 3];
-    // signed error at each edge midpoint
-    let mut mid_err = [0.0f64; 3];
-    for (i, e_err) in edge_err.iter_mut().enumerate() {
-        let (ia, ib) = (i, (i + 1) % 3);
-        for s in 1..steps {
-            let err = if 2 * s == steps {
-                let e = match mids[i] {
-                    Some(m) => {
-                        let lin = (y[ia].coords + y[ib].coords) * 0.5;
-                        n_hat.dot(&(m.coords - lin))
-                    }
-                    None => err_at(edge_weights(ia, ib, 0.5))?,
-                };
-                mid_err[i] = e;
-                e
-            } else {
-                err_at(edge_weights(ia, ib, s as f64 / steps as f64))?
-            };
-            *e_err = e_err.max(err.abs());
-        }
-    }
-    let mut interior = 0.0f64;
-    if steps == 2 && longest <= spacing {
-        // For a map that is quadratic over the triangle, the interpolation error at
-        // barycentric w is −Σ_{i<j} wᵢwⱼ Q_ij, so the centroid error is 4/9 of the sum of the
-        // three (signed) edge-midpoint errors: no evaluation needed on a small triangle.
-        interior = (4.0 / 9.0) * (mid_err[0] + mid_err[1] + mid_err[2]).abs();
-    } else if steps == 2 {
-        interior = err_at([1.0 / 3.0; 3])?.abs();
-    } else {
-        let inv = 1.0 / steps as f64;
-        for i in 1..steps {
-            for j in 1..(steps - i) {
-                let (w1, w2) = (j as f64 * inv, i as f64 * inv);
-                interior = interior.max(err_at([1.0 - w1 - w2, w1, w2])?.abs());
-            }
-        }
-    }
-    let error = interior.max(edge_err[0]).max(edge_err[1]).max(edge_err[2]);
-    let mut marks = [false; 3];
-    if splittable && error > opts.tolerance {
-        for i in 0..3 {
-            marks[i] = edge_err[i] > opts.tolerance;
-        }
-        if !marks.iter().any(|m| *m) {
-            marks[longest_edge(&[0, 1, 2], &x)] = true;
-        }
-    }
-    Ok(TriangleEval {
-        marks,
-        error,
-        evaluations,
-    })
-}
-
-/// Barycentric weights of the point `t` of the way from corner `a` to corner `b`.
-fn edge_weights(a: usize, b: usize, t: f64) -> [f64; 3] {
-    let mut w = [0.0; 3];
-    w[a] = 1.0 - t;
-    w[b] = t;
-    w
-}
+#[cfg(test)]
+mod tests;
