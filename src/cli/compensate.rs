@@ -114,14 +114,26 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .clone()
             .unwrap_or_else(|| beside(&args.output, ".deviation.png")),
     };
-    let report = report_json(&args, &read, &plan, &comp, &pred, &per_region, &outputs);
+    let shares =
+        warpfit::produce::compensation::shares::correction_shares(&read.mesh, &plan.compensation)
+            .with_context(|| format!("sampling {} for the correction shares", args.cad.display()))?;
+    let report = report_json(
+        &args,
+        &read,
+        &plan,
+        &comp,
+        &pred,
+        &per_region,
+        &shares,
+        &outputs,
+    );
     let text = serde_json::to_string_pretty(&report)?;
     write_outputs(&args, &comp, &pred, &text, &outputs)?;
 
     print_refinement(&args, &comp, compensate_s)?;
     print_plan(&plan)?;
     print_prediction(&plan, &pred, &per_region, predict_s)?;
-    print_freeform_share(&read.mesh, &plan)?;
+    print_freeform_share(&plan, &shares)?;
     outln!(
         "report: {}, plot: {}",
         outputs.report.display(),
@@ -151,6 +163,7 @@ struct Outputs {
 
 /// `OUT.report.json`: the recipe, triangle counts, what was left uncompensated and the
 /// predicted deviation before and after.
+#[allow(clippy::too_many_arguments)] // the one report of everything the command made
 fn report_json(
     args: &Args,
     read: &MeshRead,
@@ -158,11 +171,11 @@ fn report_json(
     comp: &Compensated,
     pred: &Prediction,
     per_region: &[RegionPrediction],
+    shares: &[(String, f64)],
     outputs: &Outputs,
 ) -> serde_json::Value {
     let (rms_ratio, max_ratio) = pred.ratios();
     let cad = &read.mesh;
-    let shares = warpfit::produce::compensation::shares::correction_shares(cad, &plan.compensation);
     let st = &comp.stats;
     json!({
         "schema": "warpfit.compensation/1",
@@ -300,7 +313,7 @@ fn print_plan(plan: &Plan) -> anyhow::Result<()> {
 }
 
 /// With `freeform` in the compensation, how much of the correction it makes.
-fn print_freeform_share(cad: &warpfit::geometry::mesh::TriMesh, plan: &Plan) -> anyhow::Result<()> {
+fn print_freeform_share(plan: &Plan, shares: &[(String, f64)]) -> anyhow::Result<()> {
     if !plan
         .effects
         .iter()
@@ -308,12 +321,11 @@ fn print_freeform_share(cad: &warpfit::geometry::mesh::TriMesh, plan: &Plan) -> 
     {
         return Ok(());
     }
-    let freeform: f64 =
-        warpfit::produce::compensation::shares::correction_shares(cad, &plan.compensation)
-            .iter()
-            .filter(|(e, _)| e == warpfit::model::effects::FREEFORM)
-            .map(|(_, s)| s)
-            .sum();
+    let freeform: f64 = shares
+        .iter()
+        .filter(|(e, _)| e == warpfit::model::effects::FREEFORM)
+        .map(|(_, s)| s)
+        .sum();
     outln!(
         "  of the correction, {:.1} % comes from freeform and {:.1} % from the paper's effects",
         100.0 * freeform,

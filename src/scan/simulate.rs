@@ -1,8 +1,10 @@
 //! A laser-line scanner simulator: a synthetic scan of a part warped by a recipe, as a
 //! Micro-Epsilon scanCONTROL 2700-25 on a linear axis would deliver it.
 //!
-//! **The part.** A copy of the CAD refined to edges of at most `max_edge` mm
-//! ([`TriMesh::refined_uniform`]) is mapped vertex by vertex through the recipe,
+//! **The part.** A copy of the CAD refined to edges of at most `max_edge` mm (every longer
+//! edge split at shared midpoints, a sliver of a CAD export zipped into one strip:
+//! [`crate::geometry::refine::split`]; the count is checked against `max_triangles` before
+//! anything is allocated) is mapped vertex by vertex through the recipe,
 //! `x' = x + Σ f_e u_e(x)` (CAD frame). The refined mesh is only the index for ray casting
 //! and occlusion: every hit is then moved onto the *exactly* warped surface by Newton's method
 //! on `W(a + β₁ e₁ + β₂ e₂) = o + s·u` (`a, e₁, e₂` the nominal triangle, `o + s·u` the ray,
@@ -47,6 +49,7 @@ use rayon::prelude::*;
 use crate::geometry::distance::{DistanceError, MeshDistance};
 use crate::geometry::ffd::DisplacementField;
 use crate::geometry::mesh::{MeshError, TriMesh};
+use crate::geometry::refine::{split_to_edge, RefineError};
 use crate::geometry::{Cuboid, Isometry3, Point3, Vector3};
 use crate::progress::{NoProgress, Progress};
 
@@ -157,6 +160,9 @@ pub struct ScanOptions {
     pub max_triangles: usize,
 }
 
+/// Default of [`ScanOptions::max_triangles`].
+pub const DEFAULT_MAX_TRIANGLES: usize = 6_000_000;
+
 impl Default for ScanOptions {
     fn default() -> Self {
         ScanOptions {
@@ -167,7 +173,7 @@ impl Default for ScanOptions {
             max_edge: 0.5,
             pose: None,
             sensor: SensorModel::default(),
-            max_triangles: 6_000_000,
+            max_triangles: DEFAULT_MAX_TRIANGLES,
         }
     }
 }
@@ -228,18 +234,29 @@ pub struct SimulatedScan {
 pub enum SimError {
     #[error("simulate: option {name}: {message}")]
     Option { name: &'static str, message: String },
-    #[error("simulate: refining to edges of {max_edge} mm would make {triangles} triangles (limit {limit}); use a larger max edge")]
+    /// The CAD refined to `max_edge` needs more than `limit` triangles (`input`: the CAD's).
+    #[error("{}", too_fine(*.max_edge, *.input, *.limit))]
     TooFine {
         max_edge: f64,
-        triangles: usize,
+        input: usize,
         limit: usize,
     },
     #[error("simulate: the recipe folds the refined part: {0}")]
     Warp(#[source] MeshError),
     #[error("simulate: {0}")]
+    Refine(#[source] RefineError),
+    #[error("simulate: {0}")]
     Distance(#[from] DistanceError),
     #[error("simulate: the scanner saw nothing of the part")]
     NothingSeen,
+}
+
+fn too_fine(max_edge: f64, input: usize, limit: usize) -> String {
+    if input > limit {
+        format!("simulate: the CAD has {input} triangles, more than the limit of {limit} (raise --max-triangles)")
+    } else {
+        format!("simulate: refining the CAD ({input} triangles) to edges of at most {max_edge} mm needs more than {limit} triangles (raise --max-edge or --max-triangles)")
+    }
 }
 
 fn option_error(name: &'static str, message: impl Into<String>) -> SimError {
@@ -326,37 +343,29 @@ impl ScanOptions {
     }
 }
 
-/// The refined CAD mapped through the recipe (CAD frame): the surface that is scanned.
-/// Fails (before allocating) when the refinement would exceed `max_triangles`.
+/// The refined CAD and the refined CAD mapped through the recipe (CAD frame): the index of
+/// the exact surface, and the surface that is scanned. Fails (before allocating) when the
+/// refinement would exceed `max_triangles`.
 pub fn warped_mesh(
     cad: &TriMesh,
     recipe: &dyn DisplacementField,
     max_edge: f64,
     max_triangles: usize,
 ) -> Result<(TriMesh, TriMesh), SimError> {
-    let refined = refine(cad, max_edge, max_triangles)?;
+    let refined = split_to_edge(cad, max_edge, max_triangles).map_err(|e| match e {
+        RefineError::TooManyTriangles { limit, input, .. } => SimError::TooFine {
+            max_edge,
+            input,
+            limit,
+        },
+        RefineError::MaxEdge(_) => option_error(
+            "max-edge",
+            format!("{max_edge} is not a positive length above the resolution of the CAD"),
+        ),
+        other => SimError::Refine(other),
+    })?;
     let warped = warp(&refined, recipe)?;
     Ok((refined, warped))
-}
-
-fn refine(cad: &TriMesh, max_edge: f64, max_triangles: usize) -> Result<TriMesh, SimError> {
-    // the same split count as `refined_uniform`, to refuse before allocating
-    let longest = (0..cad.triangles().len())
-        .map(|t| {
-            let [a, b, c] = cad.triangle(t);
-            (b - a).norm().max((c - b).norm()).max((a - c).norm())
-        })
-        .fold(0.0, f64::max);
-    let n = ((longest / max_edge).ceil()).max(1.0);
-    let triangles = cad.triangles().len() as f64 * n * n;
-    if triangles > max_triangles as f64 {
-        return Err(SimError::TooFine {
-            max_edge,
-            triangles: triangles.min(usize::MAX as f64) as usize,
-            limit: max_triangles,
-        });
-    }
-    Ok(cad.refined_uniform(max_edge))
 }
 
 fn warp(refined: &TriMesh, recipe: &dyn DisplacementField) -> Result<TriMesh, SimError> {

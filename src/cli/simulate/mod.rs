@@ -43,6 +43,9 @@ pub struct Args {
     /// Longest edge of the refined mesh that carries the warp, mm.
     #[arg(long, default_value_t = 0.5, allow_negative_numbers = true)]
     pub(super) max_edge: f64,
+    /// Fail rather than refine the CAD to more triangles than this (memory: ~0.3 kB each).
+    #[arg(long, default_value_t = warpfit::scan::simulate::DEFAULT_MAX_TRIANGLES)]
+    pub(super) max_triangles: usize,
     /// Pitch of the sensor about Y for the two sweeps, degrees (0: one vertical sweep, which
     /// leaves the end faces unseen).
     #[arg(long, default_value_t = 20.0, allow_negative_numbers = true)]
@@ -116,6 +119,17 @@ impl Args {
             outln!("{}: scanned mesh of {n} triangles", self.output.display());
         }
         Ok(())
+    }
+
+    /// A simulation error, with the CAD named where the CAD is what cannot be simulated (its
+    /// refinement is over the triangle limit).
+    pub(super) fn name_the_cad(&self, e: warpfit::scan::simulate::SimError) -> anyhow::Error {
+        match e {
+            e @ warpfit::scan::simulate::SimError::TooFine { .. } => {
+                anyhow::anyhow!("{}: {e}", self.cad.display())
+            }
+            other => other.into(),
+        }
     }
 
     fn scene_given(&self) -> bool {

@@ -21,6 +21,7 @@ pub fn run(args: &Args, cad: &TriMesh, recipe: &Recipe) -> anyhow::Result<()> {
         seed: args.seed,
         spacing: args.spacing,
         max_edge: args.max_edge,
+        max_triangles: args.max_triangles,
         pose: pose.clone(),
         sensor: SensorModel {
             pitch_deg: args.pitch_deg,
@@ -35,7 +36,8 @@ pub fn run(args: &Args, cad: &TriMesh, recipe: &Recipe) -> anyhow::Result<()> {
     {
         progress.set_style(style);
     }
-    let scan = simulate_scan_with_progress(cad, recipe, &opts, &Bar(progress.clone()))?;
+    let scan = simulate_scan_with_progress(cad, recipe, &opts, &Bar(progress.clone()))
+        .map_err(|e| args.name_the_cad(e))?;
     progress.finish_and_clear();
 
     args.write_scan(&scan.points, &scan.ray_dirs, &scan.image)?;

@@ -72,6 +72,7 @@ fn scene_parts(
         seed: args.seed,
         spacing: args.spacing,
         max_edge: args.max_edge,
+        max_triangles: args.max_triangles,
         sensor: SensorModel {
             pitch_deg: args.pitch_deg,
             ..SensorModel::default()
@@ -112,7 +113,7 @@ fn simulate(args: &Args, parts: &[ScenePart], scan: ScanOptions) -> anyhow::Resu
                 rotation: nalgebra::UnitQuaternion::from_euler_angles(r(0), r(1), r(2)),
                 ..parts[0].clone()
             };
-            simulate_handheld(&part, &scan)?
+            simulate_handheld(&part, &scan).map_err(|e| args.name_the_cad(e))?
         }
         None => {
             let others = args
@@ -127,7 +128,7 @@ fn simulate(args: &Args, parts: &[ScenePart], scan: ScanOptions) -> anyhow::Resu
                 others,
                 ..SceneOptions::default()
             };
-            simulate_scene(parts, &opts)?
+            simulate_scene(parts, &opts).map_err(|e| args.name_the_cad(e))?
         }
     })
 }

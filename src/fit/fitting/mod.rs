@@ -238,7 +238,8 @@ pub fn fit_effects(
     // 7. the freeform nets, then 5., 8. and 9. with them in place
     let cuboids: Vec<_> = net_specs.iter().map(|s| s.cuboid).collect();
     let effects_alone = eng.effects.clone();
-    let surface = crate::fit::freeform::Surface::of(cad);
+    let surface = crate::fit::freeform::Surface::of(cad)
+        .map_err(|e| FitError::Mesh(format!("the surface samples of the freeform net: {e}")))?;
     let mut nets = freeform::fit_nets(
         &mut eng,
         &views,

@@ -31,6 +31,7 @@ use crate::fit::lack_of_fit::noise::face_of;
 use crate::fit::lack_of_fit::{Assessment, ResidualPoint};
 use crate::geometry::ffd::{DisplacementField, Ffd};
 use crate::geometry::mesh::TriMesh;
+use crate::geometry::refine::{refined_within, RefineError};
 use crate::geometry::{Cuboid, Point3, Vector3};
 use crate::model::effects::{EffectInstance, Frame, Freeform, DEFAULT_MARGIN};
 pub use gcv::GcvError;
@@ -224,8 +225,10 @@ fn debug_split(ne: &normal_equations::NormalEquations, c: &DVector<f64>, skip: u
 }
 
 /// Samples of the part's nominal surface (CAD frame): triangle centroids of the CAD
-/// refined to edges of [`SURFACE_EDGE`] mm, with their nominal normals and areas. The
-/// metric in which the net is kept apart from the effects and the pose.
+/// refined to edges of [`SURFACE_EDGE`] mm (every longer edge split at its midpoint, so a
+/// sliver of a CAD export gives a strip of samples; the edge doubled until at most
+/// [`SURFACE_MAX_SAMPLES`] samples, for a part too large for that), with their nominal
+/// normals and areas. The metric in which the net is kept apart from the effects and the pose.
 #[derive(Clone, Debug, Default)]
 pub struct Surface {
     pub points: Vec<ResidualPoint>,
@@ -235,6 +238,9 @@ pub struct Surface {
 /// Edge length of the surface samples, mm: a few per control-point spacing (10–20 mm).
 pub const SURFACE_EDGE: f64 = 2.0;
 
+/// Most surface samples (each ~0.1 kB): the edge is doubled until the samples fit.
+pub const SURFACE_MAX_SAMPLES: usize = 2_000_000;
+
 /// The net's controls may move by at most this times the 99.9th percentile of the
 /// residual's size (or 3σ of the noise, if larger).
 pub const NET_BOUND: f64 = 4.0;
@@ -243,8 +249,8 @@ pub const NET_BOUND: f64 = 4.0;
 pub const SEEN_RADIUS: f64 = 2.0;
 
 impl Surface {
-    pub fn of(cad: &TriMesh) -> Surface {
-        let fine = cad.refined_uniform(SURFACE_EDGE);
+    pub fn of(cad: &TriMesh) -> Result<Surface, RefineError> {
+        let (fine, _) = refined_within(cad, SURFACE_EDGE, SURFACE_MAX_SAMPLES)?;
         let mut out = Surface::default();
         for t in 0..fine.triangles().len() {
             let [a, b, c] = fine.triangle(t);
@@ -261,7 +267,7 @@ impl Surface {
             });
             out.areas.push(fine.area(t));
         }
-        out
+        Ok(out)
     }
 
     /// Which samples the scan saw: those with a residual point's foot on the same face
@@ -350,7 +356,7 @@ mod tests {
             min: [0.0, 0.0, 0.0],
             max: [95.0, 20.0, 8.0],
         };
-        let s = Surface::of(&TriMesh::cuboid(&c));
+        let s = Surface::of(&TriMesh::cuboid(&c)).unwrap();
         let pts: Vec<ResidualPoint> = (0..400)
             .flat_map(|i| (0..100).map(move |j| (i, j)))
             .map(|(i, j)| {
@@ -389,7 +395,7 @@ mod tests {
             min: [0.0, 0.0, 0.0],
             max: [95.0, 20.0, 8.0],
         };
-        let s = Surface::of(&TriMesh::cuboid(&c));
+        let s = Surface::of(&TriMesh::cuboid(&c)).unwrap();
         let area: f64 = s.areas.iter().sum();
         let want = 2.0 * (95.0 * 20.0 + 95.0 * 8.0 + 20.0 * 8.0);
         assert!((area - want).abs() < 1e-9 * want, "{area} vs {want}");

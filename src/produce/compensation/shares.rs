@@ -1,5 +1,6 @@
 //! How much of a compensation's correction each effect makes: over sample points of the
-//! nominal surface (the centroids of the CAD refined to 2 mm edges, with their face
+//! nominal surface (the centroids of the CAD refined to 2 mm edges — every longer edge split
+//! at its midpoint, the edge doubled until at most [`MAX_SAMPLES`] — with their face
 //! normals `n`), effect `e`'s share is `Σ_x (n · f_e u_e(x)) (n · U(x)) / Σ_x (n · U(x))²`
 //! with `U = Σ_e f_e u_e` the whole correction — the projection of its part on the whole,
 //! so the shares add up to 1. Only the normal component counts: it is what changes the
@@ -8,13 +9,21 @@
 
 use crate::geometry::ffd::DisplacementField;
 use crate::geometry::mesh::TriMesh;
+use crate::geometry::refine::{refined_within, RefineError};
 use crate::geometry::{Point3, Vector3};
 use crate::model::recipe::Recipe;
 
+/// Most sample points of the shares.
+pub const MAX_SAMPLES: usize = 2_000_000;
+
 /// `(effect name, share)` per item of the compensation recipe, in its order; empty when
-/// the recipe corrects nothing.
-pub fn correction_shares(cad: &TriMesh, compensation: &Recipe) -> Vec<(String, f64)> {
-    let refined = cad.refined_uniform(2.0);
+/// the recipe corrects nothing. Fails only when the CAD's refinement makes a degenerate
+/// triangle (a sliver of almost no area split further).
+pub fn correction_shares(
+    cad: &TriMesh,
+    compensation: &Recipe,
+) -> Result<Vec<(String, f64)>, RefineError> {
+    let (refined, _) = refined_within(cad, 2.0, MAX_SAMPLES)?;
     let (samples, normals): (Vec<Point3>, Vec<Vector3>) = (0..refined.triangles().len())
         .filter_map(|t| {
             let [a, b, c] = refined.triangle(t);
@@ -36,9 +45,9 @@ pub fn correction_shares(cad: &TriMesh, compensation: &Recipe) -> Vec<(String, f
         .collect();
     let energy: f64 = total.iter().map(|u| u * u).sum();
     if energy.is_nan() || energy <= 0.0 {
-        return vec![];
+        return Ok(vec![]);
     }
-    compensation
+    Ok(compensation
         .items
         .iter()
         .map(|it| {
@@ -50,7 +59,7 @@ pub fn correction_shares(cad: &TriMesh, compensation: &Recipe) -> Vec<(String, f
                 .sum();
             (it.instance.effect().name().to_string(), dot / energy)
         })
-        .collect()
+        .collect())
 }
 
 #[cfg(test)]
@@ -71,12 +80,12 @@ mod tests {
         )
         .unwrap();
         let one = Recipe::new(vec![curl.clone()]);
-        let s = correction_shares(&cad, &one);
+        let s = correction_shares(&cad, &one).unwrap();
         assert_eq!(s.len(), 1);
         assert!((s[0].1 - 1.0).abs() < 1e-12, "{s:?}");
         let mut two = Recipe::new(vec![curl.clone(), curl]);
         two.items[1].factor = 3.0;
-        let s = correction_shares(&cad, &two);
+        let s = correction_shares(&cad, &two).unwrap();
         assert!(
             (s[0].1 - 0.25).abs() < 1e-12 && (s[1].1 - 0.75).abs() < 1e-12,
             "{s:?}"
