@@ -173,3 +173,4 @@ pub fn ok(args: &[&str]) -> String {
     );
     String::from_utf8_lossy(&res.stdout).into_owned()
 }
+pub mod slivers;
