@@ -1125,6 +1125,6 @@ mod tests {
             max_edge: 0.001,
             ..ScanOptions::default()
         })
-        .contains("larger max edge"));
+        .contains("raise --max-edge"));
     }
 }
