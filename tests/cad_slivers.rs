@@ -133,6 +133,10 @@ fn the_test_cads_are_closed_and_slivered_as_exports_are() {
             longest_edge(&cad)
         );
     }
+    // the real export: closed, and triangles over 10,000 times longer than high (GUIDE)
+    let rear = warpfit::io::read_mesh(&rear_case()).unwrap().mesh;
+    assert!(rear.is_closed());
+    assert!(worst_aspect(&rear) > 10_000.0, "{}", worst_aspect(&rear));
     let a = artefact();
     assert_eq!(a.triangles().len(), 26_352);
     let size = a.bounding_box();
