@@ -27,6 +27,7 @@
 //! does not depend on the number of threads.
 
 use std::collections::HashMap;
+use std::hash::{BuildHasherDefault, Hasher};
 
 use super::table::{longest_edge, split};
 use super::RefineError;
@@ -92,8 +93,8 @@ pub fn split_to_edge(
     let mut builder = Builder {
         vertices: mesh.vertices().to_vec(),
         triangles: Vec::with_capacity(needed),
-        on_edges: HashMap::new(),
-        inside: HashMap::new(),
+        on_edges: HashMap::default(),
+        inside: HashMap::default(),
     };
     Splitter::new(max_edge).run(mesh, &mut builder);
     Ok(TriMesh::new(builder.vertices, builder.triangles)?)
@@ -167,6 +168,8 @@ trait Sink {
     /// Whether the triangles themselves are wanted (else only [`Sink::add`] is called).
     fn wants_triangles(&self) -> bool;
     fn triangle(&mut self, t: [Vtx; 3]);
+    /// The triangles `tris` of `points` (a strip: each point looked up once).
+    fn triangles(&mut self, points: &[Vtx], tris: &[[u32; 3]]);
     /// The next pieces belong to another input triangle.
     fn next_input(&mut self) {}
 }
@@ -188,6 +191,7 @@ impl Sink for Counter {
         false
     }
     fn triangle(&mut self, _t: [Vtx; 3]) {}
+    fn triangles(&mut self, _points: &[Vtx], _tris: &[[u32; 3]]) {}
 }
 
 /// The output: the input's vertices, then each new one where it first appears. Points on
@@ -196,8 +200,42 @@ impl Sink for Counter {
 struct Builder {
     vertices: Vec<Point3>,
     triangles: Vec<[u32; 3]>,
-    on_edges: HashMap<(u32, u32, [u64; 3]), u32>,
-    inside: HashMap<[u64; 3], u32>,
+    on_edges: HashMap<(u32, u32, [u64; 3]), u32, BuildHasherDefault<WordHasher>>,
+    inside: HashMap<[u64; 3], u32, BuildHasherDefault<WordHasher>>,
+}
+
+/// A multiply-rotate hash of whole words (that of rustc's `FxHasher`): the keys are the
+/// mesh's own indices and coordinates, so no flooding to guard against, and it is several
+/// times cheaper than SipHash, which the welding of millions of vertices spends most on.
+#[derive(Default)]
+struct WordHasher(u64);
+
+impl WordHasher {
+    fn add(&mut self, word: u64) {
+        self.0 = (self.0.rotate_left(5) ^ word).wrapping_mul(0x51_7c_c1_b7_27_22_0a_95);
+    }
+}
+
+impl Hasher for WordHasher {
+    fn write(&mut self, bytes: &[u8]) {
+        for chunk in bytes.chunks(8) {
+            let mut word = [0u8; 8];
+            word[..chunk.len()].copy_from_slice(chunk);
+            self.add(u64::from_le_bytes(word));
+        }
+    }
+    fn write_u32(&mut self, i: u32) {
+        self.add(u64::from(i));
+    }
+    fn write_u64(&mut self, i: u64) {
+        self.add(i);
+    }
+    fn write_usize(&mut self, i: usize) {
+        self.add(i as u64);
+    }
+    fn finish(&self) -> u64 {
+        self.0
+    }
 }
 
 impl Builder {
@@ -229,8 +267,19 @@ impl Sink for Builder {
         let ids = t.map(|v| self.vertex(&v));
         self.triangles.push(ids);
     }
+    fn triangles(&mut self, points: &[Vtx], tris: &[[u32; 3]]) {
+        let ids: Vec<u32> = points.iter().map(|v| self.vertex(v)).collect();
+        self.triangles
+            .extend(tris.iter().map(|t| t.map(|k| ids[k as usize])));
+    }
     fn next_input(&mut self) {
-        self.inside.clear();
+        // clearing costs the capacity: a map grown by one large triangle is dropped instead,
+        // so that the many small ones after it do not each pay for it
+        if self.inside.capacity() > 4 * self.inside.len().max(256) {
+            self.inside = HashMap::default();
+        } else if !self.inside.is_empty() {
+            self.inside.clear();
+        }
     }
 }
 
@@ -344,20 +393,26 @@ impl Splitter {
         let ab = b.p - a.p;
         let foot = |v: &Vtx| (v.p - a.p).dot(&ab) / ab.norm_squared();
         let (n, m) = (side.len() - 1, other.len() - 1);
-        sink.triangle([side[0], side[1], other[1]]);
+        // the triangles as indices into side ++ other: side[i] is i, other[j] is n + 1 + j
+        let o = |j: usize| (n + 1 + j) as u32;
+        let mut tris: Vec<[u32; 3]> = Vec::with_capacity(n + m - 2);
+        tris.push([0, 1, o(1)]);
         let (mut i, mut j) = (1, 1);
         while i < n - 1 || j < m - 1 {
             let along_side = j == m - 1 || (i < n - 1 && foot(&side[i + 1]) <= foot(&other[j + 1]));
             if along_side {
-                sink.triangle([side[i], side[i + 1], other[j]]);
+                tris.push([i as u32, i as u32 + 1, o(j)]);
                 i += 1;
             } else {
-                sink.triangle([side[i], other[j + 1], other[j]]);
+                tris.push([i as u32, o(j + 1), o(j)]);
                 j += 1;
             }
         }
-        sink.triangle([side[n - 1], side[n], other[m - 1]]);
-        sink.add(n + m - 2)
+        tris.push([n as u32 - 1, n as u32, o(m - 1)]);
+        let mut points = side;
+        points.extend(other);
+        sink.triangles(&points, &tris);
+        sink.add(tris.len())
     }
 
     /// The pieces the edge `a`–`b` is halved into, counted up to `cap`.
