@@ -27,7 +27,6 @@ pub fn run(args: &Args, cad: &TriMesh, recipe: &Recipe) -> anyhow::Result<()> {
             pitch_deg: args.pitch_deg,
             ..SensorModel::default()
         },
-        ..ScanOptions::default()
     };
 
     let progress = ProgressBar::new(0);
