@@ -228,9 +228,11 @@ impl TriMesh {
     }
 
     /// A mesh whose triangles are each split into `n²` equal triangles, with `n` chosen so
-    /// that no edge is longer than `max_edge` (mm). Used to carry a smooth field on a coarse
-    /// CAD export, e.g. by the simulator. One `n` for the whole mesh keeps it crack-free:
-    /// a shared edge is split at the same points for both its triangles.
+    /// that no edge is longer than `max_edge` (mm). One `n` for the whole mesh keeps it
+    /// crack-free: a shared edge is split at the same points for both its triangles. For
+    /// meshes made in code (tests, benches): `n` comes from the longest edge, so a CAD export
+    /// of long slivers would make billions of triangles. A CAD goes through
+    /// [`crate::geometry::refine::split_to_edge`], which counts before it allocates.
     pub fn refined_uniform(&self, max_edge: f64) -> TriMesh {
         let longest = (0..self.triangles.len())
             .map(|t| {

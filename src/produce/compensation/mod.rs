@@ -12,9 +12,10 @@
 //! With `f_e = 1`, printing `y` through the forward model `x' = y + Σ u_e(y)` gives back `x`
 //! exactly with `invert`, and up to `−J_u(x) u(x)` (second order) with `negate`.
 //!
-//! The map is carried by the mesh ([`crate::geometry::refine`]): a CAD export has few large triangles, and
-//! only mapping its corners would carry no curl, so triangles are split where the map bends
-//! the surface until the chordal error is below the tolerance (default 0.005 mm).
+//! The map is carried by the mesh ([`crate::geometry::refine`]): a CAD export has few large
+//! triangles, and only mapping its corners would carry no curl, so triangles are split where
+//! the map bends the surface until the chordal error is below the tolerance (default
+//! 0.005 mm).
 //! [`plan`] builds the recipes from fit files (factors, dropped effects, several fits of
 //! regions of one part, parameters a scan could not determine); [`predict`] runs the
 //! compensated mesh through the fitted forward model — a simulated print — and says how far
