@@ -29,13 +29,94 @@ pub(super) struct Engine<'a> {
     pub(super) huber_k: f64,
 }
 
-/// Correspondences and the robust scale at the current state.
+/// Correspondences and the robust scale at the current state: the points within `gate` mm
+/// whose foot lies at least `margin` mm from a sharp edge. Each keeps its |r|, its gap (the
+/// pulled-back point's distance to its foot) and its foot's distance to the nearest sharp
+/// edge, so that the set can be narrowed to a smaller gate or a wider margin
+/// ([`CorrSet::restrict`]) without another pass over the points.
 pub(super) struct CorrSet {
     pub(super) corr: Vec<Corr>,
     pub(super) sigma: f64,
     pub(super) n_points: Vec<usize>,
     /// Points left out because their foot lies at a sharp edge.
     pub(super) edge_excluded: usize,
+    /// |r| of each correspondence at the state it was found at (mm).
+    pub(super) abs_r: Vec<f64>,
+    gap: Vec<f64>,
+    edge: Vec<f64>,
+    /// The gaps of the points left out at a sharp edge.
+    edge_gaps: Vec<f64>,
+    pub(super) gate: f64,
+    pub(super) margin: f64,
+}
+
+impl CorrSet {
+    /// Whether narrowing this set gives the correspondences within `gate` at `margin`.
+    pub(super) fn covers(&self, gate: f64, margin: f64) -> bool {
+        gate <= self.gate && margin >= self.margin
+    }
+
+    /// Narrowed to `gate` and `margin` ([`Self::covers`] must hold), σ̂ recomputed: the set
+    /// a pass at that gate and margin would find, in the same order.
+    pub(super) fn restrict(&mut self, gate: f64, margin: f64) {
+        debug_assert!(self.covers(gate, margin));
+        if gate == self.gate && margin == self.margin {
+            return;
+        }
+        let mut keep = 0;
+        for i in 0..self.corr.len() {
+            if self.gap[i] > gate {
+                continue;
+            }
+            if self.edge[i] < margin {
+                self.edge_gaps.push(self.gap[i]);
+                continue;
+            }
+            self.corr[keep] = self.corr[i];
+            self.abs_r[keep] = self.abs_r[i];
+            self.gap[keep] = self.gap[i];
+            self.edge[keep] = self.edge[i];
+            keep += 1;
+        }
+        self.corr.truncate(keep);
+        self.abs_r.truncate(keep);
+        self.gap.truncate(keep);
+        self.edge.truncate(keep);
+        self.edge_gaps.retain(|g| *g <= gate);
+        self.edge_excluded = self.edge_gaps.len();
+        self.sigma = scale(self.abs_r.clone());
+        self.gate = gate;
+        self.margin = margin;
+    }
+
+    /// The robust cost per point of the state this set was found at, as the set narrowed
+    /// to `gate` and `margin` counts it: Huber's `ρ_k(|r|)` summed over the correspondences,
+    /// every other point that is not at a sharp edge counted as at the gate, over the points
+    /// not at a sharp edge. Sums run in the points' order (the same for any thread count).
+    pub(super) fn robust_cost(&self, gate: f64, margin: f64, k: f64) -> f64 {
+        debug_assert!(self.covers(gate, margin));
+        let (mut total, mut matched) = (0.0, 0usize);
+        let mut at_edge = self.edge_gaps.iter().filter(|g| **g <= gate).count();
+        for i in 0..self.corr.len() {
+            if self.gap[i] > gate {
+                continue;
+            }
+            if self.edge[i] < margin {
+                at_edge += 1;
+                continue;
+            }
+            total += model::huber(self.abs_r[i], k).0;
+            matched += 1;
+        }
+        let n = self.n_points.iter().sum::<usize>().saturating_sub(at_edge);
+        let missing = n.saturating_sub(matched) as f64;
+        (total + missing * model::huber(gate, k).0) / n.max(1) as f64
+    }
+}
+
+/// The robust residual scale of residuals `abs_r`: 1.4826 × their median (at least 0.1 µm).
+fn scale(abs_r: Vec<f64>) -> f64 {
+    (1.4826 * median(abs_r)).max(1e-4)
 }
 
 pub(super) fn median(mut v: Vec<f64>) -> f64 {
@@ -94,37 +175,55 @@ impl Engine<'_> {
     }
 
     /// Correspondences of every point within `gate` mm (distance from the pulled-back point
-    /// to the nominal surface).
+    /// to the nominal surface), those at a sharp edge (closer than the engine's edge margin)
+    /// left out.
     pub(super) fn correspondences(&self, gate: f64) -> CorrSet {
-        let mut corr = Vec::new();
-        let mut abs_r = Vec::new();
-        let mut n_points = Vec::new();
-        let mut edge_excluded = 0;
+        self.correspondences_at(gate, self.edge_margin)
+    }
+
+    /// [`Self::correspondences`] with the edge margin `margin` (mm).
+    pub(super) fn correspondences_at(&self, gate: f64, margin: f64) -> CorrSet {
+        let mut set = CorrSet {
+            corr: Vec::new(),
+            sigma: 0.0,
+            n_points: Vec::new(),
+            edge_excluded: 0,
+            abs_r: Vec::new(),
+            gap: Vec::new(),
+            edge: Vec::new(),
+            edge_gaps: Vec::new(),
+            gate,
+            margin,
+        };
         for (v, pts) in self.views.iter().enumerate() {
-            n_points.push(pts.len());
+            set.n_points.push(pts.len());
             let pose = self.poses[v];
-            // per chunk: the correspondences within the gate, their |r|, and the number of
-            // points at a sharp edge (chunks are concatenated in order)
-            let found: Vec<(Vec<Corr>, Vec<f64>, usize)> = pts
+            // per chunk: the correspondences within the gate with their |r|, gap and edge
+            // distance, and the gaps of the points at a sharp edge (chunks concatenated in
+            // order)
+            type Found = (Vec<Corr>, Vec<[f64; 3]>, Vec<f64>);
+            let found: Vec<Found> = pts
                 .par_chunks(model::CHUNK)
                 .map(|chunk| {
                     let mut cs = Vec::with_capacity(chunk.len());
                     let mut rs = Vec::with_capacity(chunk.len());
-                    let mut at_edge = 0;
+                    let mut at_edge = Vec::new();
                     for p in chunk {
                         let q = pose * p;
                         let pulled = q - self.displacement(&q);
                         let c = self.target.closest(&pulled);
-                        if (pulled - c.point).norm() > gate {
+                        let gap = (pulled - c.point).norm();
+                        if gap > gate {
                             continue;
                         }
-                        if self.edges.distance(&c.point) < self.edge_margin {
-                            at_edge += 1;
+                        let edge = self.edges.distance(&c.point);
+                        if edge < margin {
+                            at_edge.push(gap);
                             continue;
                         }
                         let (u, ju) = self.field(&c.point);
                         let normal = model::warped_normal(&c.normal, &ju);
-                        rs.push(normal.dot(&(q - c.point - u)).abs());
+                        rs.push([normal.dot(&(q - c.point - u)).abs(), gap, edge]);
                         cs.push(Corr {
                             view: v as u32,
                             q,
@@ -137,21 +236,23 @@ impl Engine<'_> {
                 })
                 .collect();
             let total: usize = found.iter().map(|f| f.0.len()).sum();
-            corr.reserve(total);
-            abs_r.reserve(total);
+            set.corr.reserve(total);
+            set.abs_r.reserve(total);
+            set.gap.reserve(total);
+            set.edge.reserve(total);
             for (cs, rs, at_edge) in found {
-                corr.extend_from_slice(&cs);
-                abs_r.extend_from_slice(&rs);
-                edge_excluded += at_edge;
+                set.corr.extend_from_slice(&cs);
+                for [r, g, e] in rs {
+                    set.abs_r.push(r);
+                    set.gap.push(g);
+                    set.edge.push(e);
+                }
+                set.edge_gaps.extend_from_slice(&at_edge);
             }
         }
-        let sigma = (1.4826 * median(abs_r)).max(1e-4);
-        CorrSet {
-            corr,
-            sigma,
-            n_points,
-            edge_excluded,
-        }
+        set.edge_excluded = set.edge_gaps.len();
+        set.sigma = scale(set.abs_r.clone());
+        set
     }
 
     pub(super) fn displacement(&self, p: &Point3) -> Vector3 {

@@ -36,6 +36,7 @@ pub mod lack_of_fit;
 pub mod model;
 pub mod observe;
 pub mod outcome;
+mod presolve;
 mod solve;
 pub mod solver;
 pub mod spec;
@@ -212,17 +213,29 @@ pub fn fit_effects(
     // 3. start values on the subsample
     let sub_views = subsample(opts.subsample, &views);
     let rigid_poses = chosen.rigid_poses;
-    let mut eng = start::multi_start(&start_state, sub_views, rigid_poses.clone(), opts.starts)?;
+    let mut base = engine::Engine {
+        views: sub_views,
+        poses: rigid_poses.clone(),
+        ..start_state.clone()
+    };
+    base.free = base.all(true);
+    // 5. (first part) what the poses mimic over the points seen is frozen before the solve
+    let mimicked = presolve::freeze_pose_mimics(&mut base, 2.0)?;
+    let mut eng = start::multi_start(&base, opts.starts)?;
     // 4. the joint solve on the subsample, what it cannot determine frozen (5.)
     let sigma = solve::converge(&mut eng, opts.max_outer)?;
-    let frozen_sub = observe::settle(&mut eng, 2, solve::gate_for(sigma), None)?.reasons;
+    presolve::retie(&mut eng, &mimicked, solve::gate_for(sigma))?;
+    let frozen_sub = observe::merge_reasons(
+        mimicked,
+        observe::settle(&mut eng, 2, solve::gate_for(sigma), None)?.reasons,
+    );
     progress.inc(opts.max_outer as u64);
     trace.stage("subsample fitted");
     // 4. on every point; parameters frozen on the subsample stay frozen
     let mut last = solve::on_every_point(&mut eng, &views, sigma, opts.final_outer)?;
     trace.stage("all points: outer iterations done");
     // 5. observability
-    let settled = observe::settle(&mut eng, 1, last.gate, last.unmoved.take())?;
+    let settled = observe::settle(&mut eng, 1, last.gate, last.current.take())?;
     let reasons = observe::merge_reasons(frozen_sub, settled.reasons.clone());
     progress.inc(opts.final_outer as u64);
     trace.stage("all points fitted");
@@ -250,7 +263,7 @@ pub fn fit_effects(
         opts.final_outer,
     )?;
     trace.stage(&format!("freeform: {} rounds", nets.rounds));
-    let settled = observe::settle(&mut eng, 1, nets.last.gate, nets.last.unmoved.take())?;
+    let settled = observe::settle(&mut eng, 1, nets.last.gate, nets.last.current.take())?;
     let mut first = reasons;
     first.resize(eng.effects.len(), vec![]);
     let reasons = observe::merge_reasons(first, settled.reasons.clone());

@@ -48,10 +48,7 @@ pub(super) fn settle(
         .map(|e| vec![None; e.params().len()])
         .collect();
     loop {
-        let cs = match current.take() {
-            Some(cs) => cs,
-            None => eng.correspondences(gate),
-        };
+        let cs = eng.narrowed(current.take(), gate);
         let layout = eng.layout();
         let (cov, hess) = covariance(eng, &cs, &layout)?;
         let (support, view_stats) = support_counts(eng, &cs, &layout, &hess);
@@ -92,14 +89,16 @@ pub(super) fn settle(
         // freezing can move the warped surface by more than the gate (a strain that drifted
         // along an undetermined direction, taken isotropic, shifts a face by tenths of a
         // mm): re-acquire the points with wide gates first, as a fresh run does
+        let mut reuse = None;
         for wide in [2.0, 0.5] {
             if wide > gate {
-                eng.outer(wide, 6)?;
+                reuse = Some(eng.outer(wide, 6, reuse.take())?.into_reuse());
             }
         }
         for _ in 0..refit {
-            eng.outer(gate, 6)?;
+            reuse = Some(eng.outer(gate, 6, reuse.take())?.into_reuse());
         }
+        current = reuse;
     }
 }
 
@@ -238,7 +237,7 @@ impl ViewStat {
 /// Freezes parameter `m` of effect `e`: heights, depths and strains at zero (a strain at the
 /// mean of the effect's determined strains: the part is taken to shrink isotropically where
 /// the scan cannot tell), break-point parameters where they are.
-fn freeze(eng: &mut Engine, e: usize, m: usize) -> Result<(), FitError> {
+pub(super) fn freeze(eng: &mut Engine, e: usize, m: usize) -> Result<(), FitError> {
     let inst = &eng.effects[e];
     let spec = inst.effect().params()[m];
     let mut p = inst.params().to_vec();
@@ -290,20 +289,11 @@ fn region_faces(eng: &Engine, region: &crate::geometry::Cuboid) -> [bool; 6] {
     out
 }
 
-/// Why parameter `m` of effect `e` is not determined, with advice.
-fn null_reason(
-    eng: &Engine,
-    cs: &CorrSet,
-    e: usize,
-    m: usize,
-    se: f64,
-    support: Option<usize>,
-    min_support: usize,
-) -> String {
+/// The faces of effect `e`'s own region (1 mm around it) that a scan could see and the
+/// correspondences `cs` barely touch (under 0.2 % of the region's points): a region whose
+/// telling faces were not scanned is named so even where the rest of the part was.
+fn unseen_faces(eng: &Engine, cs: &CorrSet, e: usize) -> Vec<&'static str> {
     let inst = &eng.effects[e];
-    let spec = inst.effect().params()[m];
-    // the faces of the effect's own region (1 mm around it): a region whose telling faces
-    // were not scanned is named so even where the rest of the part was
     let near = inst.region().grown(1.0);
     let mut faces = [0usize; 6];
     for c in cs.corr.iter().filter(|c| near.contains(&c.foot)) {
@@ -323,13 +313,38 @@ fn null_reason(
     ];
     let total: usize = faces.iter().sum();
     let present = region_faces(eng, inst.region());
-    let unseen: Vec<&str> = faces
+    faces
         .iter()
         .zip(names)
         .zip(present)
         .filter(|((n, _), has)| *has && (**n as f64) < 0.002 * total as f64)
         .map(|((_, s), _)| s)
-        .collect();
+        .collect()
+}
+
+/// "; the scan did not see the down skin (−Z)" for the faces of [`unseen_faces`], or "".
+pub(super) fn seen_faces_clause(eng: &Engine, cs: &CorrSet, e: usize) -> String {
+    let unseen = unseen_faces(eng, cs, e);
+    if unseen.is_empty() {
+        String::new()
+    } else {
+        format!("; the scan did not see the {}", unseen.join(", "))
+    }
+}
+
+/// Why parameter `m` of effect `e` is not determined, with advice.
+fn null_reason(
+    eng: &Engine,
+    cs: &CorrSet,
+    e: usize,
+    m: usize,
+    se: f64,
+    support: Option<usize>,
+    min_support: usize,
+) -> String {
+    let inst = &eng.effects[e];
+    let spec = inst.effect().params()[m];
+    let unseen = unseen_faces(eng, cs, e);
     let what = match support {
         Some(n) if n < min_support => format!(
             "{}.{} is not determined by the scan (only {n} points see it, fewer than {min_support})",

@@ -35,53 +35,124 @@ impl Engine<'_> {
         Ok(motion.max(0.01 * step))
     }
 
-    /// One outer iteration: correspondences, then the trust-region solve at fixed ones.
+    /// The correspondences within `gate` at the engine's edge margin: `reuse` narrowed where
+    /// it covers them (the set an outer iteration found at the present state), else a pass.
+    pub(super) fn narrowed(&self, reuse: Option<CorrSet>, gate: f64) -> CorrSet {
+        let margin = self.edge_margin;
+        match reuse {
+            Some(mut cs) if cs.covers(gate, margin) => {
+                cs.restrict(gate, margin);
+                cs
+            }
+            _ => self.correspondences(gate),
+        }
+    }
+
+    /// One outer iteration: correspondences (`reuse` narrowed, when it holds those of the
+    /// present state at a gate at least as wide), then the trust-region solve at fixed ones.
+    /// The step is taken only if it lowers the robust cost measured on fresh
+    /// correspondences (same gate, edge margin and Huber threshold); else the state is kept
+    /// and the solve is tried again with the trust region held to a quarter of the refused
+    /// step, at most [`DAMPED_TRIES`] times (a refused step too small to matter is the
+    /// convergence it looks like, and is not tried again).
     pub(super) fn outer(
         &mut self,
         gate: f64,
         inner: usize,
-    ) -> Result<(f64, f64, Termination, CorrSet), FitError> {
+        reuse: Option<CorrSet>,
+    ) -> Result<Outer, FitError> {
         let t_start = std::time::Instant::now();
-        let cs = self.correspondences(gate);
-        let t_corr = t_start.elapsed().as_secs_f64();
-        let layout = self.layout();
-        let m = JointModel {
-            corr: &cs.corr,
-            layout: &layout,
-            effects: &self.effects,
-            pivot: self.pivot,
-            huber: self.huber_k * cs.sigma,
+        let margin = self.edge_margin;
+        let floor = margin.min(EDGE_FLOOR);
+        let mut cs = match reuse {
+            Some(s) if s.covers(gate, margin) => s,
+            _ => self.correspondences_at(gate, floor),
         };
-        let rep = minimize(
-            &m,
-            DVector::zeros(layout.len()),
-            &SolveOptions {
-                max_iterations: inner,
-                ..Default::default()
-            },
-        )
-        .map_err(|e| FitError::Solver(e.to_string()))?;
-        let cost = rep.evaluation.cost / cs.corr.len().max(1) as f64;
-        let motion = self.commit(&layout, &rep.z)?;
-        tracing::debug!(
-            corr_s = t_corr,
-            total_s = t_start.elapsed().as_secs_f64(),
-            n = cs.corr.len(),
-            gate,
-            sigma = cs.sigma,
+        cs.restrict(gate, margin);
+        let t_corr = t_start.elapsed().as_secs_f64();
+        let huber = self.huber_k * cs.sigma;
+        let before = cs.robust_cost(gate, margin, huber);
+        let layout = self.layout();
+        let kept = (self.poses.clone(), self.effects.clone());
+        let per_point = cs.corr.len().max(1) as f64;
+        let mut radius: Option<f64> = None;
+        for attempt in 0..=DAMPED_TRIES {
+            let m = JointModel {
+                corr: &cs.corr,
+                layout: &layout,
+                effects: &self.effects,
+                pivot: self.pivot,
+                huber,
+            };
+            let defaults = SolveOptions::default();
+            let rep = minimize(
+                &m,
+                DVector::zeros(layout.len()),
+                &SolveOptions {
+                    max_iterations: inner,
+                    initial_radius: radius.unwrap_or(defaults.initial_radius),
+                    max_radius: radius.unwrap_or(defaults.max_radius),
+                    ..defaults
+                },
+            )
+            .map_err(|e| FitError::Solver(e.to_string()))?;
+            let cost = rep.evaluation.cost / per_point;
+            let motion = self.commit(&layout, &rep.z)?;
+            let next = self.correspondences_at(gate, floor);
+            let after = next.robust_cost(gate, margin, huber);
+            let accepted = after <= before;
+            tracing::debug!(
+                corr_s = t_corr,
+                total_s = t_start.elapsed().as_secs_f64(),
+                n = cs.corr.len(),
+                gate,
+                sigma = cs.sigma,
+                cost,
+                robust_before = before,
+                robust_after = after,
+                accepted,
+                attempt,
+                motion,
+                termination = ?rep.termination,
+                it = rep.iterations,
+                params = %self
+                    .effects
+                    .iter()
+                    .map(|e| format!("{}{:?}", e.effect().name(), e.params()))
+                    .collect::<Vec<_>>()
+                    .join(" "),
+                "outer iteration"
+            );
+            if accepted {
+                return Ok(Outer {
+                    motion,
+                    cost,
+                    termination: rep.termination,
+                    cs,
+                    next: Some(next),
+                    accepted,
+                });
+            }
+            (self.poses, self.effects) = kept.clone();
+            if motion < REFUSED_NEGLIGIBLE || attempt == DAMPED_TRIES {
+                break;
+            }
+            radius = Some(0.25 * rep.z.norm());
+        }
+        let cost = cs
+            .abs_r
+            .iter()
+            .map(|r| model::huber(*r, huber).0)
+            .sum::<f64>()
+            / per_point;
+        Ok(Outer {
+            motion: 0.0,
             cost,
-            motion,
-            termination = ?rep.termination,
-            it = rep.iterations,
-            params = %self
-                .effects
-                .iter()
-                .map(|e| format!("{}{:?}", e.effect().name(), e.params()))
-                .collect::<Vec<_>>()
-                .join(" "),
-            "outer iteration"
-        );
-        Ok((motion, cost, rep.termination, cs))
+            termination: Termination::TrustRegionCollapsed,
+            cs,
+            next: None,
+            accepted: false,
+        })
     }
 
     /// Outer iterations until the motion is below `tol` (mm) or `max` iterations. Returns
@@ -94,23 +165,58 @@ impl Engine<'_> {
     ) -> Result<(usize, f64, Termination, f64), FitError> {
         let mut gate = 2.0;
         let mut last = (0, f64::INFINITY, Termination::MaxIterations, f64::NAN);
+        let mut reuse = None;
         for it in 0..max {
-            let (motion, cost, term, cs) = self.outer(gate, 8)?;
+            let out = self.outer(gate, 8, reuse.take())?;
             let previous = last.1;
-            last = (it + 1, cost, term, cs.sigma);
-            let new_gate = (6.0 * cs.sigma)
-                .max(if it < 3 { 0.5 } else { 0.1 })
-                .min(gate);
-            self.edge_margin = (5.0 * cs.sigma).clamp(0.05, 0.3);
+            let sigma = out.cs.sigma;
+            last = (it + 1, out.cost, out.termination, sigma);
+            let new_gate = (6.0 * sigma).max(if it < 3 { 0.5 } else { 0.1 }).min(gate);
+            let margin = (5.0 * sigma).clamp(0.05, 0.3);
             // converged: the part no longer moves, or it drifts along a valley in which the
-            // cost (at an unchanged gate) no longer falls
-            let stalled = new_gate == gate && (previous - cost).abs() <= 1e-6 * cost;
+            // cost (at an unchanged gate) no longer falls; or no step lowers the cost and
+            // the next iteration would be this one again
+            let stalled = new_gate == gate && (previous - out.cost).abs() <= 1e-6 * out.cost;
+            let refused = !out.accepted && new_gate == gate && margin == self.edge_margin;
             gate = new_gate;
-            if (motion < tol || stalled) && it >= 2 {
+            self.edge_margin = margin;
+            let moved = out.motion;
+            reuse = Some(out.into_reuse());
+            if ((moved < tol || stalled) && it >= 2) || refused {
                 break;
             }
         }
         Ok(last)
+    }
+}
+
+/// Refused outer steps tried again with a smaller trust region, at most.
+const DAMPED_TRIES: usize = 2;
+/// A refused step that moves the part by less than this (mm) is not tried again.
+const REFUSED_NEGLIGIBLE: f64 = 1e-4;
+/// The edge margin down to which an outer iteration keeps the correspondences of the state
+/// it leaves (mm): the smallest the schedule uses, so that the next iteration narrows them.
+const EDGE_FLOOR: f64 = 0.05;
+
+/// What one outer iteration did.
+pub(super) struct Outer {
+    /// Largest motion of the part (mm); 0 when no step lowered the cost.
+    pub(super) motion: f64,
+    /// The inner solve's cost per correspondence at fixed correspondences.
+    pub(super) cost: f64,
+    pub(super) termination: Termination,
+    /// The correspondences the step was solved on (those of the state before it).
+    pub(super) cs: CorrSet,
+    /// Those of the state after the step, within the same gate down to the floor margin;
+    /// None when the step was refused (the state is that of `cs`).
+    pub(super) next: Option<CorrSet>,
+    pub(super) accepted: bool,
+}
+
+impl Outer {
+    /// The correspondences of the state the iteration leaves, for the next one.
+    pub(super) fn into_reuse(self) -> CorrSet {
+        self.next.unwrap_or(self.cs)
     }
 }
 
@@ -130,9 +236,9 @@ pub(super) struct LastSolve {
     pub(super) outer_iterations: usize,
     /// The correspondence gate (mm).
     pub(super) gate: f64,
-    /// The correspondences of an outer iteration that did not move anything: those of the
-    /// final state, from which the observability stage starts instead of a pass of its own.
-    pub(super) unmoved: Option<CorrSet>,
+    /// The correspondences of the final state (at the gate and the engine's edge margin),
+    /// from which the observability stage starts instead of a pass of its own.
+    pub(super) current: Option<CorrSet>,
 }
 
 /// Up to `final_outer` outer iterations on every point of `views`, at the gate and edge
@@ -150,19 +256,20 @@ pub(super) fn on_every_point(
         termination: Termination::MaxIterations,
         outer_iterations: 0,
         gate,
-        unmoved: None,
+        current: None,
     };
+    let mut reuse = None;
     for k in 0..final_outer {
-        let (motion, _, term, cs) = eng.outer(gate, if k == 0 { 4 } else { 2 })?;
-        last.termination = term;
+        let out = eng.outer(gate, if k == 0 { 4 } else { 2 }, reuse.take())?;
+        last.termination = out.termination;
         last.outer_iterations += 1;
-        if motion == 0.0 {
-            last.unmoved = Some(cs);
-        }
-        if motion < 1e-4 {
+        let (motion, accepted) = (out.motion, out.accepted);
+        reuse = Some(out.into_reuse());
+        if motion < 1e-4 || !accepted {
             break;
         }
     }
+    last.current = Some(eng.narrowed(reuse, gate));
     Ok(last)
 }
 

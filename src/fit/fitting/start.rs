@@ -11,7 +11,6 @@ use super::engine::Engine;
 use super::model::{self, JointModel, Layout};
 use super::solver;
 use super::FitError;
-use crate::geometry::{Isometry3, Point3};
 use crate::model::effects::{EffectInstance, ParamKind};
 
 /// The best `k` start values over the break-point grid, by the cost reduction that the
@@ -112,22 +111,11 @@ pub(super) fn variable_projection_starts(
     Ok(out)
 }
 
-/// The views at `poses` with every parameter free: the best of the `starts` best
+/// From `base` (its views, poses and free parameters): the best of the `starts` best
 /// variable-projection starts after four outer iterations each (in parallel, compared in
 /// their order).
-pub(super) fn multi_start<'a>(
-    start: &Engine<'a>,
-    views: Vec<Vec<Point3>>,
-    poses: Vec<Isometry3>,
-    starts: usize,
-) -> Result<Engine<'a>, FitError> {
-    let mut base = Engine {
-        views,
-        poses,
-        ..start.clone()
-    };
-    base.free = base.all(true);
-    let started: Vec<(f64, Engine)> = variable_projection_starts(&base, starts)?
+pub(super) fn multi_start<'a>(base: &Engine<'a>, starts: usize) -> Result<Engine<'a>, FitError> {
+    let started: Vec<(f64, Engine)> = variable_projection_starts(base, starts)?
         .into_par_iter()
         .map(|effects| -> Result<(f64, Engine), FitError> {
             let mut eng = Engine {
@@ -181,9 +169,9 @@ mod tests {
         // the next best are other grid points
         assert!(starts[1..].iter().all(|s| s[0].params()[0] != truth[0]));
 
-        // multi-start keeps the views and poses given, frees everything and converges from
+        // multi-start keeps the views, poses and free parameters given and converges from
         // the best start
-        let eng = multi_start(&eng, vec![pts], vec![Isometry3::identity()], 2).unwrap();
+        let eng = multi_start(&eng, 2).unwrap();
         assert_eq!(eng.free, vec![vec![true; 3]]);
         let p = eng.effects[0].params();
         assert!((p[0] - truth[0]).abs() < 1e-3, "{p:?}");

@@ -1,0 +1,239 @@
+//! Observability before the solve (CAD frame, mm): which effect parameters the points seen
+//! cannot tell from the pose of a view. Over a band of a tall part the shrinkage along its
+//! height moves the band's upward faces like a shift along the height; a solve that holds
+//! such a parameter free drifts along the direction the pair leaves flat, and a freeze after
+//! it moves the part by the drift (issue 21: `sz` at 0.35, no point on the part). So before
+//! the start values and the solve, at the coarse poses, each height, depth and strain whose
+//! effect on the residual the views' rigid motions mimic over the points seen — all but
+//! [`POSE_MIMIC_SHARE`] of it, in the least-squares sense — is frozen and reported `null`
+//! with that reason ([`super::observe`] judges the rest after the solve, as before).
+//!
+//! A strain frozen here is taken, once the subsample is solved, equal to the mean of its
+//! effect's determined strains, as [`super::observe`] does after the solve ([`retie`]): the
+//! part is taken to shrink isotropically where the scan cannot tell, and the poses follow.
+
+use nalgebra::{DMatrix, DVector};
+
+use super::engine::Engine;
+use super::model::{JointModel, Slot};
+use super::observe::{freeze, seen_faces_clause};
+use super::solver::LeastSquaresModel;
+use super::FitError;
+use crate::model::effects::ParamKind;
+
+/// The share (RMS, of a parameter's effect over the points seen) that the views' rigid
+/// motions must leave unexplained for the parameter to be fitted: below it the parameter is
+/// frozen before the solve. The band of the issue leaves 0.1 %; the parameters of the sample
+/// scans and the simulated fits at least 10 % (`RUST_LOG=warpfit::fit=debug` prints each).
+pub(super) const POSE_MIMIC_SHARE: f64 = 0.02;
+
+/// Per effect parameter: the share of its effect that the poses cannot mimic (None: not a
+/// height, depth or strain, frozen, or without effect on the points seen), and the pose slot
+/// that mimics most of it.
+fn unexplained_shares(eng: &Engine, gate: f64) -> Vec<Vec<Option<(f64, usize)>>> {
+    let mut out: Vec<Vec<Option<(f64, usize)>>> = eng
+        .effects
+        .iter()
+        .map(|e| vec![None; e.params().len()])
+        .collect();
+    let cs = eng.correspondences(gate);
+    let layout = eng.layout();
+    let m = JointModel {
+        corr: &cs.corr,
+        layout: &layout,
+        effects: &eng.effects,
+        pivot: eng.pivot,
+        huber: f64::INFINITY,
+    };
+    let Some(ev) = m.evaluate(&DVector::zeros(layout.len())) else {
+        return out;
+    };
+    let h = ev.hessian;
+    let poses: Vec<usize> = (0..layout.len())
+        .filter(|i| matches!(layout.slots[*i], Slot::Pose { .. }))
+        .collect();
+    let k = poses.len();
+    let mut a = DMatrix::from_fn(k, k, |r, c| h[(poses[r], poses[c])]);
+    // a whisper of ridge: a symmetric part leaves a pose direction without effect (a
+    // cylinder's turn about its axis), which mimics nothing
+    for d in 0..k {
+        a[(d, d)] += 1e-12 * (1.0 + a[(d, d)]);
+    }
+    let Some(ch) = a.cholesky() else {
+        return out;
+    };
+    let largest = h.diagonal().max();
+    for (i, slot) in layout.slots.iter().enumerate() {
+        let Slot::Effect { effect, param } = *slot else {
+            continue;
+        };
+        let kind = eng.effects[effect].effect().params()[param].kind;
+        let hii = h[(i, i)];
+        if !matches!(kind, ParamKind::Amplitude | ParamKind::Strain)
+            || hii <= 1e-14 * largest
+            || !hii.is_finite()
+        {
+            continue;
+        }
+        let b = DVector::from_fn(k, |r, _| h[(poses[r], i)]);
+        let beta = ch.solve(&b);
+        let unexplained = (hii - b.dot(&beta)).max(0.0) / hii;
+        // the pose slot whose part of the mimicking motion is largest (RMS over the points)
+        let main = (0..k)
+            .max_by(|x, y| {
+                let size = |j: usize| beta[j].abs() * h[(poses[j], poses[j])].sqrt();
+                size(*x).total_cmp(&size(*y))
+            })
+            .map_or(0, |j| poses[j]);
+        out[effect][param] = Some((unexplained.sqrt(), main));
+    }
+    out
+}
+
+/// Freezes, before the solve, the heights, depths and strains whose effect the poses mimic
+/// over the points within `gate` mm (see the module doc); their reasons, per effect and
+/// parameter.
+pub(super) fn freeze_pose_mimics(
+    eng: &mut Engine,
+    gate: f64,
+) -> Result<Vec<Vec<Option<String>>>, FitError> {
+    let shares = unexplained_shares(eng, gate);
+    let mut reasons: Vec<Vec<Option<String>>> =
+        shares.iter().map(|s| vec![None; s.len()]).collect();
+    let cs = eng.correspondences(gate);
+    let layout = eng.layout();
+    for (e, params) in shares.iter().enumerate() {
+        for (m, share) in params.iter().enumerate() {
+            let Some((share, slot)) = *share else {
+                continue;
+            };
+            let inst = &eng.effects[e];
+            let spec = inst.effect().params()[m];
+            tracing::debug!(
+                param = %format!("{}.{}", inst.effect().name(), spec.name),
+                unexplained_by_the_poses = share,
+                "observability before the solve"
+            );
+            if share >= POSE_MIMIC_SHARE {
+                continue;
+            }
+            let dof = match layout.slots[slot] {
+                Slot::Pose { view, k } => {
+                    let axis = ["X", "Y", "Z"][k % 3];
+                    let what = if k < 3 { "turn about" } else { "shift along" };
+                    if eng.views.len() > 1 {
+                        format!("a {what} {axis} of view {}", view + 1)
+                    } else {
+                        format!("a {what} {axis} of the part")
+                    }
+                }
+                Slot::Effect { .. } => "the pose".to_string(),
+            };
+            let (extent, narrow) = seen_extent(&cs.corr, inst.region());
+            let faces = seen_faces_clause(eng, &cs, e);
+            let advice = if !narrow.is_empty() {
+                format!(
+                    "; scan more of the part along {} in one view",
+                    narrow.join(" and ")
+                )
+            } else if !faces.is_empty() {
+                "; one view that sees those faces too would show it (a second --scan has a pose of its own, which mimics it as well)".to_string()
+            } else {
+                String::new()
+            };
+            let extra = if spec.kind == ParamKind::Strain {
+                " (it was taken equal to the mean of the determined shrinkages for the registration)"
+            } else {
+                ""
+            };
+            reasons[e][m] = Some(format!(
+                "{}.{} is not determined by the scan: over the points seen, {dof} mimics its effect to within {:.2} % (RMS){extent}{faces}{advice}{extra}",
+                inst.effect().name(),
+                spec.name,
+                100.0 * share,
+            ));
+        }
+    }
+    for (e, params) in reasons.iter().enumerate() {
+        for (m, r) in params.iter().enumerate() {
+            if r.is_some() {
+                freeze(eng, e, m)?;
+            }
+        }
+    }
+    Ok(reasons)
+}
+
+/// " (the scan sees only z 145.0…152.0 mm of the region's 0.0…152.0 mm)" for the axes along
+/// which the feet of the correspondences (their 0.5 % and 99.5 % quantiles) span less than a
+/// quarter of the effect's region, and those axes; empty when none.
+fn seen_extent(
+    corr: &[super::model::Corr],
+    region: &crate::geometry::Cuboid,
+) -> (String, Vec<&'static str>) {
+    if corr.is_empty() {
+        return (String::new(), vec![]);
+    }
+    let mut axes = Vec::new();
+    let mut parts = Vec::new();
+    for (a, name) in ["x", "y", "z"].iter().enumerate() {
+        let mut v: Vec<f64> = corr.iter().map(|c| c.foot[a]).collect();
+        v.sort_by(f64::total_cmp);
+        let q = |f: f64| v[((v.len() - 1) as f64 * f).round() as usize];
+        let (lo, hi) = (q(0.005), q(0.995));
+        let (rlo, rhi) = (region.min[a], region.max[a]);
+        if hi - lo < 0.25 * (rhi - rlo) {
+            axes.push(*name);
+            parts.push(format!(
+                "{name} {lo:.1}…{hi:.1} mm of the region's {rlo:.1}…{rhi:.1} mm"
+            ));
+        }
+    }
+    if parts.is_empty() {
+        (String::new(), axes)
+    } else {
+        (format!(" (the scan sees only {})", parts.join(", ")), axes)
+    }
+}
+
+/// Strains frozen before the solve (`reasons`) taken equal to the mean of their effect's
+/// determined strains, and the rest refitted from the wide gates of a fresh start when that
+/// moved them (the poses follow: along a band of a tall part, a change of the height's
+/// shrinkage is a shift). `gate`: the correspondence gate of the refit (mm).
+pub(super) fn retie(
+    eng: &mut Engine,
+    reasons: &[Vec<Option<String>>],
+    gate: f64,
+) -> Result<(), FitError> {
+    let mut moved = false;
+    for (e, params) in reasons.iter().enumerate() {
+        let inst = &eng.effects[e];
+        let specs = inst.effect().params();
+        let mut p = inst.params().to_vec();
+        let free: Vec<f64> = (0..p.len())
+            .filter(|i| eng.free[e][*i] && specs[*i].kind == ParamKind::Strain)
+            .map(|i| p[i])
+            .collect();
+        if free.is_empty() {
+            continue;
+        }
+        let mean = free.iter().sum::<f64>() / free.len() as f64;
+        for (m, r) in params.iter().enumerate() {
+            if r.is_some() && specs[m].kind == ParamKind::Strain && p[m] != mean {
+                p[m] = mean;
+                moved = true;
+            }
+        }
+        eng.effects[e] = inst.with_params(p)?;
+    }
+    if !moved {
+        return Ok(());
+    }
+    let mut reuse = None;
+    for g in [2.0, 0.5, gate, gate] {
+        if g >= gate {
+            reuse = Some(eng.outer(g, 6, reuse.take())?.into_reuse());
+        }
+    }
+    Ok(())
+}
