@@ -13,9 +13,10 @@
 //! part is taken to shrink isotropically where the scan cannot tell, and the poses follow.
 
 use nalgebra::{DMatrix, DVector};
+use rayon::prelude::*;
 
 use super::engine::Engine;
-use super::model::{JointModel, Slot};
+use super::model::{self, apply, Corr, JointModel, Layout, Slot};
 use super::observe::{freeze, seen_faces_clause};
 use super::solver::LeastSquaresModel;
 use super::FitError;
@@ -28,8 +29,13 @@ use crate::model::effects::ParamKind;
 pub(super) const POSE_MIMIC_SHARE: f64 = 0.02;
 
 /// Per effect parameter: the share of its effect that the poses cannot mimic (None: not a
-/// height, depth or strain, frozen, or without effect on the points seen), and the pose slot
-/// that mimics most of it.
+/// height, depth or strain, frozen, or seen by no more than a handful of points), and the
+/// pose slot that mimics most of it.
+///
+/// The share is `‖j − P j‖ / ‖j‖` over the points, `j` the parameter's column of the
+/// Jacobian and `P j` its least-squares fit by the poses' columns (plain least squares at
+/// the present state), without the [`min_support`] points where `j − P j` is largest: a few
+/// outliers near a face the scanner never saw must not make a parameter look determined.
 fn unexplained_shares(eng: &Engine, gate: f64) -> Vec<Vec<Option<(f64, usize)>>> {
     let mut out: Vec<Vec<Option<(f64, usize)>>> = eng
         .effects
@@ -63,31 +69,88 @@ fn unexplained_shares(eng: &Engine, gate: f64) -> Vec<Vec<Option<(f64, usize)>>>
         return out;
     };
     let largest = h.diagonal().max();
-    for (i, slot) in layout.slots.iter().enumerate() {
-        let Slot::Effect { effect, param } = *slot else {
-            continue;
-        };
-        let kind = eng.effects[effect].effect().params()[param].kind;
-        let hii = h[(i, i)];
-        if !matches!(kind, ParamKind::Amplitude | ParamKind::Strain)
-            || hii <= 1e-14 * largest
-            || !hii.is_finite()
-        {
-            continue;
+    // the candidates: (slot, β over the pose slots, the pose slot that mimics most)
+    let candidates: Vec<(usize, DVector<f64>, usize)> = layout
+        .slots
+        .iter()
+        .enumerate()
+        .filter_map(|(i, slot)| {
+            let Slot::Effect { effect, param } = *slot else {
+                return None;
+            };
+            let kind = eng.effects[effect].effect().params()[param].kind;
+            let hii = h[(i, i)];
+            let linear = matches!(kind, ParamKind::Amplitude | ParamKind::Strain);
+            if !linear || !hii.is_finite() || hii <= 1e-14 * largest {
+                return None;
+            }
+            let beta = ch.solve(&DVector::from_fn(k, |r, _| h[(poses[r], i)]));
+            // the pose slot whose part of the mimicking motion is largest (RMS)
+            let size = |j: usize| beta[j].abs() * h[(poses[j], poses[j])].sqrt();
+            let main = (0..k).max_by(|x, y| size(*x).total_cmp(&size(*y)));
+            Some((i, beta, main.map_or(0, |j| poses[j])))
+        })
+        .collect();
+    let trim = min_support(cs.corr.len());
+    for (c, (i, _, main)) in candidates.iter().enumerate() {
+        let mut rows = projected_rows(eng, &cs.corr, &layout, &candidates, &poses, c);
+        rows.sort_by(|x, y| y.0.total_cmp(&x.0));
+        let (num, den) = rows
+            .iter()
+            .skip(trim)
+            .fold((0.0, 0.0), |s, r| (s.0 + r.0, s.1 + r.1));
+        if den > 0.0 && den.is_finite() {
+            if let Slot::Effect { effect, param } = layout.slots[*i] {
+                out[effect][param] = Some(((num / den).sqrt(), *main));
+            }
         }
-        let b = DVector::from_fn(k, |r, _| h[(poses[r], i)]);
-        let beta = ch.solve(&b);
-        let unexplained = (hii - b.dot(&beta)).max(0.0) / hii;
-        // the pose slot whose part of the mimicking motion is largest (RMS over the points)
-        let main = (0..k)
-            .max_by(|x, y| {
-                let size = |j: usize| beta[j].abs() * h[(poses[j], poses[j])].sqrt();
-                size(*x).total_cmp(&size(*y))
-            })
-            .map_or(0, |j| poses[j]);
-        out[effect][param] = Some((unexplained.sqrt(), main));
     }
     out
+}
+
+/// The points that must see a parameter for it to count as seen: 0.1 % of them, at least 30
+/// (as [`super::observe`] counts them).
+fn min_support(n: usize) -> usize {
+    (0.001 * n as f64).max(30.0) as usize
+}
+
+/// Per point, for candidate `c` of [`unexplained_shares`]: the square of its column less
+/// the poses' fit of it, and the square of its column (in the points' order).
+fn projected_rows(
+    eng: &Engine,
+    corr: &[Corr],
+    layout: &Layout,
+    candidates: &[(usize, DVector<f64>, usize)],
+    poses: &[usize],
+    c: usize,
+) -> Vec<(f64, f64)> {
+    let (i, beta, _) = &candidates[c];
+    let applied =
+        apply(layout, &eng.effects, &DVector::zeros(layout.len())).expect("zero step is feasible");
+    let chunks: Vec<Vec<(f64, f64)>> = corr
+        .par_chunks(model::CHUNK)
+        .map(|chunk| {
+            let (mut rates, mut row) = (Vec::new(), Vec::new());
+            let mut dense = vec![0.0; layout.len()];
+            chunk
+                .iter()
+                .map(|p| {
+                    model::residual_row(p, &applied, layout, &eng.pivot, &mut rates, &mut row);
+                    dense.iter_mut().for_each(|d| *d = 0.0);
+                    for &(s, j) in &row {
+                        dense[s] += j;
+                    }
+                    let fit: f64 = poses
+                        .iter()
+                        .zip(beta.iter())
+                        .map(|(s, b)| b * dense[*s])
+                        .sum();
+                    ((dense[*i] - fit).powi(2), dense[*i].powi(2))
+                })
+                .collect()
+        })
+        .collect();
+    chunks.concat()
 }
 
 /// Freezes, before the solve, the heights, depths and strains whose effect the poses mimic
@@ -167,10 +230,7 @@ pub(super) fn freeze_pose_mimics(
 /// " (the scan sees only z 145.0…152.0 mm of the region's 0.0…152.0 mm)" for the axes along
 /// which the feet of the correspondences (their 0.5 % and 99.5 % quantiles) span less than a
 /// quarter of the effect's region, and those axes; empty when none.
-fn seen_extent(
-    corr: &[super::model::Corr],
-    region: &crate::geometry::Cuboid,
-) -> (String, Vec<&'static str>) {
+fn seen_extent(corr: &[Corr], region: &crate::geometry::Cuboid) -> (String, Vec<&'static str>) {
     if corr.is_empty() {
         return (String::new(), vec![]);
     }

@@ -52,9 +52,9 @@ impl Engine<'_> {
     /// present state at a gate at least as wide), then the trust-region solve at fixed ones.
     /// The step is taken only if it lowers the robust cost measured on fresh
     /// correspondences (same gate, edge margin and Huber threshold); else the state is kept
-    /// and the solve is tried again with the trust region held to a quarter of the refused
-    /// step, at most [`DAMPED_TRIES`] times (a refused step too small to matter is the
-    /// convergence it looks like, and is not tried again).
+    /// and half the step is tried, then a quarter ([`DAMPED_TRIES`]); a refused step that
+    /// moves the part by less than [`REFUSED_NEGLIGIBLE`] is the convergence it looks like,
+    /// and is not damped.
     pub(super) fn outer(
         &mut self,
         gate: f64,
@@ -73,31 +73,27 @@ impl Engine<'_> {
         let huber = self.huber_k * cs.sigma;
         let before = cs.robust_cost(gate, margin, huber);
         let layout = self.layout();
-        let kept = (self.poses.clone(), self.effects.clone());
+        let m = JointModel {
+            corr: &cs.corr,
+            layout: &layout,
+            effects: &self.effects,
+            pivot: self.pivot,
+            huber,
+        };
+        let rep = minimize(
+            &m,
+            DVector::zeros(layout.len()),
+            &SolveOptions {
+                max_iterations: inner,
+                ..Default::default()
+            },
+        )
+        .map_err(|e| FitError::Solver(e.to_string()))?;
         let per_point = cs.corr.len().max(1) as f64;
-        let mut radius: Option<f64> = None;
+        let kept = (self.poses.clone(), self.effects.clone());
         for attempt in 0..=DAMPED_TRIES {
-            let m = JointModel {
-                corr: &cs.corr,
-                layout: &layout,
-                effects: &self.effects,
-                pivot: self.pivot,
-                huber,
-            };
-            let defaults = SolveOptions::default();
-            let rep = minimize(
-                &m,
-                DVector::zeros(layout.len()),
-                &SolveOptions {
-                    max_iterations: inner,
-                    initial_radius: radius.unwrap_or(defaults.initial_radius),
-                    max_radius: radius.unwrap_or(defaults.max_radius),
-                    ..defaults
-                },
-            )
-            .map_err(|e| FitError::Solver(e.to_string()))?;
-            let cost = rep.evaluation.cost / per_point;
-            let motion = self.commit(&layout, &rep.z)?;
+            let z = &rep.z * 0.5f64.powi(attempt as i32);
+            let motion = self.commit(&layout, &z)?;
             let next = self.correspondences_at(gate, floor);
             let after = next.robust_cost(gate, margin, huber);
             let accepted = after <= before;
@@ -107,7 +103,7 @@ impl Engine<'_> {
                 n = cs.corr.len(),
                 gate,
                 sigma = cs.sigma,
-                cost,
+                cost = rep.evaluation.cost / per_point,
                 robust_before = before,
                 robust_after = after,
                 accepted,
@@ -115,18 +111,13 @@ impl Engine<'_> {
                 motion,
                 termination = ?rep.termination,
                 it = rep.iterations,
-                params = %self
-                    .effects
-                    .iter()
-                    .map(|e| format!("{}{:?}", e.effect().name(), e.params()))
-                    .collect::<Vec<_>>()
-                    .join(" "),
+                params = %self.params_text(),
                 "outer iteration"
             );
             if accepted {
                 return Ok(Outer {
                     motion,
-                    cost,
+                    cost: rep.evaluation.cost / per_point,
                     termination: rep.termination,
                     cs,
                     next: Some(next),
@@ -134,10 +125,9 @@ impl Engine<'_> {
                 });
             }
             (self.poses, self.effects) = kept.clone();
-            if motion < REFUSED_NEGLIGIBLE || attempt == DAMPED_TRIES {
+            if motion < REFUSED_NEGLIGIBLE {
                 break;
             }
-            radius = Some(0.25 * rep.z.norm());
         }
         let cost = cs
             .abs_r
@@ -148,11 +138,20 @@ impl Engine<'_> {
         Ok(Outer {
             motion: 0.0,
             cost,
-            termination: Termination::TrustRegionCollapsed,
+            termination: rep.termination,
             cs,
             next: None,
             accepted: false,
         })
+    }
+
+    /// The effects and their parameters, for the debug events.
+    fn params_text(&self) -> String {
+        self.effects
+            .iter()
+            .map(|e| format!("{}{:?}", e.effect().name(), e.params()))
+            .collect::<Vec<_>>()
+            .join(" ")
     }
 
     /// Outer iterations until the motion is below `tol` (mm) or `max` iterations. Returns
@@ -190,10 +189,10 @@ impl Engine<'_> {
     }
 }
 
-/// Refused outer steps tried again with a smaller trust region, at most.
+/// A refused outer step is tried again at half its length, at most this many times.
 const DAMPED_TRIES: usize = 2;
 /// A refused step that moves the part by less than this (mm) is not tried again.
-const REFUSED_NEGLIGIBLE: f64 = 1e-4;
+const REFUSED_NEGLIGIBLE: f64 = 1e-3;
 /// The edge margin down to which an outer iteration keeps the correspondences of the state
 /// it leaves (mm): the smallest the schedule uses, so that the next iteration narrows them.
 const EDGE_FLOOR: f64 = 0.05;

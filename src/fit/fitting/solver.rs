@@ -55,8 +55,6 @@ pub struct SolveOptions {
     /// Stop when an accepted step lowers the cost by less than this fraction.
     pub cost_tolerance: f64,
     pub initial_radius: f64,
-    /// The trust region never grows beyond this (in scaled units): a damped step.
-    pub max_radius: f64,
 }
 
 impl Default for SolveOptions {
@@ -66,7 +64,6 @@ impl Default for SolveOptions {
             step_tolerance: 1e-6,
             cost_tolerance: 1e-8,
             initial_radius: 1.0,
-            max_radius: 1e6,
         }
     }
 }
@@ -170,7 +167,7 @@ pub fn minimize<M: LeastSquaresModel>(
         Steihaug::new().with_max_iters(4 * model.n_params() as u64 + 10);
     let mut solver = TrustRegion::new(sub)
         .with_radius(opts.initial_radius)
-        .and_then(|s| s.with_max_radius(opts.max_radius.max(opts.initial_radius)))
+        .and_then(|s| s.with_max_radius(1e6))
         .map_err(|e| SolveError::Argmin(e.to_string()))?;
     let mut problem = problem;
     let mut termination = Termination::MaxIterations;

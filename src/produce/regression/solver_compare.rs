@@ -124,7 +124,7 @@ fn solve_both(
         max_iterations: max_iter,
         step_tolerance: 1e-10,
         cost_tolerance: 1e-12,
-        ..SolveOptions::default()
+        initial_radius: 1.0,
     };
     let tr = minimize(&problem, z0, &opts).expect("the trust region runs");
     let time_tr = t.elapsed();
