@@ -297,3 +297,173 @@ pub(super) fn retie(
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::super::testkit::{bar, engine, face_points, instance};
+    use super::*;
+    use crate::geometry::{Isometry3, Point3, Vector3};
+
+    /// The bar's top face and a 1 mm band of its sides below it (z 7…8 mm of 0…8), shrunk by
+    /// `s`, with σ 0.01 mm; and `outliers` points 0.3 mm under the down skin.
+    fn top_band(s: [f64; 3], outliers: usize) -> Vec<Point3> {
+        let c = bar();
+        let mut pts: Vec<Point3> = face_points(
+            &c,
+            &[0, 1, 2, 3, 5],
+            0.25,
+            &[instance("shrinkage", &c, &s)],
+            0.01,
+            21,
+        )
+        .into_iter()
+        .filter(|p| p.z >= 7.0)
+        .collect();
+        for k in 0..outliers {
+            let t = (k as f64 + 0.5) / outliers as f64;
+            pts.push(Point3::new(5.0 + 85.0 * t, 3.0 + 14.0 * t, -0.3));
+        }
+        pts
+    }
+
+    /// The share by brute force: the columns of `sz` and of the pose in closed form at the
+    /// correspondences (`n_z (z − c_z)`; `n` and `(q − c) × n`), `sz`'s fitted by the pose's
+    /// by an SVD least-squares solve, and the points where the fit leaves most dropped (`trim` of them).
+    fn share_by_svd(eng: &Engine, gate: f64, trim: usize) -> f64 {
+        let cs = eng.correspondences(gate);
+        let c = eng.pivot;
+        let n = cs.corr.len();
+        let pose = DMatrix::from_fn(n, 6, |i, k| {
+            let p = &cs.corr[i];
+            if k < 3 {
+                (p.q - c).cross(&p.normal)[k]
+            } else {
+                p.normal[k - 3]
+            }
+        });
+        let col = DVector::from_fn(n, |i, _| {
+            let p = &cs.corr[i];
+            p.normal.z * (p.foot.z - c.z)
+        });
+        let beta = pose.clone().svd(true, true).solve(&col, 1e-12).unwrap();
+        let left = &col - &pose * beta;
+        let mut rows: Vec<(f64, f64)> = (0..n)
+            .map(|i| (left[i] * left[i], col[i] * col[i]))
+            .collect();
+        rows.sort_by(|a, b| b.0.total_cmp(&a.0));
+        let (num, den) = rows
+            .iter()
+            .skip(trim)
+            .fold((0.0, 0.0), |s, r| (s.0 + r.0, s.1 + r.1));
+        (num / den).sqrt()
+    }
+
+    /// Over the bar's top band, a shift along Z mimics `sz` (the top face is all it moves):
+    /// its share agrees with the brute force and is below the threshold, while `sx` and `sy`
+    /// (the end and side faces, pulled apart) are far above it; `sz` is frozen before the
+    /// solve with the reason, the others stay free.
+    #[test]
+    fn a_shift_mimics_sz_over_a_band_and_it_is_frozen() {
+        let c = bar();
+        let start = instance("shrinkage", &c, &[0.0; 3]);
+        let mut eng = engine(
+            &c,
+            vec![start],
+            top_band([0.003, 0.004, 0.005], 0),
+            Isometry3::identity(),
+        );
+        let shares = unexplained_shares(&eng, 0.5);
+        let n = eng.correspondences(0.5).corr.len();
+        let (sz, slot) = shares[0][2].unwrap();
+        let brute = share_by_svd(&eng, 0.5, min_support(n));
+        assert!((sz - brute).abs() < 1e-6, "{sz} vs {brute}");
+        assert!(sz < POSE_MIMIC_SHARE, "{sz}");
+        assert_eq!(eng.layout().slots[slot], Slot::Pose { view: 0, k: 5 });
+        for m in [0, 1] {
+            assert!(shares[0][m].unwrap().0 > 0.5, "{:?}", shares[0][m]);
+        }
+        let reasons = freeze_pose_mimics(&mut eng, 0.5).unwrap();
+        assert_eq!(eng.free, vec![vec![true, true, false]]);
+        let why = reasons[0][2].as_deref().unwrap();
+        for part in [
+            "shrinkage.sz is not determined",
+            "a shift along Z of the part",
+            "(the scan sees only z 7.",
+            "of the region's 0.0…8.0 mm)",
+            "scan more of the part along z in one view",
+        ] {
+            assert!(why.contains(part), "{why}");
+        }
+        assert!(reasons[0][0].is_none() && reasons[0][1].is_none());
+    }
+
+    /// A few outliers near the down skin, which the scanner never saw, make `sz` look
+    /// determined to plain least squares; leaving out the points that carry most of the
+    /// unmimicked effect (0.1 %, at least 30) keeps it mimicked. Both figures by brute force.
+    #[test]
+    fn a_few_outliers_do_not_make_sz_determined() {
+        let c = bar();
+        let start = instance("shrinkage", &c, &[0.0; 3]);
+        let eng = engine(
+            &c,
+            vec![start],
+            top_band([0.0; 3], 25),
+            Isometry3::identity(),
+        );
+        let n = eng.correspondences(0.5).corr.len();
+        assert!(share_by_svd(&eng, 0.5, 0) > POSE_MIMIC_SHARE);
+        let (sz, _) = unexplained_shares(&eng, 0.5)[0][2].unwrap();
+        assert!((sz - share_by_svd(&eng, 0.5, min_support(n))).abs() < 1e-6);
+        assert!(sz < POSE_MIMIC_SHARE, "{sz}");
+    }
+
+    /// A strain frozen before the solve is taken equal to the mean of the determined ones,
+    /// and the pose follows: the planted shrinkage (0.003, 0.004, 0.005) with the true pose
+    /// shifted 0.2 mm along Z; after the solve of sx and sy and the retie, sz is 0.0035 and
+    /// the top face lies on the warped surface again (the shift along Z that sz − 0.0035
+    /// mimics, 4 mm × 0.0015, taken up by the pose).
+    #[test]
+    fn a_frozen_strain_is_retied_to_the_mean_and_the_pose_follows() {
+        let c = bar();
+        let pts: Vec<Point3> = top_band([0.003, 0.004, 0.005], 0)
+            .into_iter()
+            .map(|p| p + Vector3::new(0.0, 0.0, 0.2))
+            .collect();
+        let start = instance("shrinkage", &c, &[0.0; 3]);
+        let mut eng = engine(&c, vec![start], pts, Isometry3::identity());
+        let reasons = freeze_pose_mimics(&mut eng, 2.0).unwrap();
+        assert!(reasons[0][2].is_some());
+        eng.run(15, 1e-6).unwrap();
+        let p = eng.effects[0].params().to_vec();
+        assert!(
+            (p[0] - 0.003).abs() < 5e-5 && (p[1] - 0.004).abs() < 5e-5,
+            "{p:?}"
+        );
+        assert_eq!(p[2], 0.0);
+        retie(&mut eng, &reasons, 0.06).unwrap();
+        // the mean at the retie (the refit moves sx and sy by the noise's share only)
+        let q = eng.effects[0].params();
+        assert!(
+            (q[2] - 0.5 * (p[0] + p[1])).abs() < 1e-12,
+            "{q:?} after {p:?}"
+        );
+        // the top face: the fitted model puts it on the scan within the noise
+        let cs = eng.correspondences(0.06);
+        let top: Vec<f64> = cs
+            .corr
+            .iter()
+            .zip(&cs.abs_r)
+            .filter(|(k, _)| k.face_normal.z > 0.5)
+            .map(|(_, r)| *r)
+            .collect();
+        let rms = (top.iter().map(|r| r * r).sum::<f64>() / top.len() as f64).sqrt();
+        assert!(
+            top.len() > 1000 && rms < 0.015,
+            "{} points, rms {rms}",
+            top.len()
+        );
+        // the pose took up the shift: 0.2 mm, less what sz = 0.0035 instead of 0.005 moves
+        let dz = (eng.poses[0] * Point3::new(47.5, 10.0, 8.0)).z - 8.0;
+        assert!((dz + 0.2 - 4.0 * 0.0015).abs() < 2e-3, "{dz}");
+    }
+}

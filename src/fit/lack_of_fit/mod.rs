@@ -41,6 +41,13 @@ pub struct LackOfFit {
     pub noise_mm: f64,
     /// RMS of the structured part of the residual, mm.
     pub structured_rms_mm: f64,
+    /// Share of the residual's mean square beyond the scanner's noise, `1 − noise²/rms²`
+    /// in [0, 1]: what the fitted model leaves that the scanner's noise does not explain.
+    pub beyond_noise_share: f64,
+    /// The residual's RMS is at least [`FAR_ABOVE_NOISE`] times the noise: the fitted model
+    /// does not describe the scan (an out-of-family warpage, a scanner's calibration error,
+    /// or the wrong effects), whatever the test says about its structure.
+    pub far_above_noise: bool,
     /// Share of the structured deviation from the nominal that the effects explain (None
     /// when the deviation itself is noise).
     pub explained_share: Option<f64>,
@@ -206,11 +213,14 @@ fn summarise(
             mean_residual_mm: c.mean_residual,
         })
         .collect();
+    let rms_mm = rms(points.iter().map(|p| p.residual));
     LackOfFit {
         significant: cells::significant_anywhere(cells, noise),
-        rms_mm: rms(points.iter().map(|p| p.residual)),
+        rms_mm,
         noise_mm: sigma,
         structured_rms_mm: all.structured_rms,
+        beyond_noise_share: beyond_noise_share(rms_mm, sigma),
+        far_above_noise: rms_mm >= FAR_ABOVE_NOISE * sigma,
         explained_share: explained_share(&all),
         test: TestRecord {
             method: "residual binned per face direction on a grid over the part; cell means against sigma^2/n; chi2 over the cells, z = (chi2 - C)/sqrt(2C); significant when, over the whole part or over one face direction's cells (at that face's noise), z > z_threshold and the structured RMS exceeds floor_mm",
@@ -228,6 +238,19 @@ fn summarise(
         faces,
         worst_cells,
         after_freeform: None,
+    }
+}
+
+/// The residual RMS at and above which it counts as far above the noise: three quarters of
+/// its mean square are then beyond the noise.
+pub const FAR_ABOVE_NOISE: f64 = 2.0;
+
+/// `1 − noise²/rms²` in [0, 1] (0 for a residual of zero).
+fn beyond_noise_share(rms: f64, noise: f64) -> f64 {
+    if rms > 0.0 && rms.is_finite() {
+        (1.0 - (noise / rms).powi(2)).clamp(0.0, 1.0)
+    } else {
+        0.0
     }
 }
 
@@ -273,6 +296,16 @@ impl LackOfFit {
                 )
             })
             .unwrap_or_default();
+        let far = if self.far_above_noise {
+            format!(
+                "; the residual of {:.4} mm RMS is {:.1} × the noise: {:.0} % of it (by mean square) is not noise, which the fitted effects do not describe",
+                self.rms_mm,
+                self.rms_mm / self.noise_mm,
+                100.0 * self.beyond_noise_share
+            )
+        } else {
+            String::new()
+        };
         let mut s = if self.significant {
             let face = self.faces.first().map(|f| f.face).unwrap_or("?");
             let at = self
@@ -286,14 +319,21 @@ impl LackOfFit {
                 })
                 .unwrap_or_default();
             format!(
-                "lack of fit: the effects leave {:.4} mm RMS of structured deviation beyond the scanner noise of {:.4} mm (z = {:.1} > {}), mostly on the {face} faces{at}{share}",
+                "lack of fit: the effects leave {:.4} mm RMS of structured deviation beyond the scanner noise of {:.4} mm (z = {:.1} > {}), mostly on the {face} faces{at}{far}{share}",
                 self.structured_rms_mm, self.noise_mm, self.test.z, self.test.z_threshold
             )
         } else {
-            format!(
-                "lack of fit: none — the residual of {:.4} mm RMS is the scanner noise of {:.4} mm (structured part {:.4} mm, z = {:.1}){share}",
-                self.rms_mm, self.noise_mm, self.structured_rms_mm, self.test.z
-            )
+            if self.far_above_noise {
+                format!(
+                    "lack of fit: no structure on the test's cells beyond the scanner noise of {:.4} mm (structured part {:.4} mm, z = {:.1}){far}{share}",
+                    self.noise_mm, self.structured_rms_mm, self.test.z
+                )
+            } else {
+                format!(
+                    "lack of fit: none — the residual of {:.4} mm RMS is the scanner noise of {:.4} mm (structured part {:.4} mm, z = {:.1}){share}",
+                    self.rms_mm, self.noise_mm, self.structured_rms_mm, self.test.z
+                )
+            }
         };
         if let Some(a) = &self.after_freeform {
             s.push_str(&format!(
