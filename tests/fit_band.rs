@@ -493,7 +493,7 @@ fn bands_with_warpage_keep_their_pose() {
         };
         let (o, _) = check_band(
             &shaft(),
-            &[shrink.clone()],
+            std::slice::from_ref(&shrink),
             &shoulder,
             &["shrinkage"],
             &[

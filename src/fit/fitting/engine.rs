@@ -389,4 +389,70 @@ mod tests {
         );
         assert!(on.cost(0.5).abs() < 1e-20);
     }
+
+    /// A set found at a wide gate and a narrow edge margin, narrowed, is the set a pass at
+    /// the narrower gate and wider margin finds (same points in the same order, same |r|,
+    /// σ̂, edge count); its robust cost is Huber's sum over it with every other point not at
+    /// an edge counted at the gate, by brute force, and the cost `Engine::cost` measures
+    /// at k = 0.05 mm.
+    #[test]
+    fn a_narrowed_set_is_the_pass_at_the_narrower_gate() {
+        let c = bar();
+        let curl = instance("curling", &c, &[25.0, 0.3, 0.2]);
+        // points on every face, each lifted off it by 0…0.6 mm (a fixed pattern)
+        let pts: Vec<Point3> = face_points(
+            &c,
+            &[0, 1, 2, 3, 4, 5],
+            0.5,
+            std::slice::from_ref(&curl),
+            0.0,
+            7,
+        )
+        .into_iter()
+        .enumerate()
+        .map(|(k, p)| {
+            let lift = 0.6 * ((k * 37 % 101) as f64 / 100.0);
+            let out = (p - c.center()).normalize();
+            p + out * lift
+        })
+        .collect();
+        let eng = engine(&c, vec![curl], pts, Isometry3::identity());
+        let mut wide = eng.correspondences_at(0.5, 0.05);
+        let (gate, margin) = (0.2, 0.3);
+        let direct = eng.correspondences_at(gate, margin);
+        assert!(direct.corr.len() > 1000 && direct.corr.len() < wide.corr.len());
+        let k = 0.02;
+        let cost = wide.robust_cost(gate, margin, k);
+        assert!(wide.covers(gate, margin) && !wide.covers(0.6, margin) && !wide.covers(gate, 0.01));
+        wide.restrict(gate, margin);
+        assert_eq!(wide.corr.len(), direct.corr.len());
+        for (a, b) in wide.corr.iter().zip(&direct.corr) {
+            assert_eq!((a.q, a.foot, a.normal), (b.q, b.foot, b.normal));
+        }
+        assert_eq!(wide.abs_r, direct.abs_r);
+        assert_eq!(wide.sigma, direct.sigma);
+        assert_eq!(wide.edge_excluded, direct.edge_excluded);
+        // brute force
+        let huber = |r: f64| {
+            if r <= k {
+                0.5 * r * r
+            } else {
+                k * r - 0.5 * k * k
+            }
+        };
+        let n = direct.n_points[0] - direct.edge_excluded;
+        let missing = (n - direct.corr.len()) as f64;
+        let brute = (direct.abs_r.iter().map(|r| huber(*r)).sum::<f64>() + missing * huber(gate))
+            / n as f64;
+        assert!((cost - brute).abs() <= 1e-15 * brute, "{cost} vs {brute}");
+        assert_eq!(direct.robust_cost(gate, margin, k), cost);
+        let mut eng = eng;
+        eng.edge_margin = margin;
+        let by_rows = eng.cost(gate);
+        let at_05 = direct.robust_cost(gate, margin, 0.05);
+        assert!(
+            (by_rows - at_05).abs() <= 1e-12 * at_05,
+            "{by_rows} vs {at_05}"
+        );
+    }
 }

@@ -276,7 +276,7 @@ pub(super) fn on_every_point(
 mod tests {
     use super::super::testkit::{bar, engine, face_points, instance};
     use super::*;
-    use crate::geometry::{Isometry3, Vector3};
+    use crate::geometry::{Isometry3, Point3, Vector3};
 
     /// A planted curl and a planted pose, without noise, are recovered by the outer
     /// iterations from the flat start at the identity pose.
@@ -328,5 +328,83 @@ mod tests {
         assert_eq!(last.gate, gate_for(sigma));
         assert_eq!(gate_for(0.001), 0.05);
         assert_eq!(gate_for(0.02), 0.12);
+    }
+
+    /// Every outer step taken lowers the robust cost on fresh correspondences (same gate,
+    /// edge margin and Huber threshold, measured here by a pass of its own); a refused one
+    /// leaves the poses and effects bit for bit as they were. The curled bar, noisy, from the
+    /// flat start and a pose 0.2 mm off, to convergence and on: close to the optimum the
+    /// fresh correspondences turn some steps down.
+    #[test]
+    fn outer_steps_never_raise_the_fresh_robust_cost() {
+        let c = bar();
+        let truth = [instance("curling", &c, &[25.0, 0.4, 0.25])];
+        let mut pts = face_points(&c, &[0, 1, 2, 3, 4, 5], 0.5, &truth, 0.03, 31);
+        // 2 % outliers within 1 mm of the bar (a fixed pattern)
+        let n = pts.len();
+        for k in (0..n).step_by(50) {
+            let t = k as f64 / n as f64;
+            pts[k] = Point3::new(
+                -1.0 + 97.0 * t,
+                -1.0 + 22.0 * (37.0 * t).fract(),
+                -1.0 + 10.0 * (71.0 * t).fract(),
+            );
+        }
+        let off = Isometry3::new(Vector3::new(0.1, -0.1, 0.15), Vector3::new(0.0, 0.001, 0.0));
+        let start = instance("curling", &c, &[0.29 * 95.0, 0.0, 0.0]);
+        let mut eng = engine(&c, vec![start], pts, off);
+        let (mut taken, mut refused) = (0, 0);
+        let mut gate = 2.0;
+        let mut reuse = None;
+        for _ in 0..40 {
+            let margin = eng.edge_margin;
+            let fresh = |e: &Engine, k: f64| {
+                e.correspondences_at(gate, margin)
+                    .robust_cost(gate, margin, k)
+            };
+            let state = (eng.poses.clone(), eng.effects.clone());
+            let k = eng.huber_k * eng.correspondences_at(gate, margin).sigma;
+            let before = fresh(&eng, k);
+            let out = eng.outer(gate, 8, reuse.take()).unwrap();
+            let after = fresh(&eng, k);
+            if out.accepted {
+                taken += 1;
+                assert!(after <= before, "{before} → {after}");
+            } else {
+                refused += 1;
+                assert_eq!(eng.poses, state.0);
+                for (a, b) in eng.effects.iter().zip(&state.1) {
+                    assert_eq!(a.params(), b.params());
+                }
+                assert_eq!(out.motion, 0.0);
+            }
+            gate = (6.0 * out.cs.sigma).max(0.1).min(gate);
+            eng.edge_margin = (5.0 * out.cs.sigma).clamp(0.05, 0.3);
+            reuse = Some(out.into_reuse());
+        }
+        assert!(taken >= 3, "taken {taken}, refused {refused}");
+    }
+
+    /// A step that does not lower the cost the iteration starts from is refused and the
+    /// state kept: handed the correspondences of the converged state while its pose lies
+    /// 0.1 mm off, the iteration measures its start by them (a cost the off pose cannot
+    /// reach) and refuses whatever it finds; given none, it takes the step back.
+    #[test]
+    fn a_step_that_does_not_lower_the_cost_is_refused() {
+        let c = bar();
+        let truth = [instance("curling", &c, &[25.0, 0.4, 0.25])];
+        let pts = face_points(&c, &[0, 1, 2, 3, 4, 5], 0.5, &truth, 0.01, 32);
+        let mut eng = engine(&c, truth.to_vec(), pts, Isometry3::identity());
+        let good = eng.correspondences_at(0.5, eng.edge_margin);
+        let off = Isometry3::new(Vector3::new(0.0, 0.0, 0.1), Vector3::zeros());
+        eng.poses[0] = off;
+        let out = eng.outer(0.5, 8, Some(good)).unwrap();
+        assert!(!out.accepted && out.motion == 0.0 && out.next.is_none());
+        assert_eq!(eng.poses[0], off);
+        assert_eq!(eng.effects[0].params(), truth[0].params());
+        let out = eng.outer(0.5, 8, None).unwrap();
+        assert!(out.accepted && out.motion > 0.05, "{}", out.motion);
+        let dz = (eng.poses[0] * Point3::new(47.5, 10.0, 4.0)).z - 4.0;
+        assert!(dz.abs() < 0.01, "{dz}");
     }
 }
