@@ -214,6 +214,18 @@ fn write_plots(
         .collect();
     // the scene of each view that lost points to clutter: its segmentation again (the
     // same points give the same result)
+    let lost = job.bodies[0]
+        .fit
+        .views
+        .iter()
+        .any(|v| !v.left_out.is_empty());
+    let target = match &sizes[..] {
+        [_] if lost => Some(
+            warpfit::geometry::distance::MeshDistance::new(&job.bodies[0].mesh)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", args.cad.display()))?,
+        ),
+        _ => None,
+    };
     if let Some(seg_opts) = segment {
         for (i, (view, vf)) in views.iter().zip(&job.bodies[0].fit.views).enumerate() {
             if vf.left_out.is_empty() {
@@ -225,7 +237,18 @@ fn write_plots(
                 .filter(|p| p.iter().all(|c| c.is_finite()))
                 .copied()
                 .collect();
-            let seg = warpfit::scan::segment::segment(&finite, &sizes, seg_opts)?;
+            // one body: the part searched for in clusters larger than it, as the fit did
+            let seg = match (&sizes[..], &target) {
+                ([body], Some(target)) => warpfit::fit::fitting::touching::segment_view(
+                    &view.name,
+                    &finite,
+                    target,
+                    body,
+                    view.initial.as_ref(),
+                    seg_opts,
+                )?,
+                _ => warpfit::scan::segment::segment(&finite, &sizes, seg_opts)?,
+            };
             let path = dir.join(format!("{stem}_scene{i}.png"));
             let title = format!("{}: what was kept and left out", view.name);
             write_scene_plot(&path, &finite, &seg, &title)?;

@@ -14,11 +14,12 @@
 use std::path::PathBuf;
 
 use serde_json::json;
+use warpfit::fit::fitting::touching::segment_view;
 use warpfit::fit::registration::{coarse_register, icp_point_to_plane, subsample, IcpOptions};
 use warpfit::geometry::distance::MeshDistance;
 use warpfit::model::fitfile::{FitFile, Registration, ViewRecord};
-use warpfit::scan::segment::condition::condition_view;
-use warpfit::scan::segment::SegmentOptions;
+use warpfit::scan::segment::condition::{ConditionError, ConditionedView};
+use warpfit::scan::segment::{BodySize, SegmentOptions};
 
 /// Points of the ICP's subsample stage.
 pub const FINISH_SUBSAMPLE: usize = 50_000;
@@ -57,22 +58,35 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let cad = args.cad_input.read(&args.cad)?.mesh;
     let mut points = args.scan_input.read_points(&args.scan)?;
+    let target =
+        MeshDistance::new(&cad).map_err(|e| anyhow::anyhow!("{}: {e}", args.cad.display()))?;
     let conditioned = if args.keep_clutter {
         None
     } else {
-        let mut cond = condition_view(
-            &args.scan.display().to_string(),
+        // the clutter left out, the part searched for in clusters larger than it (a part
+        // that touches a fixture or another part)
+        let scan = args.scan.display().to_string();
+        let seg = segment_view(
+            &scan,
             &points,
-            &cad,
+            &target,
+            &BodySize::of_mesh(&cad),
+            None,
             &SegmentOptions::default(),
-        )?;
+        )
+        .map_err(|source| ConditionError {
+            scan: scan.clone(),
+            source,
+        })?;
+        if let Some(t) = &seg.touching {
+            tracing::warn!("{}", t.note);
+        }
+        let mut cond = ConditionedView::of(&scan, &points, seg);
         if let Some(kept) = cond.kept.take() {
             points = kept;
         }
         Some(cond)
     };
-    let target =
-        MeshDistance::new(&cad).map_err(|e| anyhow::anyhow!("{}: {e}", args.cad.display()))?;
     let ranked = coarse_register(&points, &target, &cad.bounding_box())
         .map_err(|e| anyhow::anyhow!("{}: {e}", args.scan.display()))?;
     let coarse = ranked

@@ -150,10 +150,22 @@ pub fn fit_file(
             .flat_map(|v| &v.left_out)
             .map(|l| l.count)
             .sum();
-        file.extra.insert(
-            "input".into(),
-            serde_json::json!({"points": fit.n_points + lost, "kept": fit.n_points, "left_out": left_out}),
-        );
+        let mut input = serde_json::json!({"points": fit.n_points + lost, "kept": fit.n_points, "left_out": left_out});
+        // a part cut out of a cluster it shared with what touched it: how
+        let touching: Vec<serde_json::Value> = fit
+            .views
+            .iter()
+            .filter_map(|v| {
+                let mut t = serde_json::to_value(v.touching.as_ref()?).ok()?;
+                t.as_object_mut()?
+                    .insert("scan".into(), serde_json::json!(v.name));
+                Some(t)
+            })
+            .collect();
+        if !touching.is_empty() {
+            input["touching"] = serde_json::json!(touching);
+        }
+        file.extra.insert("input".into(), input);
     }
     for (key, value) in fit.check.file_entries() {
         file.extra.insert(key, value);

@@ -1,6 +1,6 @@
 //! The scene plot: the scan seen from above and from the side, each point coloured by what
-//! segmentation made of it (kept for the part; table; other clusters; outliers), with the
-//! counts in the legend. With a table, "above" is along the table's normal (scan frame
+//! segmentation made of it (kept for the part; table; other clusters; outliers; what touched
+//! the part, where something did), with the counts in the legend. With a table, "above" is along the table's normal (scan frame
 //! otherwise), mm.
 
 use std::path::Path;
@@ -18,6 +18,7 @@ const KEPT: RGBColor = RGBColor(31, 119, 180);
 const TABLE: RGBColor = RGBColor(170, 170, 170);
 const OTHER: RGBColor = RGBColor(255, 127, 14);
 const OUTLIER: RGBColor = RGBColor(214, 39, 40);
+const TOUCHING: RGBColor = RGBColor(148, 103, 189);
 
 fn colour(c: Option<&PointClass>) -> (RGBColor, usize) {
     match c {
@@ -25,6 +26,7 @@ fn colour(c: Option<&PointClass>) -> (RGBColor, usize) {
         Some(PointClass::Table(_)) | Some(PointClass::BelowTable) => (TABLE, 1),
         Some(PointClass::Other(_)) => (OTHER, 2),
         Some(PointClass::Outlier) => (OUTLIER, 3),
+        Some(PointClass::Touching(_)) => (TOUCHING, 4),
     }
 }
 
@@ -63,7 +65,7 @@ pub fn write_scene_plot(
             )
         })
         .collect();
-    let mut counts = [0usize; 4];
+    let mut counts = [0usize; 5];
     if seg.class.is_empty() {
         counts[0] = points.len();
     } else {
@@ -92,6 +94,7 @@ pub fn write_scene_plot(
             "table plane",
             "other objects",
             "outliers",
+            "touching the part",
         ];
         let panel = |area: &DrawingArea<BitMapBackend, plotters::coord::Shift>,
                      caption: &str,
@@ -113,8 +116,14 @@ pub fn write_scene_plot(
                 .label_style((FONT, 12))
                 .draw()
                 .map_err(|e| e.to_string())?;
-            // table first, the part last, so the part is not hidden
-            for k in [1usize, 3, 2, 0] {
+            // table first, the part last, so the part is not hidden; what touched the part
+            // only where something did
+            let order: &[usize] = if counts[4] > 0 {
+                &[1, 3, 2, 4, 0]
+            } else {
+                &[1, 3, 2, 0]
+            };
+            for &k in order {
                 let s = chart
                     .draw_series(
                         drawn
@@ -124,7 +133,7 @@ pub fn write_scene_plot(
                     )
                     .map_err(|e| e.to_string())?;
                 if legend {
-                    let col = [KEPT, TABLE, OTHER, OUTLIER][k];
+                    let col = [KEPT, TABLE, OTHER, OUTLIER, TOUCHING][k];
                     s.label(format!("{}: {} points", labels[k], counts[k]))
                         .legend(move |(x, y)| {
                             Rectangle::new([(x, y - 4), (x + 10, y + 4)], col.filled())

@@ -2,8 +2,11 @@
 //! by its recipe, lying on any of its faces or turned anyhow), a clamp block and other parts
 //! are laid loose on a table plate side by side, and the whole scene is scanned by the
 //! laser-line simulator of [`crate::scan::simulate`] at once, so that objects shadow each other
-//! and the table is seen around them. A handheld scan has no table: the part is turned by any
-//! rotation and seen from two opposite sides, the second only in part.
+//! and the table is seen around them. Objects may instead lie [`Against`] a side of the first
+//! part at a gap (0: touching): a clamp block or a stop, or a second copy of the part — the
+//! part and what touches it are then one object to the segmentation. A handheld scan has no
+//! table: the part is turned by any rotation and seen from two opposite sides, the second only
+//! in part.
 //!
 //! Frames: each part's CAD frame, and the scene frame (the scanner's), whose table top is
 //! `z = 0`. [`SceneScan::scan_to_cad`] holds the true `p_cad = R p_scene + t` of each part.
@@ -55,6 +58,62 @@ impl Rest {
     }
 }
 
+/// A side of the first part as it lies, before its turn: the scene's −X, +X, −Y or +Y.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Side {
+    XNeg,
+    XPos,
+    YNeg,
+    YPos,
+}
+
+impl Side {
+    pub const ALL: [Side; 4] = [Side::XNeg, Side::XPos, Side::YNeg, Side::YPos];
+
+    /// `-x`, `+x`, `-y`, `+y`.
+    pub fn parse(s: &str) -> Option<Side> {
+        Side::ALL.into_iter().find(|f| f.name() == s)
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Side::XNeg => "-x",
+            Side::XPos => "+x",
+            Side::YNeg => "-y",
+            Side::YPos => "+y",
+        }
+    }
+
+    fn axis(self) -> usize {
+        match self {
+            Side::XNeg | Side::XPos => 0,
+            Side::YNeg | Side::YPos => 1,
+        }
+    }
+
+    fn positive(self) -> bool {
+        matches!(self, Side::XPos | Side::YPos)
+    }
+}
+
+/// What lies against the first part.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Toucher {
+    /// A block (a clamp, a stop) of these extents, X, Y, Z mm, square to the scene.
+    Block([f64; 3]),
+    /// A second copy of the first part, warped and lying as it does.
+    Copy,
+}
+
+/// An object laid against a side of the first part, `gap_mm` from its box (0: touching) and
+/// centred along that side.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Against {
+    pub object: Toucher,
+    pub side: Side,
+    pub gap_mm: f64,
+}
+
 /// A part of the scene: one body, its warp, how it lies.
 #[derive(Clone, Debug)]
 pub struct ScenePart {
@@ -80,6 +139,10 @@ pub struct SceneOptions {
     pub others: Vec<TriMesh>,
     /// Gap between neighbouring objects on the table, mm.
     pub gap_mm: f64,
+    /// Objects laid against the first part instead of beside it (see [`Against`]); copies of
+    /// the part are parts too (labelled and posed after the given parts), blocks are
+    /// [`SceneLabel::Fixture`]s.
+    pub against: Vec<Against>,
 }
 
 impl Default for SceneOptions {
@@ -90,6 +153,7 @@ impl Default for SceneOptions {
             clamp_mm: None,
             others: vec![],
             gap_mm: 15.0,
+            against: vec![],
         }
     }
 }
@@ -100,6 +164,8 @@ pub enum SceneLabel {
     Part(u16),
     Clamp,
     Other(u16),
+    /// Block `i` of the blocks among [`SceneOptions::against`].
+    Fixture(u16),
     Table,
     Outlier,
 }
@@ -109,7 +175,8 @@ pub enum SceneLabel {
 pub struct SceneScan {
     /// Scene frame (table top at z = 0), mm.
     pub points: Vec<Point3>,
-    /// True `p_cad = scan_to_cad[i] · p_scene` of part `i`.
+    /// True `p_cad = scan_to_cad[i] · p_scene` of part `i` (the given parts, then the copies
+    /// of the first lying against it).
     pub scan_to_cad: Vec<Isometry3>,
     /// What each point is (truth).
     pub label: Vec<SceneLabel>,
@@ -118,7 +185,8 @@ pub struct SceneScan {
     /// Range-image index of each point (see [`crate::scan::simulate::SimulatedScan::image`]; the
     /// second view of a handheld scan has its passes after the first's).
     pub image: Vec<[u32; 3]>,
-    /// Bounding box of each object in the scene frame, in the order parts, clamp, others.
+    /// Bounding box of each object in the scene frame, in the order parts (copies of the first
+    /// last), clamp, others, fixtures.
     pub objects: Vec<(SceneLabel, Cuboid)>,
     pub stats: ScanStats,
 }
@@ -175,23 +243,33 @@ fn scan_as_is(
     simulate_scan(scene, &Recipe::new(vec![]), &flat)
 }
 
-/// Lays the parts, the clamp block and the other objects side by side along X on a table and
-/// scans the scene (see the module doc).
-pub fn simulate_scene(parts: &[ScenePart], opts: &SceneOptions) -> Result<SceneScan, SimError> {
+/// An object of the scene in its own frame: what it is, its mesh, its rotation (the turn
+/// included), and for those lying against the first part, how.
+struct Item {
+    label: SceneLabel,
+    mesh: TriMesh,
+    rotation: UnitQuaternion<f64>,
+    against: Option<Against>,
+}
+
+fn option_error(name: &'static str, message: String) -> SimError {
+    SimError::Option { name, message }
+}
+
+/// The objects of the scene in the order parts (copies of the first last), clamp, others,
+/// fixtures; the options checked.
+fn scene_items(parts: &[ScenePart], opts: &SceneOptions) -> Result<Vec<Item>, SimError> {
     if parts.is_empty() {
-        return Err(SimError::Option {
-            name: "scene",
-            message: "no part to scan".into(),
-        });
+        return Err(option_error("scene", "no part to scan".into()));
     }
     if !(opts.gap_mm.is_finite() && opts.gap_mm >= 0.0) {
-        return Err(SimError::Option {
-            name: "gap",
-            message: format!("{} is not a length", opts.gap_mm),
-        });
+        return Err(option_error(
+            "gap",
+            format!("{} is not a length", opts.gap_mm),
+        ));
     }
-    // the objects as meshes in their own frames, with their rotations
-    let mut items: Vec<(SceneLabel, TriMesh, UnitQuaternion<f64>)> = Vec::new();
+    check_against(&opts.against)?;
+    let mut items: Vec<Item> = Vec::new();
     for (i, p) in parts.iter().enumerate() {
         let (_, warped) = warped_mesh(
             &p.cad,
@@ -200,43 +278,169 @@ pub fn simulate_scene(parts: &[ScenePart], opts: &SceneOptions) -> Result<SceneS
             opts.scan.max_triangles,
         )?;
         let turn = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), p.turn_deg.to_radians());
-        items.push((SceneLabel::Part(i as u16), warped, turn * p.rotation));
+        items.push(Item {
+            label: SceneLabel::Part(i as u16),
+            mesh: warped,
+            rotation: turn * p.rotation,
+            against: None,
+        });
+    }
+    for a in opts.against.iter().filter(|a| a.object == Toucher::Copy) {
+        items.push(Item {
+            label: SceneLabel::Part(items.len() as u16),
+            mesh: items[0].mesh.clone(),
+            rotation: items[0].rotation,
+            against: Some(*a),
+        });
     }
     if let Some(e) = opts.clamp_mm {
         if !e.iter().all(|v| v.is_finite() && *v > 0.0) {
-            return Err(SimError::Option {
-                name: "clamp",
-                message: "the block's extents must be positive".into(),
-            });
+            return Err(option_error(
+                "clamp",
+                "the block's extents must be positive".into(),
+            ));
         }
-        let block = TriMesh::cuboid(&Cuboid {
-            min: [0.0; 3],
-            max: e,
-        });
-        items.push((SceneLabel::Clamp, block, UnitQuaternion::identity()));
+        items.push(block_item(SceneLabel::Clamp, e, None));
     }
     for (i, m) in opts.others.iter().enumerate() {
-        items.push((
-            SceneLabel::Other(i as u16),
-            m.clone(),
-            UnitQuaternion::identity(),
-        ));
+        items.push(Item {
+            label: SceneLabel::Other(i as u16),
+            mesh: m.clone(),
+            rotation: UnitQuaternion::identity(),
+            against: None,
+        });
     }
-    // side by side along X, centred on y = 0
+    let blocks = opts.against.iter().filter_map(|a| match a.object {
+        Toucher::Block(e) => Some((e, *a)),
+        Toucher::Copy => None,
+    });
+    for (k, (e, a)) in blocks.enumerate() {
+        items.push(block_item(SceneLabel::Fixture(k as u16), e, Some(a)));
+    }
+    Ok(items)
+}
+
+fn block_item(label: SceneLabel, e: [f64; 3], against: Option<Against>) -> Item {
+    Item {
+        label,
+        mesh: TriMesh::cuboid(&Cuboid {
+            min: [0.0; 3],
+            max: e,
+        }),
+        rotation: UnitQuaternion::identity(),
+        against,
+    }
+}
+
+/// Gaps are lengths, blocks have positive extents, one object a side.
+fn check_against(against: &[Against]) -> Result<(), SimError> {
+    for (k, a) in against.iter().enumerate() {
+        if !(a.gap_mm.is_finite() && a.gap_mm >= 0.0) {
+            return Err(option_error(
+                "against",
+                format!("the gap {} mm is not a length", a.gap_mm),
+            ));
+        }
+        if let Toucher::Block(e) = a.object {
+            if !e.iter().all(|v| v.is_finite() && *v > 0.0) {
+                return Err(option_error(
+                    "against",
+                    "the block's extents must be positive".into(),
+                ));
+            }
+        }
+        if against[..k].iter().any(|b| b.side == a.side) {
+            return Err(option_error(
+                "against",
+                format!("two objects against the part's {} side", a.side.name()),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Placements (mesh frame → scene frame) of the items: side by side along X, centred on
+/// y = 0, `gap` apart; the first part and what lies against it as one group.
+fn place_items(items: &[Item], turn_deg: f64, gap: f64) -> Vec<Isometry3> {
+    let mut placements = vec![Isometry3::identity(); items.len()];
     let mut cursor = 0.0;
-    let mut placed = Vec::new();
-    let mut placements = Vec::new();
-    for (_, m, rot) in &items {
-        let w = width_x(m, rot);
-        let iso = lay(m, rot, [cursor + 0.5 * w, 0.0]);
-        cursor += w + opts.gap_mm;
-        placed.push(m.transformed(&iso));
-        placements.push(iso);
+    let mut group_done = false;
+    for (k, it) in items.iter().enumerate() {
+        let in_group = k == 0 || it.against.is_some();
+        if in_group && items.iter().any(|i| i.against.is_some()) {
+            if !group_done {
+                cursor += place_group(items, turn_deg, cursor, &mut placements) + gap;
+                group_done = true;
+            }
+            continue;
+        }
+        let w = width_x(&it.mesh, &it.rotation);
+        placements[k] = lay(&it.mesh, &it.rotation, [cursor + 0.5 * w, 0.0]);
+        cursor += w + gap;
     }
+    placements
+}
+
+/// The first part and the items against it: each laid on z = 0 against its side of the part
+/// as the part lies before its turn (its box `gap_mm` from the part's, centred along that
+/// side), the group then turned by `turn_deg` about the part's centre and shifted to start at
+/// x = `cursor`. Fills their placements; returns the group's width along X.
+fn place_group(items: &[Item], turn_deg: f64, cursor: f64, placements: &mut [Isometry3]) -> f64 {
+    let turn = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), turn_deg.to_radians());
+    let unturn = |r: &UnitQuaternion<f64>| turn.inverse() * r;
+    let part = lay(&items[0].mesh, &unturn(&items[0].rotation), [0.0, 0.0]);
+    let pb = items[0].mesh.transformed(&part).bounding_box();
+    let mut local: Vec<(usize, Isometry3)> = vec![(0, part)];
+    for (k, it) in items.iter().enumerate() {
+        let Some(a) = it.against else { continue };
+        let rot = unturn(&it.rotation);
+        let iso = lay(&it.mesh, &rot, [0.0, 0.0]);
+        let b = it.mesh.transformed(&iso).bounding_box();
+        let ax = a.side.axis();
+        let shift = if a.side.positive() {
+            pb.max[ax] + a.gap_mm - b.min[ax]
+        } else {
+            pb.min[ax] - a.gap_mm - b.max[ax]
+        };
+        let mut t = Vector3::zeros();
+        t[ax] = shift;
+        local.push((k, Translation3::from(t) * iso));
+    }
+    let turned: Vec<(usize, Isometry3)> = local
+        .into_iter()
+        .map(|(k, iso)| {
+            (
+                k,
+                Isometry3::from_parts(Translation3::identity(), turn) * iso,
+            )
+        })
+        .collect();
+    let all: Vec<Point3> = turned
+        .iter()
+        .flat_map(|(k, iso)| items[*k].mesh.vertices().iter().map(move |p| iso * p))
+        .collect();
+    let b = bbox(&all);
+    let shift = Translation3::new(cursor - b.min[0], 0.0, 0.0);
+    for (k, iso) in turned {
+        placements[k] = shift * iso;
+    }
+    b.extent()[0]
+}
+
+/// Lays the parts, the clamp block and the other objects side by side along X on a table
+/// (what lies against the first part, against it) and scans the scene (see the module doc).
+pub fn simulate_scene(parts: &[ScenePart], opts: &SceneOptions) -> Result<SceneScan, SimError> {
+    let items = scene_items(parts, opts)?;
+    let placements = place_items(&items, parts[0].turn_deg, opts.gap_mm);
+    let placed: Vec<TriMesh> = items
+        .iter()
+        .zip(&placements)
+        .map(|(it, iso)| it.mesh.transformed(iso))
+        .collect();
     let objects: Vec<(SceneLabel, Cuboid)> = items
         .iter()
         .zip(&placed)
-        .map(|((l, _, _), m)| (*l, m.bounding_box()))
+        .map(|(it, m)| (it.label, m.bounding_box()))
         .collect();
     let mut meshes = placed.clone();
     let table = match opts.table_margin_mm {
@@ -264,10 +468,11 @@ pub fn simulate_scene(parts: &[ScenePart], opts: &SceneOptions) -> Result<SceneS
         &placed,
         table.as_ref(),
     )?;
-    let scan_to_cad = placements[..parts.len()]
+    let n_parts = items
         .iter()
-        .map(|p| p.inverse())
-        .collect();
+        .filter(|it| matches!(it.label, SceneLabel::Part(_)))
+        .count();
+    let scan_to_cad = placements[..n_parts].iter().map(|p| p.inverse()).collect();
     Ok(SceneScan {
         points: scan.points,
         scan_to_cad,

@@ -71,6 +71,15 @@ pub struct Args {
     /// Scene: a 30×30×20 mm clamp block beside the part.
     #[arg(long)]
     pub(super) clamp: bool,
+    /// Scene: a 30×30×20 mm clamp block against a side of the part as it lies (-x, +x, -y,
+    /// +y, before --turn-deg): SIDE, or SIDE:GAP with the gap in mm (default 0, touching);
+    /// repeatable, one object a side.
+    #[arg(long, value_name = "SIDE[:GAP]", allow_hyphen_values = true)]
+    pub(super) clamp_at: Vec<String>,
+    /// Scene: a second copy of the part, warped and lying alike, against a side of it
+    /// (SIDE or SIDE:GAP, as --clamp-at); the truth lists its pose among the parts.
+    #[arg(long, value_name = "SIDE[:GAP]", allow_hyphen_values = true)]
+    pub(super) copy_at: Vec<String>,
     /// Scene: another object beside the part (a reference-part name or an STL); repeatable.
     #[arg(long)]
     pub(super) other_part: Vec<String>,
@@ -135,6 +144,8 @@ impl Args {
     fn scene_given(&self) -> bool {
         self.table
             || self.clamp
+            || !self.clamp_at.is_empty()
+            || !self.copy_at.is_empty()
             || !self.other_part.is_empty()
             || self.rest.is_some()
             || self.bodies

@@ -1,5 +1,5 @@
-//! `warpfit simulate … --table | --clamp | --other-part P | --rest FACE | --bodies |
-//! --handheld RX,RY,RZ`: a scene rather than the part alone (see `warpfit::scan::scene`). Writes
+//! `warpfit simulate … --table | --clamp | --clamp-at SIDE[:GAP] | --copy-at SIDE[:GAP] |
+//! --other-part P | --rest FACE | --bodies | --handheld RX,RY,RZ`: a scene rather than the part alone (see `warpfit::scan::scene`). Writes
 //! the scan (scene frame, table top at z = 0) and, with `--truth`, each part's true
 //! registration (`parts`, the first also as `registration`) and the scene's objects.
 
@@ -10,7 +10,8 @@ use warpfit::geometry::mesh::TriMesh;
 use warpfit::model::fitfile::Registration;
 use warpfit::model::recipe::Recipe;
 use warpfit::scan::scene::{
-    bodies, simulate_handheld, simulate_scene, Rest, SceneLabel, SceneOptions, ScenePart, SceneScan,
+    bodies, simulate_handheld, simulate_scene, Against, Rest, SceneLabel, SceneOptions, ScenePart,
+    SceneScan, Side, Toucher,
 };
 use warpfit::scan::simulate::{ScanOptions, SensorModel};
 
@@ -103,7 +104,13 @@ fn scene_parts(
 fn simulate(args: &Args, parts: &[ScenePart], scan: ScanOptions) -> anyhow::Result<SceneScan> {
     Ok(match &args.handheld {
         Some(angles) => {
-            if angles.len() != 3 || args.table || args.clamp || !args.other_part.is_empty() {
+            let touching = !args.clamp_at.is_empty() || !args.copy_at.is_empty();
+            if angles.len() != 3
+                || args.table
+                || args.clamp
+                || touching
+                || !args.other_part.is_empty()
+            {
                 anyhow::bail!(
                     "--handheld takes X,Y,Z Euler angles in degrees (3 values) and has no table, clamp or other parts"
                 );
@@ -126,11 +133,43 @@ fn simulate(args: &Args, parts: &[ScenePart], scan: ScanOptions) -> anyhow::Resu
                 table_margin_mm: args.table.then_some(30.0),
                 clamp_mm: args.clamp.then_some([30.0, 30.0, 20.0]),
                 others,
+                against: against(args)?,
                 ..SceneOptions::default()
             };
             simulate_scene(parts, &opts).map_err(|e| args.name_the_cad(e))?
         }
     })
+}
+
+/// The objects of `--clamp-at` (30×30×20 mm blocks) and `--copy-at`, in that order.
+fn against(args: &Args) -> anyhow::Result<Vec<Against>> {
+    let blocks = args
+        .clamp_at
+        .iter()
+        .map(|s| ("--clamp-at", Toucher::Block([30.0, 30.0, 20.0]), s));
+    let copies = args.copy_at.iter().map(|s| ("--copy-at", Toucher::Copy, s));
+    blocks
+        .chain(copies)
+        .map(|(option, object, spec)| {
+            let (side, gap) = parse_side_gap(spec)
+                .with_context(|| format!("{option} {spec}: give SIDE or SIDE:GAP, SIDE one of -x, +x, -y, +y and GAP a length in mm (0 or more)"))?;
+            Ok(Against {
+                object,
+                side,
+                gap_mm: gap,
+            })
+        })
+        .collect()
+}
+
+/// `SIDE` or `SIDE:GAP` (gap in mm, default 0).
+fn parse_side_gap(spec: &str) -> Option<(Side, f64)> {
+    let (side, gap) = match spec.split_once(':') {
+        Some((s, g)) => (s, g.trim().parse::<f64>().ok()?),
+        None => (spec, 0.0),
+    };
+    let side = Side::parse(&side.trim().to_ascii_lowercase())?;
+    (gap.is_finite() && gap >= 0.0).then_some((side, gap))
 }
 
 /// The truth file of a scene: the recipe, each part's true registration (`parts`, the first
@@ -182,6 +221,11 @@ fn write_truth(
     ];
     for (k, v) in extra {
         truth.extra.insert(k.to_string(), v);
+    }
+    for (k, v) in [("clamp_at", &args.clamp_at), ("copy_at", &args.copy_at)] {
+        if !v.is_empty() {
+            truth.extra.insert(k.to_string(), json!(v));
+        }
     }
     truth.write(path)?;
     Ok(())

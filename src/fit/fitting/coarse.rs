@@ -485,6 +485,7 @@ mod tests {
             initial: Some(turned),
             left_out: vec![],
             table_normal: None,
+            touching: None,
         };
         let k = candidates(&[v], target, &c, &[Some(Face::XPos)]).unwrap();
         assert_eq!(

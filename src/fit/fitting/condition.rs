@@ -1,14 +1,17 @@
 //! Input conditioning (scan frame, mm): which points of each view the fit uses, and a record
 //! of what it left out and why: points with a non-finite coordinate, then clutter — table
 //! planes, fixtures and other objects, outliers — by [`crate::scan::segment`] against the CAD's
-//! size ([`condition_scene`]). A clean scan passes unchanged.
+//! size, clusters larger than the part searched for it by the registration
+//! ([`super::touching`]: a part that touches a fixture or another part) ([`condition_scene`]).
+//! A clean scan passes unchanged.
 
 use serde::Serialize;
 
 use super::{FitError, View};
+use crate::geometry::distance::MeshDistance;
 use crate::geometry::mesh::TriMesh;
 use crate::geometry::{Isometry3, Point3, Vector3};
-use crate::scan::segment::{BodySize, SegmentOptions};
+use crate::scan::segment::{BodySize, SegmentOptions, TouchingRecord};
 
 /// Points of a view the fit left out, and why.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -28,6 +31,8 @@ pub struct ConditionedView {
     /// The normal of the table the segmentation found in the view (scan frame, pointing up,
     /// away from the table), if it found one.
     pub table_normal: Option<Vector3>,
+    /// How the part was cut out of a cluster it shared with what touched it, if it was.
+    pub touching: Option<TouchingRecord>,
 }
 
 impl ConditionedView {
@@ -44,10 +49,14 @@ pub fn condition(views: &[View]) -> Vec<ConditionedView> {
 }
 
 /// Conditions every view and, with `segment`, leaves out the clutter around the part `cad`
-/// (one body); fails when a view holds no cluster the size of the part.
+/// (one body, mesh index `target`), the part searched for in clusters larger than it
+/// ([`super::touching::segment_view`]; a view's initial pose cuts it there); fails when a
+/// view holds no cluster the size of the part and the part explains too little of its
+/// surface in every larger one.
 pub fn condition_scene(
     views: &[View],
     cad: &TriMesh,
+    target: &MeshDistance,
     segment: Option<&SegmentOptions>,
 ) -> Result<Vec<ConditionedView>, FitError> {
     let mut out = condition(views);
@@ -56,11 +65,17 @@ pub fn condition_scene(
     };
     let body = BodySize::of_mesh(cad);
     for v in &mut out {
-        let seg = crate::scan::segment::segment(&v.points, &[body], opts).map_err(|source| {
-            FitError::Clutter {
-                view: v.name.clone(),
-                source,
-            }
+        let seg = super::touching::segment_view(
+            &v.name,
+            &v.points,
+            target,
+            &body,
+            v.initial.as_ref(),
+            opts,
+        )
+        .map_err(|source| FitError::Clutter {
+            view: v.name.clone(),
+            source,
         })?;
         if seg.unchanged {
             continue;
@@ -71,6 +86,10 @@ pub fn condition_scene(
             count: l.points,
             reason: l.reason_text(),
         }));
+        if let Some(t) = &seg.touching {
+            tracing::warn!("{}", t.note);
+        }
+        v.touching = seg.touching;
     }
     Ok(out)
 }
@@ -96,6 +115,7 @@ fn condition_view(view: &View) -> ConditionedView {
         initial: view.initial,
         left_out,
         table_normal: None,
+        touching: None,
     }
 }
 

@@ -5,7 +5,8 @@
 //!
 //! [`fit_effects`] is a pipeline of named stages, one module each:
 //! 1. [`condition`] — input conditioning: the points of each view the fit uses, and a record
-//!    of those it leaves out.
+//!    of those it leaves out; a part that touches a fixture or another part is found inside
+//!    their common cluster by [`touching`].
 //! 2. [`coarse`] — coarse registration of each view ([`crate::fit::registration`]) and the choice
 //!    among tied candidate poses, by a short joint fit of each combination; what a tie
 //!    changes and how it is broken is [`tie`].
@@ -45,6 +46,7 @@ pub mod start;
 #[cfg(test)]
 mod testkit;
 pub mod tie;
+pub mod touching;
 mod trace;
 pub mod uncertainty;
 
@@ -222,7 +224,7 @@ pub fn fit_effects(
     };
 
     // 1. input conditioning
-    let views = condition::condition_scene(views, cad, opts.segment.as_ref())?;
+    let views = condition::condition_scene(views, cad, &target, opts.segment.as_ref())?;
     // 2. coarse registration, and the choice among tied candidates
     let candidates = coarse::candidates(&views, &target, &bbox, &opts.rest)?;
     progress.inc(1);

@@ -41,6 +41,8 @@ pub struct ViewFit {
     pub face_coverage: [usize; 6],
     /// Points of the view the fit left out before it began (input conditioning).
     pub left_out: Vec<LeftOut>,
+    /// How the part was cut out of a cluster it shared with what touched it, if it was.
+    pub touching: Option<crate::scan::segment::TouchingRecord>,
 }
 
 /// A residual of one point, for plots (CAD frame, mm).
@@ -130,6 +132,7 @@ pub(super) fn view_fits(
             },
             face_coverage: cov_faces,
             left_out: view.left_out.clone(),
+            touching: view.touching.clone(),
         });
     }
     Ok((views_out, n_in_total, sum_sq))
@@ -263,6 +266,7 @@ mod tests {
                 reason: "test".into(),
             }],
             table_normal: None,
+            touching: None,
         };
         let views = vec![view("a.ply", 100), view("b.ply", 100)];
         let stat = |n: usize, sum_sq: f64| ViewStat {

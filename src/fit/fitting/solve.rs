@@ -323,6 +323,7 @@ mod tests {
             initial: None,
             left_out: vec![],
             table_normal: None,
+            touching: None,
         }];
         let last = on_every_point(&mut eng, &cv, sigma, 3).unwrap();
         assert!(last.outer_iterations >= 1 && last.outer_iterations <= 3);

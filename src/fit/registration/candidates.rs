@@ -15,6 +15,10 @@
 //!   one end or a corner of a part, whose centroid is not the part's. A prismatic part seen
 //!   at one end otherwise fits as well slid along its length, except for the end face,
 //!   which the ICP's gates cannot reach from there.
+//! * [`normal_frame_rotations`] — the same 24 rotations between the frames of the two point
+//!   sets' dominant normal directions ([`dominant_frame`]) instead of their principal axes:
+//!   the faces of a box-like part and of a block it touches share their directions, while
+//!   the principal axes of the pair are anyone's (a cluster of part and fixture).
 //! * [`box_symmetries`] — the signed permutations about the bounding box's centre that map
 //!   the box onto itself (4 for a bar, 8 for a square slab, 24 for a cube): the poses a box's
 //!   geometry cannot tell apart, which the fit resolves by the warpage.
@@ -85,6 +89,86 @@ pub fn axis_candidates(scan: &[Point3], reference: &[Point3]) -> Vec<Isometry3> 
         .map(|p| {
             let r = a_r * p * a_s.transpose();
             isometry(&r, cr.coords - r * cs.coords)
+        })
+        .collect()
+}
+
+/// Normals within this angle of a direction count for it (10°, as its cosine).
+const SAME_DIRECTION_COS: f64 = 0.984_807_753;
+
+/// The mean of the normals within 10° of `d` (either sign, turned to `d`'s), normalised, and
+/// how many there were.
+fn gather(normals: &[Vector3], d: &Vector3) -> (Vector3, usize) {
+    let mut sum = Vector3::zeros();
+    let mut n = 0;
+    for m in normals {
+        let c = m.dot(d);
+        if c.abs() >= SAME_DIRECTION_COS {
+            sum += if c < 0.0 { -m } else { *m };
+            n += 1;
+        }
+    }
+    (sum.try_normalize(1e-12).unwrap_or(*d), n)
+}
+
+/// The frame (columns, right-handed) of the dominant directions of unit normals of either
+/// sign: the first holds the most normals within 10°, the second the most among the normals
+/// within 10° of square to the first, the third completes them; each the mean of its
+/// normals, shifted to their mean until it settles. At most 1,500 normals are read (every k-th; zero normals skipped). None when no
+/// normal lies square to the first.
+pub fn dominant_frame(normals: &[Vector3]) -> Option<Matrix3<f64>> {
+    let usable: Vec<Vector3> = normals
+        .iter()
+        .filter(|n| n.norm() > 0.5)
+        .map(|n| n.normalize())
+        .collect();
+    let step = usable.len().div_ceil(1500).max(1);
+    let few: Vec<Vector3> = usable.into_iter().step_by(step).collect();
+    // the normal with the most within 10°, then the mean of those, moved to its own mean
+    // until it settles (a mean shift: the mode, not the cone's lean towards one side)
+    let most = |among: &[Vector3]| -> Option<Vector3> {
+        let counts: Vec<usize> = among.iter().map(|d| gather(among, d).1).collect();
+        let best = (0..among.len()).max_by(|&a, &b| counts[a].cmp(&counts[b]).then(b.cmp(&a)))?;
+        let mut d = among[best];
+        for _ in 0..10 {
+            let next = gather(among, &d).0;
+            let settled = next.dot(&d) > 1.0 - 1e-12;
+            d = next;
+            if settled {
+                break;
+            }
+        }
+        Some(d)
+    };
+    let d1 = most(&few)?;
+    let square: Vec<Vector3> = few
+        .iter()
+        .filter(|n| n.dot(&d1).abs() <= (1.0 - SAME_DIRECTION_COS * SAME_DIRECTION_COS).sqrt())
+        .copied()
+        .collect();
+    let d2 = most(&square)?;
+    let d2 = (d2 - d1 * d1.dot(&d2)).try_normalize(1e-9)?;
+    Some(Matrix3::from_columns(&[d1, d2, d1.cross(&d2)]))
+}
+
+/// The 24 rotations (`scan_to_cad`'s) that turn the dominant normal frame of `scan_normals`
+/// (scan frame) onto that of `reference_normals` (CAD frame), one per signed permutation;
+/// none when either has no frame.
+pub fn normal_frame_rotations(
+    scan_normals: &[Vector3],
+    reference_normals: &[Vector3],
+) -> Vec<UnitQuaternion<f64>> {
+    let (Some(fs), Some(fr)) = (
+        dominant_frame(scan_normals),
+        dominant_frame(reference_normals),
+    ) else {
+        return vec![];
+    };
+    signed_permutations()
+        .iter()
+        .map(|p| {
+            let r = fr * p * fs.transpose();
+            UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r))
         })
         .collect()
 }
@@ -219,6 +303,43 @@ mod tests {
             })
             .fold(f64::INFINITY, f64::min);
         assert!(best < 1e-9, "{best}");
+    }
+
+    /// The normals of a box's faces (more on its larger faces) in a turned frame, with a
+    /// few stray ones: the dominant frame is the turned box's axes, largest face first, and
+    /// one of the 24 rotations is the planted one.
+    #[test]
+    fn the_dominant_normal_frame_is_the_box_axes_and_one_rotation_the_planted_one() {
+        let truth = UnitQuaternion::from_euler_angles(0.7, -1.2, 2.4);
+        let mut cad = Vec::new();
+        for (axis, count) in [(2usize, 60), (1, 30), (0, 12)] {
+            for k in 0..count {
+                let mut n = Vector3::zeros();
+                n[axis] = if k % 2 == 0 { 1.0 } else { -1.0 };
+                // within 3° of the face's normal
+                let wobble = 0.05 * ((k as f64) * 0.37).sin();
+                n[(axis + 1) % 3] = wobble;
+                cad.push(n.normalize());
+            }
+        }
+        cad.push(Vector3::new(1.0, 1.0, 1.0).normalize());
+        cad.push(Vector3::zeros());
+        let scan: Vec<Vector3> = cad.iter().map(|n| truth.inverse() * n).collect();
+        let f = dominant_frame(&cad).unwrap();
+        assert!(
+            f.column(0).into_owned().dot(&Vector3::z()).abs() > 0.999,
+            "{f}"
+        );
+        assert!(
+            f.column(1).into_owned().dot(&Vector3::y()).abs() > 0.999,
+            "{f}"
+        );
+        let best = normal_frame_rotations(&scan, &cad)
+            .iter()
+            .map(|r| r.angle_to(&truth))
+            .fold(f64::INFINITY, f64::min);
+        assert!(best < 1e-6, "{best}");
+        assert!(dominant_frame(&[Vector3::z(); 10]).is_none());
     }
 
     /// A crop of one end of a box (the part's end and the first 40 % of its length), turned

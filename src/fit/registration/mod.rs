@@ -23,6 +23,10 @@
 //!    distinct survivors refined on more points and ordered so that symmetric ties go to the
 //!    fit, which resolves them by the warpage.
 //!
+//! [`within::register_within`] runs the same search on a cluster larger than the part (the
+//! part and a fixture that touches it) and ranks its candidates by the share of the CAD's
+//! surface they explain.
+//!
 //! A plain ICP against the nominal surface leans the part to hide its warpage; the fit
 //! (`crate::fit::fitting`) refines these poses jointly with the effect parameters.
 
@@ -33,7 +37,9 @@ pub mod icp;
 pub mod ransac;
 pub mod sample;
 pub mod scale;
+pub mod template;
 pub mod verify;
+pub mod within;
 
 pub use icp::{icp_point_to_plane, increment, mean_point, subsample, IcpOptions, IcpResult};
 pub use scale::check_scale;

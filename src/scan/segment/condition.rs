@@ -50,16 +50,24 @@ pub fn condition_view(
             scan: scan.to_string(),
             source,
         })?;
-    let kept = (!seg.unchanged).then(|| seg.body_points(points, 0));
-    Ok(ConditionedView {
-        scan: scan.to_string(),
-        kept,
-        segmentation: seg,
-    })
+    Ok(ConditionedView::of(scan, points, seg))
+}
+
+impl ConditionedView {
+    /// The view of `points` (file `scan`) as segmented into `seg`.
+    pub fn of(scan: &str, points: &[Point3], seg: Segmentation) -> ConditionedView {
+        let kept = (!seg.unchanged).then(|| seg.body_points(points, 0));
+        ConditionedView {
+            scan: scan.to_string(),
+            kept,
+            segmentation: seg,
+        }
+    }
 }
 
 /// The fit file's `input` object: points read and kept, and per view what was left out
-/// (`{"scan", "reason", "points", "extent_mm"?}`) and the table planes found.
+/// (`{"scan", "reason", "points", "extent_mm"?}`), the table planes found and, for a part
+/// cut out of a cluster it shared with what touched it, how (`touching`).
 pub fn input_record(views: &[ConditionedView]) -> Value {
     let mut left_out = Vec::new();
     let mut tables = Vec::new();
@@ -83,5 +91,18 @@ pub fn input_record(views: &[ConditionedView]) -> Value {
     }
     let points: usize = views.iter().map(|v| v.segmentation.points_in).sum();
     let kept: usize = views.iter().map(ConditionedView::kept_count).sum();
-    json!({"points": points, "kept": kept, "left_out": left_out, "tables": tables})
+    let mut record =
+        json!({"points": points, "kept": kept, "left_out": left_out, "tables": tables});
+    let touching: Vec<Value> = views
+        .iter()
+        .filter_map(|v| {
+            let mut t = serde_json::to_value(v.segmentation.touching.as_ref()?).ok()?;
+            t.as_object_mut()?.insert("scan".into(), json!(v.scan));
+            Some(t)
+        })
+        .collect();
+    if !touching.is_empty() {
+        record["touching"] = json!(touching);
+    }
+    record
 }

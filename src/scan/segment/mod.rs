@@ -14,6 +14,16 @@
 //! 4. [`select`] — the clusters that match each body's size (partial views allowed); the
 //!    others are left out with their sizes, specks (fewer than `min_cluster_cells` cells) as
 //!    outliers.
+//! 5. [`touching`] — a part that is clamped, leans on a stop or lies against another part is
+//!    one cluster with what touches it, larger than the part: size alone cannot cut it out.
+//!    [`segment_touching`] (one body) lists the clusters larger than the part that could hold
+//!    it as **candidates** instead of refusing the scan (and instead of passing a lone such
+//!    cluster on unchanged); the fit's input conditioning (`fit::fitting::touching`)
+//!    registers the CAD inside each, keeps the candidate that explains the most of the
+//!    part's surface and, of every candidate, the points that lie on the registered part;
+//!    [`Segmentation::settle_touching`] labels the rest of such a cluster
+//!    [`PointClass::Touching`] (left out as "touching the part"). [`segment`] decides by size
+//!    alone, as before.
 //!
 //! **A clean scan passes unchanged**: when no table is found and every sizeable cluster went
 //! to a body, the points are returned as they came (not even the specks are dropped), so fits
@@ -25,12 +35,14 @@ pub mod condition;
 pub mod footprint;
 pub mod plane;
 pub mod select;
+pub mod touching;
 pub mod voxel;
 
 use std::fmt;
 
 pub use plane::{PlaneOptions, TablePlane};
 pub use select::{BodySize, SelectOptions};
+pub use touching::{TouchingCopy, TouchingRecord};
 
 use crate::geometry::{Point3, Vector3};
 use voxel::VoxelGrid;
@@ -75,6 +87,10 @@ pub enum PointClass {
     Other(u32),
     /// In a speck too small to be an object.
     Outlier,
+    /// In cluster `i` of [`Segmentation::clusters`], which touches the part: the part's points
+    /// were taken out of it, these lie off the registered part (a fixture, a stop, another
+    /// object or another copy of the part).
+    Touching(u32),
 }
 
 /// A cluster found in the scan.
@@ -92,9 +108,20 @@ pub struct Cluster {
 /// Why points were left out.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Reason {
-    TablePlane { plane: usize },
+    TablePlane {
+        plane: usize,
+    },
     BelowTable,
-    Cluster { cluster: usize, extent_mm: [f64; 3] },
+    Cluster {
+        cluster: usize,
+        extent_mm: [f64; 3],
+    },
+    /// What is left of a cluster the part was found in (see [`PointClass::Touching`]);
+    /// `copy`: it holds another copy of the part.
+    Touching {
+        cluster: usize,
+        copy: bool,
+    },
     Outlier,
 }
 
@@ -115,6 +142,12 @@ impl fmt::Display for LeftOut {
                 "cluster of {} points, {:.0}×{:.0}×{:.0} mm",
                 self.points, e[0], e[1], e[2]
             ),
+            Reason::Touching { copy, .. } => write!(
+                f,
+                "{} ({} points)",
+                touching::reason_text(*copy),
+                self.points
+            ),
             Reason::Outlier => write!(f, "outlier ({} points)", self.points),
         }
     }
@@ -122,12 +155,14 @@ impl fmt::Display for LeftOut {
 
 impl LeftOut {
     /// The reason as the fit file says it: "table plane", "below the table plane",
-    /// "cluster of N points, A×B×C mm", "outlier".
+    /// "cluster of N points, A×B×C mm", "touching the part (a fixture or another object)",
+    /// "another copy of the part, touching it", "outlier".
     pub fn reason_text(&self) -> String {
         match &self.reason {
             Reason::TablePlane { .. } => "table plane".into(),
             Reason::BelowTable => "below the table plane".into(),
             Reason::Cluster { .. } => self.to_string(),
+            Reason::Touching { copy, .. } => touching::reason_text(*copy).into(),
             Reason::Outlier => "outlier".into(),
         }
     }
@@ -146,6 +181,12 @@ pub struct Segmentation {
     /// Points kept per body.
     pub kept: Vec<usize>,
     pub left_out: Vec<LeftOut>,
+    /// Clusters (indices into `clusters`) larger than the part that could hold it, still to
+    /// be searched for it ([`segment_touching`]); their points are [`PointClass::Other`]
+    /// until [`Segmentation::settle_touching`].
+    pub candidates: Vec<usize>,
+    /// How a part found inside a cluster larger than it was cut out of it.
+    pub touching: Option<TouchingRecord>,
 }
 
 impl Segmentation {
@@ -201,6 +242,15 @@ impl Segmentation {
 /// Why a scan could not be segmented.
 #[derive(Debug, thiserror::Error)]
 pub enum SegmentError {
+    #[error("the scan holds no cluster the size of the part ({:.0}×{:.0}×{:.0} mm), and inside the {candidates} that could hold it the part explains at most {:.0} % of its surface (at least {:.0} % needed): found {found}; if the part touches a fixture or another part, move them 4 mm or more apart and scan again, else check that the scan is of this part", extent[0], extent[1], extent[2], 100.0 * share, 100.0 * needed)]
+    PartNotExplained {
+        extent: [f64; 3],
+        /// "cluster of N points, A×B×C mm" or "N clusters".
+        candidates: String,
+        share: f64,
+        needed: f64,
+        found: String,
+    },
     #[error("the scan holds no cluster the size of {what} ({:.0}×{:.0}×{:.0} mm): found {found}", extent[0], extent[1], extent[2])]
     PartNotFound {
         what: String,
@@ -217,6 +267,27 @@ pub fn segment(
     points: &[Point3],
     bodies: &[BodySize],
     opts: &SegmentOptions,
+) -> Result<Segmentation, SegmentError> {
+    segment_with(points, bodies, opts, false)
+}
+
+/// [`segment`] for one body, where a cluster larger than the part that could hold it is a
+/// candidate ([`Segmentation::candidates`], at most [`touching::MAX_CANDIDATES`], its points
+/// labelled [`PointClass::Other`]) rather than a refusal or, alone in a scan without a
+/// table, a pass unchanged. Without such a cluster, [`segment`]'s outcome.
+pub fn segment_touching(
+    points: &[Point3],
+    body: &BodySize,
+    opts: &SegmentOptions,
+) -> Result<Segmentation, SegmentError> {
+    segment_with(points, std::slice::from_ref(body), opts, true)
+}
+
+fn segment_with(
+    points: &[Point3],
+    bodies: &[BodySize],
+    opts: &SegmentOptions,
+    touching: bool,
 ) -> Result<Segmentation, SegmentError> {
     let largest = bodies
         .iter()
@@ -238,7 +309,22 @@ pub fn segment(
         class: vec![],
         kept: vec![0; bodies.len()],
         left_out: vec![],
+        candidates: vec![],
+        touching: None,
     };
+    // clusters larger than the part: candidates, to be searched for it by the registration
+    if touching {
+        seg.candidates = touching::candidates(&seg.clusters, &bodies[0], &opts.select);
+    }
+    if !seg.candidates.is_empty() {
+        // every cluster's points as another object's, the body's too: which of them are the
+        // part is the registration's to say (`Cluster::body` still names the size matches)
+        picked.body_of = vec![None; objects.len()];
+        let class = label_points(class, &objects, &picked);
+        seg.left_out = tally(&class, &seg);
+        seg.class = class;
+        return Ok(seg);
+    }
     // one object and no table: there is nothing to separate, and whether the object is the
     // part is the registration's to judge (a dense or noisy view can fail the size test)
     let sizeable = objects.eligible.iter().filter(|&&e| e).count();
@@ -538,15 +624,18 @@ fn label_points(
         .collect()
 }
 
-/// The left-out groups in a fixed order: tables, below, clusters, outliers.
+/// The left-out groups in a fixed order: tables, below, clusters, what touched the part,
+/// outliers.
 fn tally(class: &[PointClass], seg: &Segmentation) -> Vec<LeftOut> {
     let mut table = vec![0usize; seg.tables.len()];
     let mut other = vec![0usize; seg.clusters.len()];
+    let mut touching = vec![0usize; seg.clusters.len()];
     let (mut below, mut outlier) = (0usize, 0usize);
     for c in class {
         match *c {
             PointClass::Table(k) => table[k as usize] += 1,
             PointClass::Other(k) => other[k as usize] += 1,
+            PointClass::Touching(k) => touching[k as usize] += 1,
             PointClass::BelowTable => below += 1,
             PointClass::Outlier => outlier += 1,
             PointClass::Body(_) => {}
@@ -572,6 +661,23 @@ fn tally(class: &[PointClass], seg: &Segmentation) -> Vec<LeftOut> {
                 reason: Reason::Cluster {
                     cluster,
                     extent_mm: seg.clusters[cluster].extent_mm,
+                },
+                points,
+            });
+        }
+    }
+    // the copy of the part left out lies in the cluster the part was found in
+    let copy_in = seg
+        .touching
+        .as_ref()
+        .filter(|t| t.copy.is_some())
+        .map(|t| t.cluster);
+    for (cluster, &points) in touching.iter().enumerate() {
+        if points > 0 {
+            out.push(LeftOut {
+                reason: Reason::Touching {
+                    cluster,
+                    copy: copy_in == Some(cluster),
                 },
                 points,
             });
