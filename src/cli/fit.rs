@@ -239,11 +239,11 @@ fn write_plots(
                 .collect();
             // one body: the part searched for in clusters larger than it, as the fit did
             let seg = match (&sizes[..], &target) {
-                ([body], Some(target)) => warpfit::fit::fitting::touching::segment_view(
+                ([_], Some(target)) => warpfit::fit::fitting::touching::segment_view(
                     &view.name,
                     &finite,
+                    &job.bodies[0].mesh,
                     target,
-                    body,
                     view.initial.as_ref(),
                     seg_opts,
                 )?,

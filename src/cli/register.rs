@@ -19,7 +19,7 @@ use warpfit::fit::registration::{coarse_register, icp_point_to_plane, subsample,
 use warpfit::geometry::distance::MeshDistance;
 use warpfit::model::fitfile::{FitFile, Registration, ViewRecord};
 use warpfit::scan::segment::condition::{ConditionError, ConditionedView};
-use warpfit::scan::segment::{BodySize, SegmentOptions};
+use warpfit::scan::segment::SegmentOptions;
 
 /// Points of the ICP's subsample stage.
 pub const FINISH_SUBSAMPLE: usize = 50_000;
@@ -69,8 +69,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let seg = segment_view(
             &scan,
             &points,
+            &cad,
             &target,
-            &BodySize::of_mesh(&cad),
             None,
             &SegmentOptions::default(),
         )

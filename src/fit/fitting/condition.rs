@@ -11,7 +11,7 @@ use super::{FitError, View};
 use crate::geometry::distance::MeshDistance;
 use crate::geometry::mesh::TriMesh;
 use crate::geometry::{Isometry3, Point3, Vector3};
-use crate::scan::segment::{BodySize, SegmentOptions, TouchingRecord};
+use crate::scan::segment::{SegmentOptions, TouchingRecord};
 
 /// Points of a view the fit left out, and why.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -63,13 +63,12 @@ pub fn condition_scene(
     let Some(opts) = segment else {
         return Ok(out);
     };
-    let body = BodySize::of_mesh(cad);
     for v in &mut out {
         let seg = super::touching::segment_view(
             &v.name,
             &v.points,
+            cad,
             target,
-            &body,
             v.initial.as_ref(),
             opts,
         )

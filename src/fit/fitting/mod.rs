@@ -30,6 +30,7 @@
 //! takes effect names and places each on the CAD's bounding box.
 
 pub mod bodies;
+pub mod carve;
 pub mod coarse;
 pub mod condition;
 mod engine;

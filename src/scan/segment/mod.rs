@@ -18,7 +18,9 @@
 //!    one cluster with what touches it, larger than the part: size alone cannot cut it out.
 //!    [`segment_touching`] (one body) lists the clusters larger than the part that could hold
 //!    it as **candidates** instead of refusing the scan (and instead of passing a lone such
-//!    cluster on unchanged); the fit's input conditioning (`fit::fitting::touching`)
+//!    cluster on unchanged), with the clusters of the part's size where the scan holds
+//!    anything else (they may hold more than the part); the fit's input conditioning
+//!    (`fit::fitting::touching`)
 //!    registers the CAD inside each, keeps the candidate that explains the most of the
 //!    part's surface and, of every candidate, the points that lie on the registered part;
 //!    [`Segmentation::settle_touching`] labels the rest of such a cluster
@@ -181,9 +183,10 @@ pub struct Segmentation {
     /// Points kept per body.
     pub kept: Vec<usize>,
     pub left_out: Vec<LeftOut>,
-    /// Clusters (indices into `clusters`) larger than the part that could hold it, still to
-    /// be searched for it ([`segment_touching`]); their points are [`PointClass::Other`]
-    /// until [`Segmentation::settle_touching`].
+    /// Clusters (indices into `clusters`) to be searched for the part ([`segment_touching`]):
+    /// those of its size (`Cluster::body` set) where anything else is in the scan, and those
+    /// larger than the part that could hold it; every cluster's points are
+    /// [`PointClass::Other`] until [`Segmentation::settle_touching`].
     pub candidates: Vec<usize>,
     /// How a part found inside a cluster larger than it was cut out of it.
     pub touching: Option<TouchingRecord>,
@@ -272,9 +275,11 @@ pub fn segment(
 }
 
 /// [`segment`] for one body, where a cluster larger than the part that could hold it is a
-/// candidate ([`Segmentation::candidates`], at most [`touching::MAX_CANDIDATES`], its points
-/// labelled [`PointClass::Other`]) rather than a refusal or, alone in a scan without a
-/// table, a pass unchanged. Without such a cluster, [`segment`]'s outcome.
+/// candidate ([`Segmentation::candidates`], at most [`touching::MAX_CANDIDATES`]) rather
+/// than a refusal or, alone in a scan without a table, a pass unchanged; where there is
+/// such a cluster or any clutter, the clusters of the part's size are candidates too, and
+/// every cluster's points are labelled [`PointClass::Other`]. Otherwise (a clean scan, a
+/// scan without the part) [`segment`]'s outcome.
 pub fn segment_touching(
     points: &[Point3],
     body: &BodySize,
@@ -315,6 +320,15 @@ fn segment_with(
     // clusters larger than the part: candidates, to be searched for it by the registration
     if touching {
         seg.candidates = touching::candidates(&seg.clusters, &bodies[0], &opts.select);
+        // the clusters of the part's size may hold more than the part (a second copy beside
+        // it, of which the scan saw the top faces only): searched too, where anything else
+        // is in the scan
+        let matched = (0..seg.clusters.len()).filter(|&k| seg.clusters[k].body.is_some());
+        let matched: Vec<usize> = matched.collect();
+        let clutter = !seg.tables.is_empty() || seg.clusters.iter().any(|c| c.body.is_none());
+        if !matched.is_empty() && clutter {
+            seg.candidates.splice(0..0, matched);
+        }
     }
     if !seg.candidates.is_empty() {
         // every cluster's points as another object's, the body's too: which of them are the

@@ -9,6 +9,7 @@
 
 use serde::Serialize;
 
+use super::cluster::euclidean_clusters;
 use super::select::{match_score, BodySize, SelectOptions};
 use super::voxel::VoxelGrid;
 use super::{tally, Cluster, PointClass, SegmentOptions, Segmentation};
@@ -44,13 +45,22 @@ pub fn candidates(clusters: &[Cluster], body: &BodySize, opts: &SelectOptions) -
     out
 }
 
-/// Whether `points` make an object by the clustering's rule rather than a speck: at least
-/// `min_cluster_cells` cells of a third of the cluster gap, two points a cell on average.
-pub fn is_object(points: &[Point3], opts: &SegmentOptions) -> bool {
+/// Whether `points` hold an object by the clustering's rule rather than specks: a Euclidean
+/// cluster (the cluster gap, on cells of a third of it) of at least `min_cluster_cells`
+/// cells and two points a cell on average — what is left of a cluster once the part's points
+/// are taken out is a fixture only then (scattered outliers at a part's rim are not).
+pub fn holds_object(points: &[Point3], opts: &SegmentOptions) -> bool {
     let grid = VoxelGrid::new(points, opts.cluster_gap_mm / 3.0, |i| {
         points[i].iter().all(|c| c.is_finite())
     });
-    grid.len() >= opts.min_cluster_cells && points.len() >= 2 * grid.len()
+    let (labels, n) = euclidean_clusters(&grid.centroids, opts.cluster_gap_mm);
+    let mut cells = vec![0usize; n];
+    let mut count = vec![0usize; n];
+    for (c, &l) in labels.iter().enumerate() {
+        cells[l as usize] += 1;
+        count[l as usize] += grid.counts[c] as usize;
+    }
+    (0..n).any(|k| cells[k] >= opts.min_cluster_cells && count[k] >= 2 * cells[k])
 }
 
 /// Another copy of the part in the cluster it was found in.
@@ -203,17 +213,29 @@ mod tests {
     }
 
     #[test]
-    fn a_speck_is_no_object_and_a_patch_is() {
+    fn specks_hold_no_object_and_a_patch_does() {
         let opts = SegmentOptions::default();
-        // 30 scattered points, one a cell
-        let speck: Vec<Point3> = (0..30)
-            .map(|i| Point3::new(3.0 * i as f64, 0.0, 0.0))
+        // 300 scattered points, one a cell, 3 mm apart: no object however many
+        let speck: Vec<Point3> = (0..300)
+            .map(|i| Point3::new(3.0 * (i % 20) as f64, 3.0 * (i / 20) as f64, 0.0))
             .collect();
-        assert!(!is_object(&speck, &opts));
+        assert!(!holds_object(&speck, &opts));
         // a 10 × 10 mm patch, 0.2 mm grid: 225 cells of 0.67 mm, 11 points a cell
-        let patch: Vec<Point3> = (0..50)
+        let mut patch: Vec<Point3> = (0..50)
             .flat_map(|i| (0..50).map(move |j| Point3::new(0.2 * i as f64, 0.2 * j as f64, 0.0)))
             .collect();
-        assert!(is_object(&patch, &opts));
+        assert!(holds_object(&patch, &opts));
+        // with the specks around it, still
+        patch.extend(
+            speck
+                .iter()
+                .map(|p| p + crate::geometry::Vector3::new(20.0, 0.0, 0.0)),
+        );
+        assert!(holds_object(&patch, &opts));
+        // 11 cells of many points: under the 12 cells of an object
+        let small: Vec<Point3> = (0..11)
+            .flat_map(|i| (0..20).map(move |_| Point3::new(0.5 + 0.67 * i as f64, 0.1, 0.1)))
+            .collect();
+        assert!(!holds_object(&small, &opts));
     }
 }
