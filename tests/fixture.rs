@@ -188,10 +188,10 @@ fn block_case(what: &str, against: &[Against], table: bool, seed: u64) -> Measur
     );
     let part = count(&s, |l| *l == SceneLabel::Part(0));
     let kept = f.n_points;
-    eprintln!("{what}: {}", file["input"]["touching"]);
+    let share = &file["input"]["touching"][0]["surface_explained"];
     Measured {
         line: format!(
-            "{what}: {params}; kept {kept} of the part's {part}, blocks {blocks}: left out {touching} touching + {clusters} in clusters; {:.1} s",
+            "{what}: {params}; kept {kept} of the part's {part} (surface explained {share}), blocks {blocks}: left out {touching} touching + {clusters} in clusters; {:.1} s",
             t0.elapsed().as_secs_f64()
         ),
     }
@@ -276,13 +276,17 @@ fn the_frame_against_a_copy_of_itself() {
             [0, 1].map(|p| common::corner_error(&bb, &f.views[0].scan_to_cad, &s.scan_to_cad[p]).0);
         let copy_left = left_out_sum(&file, &["another copy of the part"]);
         let touching = &file["input"]["touching"][0];
-        eprintln!("{what}: {touching}; corner errors {errs:?}");
         let kept_copy = if errs[0] < errs[1] { 0 } else { 1 };
         assert!(errs[kept_copy] < 0.05, "{what}: corner errors {errs:?}");
         let other = copies[1 - kept_copy];
+        // the other copy goes as "another copy of the part" where it shares the kept one's
+        // cluster, as touching the part or clusters of their own where the shadows cut it
+        let left = left_out_sum(&file, &["another copy", "touching the part", "cluster of"]);
         assert!(
-            (copy_left as f64) >= 0.9 * other as f64 && (copy_left as f64) <= 1.02 * other as f64,
-            "{what}: {copy_left} left out as the other copy, which holds {other}; {}",
+            (copy_left as f64) >= 0.8 * other as f64
+                && (left as f64) >= 0.97 * other as f64
+                && (left as f64) <= 1.01 * other as f64 + 50.0,
+            "{what}: {copy_left} left out as the other copy and {left} in all, the other copy holds {other}; {}",
             file["input"]
         );
         let note = touching["note"].as_str().unwrap_or("");

@@ -7,8 +7,8 @@
 //!   the search, then, at that pose refined on the points so kept, six robust scales of
 //!   their distances ([`along_gate`]), within [`MIN_ALONG_MM`]–[`MAX_ALONG_MM`] — a wall of
 //!   another part 2 mm beyond the part's hidden face is not the part's,
-//! * within [`ACROSS_MM`] across it (a point off a face's rim lies beside the part — on the
-//!   top of a block that meets the part's wall, say — not on it),
+//! * on a face, or off its rim within [`ACROSS_MM`] of the edge (a point beside the part — a
+//!   block's face in line with the part's, just beyond its edge, say — is not on it),
 //! * with its local normal (PCA of the points within [`NORMAL_RADIUS_MM`], on cells of
 //!   [`NORMAL_VOXEL_MM`]) within 30° of the surface's: a fixture's face that meets a wall of
 //!   the part is square to it. Near a sharp edge of the CAD ([`EDGE_ZONE_MM`]) the local
@@ -27,13 +27,16 @@ use crate::scan::segment::voxel::VoxelGrid;
 /// The gate along the surface's normal, at least and at most (mm).
 pub const MIN_ALONG_MM: f64 = 1.0;
 pub const MAX_ALONG_MM: f64 = 2.0;
-/// Across it, at most (mm).
-pub const ACROSS_MM: f64 = 1.0;
+/// Off a face's rim, at most this far from the edge (mm).
+pub const ACROSS_MM: f64 = 0.5;
 /// The local normal within 30° of the surface's (its cosine).
 pub const NORMAL_COS: f64 = 0.866;
 /// Radius of the local normals' neighbourhoods, and their cells, mm.
 pub const NORMAL_RADIUS_MM: f64 = 2.0;
 pub const NORMAL_VOXEL_MM: f64 = 0.5;
+/// A point whose closest point on the CAD lies this close to a sharp edge lies off a face's
+/// rim (or on the edge), mm.
+const OFF_RIM_MM: f64 = 0.01;
 /// Within this distance of a sharp edge of the CAD the normal is not asked, mm.
 pub const EDGE_ZONE_MM: f64 = 1.5;
 
@@ -72,8 +75,9 @@ pub fn on_part(
             let c = &closest[k];
             let v = moved[k] - c.point;
             let along = v.dot(&c.normal);
-            let across = (v - c.normal * along).norm();
-            if !(along.abs() <= along_mm && across <= ACROSS_MM) {
+            // off a face's rim the closest point is on an edge: the point must lie near it
+            let edge = edges.distance(&c.point);
+            if !(along.abs() <= along_mm && (edge > OFF_RIM_MM || v.norm() <= ACROSS_MM)) {
                 return false;
             }
             let m = match grid.cell_of[k] {
@@ -84,7 +88,7 @@ pub fn on_part(
                 // no plane around it: the distance alone
                 return v.norm() <= EXPLAIN_DISTANCE;
             }
-            m.dot(&c.normal).abs() >= NORMAL_COS || edges.distance(&c.point) <= EDGE_ZONE_MM
+            m.dot(&c.normal).abs() >= NORMAL_COS || edge <= EDGE_ZONE_MM
         })
         .collect();
     for (k, &i) in which.iter().enumerate() {
@@ -113,9 +117,10 @@ mod tests {
 
     /// A 40×20×10 box's top (raised 0.6 mm by warpage) and its +X wall, and a block's top
     /// 4 mm below the box's, from 0.3 mm off the wall: the box's points are on the part, the
-    /// block's are not (square to the wall, and away from the box's edges); nor are points
-    /// 2.5 mm above the top; a point 0.8 mm beyond the top's rim at its height is (across
-    /// ≤ 1 mm). The same at a turned pose.
+    /// block's are not (square to the wall, and away from the box's edges) but for its rows
+    /// that share the wall's cells; nor are points
+    /// 2.5 mm above the top; a point 0.4 mm beyond the top's rim at its height is, one 0.8
+    /// mm beyond is not. The same at a turned pose.
     #[test]
     fn the_part_is_cut_from_the_block_beside_its_wall() {
         let part = Cuboid::new([0.0; 3], [40.0, 20.0, 10.0]).unwrap();
@@ -138,6 +143,7 @@ mod tests {
         let n_block = pts.len();
         pts.extend(plate([5.0, 10.0], [5.0, 10.0], 12.5, 0.25));
         let n_above = pts.len();
+        pts.push(Point3::new(40.4, 10.0, 10.0));
         pts.push(Point3::new(40.8, 10.0, 10.0));
         let which: Vec<usize> = (0..pts.len()).collect();
         let check = |on: &[bool], what: &str| {
@@ -145,12 +151,23 @@ mod tests {
             // the wall's rows within 2 mm of the block's top mix its normal: the rest is kept
             let wall_kept = on[n_top..n_part].iter().filter(|&&b| b).count();
             assert!(wall_kept >= n_part - n_top - 16 * 65, "{what}: {wall_kept}");
-            assert!(on[n_part..n_block].iter().all(|&b| !b), "{what}: the block");
+            // the block's rows within a cell's diagonal (0.87 mm) of the wall share cells with
+            // it (their normal is the wall's): all but those go
+            let block: Vec<Point3> = (n_part..n_block)
+                .filter(|&i| on[i] && pts[i].x > 40.0 + 0.87 + 0.25)
+                .map(|i| pts[i])
+                .collect();
+            assert!(
+                block.is_empty(),
+                "{what}: the block {:?}",
+                &block[..block.len().min(8)]
+            );
             assert!(
                 on[n_block..n_above].iter().all(|&b| !b),
                 "{what}: 2.5 mm above"
             );
-            assert!(on[n_above], "{what}: 0.8 mm beyond the rim");
+            assert!(on[n_above], "{what}: 0.4 mm beyond the rim");
+            assert!(!on[n_above + 1], "{what}: 0.8 mm beyond the rim");
         };
         let id = Isometry3::identity();
         check(
