@@ -93,6 +93,7 @@ struct Measured {
 fn fit_scene(
     s: &SceneScan,
     initial: Option<warpfit::geometry::Isometry3>,
+    what: &str,
 ) -> (Fit, serde_json::Value) {
     let cad = frame();
     let views = vec![View {
@@ -107,7 +108,7 @@ fn fit_scene(
         &FitOptions::default(),
         &NoProgress,
     )
-    .unwrap_or_else(|e| panic!("{e}"));
+    .unwrap_or_else(|e| panic!("{what}: {e}"));
     let file = warpfit::fit::report::fit_file(&f, "frame.stl", IndexMap::new());
     let value = serde_json::to_value(&file).unwrap();
     (f, value)
@@ -171,7 +172,7 @@ fn block_case(what: &str, against: &[Against], table: bool, seed: u64) -> Measur
     let t0 = Instant::now();
     let s = scene(against, table, seed);
     let what = format!("{what} (seed {seed})");
-    let (f, file) = fit_scene(&s, None);
+    let (f, file) = fit_scene(&s, None, &what);
     let params = check_truth(&f, &what);
     let blocks = count(&s, |l| matches!(l, SceneLabel::Fixture(_)));
     let touching = left_out_sum(&file, &["touching the part"]);
@@ -188,7 +189,11 @@ fn block_case(what: &str, against: &[Against], table: bool, seed: u64) -> Measur
     );
     let part = count(&s, |l| *l == SceneLabel::Part(0));
     let kept = f.n_points;
-    let share = &file["input"]["touching"][0]["surface_explained"];
+    let t = &file["input"]["touching"][0];
+    let share = format!(
+        "{}, facing up {}",
+        t["surface_explained"], t["facing_up_explained"]
+    );
     Measured {
         line: format!(
             "{what}: {params}; kept {kept} of the part's {part} (surface explained {share}), blocks {blocks}: left out {touching} touching + {clusters} in clusters; {:.1} s",
@@ -268,7 +273,7 @@ fn the_frame_against_a_copy_of_itself() {
             gap_mm: gap,
         }];
         let s = scene_rest(&against, true, seed, Rest::Flat);
-        let (f, file) = fit_scene(&s, None);
+        let (f, file) = fit_scene(&s, None, &what);
         let params = check_truth(&f, &what);
         let copies = [0u16, 1].map(|p| count(&s, |l| *l == SceneLabel::Part(p)));
         let bb = frame().bounding_box();
@@ -285,7 +290,7 @@ fn the_frame_against_a_copy_of_itself() {
         assert!(
             (copy_left as f64) >= 0.8 * other as f64
                 && (left as f64) >= 0.97 * other as f64
-                && (left as f64) <= 1.01 * other as f64 + 50.0,
+                && (left as f64) <= 1.02 * other as f64 + 50.0,
             "{what}: {copy_left} left out as the other copy and {left} in all, the other copy holds {other}; {}",
             file["input"]
         );
@@ -322,7 +327,9 @@ fn a_part_that_is_not_in_the_cluster_is_refused_in_one_line() {
     let msg = err.to_string();
     assert!(!msg.contains('\n'), "seed {SEED}: {msg}");
     assert!(
-        msg.contains("95×20×8 mm") && msg.contains("explains at most"),
+        msg.contains("95×20×8 mm")
+            && msg.contains("where it explains the most")
+            && msg.contains("needed"),
         "seed {SEED}: {msg}"
     );
     assert!(

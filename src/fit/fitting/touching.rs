@@ -18,7 +18,8 @@
 //!   (then Y, Z) is kept — said in the record's note, never silently;
 //! * with an initial pose (`--init`) every candidate is judged at that pose, refined by the
 //!   ICP, and no copy is searched: the user chose;
-//! * a candidate that explains less than [`MIN_SHARE`] of the surface is no part: the scan is
+//! * a candidate that explains less than [`MIN_SHARE`] of the surface, or less than
+//!   [`MIN_SEEN`] of the surface that faces the scanner where it lies, is no part: the scan is
 //!   refused in one line, except where the segmentation by size alone would have passed it
 //!   (a cluster of the part's size, or one object alone without a table, which the
 //!   registration then judges as before). A lone cluster whose rest holds no object passes
@@ -36,7 +37,7 @@ use crate::fit::registration::{subsample, FIT_DISTANCE, MIN_POINTS};
 use crate::geometry::distance::MeshDistance;
 use crate::geometry::edges::SharpEdges;
 use crate::geometry::mesh::TriMesh;
-use crate::geometry::{Cuboid, Isometry3, Point3};
+use crate::geometry::{Cuboid, Isometry3, Point3, Vector3};
 use crate::scan::segment::select::{box_extents, SelectOptions};
 use crate::scan::segment::touching::holds_object;
 use crate::scan::segment::{
@@ -45,10 +46,14 @@ use crate::scan::segment::{
 };
 
 /// A candidate explains the part when the CAD explains at least this share of its own
-/// surface in it: a part on a table shows 30–65 % of its surface to the scanner (the frame
-/// on its side beside a block, 38–45 %), the bar placed on the faces of the frame and a
-/// block explains 15 %, the cube 10 %.
-pub const MIN_SHARE: f64 = 0.25;
+/// surface in it (a part on a table shows 25–65 % of its surface to the scanner; the frame
+/// on its side between two blocks, 24 %) …
+pub const MIN_SHARE: f64 = 0.2;
+/// … and at least this share of its surface that faces the scanner at the pose (up within
+/// 45°, under neither the part itself nor anything scanned 3 mm or more above it), which the
+/// scanner must have seen: the right pose explains 98–100 % of it, a pose tilted by 2.5° or
+/// a wall's thickness low 0–65 %, the bar placed on the frame and a block 64 %.
+pub const MIN_SEEN: f64 = 0.85;
 /// Two copies whose shares differ by no more than this explain the part equally.
 pub const TIE_SHARE: f64 = 0.02;
 /// A point both copies could hold goes to the one whose nominal surface it lies this much
@@ -71,14 +76,25 @@ struct Search<'a> {
     objects: Vec<usize>,
     /// The cluster of each point (`usize::MAX`: none).
     cluster_of: Vec<usize>,
+    /// Up in the scan frame: the table's normal, else the scanner's +Z.
+    up: Vector3,
 }
 
 impl Search<'_> {
     /// The share of the CAD's surface that the points `which` explain at `pose`.
     fn share(&self, which: impl Iterator<Item = usize>, pose: &Isometry3) -> f64 {
+        self.shares(which, pose).0
+    }
+
+    /// The shares of the CAD's surface, and of its surface facing the scanner, that the
+    /// points `which` explain at `pose`.
+    fn shares(&self, which: impl Iterator<Item = usize>, pose: &Isometry3) -> (f64, Option<f64>) {
         let pts: Vec<Point3> = which.map(|i| self.points[i]).collect();
         let cloud = share_cloud(&pts, self.cad.diagonal() / 100.0);
-        self.surface.share(&cloud, pose, EXPLAIN_DISTANCE)
+        let up =
+            self.surface
+                .facing_up_share((&cloud, EXPLAIN_DISTANCE), pose, &self.up, self.target);
+        (self.surface.share(&cloud, pose, EXPLAIN_DISTANCE), up)
     }
 
     /// The two copies' cuts made exclusive: a point either holds goes to the copy whose
@@ -189,6 +205,8 @@ struct Unit {
     /// Points of its clusters and their neighbours.
     index: Vec<usize>,
     best: Option<Explained>,
+    /// At the best pose, the share of the surface facing the scanner its points explain.
+    seen: Option<f64>,
 }
 
 impl Unit {
@@ -222,14 +240,18 @@ pub fn segment_view(
     let search = prepare(&seg, points, cad, target);
     let mut units = units(&seg, &search);
     for u in &mut units {
-        u.best = explain(u, &search, initial);
+        (u.best, u.seen) = explain(u, &search, initial);
+        tracing::debug!(
+            clusters = ?u.clusters,
+            matched = u.matched,
+            points = u.index.len(),
+            share = ?u.best.map(|b| b.share),
+            seen = ?u.seen,
+            "candidate searched"
+        );
     }
-    let win = match winner(&units) {
-        Some(w) if units[w].best.is_some_and(|b| b.share >= MIN_SHARE) => w,
-        w => {
-            let share = w.and_then(|w| units[w].best).map(|b| b.share);
-            return fallback(seg, points, &body, opts, &units, share);
-        }
+    let Some(win) = winner(&units) else {
+        return fallback(seg, points, &body, opts, &units);
     };
     let unit = &units[win];
     let (mut mask, mut pose) =
@@ -296,6 +318,7 @@ fn prepare<'a>(
             .filter(|&i| cluster_of[i] != usize::MAX)
             .collect(),
         cluster_of,
+        up: seg.tables.first().map_or_else(Vector3::z, |t| t.normal),
     }
 }
 
@@ -330,6 +353,7 @@ fn units(seg: &Segmentation, search: &Search) -> Vec<Unit> {
             matched,
             index,
             best: None,
+            seen: None,
         }
     };
     let matched: Vec<usize> = seg
@@ -352,38 +376,59 @@ fn units(seg: &Segmentation, search: &Search) -> Vec<Unit> {
     out
 }
 
-/// The best pose of the part in a candidate: at the initial pose refined by the ICP, or the
-/// registration's best; None when it has too few points.
-fn explain(unit: &Unit, search: &Search, initial: Option<&Isometry3>) -> Option<Explained> {
+/// The best pose of the part in a candidate, and the share of the surface facing the scanner
+/// its points explain there: at the initial pose refined by the ICP; else of the
+/// registration's poses (best share first) the first whose share facing the scanner reaches
+/// [`MIN_SEEN`] (a pose that matched the part's top to an inner face of its own wall explains
+/// as much of it, and leaves the top where the scanner saw nothing), or the first. None when
+/// it has too few points.
+fn explain(
+    unit: &Unit,
+    search: &Search,
+    initial: Option<&Isometry3>,
+) -> (Option<Explained>, Option<f64>) {
     let pts = unit.points(search);
-    match initial {
+    let found = match initial {
         Some(init) => {
             let sub = subsample(&pts, 20_000);
             if sub.len() < MIN_POINTS {
-                return None;
+                return (None, None);
             }
             let gates = [2.0 * FIT_DISTANCE, FIT_DISTANCE];
             let r = refine(&sub, search.target, init, &gates, 20);
-            Some(Explained {
+            vec![Explained {
                 scan_to_cad: r.scan_to_cad,
                 share: search.share(unit.index.iter().copied(), &r.scan_to_cad),
                 cost: r.trimmed_cost,
-            })
+            }]
         }
-        None => register_within(&pts, search.target, &search.cad)
-            .ok()
-            .and_then(|found| found.first().copied()),
+        None => register_within(&pts, search.target, &search.cad).unwrap_or_default(),
+    };
+    let mut first = None;
+    for e in found {
+        let seen = search.shares(unit.index.iter().copied(), &e.scan_to_cad).1;
+        if seen.is_none_or(|s| s >= MIN_SEEN) {
+            return (Some(e), seen);
+        }
+        first.get_or_insert((e, seen));
     }
+    first.map_or((None, None), |(e, s)| (Some(e), s))
 }
 
-/// The candidate whose best pose explains the most (equal shares: the first).
+/// Whether a candidate's best pose explains the part: [`MIN_SHARE`] of its surface and
+/// [`MIN_SEEN`] of what faces the scanner (where anything does).
+fn explains(u: &Unit) -> bool {
+    u.best.is_some_and(|b| b.share >= MIN_SHARE) && u.seen.is_none_or(|s| s >= MIN_SEEN)
+}
+
+/// Of the candidates that explain the part, the one whose best pose explains the most of
+/// its surface (equal shares: the first).
 fn winner(units: &[Unit]) -> Option<usize> {
     let mut best: Option<(usize, f64)> = None;
-    for (k, u) in units.iter().enumerate() {
-        if let Some(e) = u.best {
-            if best.is_none_or(|(_, s)| e.share > s) {
-                best = Some((k, e.share));
-            }
+    for (k, u) in units.iter().enumerate().filter(|(_, u)| explains(u)) {
+        let share = u.best.map_or(0.0, |b| b.share);
+        if best.is_none_or(|(_, s)| share > s) {
+            best = Some((k, share));
         }
     }
     best.map(|(k, _)| k)
@@ -398,7 +443,6 @@ fn fallback(
     body: &BodySize,
     opts: &SegmentOptions,
     units: &[Unit],
-    share: Option<f64>,
 ) -> Result<Segmentation, SegmentError> {
     if units.iter().any(|u| u.matched) {
         return segment(points, std::slice::from_ref(body), opts);
@@ -418,11 +462,17 @@ fn fallback(
         }
         _ => format!("{} clusters", units.len()),
     };
+    // the candidate that came nearest, by its share
+    let near = units.iter().filter(|u| u.best.is_some()).max_by(|a, b| {
+        let s = |u: &Unit| u.best.map_or(0.0, |b| b.share);
+        s(a).total_cmp(&s(b))
+    });
     Err(SegmentError::PartNotExplained {
         extent: body.extent_mm,
         candidates,
-        share: share.unwrap_or(0.0),
-        needed: MIN_SHARE,
+        share: near.and_then(|u| u.best).map_or(0.0, |b| b.share),
+        seen: near.and_then(|u| u.seen).unwrap_or(0.0),
+        needed: [MIN_SHARE, MIN_SEEN],
         found: seg.found_text(),
     })
 }
@@ -460,8 +510,8 @@ fn stand_whole(
 /// Another copy of the part in `rest` (what the winner and its neighbours hold off the
 /// part, whose points on it are `mask`): its cut and refined pose ([`Search::cut`]), when
 /// `rest` is long enough to hold the part (as a candidate cluster must be), the CAD explains
-/// at least [`MIN_SHARE`] of its surface there, and most of its points are not the part's
-/// already.
+/// at least [`MIN_SHARE`] of its surface there and [`MIN_SEEN`] of what faces the scanner,
+/// and most of its points are not the part's already.
 fn other_copy(
     search: &Search,
     (rest, mask): (&[Point3], &[bool]),
@@ -477,6 +527,13 @@ fn other_copy(
         return None;
     }
     let (other, pose) = search.cut(&best.scan_to_cad);
+    // a copy must show what faces the scanner, as the part must: the frame laid across two
+    // blocks explains a quarter of its surface on their faces, and none of its top
+    let on_copy = search.objects.iter().copied().filter(|&i| other[i]);
+    let seen = search.shares(on_copy, &pose).1;
+    if seen.is_some_and(|s| s < MIN_SEEN) {
+        return None;
+    }
     let theirs = search.objects.iter().filter(|&&i| other[i]).count();
     let shared = search
         .objects
@@ -578,7 +635,7 @@ fn record(
         .iter()
         .filter(|&&i| gave[search.cluster_of[i]] && !kept_at(i))
         .count();
-    let share = search.share(kept_all, pose);
+    let (share, seen) = search.shares(kept_all, pose);
     let e = seg.clusters[unit.clusters[0]].extent_mm;
     let shared = gave.iter().filter(|&&g| g).count();
     let shared_points = kept + from_others + left_out;
@@ -605,6 +662,7 @@ fn record(
         left_out,
         kept_from_other_clusters: from_others,
         surface_explained: (share * 1e4).round() / 1e4,
+        facing_up_explained: seen.map(|v| (v * 1e4).round() / 1e4),
         candidates,
         copy,
         note,

@@ -38,18 +38,26 @@ pub struct Explained {
     pub cost: f64,
 }
 
-/// The CAD's surface as area-weighted samples (CAD frame), for the share a point set
-/// explains.
+/// The CAD's surface as area-weighted samples (CAD frame) with their outward normals, for
+/// the share a point set explains.
 pub struct SurfaceShare {
     samples: Vec<Point3>,
+    normals: Vec<Vector3>,
 }
+
+/// A sample faces the scanner when its outward normal lies within 45° of up (its cosine).
+pub const FACING_UP_COS: f64 = std::f64::consts::FRAC_1_SQRT_2;
 
 impl SurfaceShare {
     /// Samples about `spacing` mm apart (at most 400,000 drawn).
     pub fn new(target: &MeshDistance, spacing: f64) -> SurfaceShare {
-        SurfaceShare {
-            samples: sample::sample_surface(target, spacing.max(1e-6), 400_000),
-        }
+        let samples = sample::sample_surface(target, spacing.max(1e-6), 400_000);
+        let normals = target
+            .closest_batch(&samples)
+            .iter()
+            .map(|c| c.normal)
+            .collect();
+        SurfaceShare { samples, normals }
     }
 
     pub fn len(&self) -> usize {
@@ -60,20 +68,87 @@ impl SurfaceShare {
         self.samples.is_empty()
     }
 
-    /// The share of the samples with a point of `cloud` (scan frame) within `reach` mm when
-    /// the part lies at `scan_to_cad`; 0 without samples.
+    /// Per sample, whether a point of `cloud` (scan frame) lies within `reach` mm of it when
+    /// the part lies at `scan_to_cad`.
+    pub fn explained(
+        &self,
+        cloud: &Neighbourhoods,
+        scan_to_cad: &Isometry3,
+        reach: f64,
+    ) -> Vec<bool> {
+        let to_scan = scan_to_cad.inverse();
+        self.samples
+            .par_iter()
+            .map(|s| cloud.nearest_dist_sq(&(to_scan * *s)) <= reach * reach)
+            .collect()
+    }
+
+    /// The share of the samples that [`SurfaceShare::explained`] holds; 0 without samples.
     pub fn share(&self, cloud: &Neighbourhoods, scan_to_cad: &Isometry3, reach: f64) -> f64 {
         if self.samples.is_empty() {
             return 0.0;
         }
-        let to_scan = scan_to_cad.inverse();
         let hit = self
-            .samples
-            .par_iter()
-            .filter(|s| cloud.nearest_dist_sq(&(to_scan * **s)) <= reach * reach)
+            .explained(cloud, scan_to_cad, reach)
+            .iter()
+            .filter(|&&e| e)
             .count();
         hit as f64 / self.samples.len() as f64
     }
+
+    /// Of the samples a scanner looking down along −`up` (scan frame) must have seen at
+    /// `scan_to_cad` — facing up ([`FACING_UP_COS`]), with nothing of the part above them (a
+    /// ray up from just off the surface hits none of `target`) and no point of `cloud` within
+    /// `reach` of that ray from [`HIDDEN_ABOVE_MM`] up to the part's diagonal (a clamp's jaw
+    /// on the part) — the share `cloud` explains within `reach`; None when none is left. A
+    /// wrong pose, or another part, puts faces where the scanner saw nothing.
+    pub fn facing_up_share(
+        &self,
+        (cloud, reach): (&Neighbourhoods, f64),
+        scan_to_cad: &Isometry3,
+        up: &Vector3,
+        target: &MeshDistance,
+    ) -> Option<f64> {
+        let up_scan = up.try_normalize(1e-12)?;
+        let up_cad = scan_to_cad.rotation * up_scan;
+        let to_scan = scan_to_cad.inverse();
+        let height = target_diagonal(target);
+        let explained = self.explained(cloud, scan_to_cad, reach);
+        let (seen, facing) = (0..self.samples.len())
+            .into_par_iter()
+            .filter(|&k| self.normals[k].dot(&up_cad) >= FACING_UP_COS)
+            .filter(|&k| {
+                let from = self.samples[k] + self.normals[k] * 0.05;
+                target.ray_cast(&from, &up_cad, f64::INFINITY).is_none()
+            })
+            .filter(|&k| {
+                // unexplained but under something the scan saw: hidden, not missing
+                explained[k] || {
+                    let s = to_scan * self.samples[k];
+                    let steps = ((height - HIDDEN_ABOVE_MM) / reach).max(0.0) as usize;
+                    !(0..=steps).any(|j| {
+                        let q = s + up_scan * (HIDDEN_ABOVE_MM + j as f64 * reach);
+                        cloud.nearest_dist_sq(&q) <= reach * reach
+                    })
+                }
+            })
+            .map(|k| (usize::from(explained[k]), 1usize))
+            .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
+        (facing > 0).then(|| seen as f64 / facing as f64)
+    }
+}
+
+/// A sample with scan points at least this far above it is hidden (by a clamp's jaw, say),
+/// mm; nearer points above it are the part's own surface, not a cover (a wrong pose puts the
+/// part's top a wall's thickness under the scanned top).
+pub const HIDDEN_ABOVE_MM: f64 = 3.0;
+
+/// The diagonal of the mesh's box, mm.
+fn target_diagonal(target: &MeshDistance) -> f64 {
+    let corners: Vec<Point3> = (0..target.triangle_count())
+        .flat_map(|t| target.triangle_corners(t))
+        .collect();
+    Cuboid::bounding(&corners).map_or(0.0, |b| b.diagonal())
 }
 
 /// The cluster thinned for [`SurfaceShare::share`]: voxel centroids a third of the sample
@@ -85,7 +160,11 @@ pub fn share_cloud(points: &[Point3], spacing: f64) -> Neighbourhoods {
 /// Poses placed by the template search that go on to the ICP.
 const PLACED: usize = 12;
 /// Of those, the best few refined on more points at the end.
-const FINAL: usize = 3;
+const FINAL: usize = 4;
+/// Placements of the dominant-normal alignments that go on to the ICP in any case.
+const FRAME_PLACED: usize = 6;
+/// Shares within this of the best's tie, and the closest pose goes first.
+const SHARE_TIE: f64 = 0.01;
 
 /// The rotations the template search tries (`scan_to_cad`'s), in this order: the
 /// dominant-normal alignments of the cluster with the CAD (24), the rotations of RANSAC on
@@ -93,7 +172,7 @@ const FINAL: usize = 3;
 fn rotations(
     points: &[Point3],
     reference: &Reference,
-) -> (Vec<UnitQuaternion<f64>>, Vec<Isometry3>) {
+) -> (Vec<UnitQuaternion<f64>>, usize, Vec<Isometry3>) {
     let mut voxel = (reference.size.min(super::scale::robust_size(points)) / 45.0)
         .max(reference.size / 150.0)
         .max(1e-6);
@@ -118,6 +197,7 @@ fn rotations(
         .map(|c| c.normal)
         .collect();
     let mut rots = candidates::normal_frame_rotations(&scan_d.normals, &exact);
+    let n_frame = rots.len();
     let corr = correspond::match_features(&scan_d.desc, &ref_d.desc);
     let opts = RansacOptions {
         iterations: 10_000,
@@ -139,22 +219,38 @@ fn rotations(
     );
     // one of rotations within 1° of each other, the first
     let mut distinct: Vec<UnitQuaternion<f64>> = Vec::new();
-    for r in rots {
+    let mut frames = 0;
+    for (k, r) in rots.into_iter().enumerate() {
         if distinct.iter().all(|d| d.angle_to(&r) > 1f64.to_radians()) {
             distinct.push(r);
+            frames += usize::from(k < n_frame);
         }
     }
-    (distinct, whole)
+    (distinct, frames, whole)
 }
 
-/// Orders by share, largest first; equal shares (to 10⁻⁹) by cost.
+/// Orders by share, largest first (to 10⁻⁹), equal shares by cost.
 fn by_share(a: &Explained, b: &Explained) -> std::cmp::Ordering {
-    let share = if (a.share - b.share).abs() <= 1e-9 {
-        std::cmp::Ordering::Equal
-    } else {
-        b.share.total_cmp(&a.share)
+    let q = |e: &Explained| (e.share * 1e9).round() as i64;
+    q(b).cmp(&q(a)).then(a.cost.total_cmp(&b.cost))
+}
+
+/// Of the candidates (ordered [`by_share`]) whose shares lie within [`SHARE_TIE`] of the
+/// best's, the one of the least trimmed cost goes first: at 1 mm a pose tilted by a
+/// degree or two explains about as much of a thin-walled part as the right one, whose
+/// points lie closer.
+fn closest_of_the_best(out: &mut [Explained]) {
+    let Some(top) = out.first().map(|e| e.share) else {
+        return;
     };
-    share.then(a.cost.total_cmp(&b.cost))
+    let near = out
+        .iter()
+        .take_while(|e| e.share >= top - SHARE_TIE)
+        .count();
+    if let Some(k) = (0..near).min_by(|&a, &b| out[a].cost.total_cmp(&out[b].cost).then(a.cmp(&b)))
+    {
+        out[..=k].rotate_right(1);
+    }
 }
 
 /// The first `keep` of `poses` whose corners lie 1 % of the diagonal (at least 0.5 mm) from
@@ -177,6 +273,25 @@ fn distinct_poses<T>(
         }
     }
     out
+}
+
+/// How far, mm, the restarts of [`shifted_starts`] move a pose along each CAD axis: the
+/// ICP's wider gate, about a thin wall's thickness.
+const RESTART_SHIFT: f64 = 2.0 * FIT_DISTANCE;
+
+/// Each pose moved by ±[`RESTART_SHIFT`] along each axis of the CAD frame: the ICP at gates
+/// of 2 and 1 mm settles a thin-walled part a wall's thickness off (its top matched to the
+/// inner face of its own wall explains nearly as much of the part), and a start on the other
+/// side of the wall reaches the right pose.
+fn shifted_starts(poses: impl Iterator<Item = Isometry3>) -> Vec<Isometry3> {
+    let axes = [Vector3::x(), Vector3::y(), Vector3::z()];
+    poses
+        .flat_map(|p| {
+            axes.into_iter().flat_map(move |a| {
+                [1.0, -1.0].map(|s| nalgebra::Translation3::from(a * (s * RESTART_SHIFT)) * p)
+            })
+        })
+        .collect()
 }
 
 /// Each pose through the robust ICP on `points` against the mesh at `gates`, scored by the
@@ -207,11 +322,12 @@ fn refine_and_share(
 
 /// The distinct candidate poses of the part (`target`, box `cad`) inside the cluster
 /// `points` (scan frame), the largest share of the CAD's surface first, equal shares (to
-/// 10⁻⁹) by the ICP's trimmed cost: rotations from the principal axes, the dominant
-/// normals and RANSAC on the features; each placed by the template search
-/// ([`super::template::place`]); the best [`PLACED`] through the robust ICP (gates 2 and
-/// 1 mm) on a subsample, the best [`FINAL`] again on more points. Fails only on too few
-/// points.
+/// 10⁻⁹) by the ICP's trimmed cost, and of those within [`SHARE_TIE`] of the best the
+/// closest first: rotations from the dominant normals, RANSAC on the features and the
+/// principal axes; each placed by the template search ([`super::template::place`]); the
+/// best [`PLACED`] (and the best [`FRAME_PLACED`] of the dominant-normal alignments)
+/// through the robust ICP (gates 2 and 1 mm) on a subsample, the best [`FINAL`] again on
+/// more points. Fails only on too few points.
 pub fn register_within(
     points: &[Point3],
     target: &MeshDistance,
@@ -231,18 +347,46 @@ pub fn register_within(
         bbox: *cad,
         size: super::scale::robust_size(&surface.samples),
     };
-    let (rots, whole) = rotations(&finite, &reference);
+    let (rots, frames, whole) = rotations(&finite, &reference);
     let cell = (cad.diagonal() / 25.0).max(3.0 * FIT_DISTANCE);
-    let placed = distinct_poses(
-        template::place(&finite, &surface.samples, &rots, &whole, cell, 4 * PLACED),
-        |p| *p,
-        cad,
-        PLACED,
+    // the dominant-normal alignments' best placements go on whatever the others score: at
+    // the template's resolution a tilted pose scores as well as the right one
+    let mut placed = template::place(
+        &finite,
+        &surface.samples,
+        &rots[..frames],
+        &[],
+        cell,
+        FRAME_PLACED,
     );
+    placed.extend(template::place(
+        &finite,
+        &surface.samples,
+        &rots,
+        &whole,
+        cell,
+        4 * PLACED,
+    ));
+    let placed = distinct_poses(placed, |p| *p, cad, FRAME_PLACED + PLACED);
     let cloud = share_cloud(&finite, spacing);
     let verify_pts = subsample(&finite, VERIFY_POINTS);
     let gates = [2.0 * FIT_DISTANCE, FIT_DISTANCE];
-    let coarse = refine_and_share(&verify_pts, target, cad, &placed, &gates, &surface, &cloud);
+    let mut coarse = refine_and_share(&verify_pts, target, cad, &placed, &gates, &surface, &cloud);
+    closest_of_the_best(&mut coarse);
+    let shifted = shifted_starts(coarse.iter().take(FINAL).map(|e| e.scan_to_cad));
+    coarse.extend(refine_and_share(
+        &verify_pts,
+        target,
+        cad,
+        &shifted,
+        &gates,
+        &surface,
+        &cloud,
+    ));
+    coarse.sort_by(by_share);
+    let n = coarse.len();
+    let mut coarse = distinct_poses(coarse, |e| e.scan_to_cad, cad, n);
+    closest_of_the_best(&mut coarse);
     let best: Vec<Isometry3> = coarse.iter().take(FINAL).map(|e| e.scan_to_cad).collect();
     let final_pts = subsample(&finite, FINAL_POINTS);
     let mut out = refine_and_share(
@@ -256,6 +400,7 @@ pub fn register_within(
     );
     out.extend(coarse.into_iter().skip(FINAL));
     out.sort_by(by_share);
+    closest_of_the_best(&mut out);
     for e in &out {
         tracing::debug!(
             share = e.share,
@@ -314,6 +459,86 @@ mod tests {
         );
         let off = Isometry3::translation(0.0, 0.0, 5.0) * pose;
         assert_eq!(surface.share(&cloud, &off, EXPLAIN_DISTANCE), 0.0);
+    }
+
+    /// Points on the top face of a 40×20×10 box: at the pose that carries them with it, the
+    /// whole up-facing surface is explained; the box turned on its side (its 40×10 face up,
+    /// the points over half of it and beyond) puts a face where nothing was scanned, so only
+    /// about half of it; far off, none; without an up, no answer. Under a jaw the top is
+    /// hidden, not missing; the scanned top 2 mm above the CAD's hides nothing.
+    #[test]
+    fn what_faces_the_scanner_must_have_been_seen() {
+        let c = Cuboid::new([0.0; 3], [40.0, 20.0, 10.0]).unwrap();
+        let md = MeshDistance::new(&TriMesh::cuboid(&c)).unwrap();
+        let surface = SurfaceShare::new(&md, 0.5);
+        let top = grid([0.0, 40.0], [0.0, 20.0], 10.0, 0.25);
+        let cloud = share_cloud(&top, 0.5);
+        let up = Vector3::z();
+        let at = |pose: &Isometry3| surface.facing_up_share((&cloud, 1.0), pose, &up, &md);
+        let seen = at(&Isometry3::identity()).unwrap();
+        assert!(seen > 0.99, "{seen}");
+        // scan → CAD: the scan's z is the CAD's y, the top's points land on the y = 20 plane
+        // at z = 25 − y: the +Y face (40 × 10) faces up, and they cover its upper half
+        let side = Isometry3::from_parts(
+            Translation3::new(0.0, 10.0, 25.0),
+            UnitQuaternion::from_euler_angles(-std::f64::consts::FRAC_PI_2, 0.0, 0.0),
+        );
+        let half = at(&side).unwrap();
+        // half, and the reach of 1 mm below it: 6 of 10 mm
+        assert!(half > 0.5 && half < 0.7, "{half}");
+        assert_eq!(at(&Isometry3::translation(0.0, 0.0, 100.0)), Some(0.0));
+        // a jaw 5 mm above the left half of the top hides it: of what is left, all seen
+        let mut covered: Vec<Point3> = top.iter().filter(|p| p.x >= 20.0).copied().collect();
+        covered.extend(grid([0.0, 20.0], [0.0, 20.0], 15.0, 0.25));
+        let cloud = share_cloud(&covered, 0.5);
+        let seen = surface
+            .facing_up_share((&cloud, 1.0), &Isometry3::identity(), &up, &md)
+            .unwrap();
+        assert!(seen > 0.99, "{seen}");
+        // a top 2 mm above the CAD's hides nothing: none of it is seen
+        let above = Isometry3::translation(0.0, 0.0, -2.0);
+        let cloud = share_cloud(&top, 0.5);
+        let missing = surface
+            .facing_up_share((&cloud, 1.0), &above, &up, &md)
+            .unwrap();
+        assert!(missing < 0.01, "{missing}");
+        assert_eq!(
+            surface.facing_up_share(
+                (&cloud, 1.0),
+                &Isometry3::identity(),
+                &Vector3::zeros(),
+                &md
+            ),
+            None
+        );
+    }
+
+    /// Shares within 0.01 of the best tie, and the least cost of those goes first; the rest
+    /// keeps its order.
+    #[test]
+    fn of_shares_that_tie_the_closest_goes_first() {
+        let e = |share: f64, cost: f64| Explained {
+            scan_to_cad: Isometry3::translation(share, cost, 0.0),
+            share,
+            cost,
+        };
+        let mut out = vec![
+            e(0.45, 0.035),
+            e(0.445, 0.029),
+            e(0.441, 0.030),
+            e(0.43, 0.01),
+        ];
+        out.sort_by(by_share);
+        closest_of_the_best(&mut out);
+        let got: Vec<(f64, f64)> = out.iter().map(|x| (x.share, x.cost)).collect();
+        assert_eq!(
+            got,
+            vec![(0.445, 0.029), (0.45, 0.035), (0.441, 0.030), (0.43, 0.01)]
+        );
+        let mut one = vec![e(0.3, 0.1)];
+        closest_of_the_best(&mut one);
+        assert_eq!(one[0].share, 0.3);
+        closest_of_the_best(&mut []);
     }
 
     /// A box beside a block it touches (one cluster): the best candidate puts the box where

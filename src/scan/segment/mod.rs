@@ -245,13 +245,15 @@ impl Segmentation {
 /// Why a scan could not be segmented.
 #[derive(Debug, thiserror::Error)]
 pub enum SegmentError {
-    #[error("the scan holds no cluster the size of the part ({:.0}×{:.0}×{:.0} mm), and inside the {candidates} that could hold it the part explains at most {:.0} % of its surface (at least {:.0} % needed): found {found}; if the part touches a fixture or another part, move them 4 mm or more apart and scan again, else check that the scan is of this part", extent[0], extent[1], extent[2], 100.0 * share, 100.0 * needed)]
+    #[error("the scan holds no cluster the size of the part ({:.0}×{:.0}×{:.0} mm), and inside the {candidates} that could hold it the part, where it explains the most, explains {:.0} % of its surface and {:.0} % of what it would show the scanner (at least {:.0} % and {:.0} % needed): found {found}; if the part touches a fixture or another part, move them 4 mm or more apart and scan again, else check that the scan is of this part", extent[0], extent[1], extent[2], 100.0 * share, 100.0 * seen, 100.0 * needed[0], 100.0 * needed[1])]
     PartNotExplained {
         extent: [f64; 3],
         /// "cluster of N points, A×B×C mm" or "N clusters".
         candidates: String,
+        /// The share of the part's surface explained, and of its surface facing the scanner.
         share: f64,
-        needed: f64,
+        seen: f64,
+        needed: [f64; 2],
         found: String,
     },
     #[error("the scan holds no cluster the size of {what} ({:.0}×{:.0}×{:.0} mm): found {found}", extent[0], extent[1], extent[2])]

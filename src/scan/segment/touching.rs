@@ -91,8 +91,11 @@ pub struct TouchingRecord {
     /// Points of other clusters that lie on the registered part, kept (fragments of the part
     /// that a fixture took into its cluster).
     pub kept_from_other_clusters: usize,
-    /// The share of the CAD's surface the kept points explain at the registered pose.
+    /// The share of the CAD's surface the kept points explain at the registered pose …
     pub surface_explained: f64,
+    /// … and of its surface that faces the scanner there (up, within 45°, not under the part
+    /// itself): what the scanner must have seen of the part where it lies.
+    pub facing_up_explained: Option<f64>,
     /// Clusters searched for the part.
     pub candidates: usize,
     pub copy: Option<TouchingCopy>,
