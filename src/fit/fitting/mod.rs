@@ -238,25 +238,14 @@ pub fn fit_effects(
     )?;
     progress.inc(1);
     trace.stage("candidates compared");
-    // 3. start values on the subsample
-    let sub_views = subsample(opts.subsample, &views);
+    // 3.–5. start values and the joint solve on the subsample
     let rigid_poses = chosen.rigid_poses;
-    let mut base = engine::Engine {
-        views: sub_views,
-        poses: rigid_poses.clone(),
-        ..start_state.clone()
-    };
-    base.free = base.all(true);
-    // 5. (first part) what the poses mimic over the points seen is frozen before the solve
-    let mimicked = presolve::freeze_pose_mimics(&mut base, 2.0)?;
-    let mut eng = start::multi_start(&base, opts.starts)?;
-    // 4. the joint solve on the subsample, what it cannot determine frozen (5.)
-    let sigma = solve::converge(&mut eng, opts.max_outer)?;
-    presolve::retie(&mut eng, &mimicked, solve::gate_for(sigma))?;
-    let frozen_sub = observe::merge_reasons(
-        mimicked,
-        observe::settle(&mut eng, 2, solve::gate_for(sigma), None)?.reasons,
-    );
+    let (mut eng, sigma, frozen_sub) = on_the_subsample(
+        &start_state,
+        subsample(opts.subsample, &views),
+        &rigid_poses,
+        opts,
+    )?;
     progress.inc(opts.max_outer as u64);
     trace.stage("subsample fitted");
     // 4. on every point; parameters frozen on the subsample stay frozen
@@ -319,6 +308,34 @@ pub fn fit_effects(
     fit.tie = chosen.tie;
     check_rest(&fit, &opts.rest)?;
     Ok(fit)
+}
+
+/// Stages 3 to 5 on the subsample: the start values from the chosen poses, what the poses
+/// mimic over the points seen frozen before the solve, the joint solve, and what it cannot
+/// determine frozen. Returns the engine, the noise it settled at and the frozen reasons.
+fn on_the_subsample<'a>(
+    start_state: &engine::Engine<'a>,
+    sub_views: Vec<Vec<Point3>>,
+    rigid_poses: &[Isometry3],
+    opts: &FitOptions,
+) -> Result<(engine::Engine<'a>, f64, observe::Reasons), FitError> {
+    let mut base = engine::Engine {
+        views: sub_views,
+        poses: rigid_poses.to_vec(),
+        ..start_state.clone()
+    };
+    base.free = base.all(true);
+    // 5. (first part) what the poses mimic over the points seen is frozen before the solve
+    let mimicked = presolve::freeze_pose_mimics(&mut base, 2.0)?;
+    let mut eng = start::multi_start(&base, opts.starts)?;
+    // 4. the joint solve on the subsample, what it cannot determine frozen (5.)
+    let sigma = solve::converge(&mut eng, opts.max_outer)?;
+    presolve::retie(&mut eng, &mimicked, solve::gate_for(sigma))?;
+    let frozen_sub = observe::merge_reasons(
+        mimicked,
+        observe::settle(&mut eng, 2, solve::gate_for(sigma), None)?.reasons,
+    );
+    Ok((eng, sigma, frozen_sub))
 }
 
 /// A `--rest` face the fitted views saw is refused ([`tie::check_rest_unseen`]).

@@ -102,6 +102,9 @@ pub(super) fn settle(
     }
 }
 
+/// Per effect, per parameter: why the scan does not determine it (`None`: it does).
+pub(super) type Reasons = Vec<Vec<Option<String>>>;
+
 /// The reasons of two passes of [`settle`] merged: a parameter frozen in either is null, with
 /// the first reason.
 pub(super) fn merge_reasons(
