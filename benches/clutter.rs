@@ -122,6 +122,7 @@ fn main() {
         let views = vec![View {
             name: name.into(),
             points,
+            weights: None,
             initial: None,
         }];
         reset_peak_rss();

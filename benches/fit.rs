@@ -182,6 +182,7 @@ fn main() {
     let view = |pts: Vec<Point3>| View {
         name: "bar".into(),
         points: pts,
+        weights: None,
         initial: None,
     };
     let warm: Vec<Point3> = points.iter().step_by(10).copied().collect();

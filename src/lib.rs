@@ -33,7 +33,7 @@
 //!
 //! let cad = warpfit::read_mesh(Path::new("scans/bar-curl.stl"))?.mesh;
 //! let points = warpfit::read_scan(Path::new("scans/bar-curl.ply"))?;
-//! let views = [warpfit::View { name: "bar-curl.ply".into(), points, initial: None }];
+//! let views = [warpfit::View { name: "bar-curl.ply".into(), points, weights: None, initial: None }];
 //! let fit = warpfit::fit(&cad, &views, &["curling".into()], &warpfit::FitOptions::default(), &NoProgress)?;
 //! for e in &fit.effects {
 //!     println!("{} {:?} ± {:?}", e.instance.effect().name(), e.instance.params(), e.std_error);

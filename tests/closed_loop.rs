@@ -193,6 +193,7 @@ fn fresh_simulated_two_view_scan_fit_compensates_the_bar() {
             View {
                 name: format!("view{i}"),
                 points: simulate_scan(&cad, &truth, &opts).unwrap().points,
+                weights: None,
                 initial: None,
             }
         })

@@ -286,6 +286,7 @@ fn fit_band(cad: &TriMesh, scan: &[Point3], init: Option<Isometry3>, names: &[&s
     let views = vec![View {
         name: "band".into(),
         points: scan.to_vec(),
+        weights: None,
         initial: init,
     }];
     let names: Vec<String> = names.iter().map(|s| s.to_string()).collect();

@@ -286,6 +286,7 @@ fn a_job_without_a_region_for_every_body_or_without_segmentation_is_refused() {
     let view = View {
         name: "scene.ply".into(),
         points: vec![Point3::new(0.0, 0.0, 0.0); 10],
+        weights: None,
         initial: None,
     };
     let regions = |text: &str| {
@@ -319,6 +320,7 @@ fn a_job_without_a_region_for_every_body_or_without_segmentation_is_refused() {
     let e = fit_bodies(&cad, std::slice::from_ref(&view), &all, &off, &NoProgress).unwrap_err();
     assert!(e.to_string().contains("segmentation, which is off"), "{e}");
     let posed = View {
+        weights: None,
         initial: Some(Isometry3::identity()),
         ..view.clone()
     };

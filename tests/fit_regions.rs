@@ -89,6 +89,7 @@ fn scan(cad: &TriMesh, truth: &Recipe, pose: TablePose, seed: u64) -> View {
     View {
         name: format!("view seed {seed}"),
         points: s.points,
+        weights: None,
         initial: Some(s.scan_to_cad),
     }
 }

@@ -39,6 +39,7 @@ fn check_case_with(case: &str, readme: &[Figure], opts: &FitOptions) {
         .map(|v| View {
             name: v.scan.clone(),
             points: warpfit::io::read_scan(&dir.join(&v.scan)).unwrap(),
+            weights: None,
             initial: None,
         })
         .collect();

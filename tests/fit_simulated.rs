@@ -118,6 +118,7 @@ fn run_fit_resting(
         .map(|(i, (points, _))| View {
             name: format!("view{i}"),
             points: points.clone(),
+            weights: None,
             initial: None,
         })
         .collect();

@@ -127,6 +127,7 @@ fn fit_planted(cad: &TriMesh, truth: &Planted, seed: u64) -> Fit {
             View {
                 name: format!("seed{seed}.view{i}"),
                 points: simulate_scan(cad, truth, &opts).unwrap().points,
+                weights: None,
                 initial: None,
             }
         })

@@ -243,6 +243,7 @@ fn the_fit_registers_a_bar_scanned_in_a_random_pose() {
     let views = vec![View {
         name: "handheld".into(),
         points: pts.clone(),
+        weights: None,
         initial: None,
     }];
     let names = vec!["curling".to_string(), "shrinkage".to_string()];

@@ -1,7 +1,7 @@
 //! Scanned-mesh output of the simulators (`warpfit::scan::scan_mesh`): a simulated scan written as
-//! its triangulated range image (STL, PLY with faces), read back as a scan (sampled on its
-//! surface, area-weighted: `warpfit::io::read_scan`) and fitted, within the tolerances of
-//! issue 3 that the point scan meets (`common::check_params`, corner error ≤ 0.02 mm).
+//! its triangulated range image (STL, PLY with faces), read back as a scan (its vertices,
+//! area-weighted: `warpfit::io::read_scan_with`) and fitted, within the tolerances of issue 3
+//! that the point scan meets (`common::check_params`, corner error ≤ 0.02 mm).
 //! Planted truth: the recipe and the simulator's `scan_to_cad`.
 
 mod common;
@@ -95,17 +95,35 @@ fn a_scanned_mesh_of_the_curled_bar_fits_like_its_points() {
         worst < 1.0,
         "a triangle centroid {worst:.3} mm off the part"
     );
-    // read back as scans: both files give the same surface samples
-    let from_stl = warpfit::io::read_scan(&stl).unwrap();
-    let from_ply = warpfit::io::read_scan(&ply).unwrap();
-    assert_eq!(from_stl.len(), from_ply.len());
+    // read back as scans: both files give the same points (the vertices, and samples inside
+    // the few triangles stretched up a wall) with the same area weights
+    let read = |p: &std::path::Path| {
+        warpfit::io::read_scan_with(p, &Default::default())
+            .unwrap()
+            .merged_view()
+    };
+    let (from_stl, from_ply) = (read(&stl), read(&ply));
+    assert_eq!(from_stl.points.len(), from_ply.points.len());
     assert!(from_stl
+        .points
         .iter()
-        .zip(&from_ply)
+        .zip(&from_ply.points)
         .all(|(a, b)| (a - b).norm() < 1e-9));
+    let (ws, wp) = (from_stl.weights.unwrap(), from_ply.weights.unwrap());
+    assert!(ws
+        .weight
+        .iter()
+        .zip(&wp.weight)
+        .all(|(a, b)| (a - b).abs() < 1e-6));
+    let sampling = ws.mesh.unwrap();
+    assert_eq!(sampling.vertices, mesh.vertices().len());
+    assert_eq!(sampling.vertices_left_out, 0);
+    assert_eq!(from_stl.points.len(), sampling.points());
+    eprintln!("{sampling:?}");
     let views = vec![View {
         name: "bar.stl".into(),
-        points: from_stl,
+        points: from_stl.points,
+        weights: Some(ws),
         initial: None,
     }];
     let f = fit(

@@ -134,6 +134,7 @@ fn the_bar_fits_on_its_side_on_its_end_and_handheld() {
         let views = vec![View {
             name: what.into(),
             points,
+            weights: None,
             initial: None,
         }];
         let f = fit(

@@ -435,6 +435,7 @@ fn the_curled_bar_by_hand_comes_out_the_right_way_up_at_any_noise() {
             let views = [View {
                 name: "handheld".into(),
                 points: scene.points,
+                weights: None,
                 initial: None,
             }];
             let f = fit(

@@ -126,6 +126,7 @@ pub fn run(args: Args, quiet: bool) -> anyhow::Result<()> {
         views.push(View {
             name: view.name,
             points: view.points,
+            weights: view.weights,
             initial,
         });
     }

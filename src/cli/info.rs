@@ -1,7 +1,7 @@
 //! `warpfit info FILE [--json]` (INTERFACE.md): what a mesh or a scan holds. A `.stl` is a
 //! mesh (read with `--cad-units`); anything else is read as a scan (`--scan-units`, grids
-//! with `--grid-pitch`). A mesh also says how the scan readers sample it (`scan_sampling`),
-//! and a scanned mesh (PLY with faces, OBJ) reports the mesh and its vertices as `points`.
+//! with `--grid-pitch`). A mesh also says what the scan readers make of it (`scan_sampling`:
+//! its vertices area-weighted, and samples inside coarse triangles), and a scanned mesh (PLY with faces, OBJ) reports the mesh and its vertices as `points`.
 
 use std::path::PathBuf;
 
@@ -28,7 +28,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let read = args.cad_input.read(&args.file)?;
         let mut v = mesh_info(&args.file, &read.mesh, read.dropped_degenerate);
         v["units"] = json!(args.cad_input.cad_units.unwrap_or_default().name());
-        v["scan_sampling"] = sampling_json(&warpfit::io::surface::sample_mesh(&read.mesh).1);
+        let (_, weights) = warpfit::io::surface::mesh_points(&read.mesh, 0);
+        if let Some(sampling) = &weights.mesh {
+            v["scan_sampling"] = sampling_json(sampling);
+        }
         v
     } else {
         let read = args.scan_input.read(&args.file, E57Mode::Views)?;
@@ -42,10 +45,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn sampling_json(s: &warpfit::io::surface::SurfaceSampling) -> serde_json::Value {
+fn sampling_json(s: &warpfit::io::surface::MeshSampling) -> serde_json::Value {
     json!({
-        "method": "area-weighted systematic surface sampling (seeded), one point per vertex of the mesh's mean edge length, at least 20000, at most 2000000",
-        "points": s.points,
+        "method": warpfit::io::surface::METHOD,
+        "points": s.points(),
+        "vertex_points": s.vertex_points,
+        "vertices_left_out": s.vertices_left_out,
+        "coarse_edge_mm": s.coarse_edge_mm,
+        "coarse_triangles": s.coarse_triangles,
+        "interior_samples": s.interior_samples,
         "mean_edge_mm": s.mean_edge_mm,
     })
 }
@@ -160,9 +168,14 @@ fn print_text(v: &serde_json::Value) -> anyhow::Result<()> {
             v["dropped_degenerate"]
         );
         if let Some(n) = v["scan_sampling"]["points"].as_u64() {
+            let s = &v["scan_sampling"];
             outln!(
-                "  as a scan:    {n} points sampled on the surface (area-weighted, mean edge {:.4} mm)",
-                v["scan_sampling"]["mean_edge_mm"].as_f64().unwrap_or(f64::NAN)
+                "  as a scan:    {n} points: {} vertices weighted by area, {} samples inside {} triangles longer than {:.4} mm (mean edge {:.4} mm)",
+                s["vertex_points"],
+                s["interior_samples"],
+                s["coarse_triangles"],
+                s["coarse_edge_mm"].as_f64().unwrap_or(f64::NAN),
+                s["mean_edge_mm"].as_f64().unwrap_or(f64::NAN)
             );
         }
     } else {

@@ -9,7 +9,7 @@ use std::path::Path;
 use indexmap::IndexMap;
 
 use crate::fit::fitting::bodies::{BodiesFit, BodyFit};
-use crate::fit::fitting::Fit;
+use crate::fit::fitting::{Fit, MeshFit};
 use crate::model::fitfile::{
     BodyRecord, EffectRecord, FitFile, Registration, ResidualSummary, ViewRecord,
 };
@@ -133,27 +133,8 @@ pub fn fit_file(
             }))
             .collect::<Vec<_>>()),
     );
-    // input conditioning: what each view lost before the fit (table, other objects, …)
-    if fit.views.iter().any(|v| !v.left_out.is_empty()) {
-        let left_out: Vec<serde_json::Value> = fit
-            .views
-            .iter()
-            .flat_map(|v| {
-                v.left_out.iter().map(move |l| {
-                    serde_json::json!({"scan": v.name, "reason": l.reason, "points": l.count})
-                })
-            })
-            .collect();
-        let lost: usize = fit
-            .views
-            .iter()
-            .flat_map(|v| &v.left_out)
-            .map(|l| l.count)
-            .sum();
-        file.extra.insert(
-            "input".into(),
-            serde_json::json!({"points": fit.n_points + lost, "kept": fit.n_points, "left_out": left_out}),
-        );
+    if let Some(input) = input_record(fit) {
+        file.extra.insert("input".into(), input);
     }
     for (key, value) in fit.check.file_entries() {
         file.extra.insert(key, value);
@@ -169,6 +150,64 @@ pub fn fit_file(
     file
 }
 
+/// `input`: what each view lost before the fit (table, other objects, …) and, for a scanned
+/// mesh, what its points were (`mesh`, one record per such view); `None` for point clouds
+/// that lost nothing.
+fn input_record(fit: &Fit) -> Option<serde_json::Value> {
+    let meshes: Vec<serde_json::Value> = (fit.views.iter())
+        .filter_map(|v| v.mesh.as_ref().map(|m| mesh_record(&v.name, m)))
+        .collect();
+    if meshes.is_empty() && fit.views.iter().all(|v| v.left_out.is_empty()) {
+        return None;
+    }
+    let left_out: Vec<serde_json::Value> = fit
+        .views
+        .iter()
+        .flat_map(|v| {
+            v.left_out.iter().map(
+                move |l| serde_json::json!({"scan": v.name, "reason": l.reason, "points": l.count}),
+            )
+        })
+        .collect();
+    let lost: usize = fit
+        .views
+        .iter()
+        .flat_map(|v| &v.left_out)
+        .map(|l| l.count)
+        .sum();
+    let mut input = serde_json::json!({"points": fit.n_points + lost, "kept": fit.n_points, "left_out": left_out});
+    if !meshes.is_empty() {
+        input["mesh"] = serde_json::json!(meshes);
+    }
+    Some(input)
+}
+
+/// One scanned mesh's view in `input.mesh` (INTERFACE.md).
+fn mesh_record(scan: &str, m: &MeshFit) -> serde_json::Value {
+    let s = &m.sampling;
+    let interior_why = (s.interior_samples > 0).then(|| {
+        format!(
+            "{} triangles have an edge longer than {:.4} mm (1/50 of the mesh's bounding-box diagonal): too coarse for the effects, their interiors are sampled ({} samples, which interpolate their corners and add no measurements)",
+            s.coarse_triangles, s.coarse_edge_mm, s.interior_samples
+        )
+    });
+    serde_json::json!({
+        "scan": scan,
+        "vertices": s.vertices,
+        "triangles": s.triangles,
+        "area_mm2": s.area_mm2,
+        "weighting": "area",
+        "method": crate::io::surface::METHOD,
+        "vertex_points": s.vertex_points,
+        "vertices_left_out": s.vertices_left_out,
+        "coarse_edge_mm": s.coarse_edge_mm,
+        "coarse_triangles": s.coarse_triangles,
+        "interior_samples": s.interior_samples,
+        "interior_why": interior_why,
+        "measurements": m.measurements,
+    })
+}
+
 /// The human summary: parameter ± standard error, RMS before and after.
 pub fn summary(fit: &Fit, output: &Path) -> String {
     let mut s = String::new();
@@ -181,6 +220,15 @@ pub fn summary(fit: &Fit, output: &Path) -> String {
             v.rms,
             if v.upside_down { " (upside down)" } else { "" }
         ));
+        if let Some(m) = &v.mesh {
+            s.push_str(&format!(
+                "  a scanned mesh: {} vertices weighted by area, {} samples inside {} coarse triangles; the standard errors count its {} measured vertices among the inliers\n",
+                m.sampling.vertex_points,
+                m.sampling.interior_samples,
+                m.sampling.coarse_triangles,
+                m.measurements
+            ));
+        }
     }
     for fe in &fit.effects {
         s.push_str(&format!("{}:\n", fe.instance.effect().name()));

@@ -1,7 +1,7 @@
 //! Reading and writing files: meshes (STL), scans (PLY, PCD, E57, XYZ text, height grids,
-//! scanned meshes as STL, PLY or OBJ), and the atomic write that every output goes
-//! through. Every reader validates; errors name the file and where. Lengths are scaled into
-//! mm as they are read ([`units::LengthUnit`]).
+//! scanned meshes as STL, PLY or OBJ, whose vertices are the measurements, area-weighted),
+//! and the atomic write that every output goes through. Every reader validates; errors name
+//! the file and where. Lengths are scaled into mm as they are read ([`units::LengthUnit`]).
 
 use std::io::Write;
 use std::path::Path;
@@ -55,7 +55,10 @@ pub mod xyz;
 
 pub use grid::GridSpec;
 pub use ply::write_ply;
-pub use scan::{scan_format, E57Mode, ScanFormat, ScanOptions, ScanRead, ScanSource, ScanView};
+pub use scan::{
+    scan_format, E57Mode, PointWeights, ScanFormat, ScanOptions, ScanRead, ScanSource, ScanView,
+    Source,
+};
 pub use scan_formats::{read_scan, read_scan_with};
 pub use stl::{write_stl, MeshRead};
 pub use units::LengthUnit;

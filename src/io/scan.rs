@@ -1,6 +1,6 @@
 //! What a scan read from a file is: its format (from the extension, else from the first
 //! bytes), the options of reading it, its views and where its points came from (a point
-//! cloud or a scanned mesh's surface). The readers themselves are in
+//! cloud, or a scanned mesh's vertices with their area weights). The readers themselves are in
 //! [`super::scan_formats`], which builds these from each format.
 
 use std::path::Path;
@@ -11,7 +11,7 @@ use crate::geometry::mesh::TriMesh;
 use crate::geometry::Point3;
 
 use super::grid::{self, GridSpec};
-use super::surface::{self, SurfaceSampling};
+use super::surface::{self, MeshSampling};
 use super::units::LengthUnit;
 
 /// A scan file format.
@@ -84,6 +84,78 @@ pub struct ScanView {
     /// The file, or `FILE#NAME` for one scan of an E57 file read as views.
     pub name: String,
     pub points: Vec<Point3>,
+    /// The points' weights (a scanned mesh's area weights); `None`: each point weighs 1.
+    pub weights: Option<PointWeights>,
+}
+
+/// The weights of a scan's points and the measurements each point stands for (a scanned
+/// mesh's, [`super::surface`]). A point cloud has none: every point weighs 1 and is a
+/// measurement of its own.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PointWeights {
+    /// The weight of each point, mean 1 over the points of the scan as read.
+    pub weight: Vec<f64>,
+    /// Per point, the measured vertices it interpolates; `None` when every point is a
+    /// measured vertex itself (no interior samples).
+    pub sources: Option<Vec<Source>>,
+    /// The scanned mesh the weights came from.
+    pub mesh: Option<MeshSampling>,
+}
+
+/// The measured vertices a point interpolates (indices into the mesh's vertices) and its
+/// coefficients on them, which sum to 1: a vertex point is its own source.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Source {
+    pub vertices: [u32; 3],
+    pub coeffs: [f64; 3],
+}
+
+impl Source {
+    /// The source of measured vertex `v` itself.
+    pub fn vertex(v: u32) -> Source {
+        Source {
+            vertices: [v; 3],
+            coeffs: [1.0, 0.0, 0.0],
+        }
+    }
+}
+
+impl PointWeights {
+    pub fn len(&self) -> usize {
+        self.weight.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.weight.is_empty()
+    }
+
+    /// The weights of the points `keep` selects (one flag per point), in order; not
+    /// normalised again.
+    pub fn select(&self, keep: &[bool]) -> PointWeights {
+        let pick = |i: usize| keep.get(i).copied().unwrap_or(false);
+        PointWeights {
+            weight: (self.weight.iter().enumerate())
+                .filter(|(i, _)| pick(*i))
+                .map(|(_, w)| *w)
+                .collect(),
+            sources: self.sources.as_ref().map(|s| {
+                (s.iter().enumerate())
+                    .filter(|(i, _)| pick(*i))
+                    .map(|(_, x)| *x)
+                    .collect()
+            }),
+            mesh: self.mesh,
+        }
+    }
+
+    /// Every `k`-th point's weight from the first (the subsample of
+    /// `points.iter().step_by(k)`).
+    pub fn step_by(&self, k: usize) -> PointWeights {
+        PointWeights {
+            weight: self.weight.iter().step_by(k).copied().collect(),
+            sources: (self.sources.as_ref()).map(|s| s.iter().step_by(k).copied().collect()),
+            mesh: self.mesh,
+        }
+    }
 }
 
 /// What the file was, beyond its points.
@@ -93,10 +165,11 @@ pub enum ScanSource {
     Points,
     /// A laser-profiler height grid of `rows` profiles by `columns` points.
     Grid { rows: usize, columns: usize },
-    /// A scanned mesh (STL, PLY with faces, OBJ), in mm, sampled as `sampling` says.
+    /// A scanned mesh (STL, PLY with faces, OBJ), in mm: its vertices (and, in coarse
+    /// triangles, interior samples) area-weighted, as `sampling` says.
     Mesh {
         mesh: TriMesh,
-        sampling: SurfaceSampling,
+        sampling: MeshSampling,
         dropped_degenerate: usize,
     },
 }
@@ -121,6 +194,23 @@ impl ScanRead {
     /// Every view's points in one list (views in order).
     pub fn merged_points(self) -> Vec<Point3> {
         self.views.into_iter().flat_map(|v| v.points).collect()
+    }
+    /// Every view in one, named after the first: the only view as it is (a scanned mesh with
+    /// its weights), or several views' points merged (E57 scans, which carry no weights).
+    pub fn merged_view(mut self) -> ScanView {
+        if self.views.len() == 1 {
+            return self.views.remove(0);
+        }
+        let name = self
+            .views
+            .first()
+            .map(|v| v.name.clone())
+            .unwrap_or_default();
+        ScanView {
+            name,
+            points: self.merged_points(),
+            weights: None,
+        }
     }
     pub fn point_count(&self) -> usize {
         self.views.iter().map(|v| v.points.len()).sum()
@@ -179,20 +269,30 @@ fn looks_like_pcd(head: &str) -> bool {
         .is_some_and(|l| l.starts_with("# .PCD") || l.starts_with("VERSION"))
 }
 
-/// A mesh as a scan: its surface sampled.
+/// A mesh as a scan: its vertices area-weighted, coarse triangles sampled inside
+/// ([`surface::mesh_points`]); `unreferenced`: the file's vertices no face used.
 pub(crate) fn mesh_scan(
     name: &str,
     format: ScanFormat,
     mesh: TriMesh,
-    file_points: usize,
+    (file_points, unreferenced): (usize, usize),
     dropped_degenerate: usize,
 ) -> ScanRead {
-    let (points, sampling) = surface::sample_mesh(&mesh);
+    let (points, weights) = surface::mesh_points(&mesh, unreferenced);
+    let sampling = weights.mesh.expect("a mesh's weights describe it");
+    let mut warnings = Vec::new();
+    if sampling.vertices_left_out > 0 {
+        warnings.push(format!(
+            "{} vertices are in no triangle: left out (a scanned mesh's vertices are weighted by their triangles' area)",
+            sampling.vertices_left_out
+        ));
+    }
     ScanRead {
         format,
         views: vec![ScanView {
             name: name.to_string(),
             points,
+            weights: Some(weights),
         }],
         source: ScanSource::Mesh {
             mesh,
@@ -202,7 +302,7 @@ pub(crate) fn mesh_scan(
         units: LengthUnit::Mm,
         file_points,
         dropped_invalid: 0,
-        warnings: vec![],
+        warnings,
     }
 }
 
@@ -214,6 +314,7 @@ pub(crate) fn point_scan(name: &str, format: ScanFormat, points: Vec<Point3>) ->
         views: vec![ScanView {
             name: name.to_string(),
             points,
+            weights: None,
         }],
         source: ScanSource::Points,
         units: LengthUnit::Mm,

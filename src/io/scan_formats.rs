@@ -5,8 +5,9 @@
 //! magic, the `ASTM-E57` signature, a PCD header, or text). Then:
 //!
 //! - point clouds (PLY without faces, PCD, E57, XYZ text) give their points;
-//! - scanned meshes (STL, PLY with faces, OBJ) are sampled on their surface
-//!   ([`super::surface`]: area-weighted, deterministic, at the mesh's own density);
+//! - scanned meshes (STL, PLY with faces, OBJ) give their vertices, each weighted by its
+//!   share of the area, and samples inside triangles too coarse for the effects
+//!   ([`super::surface`]; deterministic);
 //! - a text file is a laser-profiler height grid when [`ScanOptions::grid`] gives its
 //!   pitches ([`super::grid`]); without them, a text file of many columns is an error that
 //!   says it looks like a grid;
@@ -59,8 +60,10 @@ pub fn read_scan_with(path: &Path, opts: &ScanOptions) -> Result<ScanRead, IoErr
         }
         if let ScanSource::Mesh { mesh, sampling, .. } = &mut read.source {
             *mesh = scaled_mesh(mesh, k);
-            sampling.mean_edge_mm *= k;
-            sampling.area_mm2 *= k * k;
+            *sampling = sampling.scaled(k);
+        }
+        for w in read.views.iter_mut().filter_map(|v| v.weights.as_mut()) {
+            w.mesh = w.mesh.map(|m| m.scaled(k));
         }
     }
     Ok(read)
@@ -93,7 +96,10 @@ pub(crate) fn read_in_file_units(
                 .map(|t| t.map(|i| ply.vertices[i as usize]))
                 .collect();
             match TriMesh::from_soup(&soup) {
-                Ok((mesh, dropped)) => Ok(mesh_scan(&name, format, mesh, file_points, dropped)),
+                Ok((mesh, dropped)) => {
+                    let counts = (file_points, unreferenced(file_points, &ply.triangles));
+                    Ok(mesh_scan(&name, format, mesh, counts, dropped))
+                }
                 // faces that are all degenerate: the vertices are the scan
                 Err(MeshError::Empty) => {
                     let mut r = point_scan(&name, format, ply.vertices);
@@ -113,10 +119,12 @@ pub(crate) fn read_in_file_units(
                 &name,
                 format,
                 read.mesh,
-                file_points,
+                (file_points, 0),
                 read.dropped_degenerate,
             );
-            r.warnings = read.warnings;
+            let mut warnings = read.warnings;
+            warnings.append(&mut r.warnings);
+            r.warnings = warnings;
             Ok(r)
         }
         ScanFormat::Obj => {
@@ -137,7 +145,8 @@ pub(crate) fn read_in_file_units(
                 }
                 e => fail(e.to_string()),
             })?;
-            Ok(mesh_scan(&name, format, mesh, file_points, dropped))
+            let counts = (file_points, unreferenced(file_points, &obj.triangles));
+            Ok(mesh_scan(&name, format, mesh, counts, dropped))
         }
         ScanFormat::Pcd => {
             let bytes = std::fs::read(path).map_err(|e| IoError::io(path, e))?;
@@ -153,6 +162,19 @@ pub(crate) fn read_in_file_units(
     }
 }
 
+/// How many of a file's `n` vertices no face uses.
+fn unreferenced(n: usize, faces: &[[u32; 3]]) -> usize {
+    let mut used = vec![false; n];
+    for f in faces {
+        for &i in f {
+            if let Some(u) = used.get_mut(i as usize) {
+                *u = true;
+            }
+        }
+    }
+    used.iter().filter(|u| !**u).count()
+}
+
 fn read_e57(path: &Path, name: &str, mode: E57Mode) -> Result<ScanRead, IoError> {
     let clouds = super::e57::read_e57_clouds(path)?;
     let dropped: usize = clouds.iter().map(|c| c.dropped_invalid).sum();
@@ -160,12 +182,14 @@ fn read_e57(path: &Path, name: &str, mode: E57Mode) -> Result<ScanRead, IoError>
         E57Mode::Merged => vec![ScanView {
             name: name.to_string(),
             points: clouds.into_iter().flat_map(|c| c.points).collect(),
+            weights: None,
         }],
         E57Mode::Views => clouds
             .into_iter()
             .map(|c| ScanView {
                 name: format!("{name}#{}", c.name),
                 points: c.points,
+                weights: None,
             })
             .collect(),
     };

@@ -1,100 +1,235 @@
-//! A scanned mesh (STL, PLY with faces, OBJ) turned into a scan: points sampled on its
-//! surface, area-weighted, not its vertices (a scanner's mesh has dense vertices where the
-//! surface curves and few on flat faces; a vertex soup would weight the fit by that).
+//! A scanned mesh (STL, PLY with faces, OBJ) turned into a scan: its vertices are the
+//! measured points, a triangle's interior is the scanner software's interpolation between
+//! them. So the scan is the vertices, each weighted by its share of the surrounding area (a
+//! third of the area of each triangle it is a corner of), so that a region meshed densely
+//! (where the surface curves, or where sweeps overlap) counts by its area and not by its
+//! number of vertices. The weights are normalised to a mean of 1 over the scan's points, so
+//! that the fit's robust thresholds and noise estimate keep their meaning.
 //!
-//! Density: about one sample per vertex of a regular triangulation at the mesh's own mean
-//! edge length `s` (one vertex per `√3/2 · s²` of area), so a scanner's mesh keeps the
-//! density it was measured at, with at least [`MIN_MESH_SAMPLES`] (a coarse, CAD-like mesh
-//! still gives a dense scan) and at most [`MAX_MESH_SAMPLES`].
+//! **Coarse triangles.** A triangle whose longest edge exceeds [`coarse_edge`] (1/50 of the
+//! mesh's bounding-box diagonal: at least 50 samples along the part, which stands for the
+//! effects' scale) is too coarse for the effects: a CAD-like export or a decimated flat
+//! region, whose few vertices sit on the part's edges. Its interior is sampled: split into
+//! `m²` equal triangles (`m = ⌈longest / coarse_edge⌉`), one sample at each one's centroid,
+//! each carrying `area / m²`; the triangle gives its corners no share (the midpoint rule on
+//! the split triangle: exact for linear functions, so the samples carry each corner's third
+//! of the area through their coefficients). Samples carry no information of their own: each
+//! records the three vertices it interpolates and its barycentric coefficients
+//! ([`Source`]), so that the fit's standard errors count vertices, not samples. More than
+//! [`MAX_INTERIOR_SAMPLES`] in all and the threshold grows until they fit.
 //!
-//! Sampling is systematic: sample `k` lies at the cumulative area `(k + u_k) / n · A`
-//! (`u_k` uniform in [0, 1)), so every triangle gets the floor or the ceiling of its share
-//! `n · a_t / A`; within its triangle a sample is uniform (`√r₁` barycentric rule). The
-//! random numbers come from ChaCha8 seeded with [`MESH_SAMPLING_SEED`], drawn in sample
-//! order on one thread: the same mesh gives the same points, bit for bit, on any machine
-//! and with any thread count.
+//! **Left out.** A vertex in no triangle (a file's vertex no face uses, or one only in
+//! degenerate faces) has no area: it is left out and counted ([`MeshSampling`]).
+//!
+//! Everything is deterministic (no random numbers): the same mesh gives the same points and
+//! weights, bit for bit, with any thread count. Vertex points come first, in the mesh's
+//! vertex order, then the interior samples triangle by triangle.
 
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
-
+use super::scan::{PointWeights, Source};
 use crate::geometry::mesh::TriMesh;
 use crate::geometry::Point3;
 
-/// Fewest samples a scanned mesh gives.
-pub const MIN_MESH_SAMPLES: usize = 20_000;
-/// Most samples a scanned mesh gives.
-pub const MAX_MESH_SAMPLES: usize = 2_000_000;
-/// The seed of the sampling.
-pub const MESH_SAMPLING_SEED: u64 = 0x5ca9_ed3e_5a30;
+/// A triangle is coarse when its longest edge exceeds this fraction of the mesh's
+/// bounding-box diagonal.
+pub const COARSE_EDGE_FRACTION: f64 = 1.0 / 50.0;
+/// Most interior samples a scanned mesh gives.
+pub const MAX_INTERIOR_SAMPLES: usize = 2_000_000;
+/// The rule in one line, for the fit file and `warpfit info`.
+pub const METHOD: &str = "the vertices are the measurements, each weighted by a third of the area of each triangle it is a corner of (mean weight 1); a triangle with an edge longer than 1/50 of the mesh's bounding-box diagonal is sampled inside instead (the centroids of its split into m² equal triangles), those samples interpolate its corners and add no measurements";
 
-/// How a mesh was sampled into a scan.
+/// What a scanned mesh became as a scan (lengths in mm once read into mm).
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct SurfaceSampling {
-    /// Number of points sampled.
-    pub points: usize,
-    /// The mesh's mean edge length, mm (the spacing the density follows).
-    pub mean_edge_mm: f64,
+pub struct MeshSampling {
+    /// The mesh's vertices and triangles (after welding and dropping degenerate faces).
+    pub vertices: usize,
+    pub triangles: usize,
     /// The mesh's area, mm².
     pub area_mm2: f64,
+    /// The mesh's mean edge length, mm.
+    pub mean_edge_mm: f64,
+    /// Vertices that are points of the scan (those with a share of a triangle that is not
+    /// coarse).
+    pub vertex_points: usize,
+    /// Vertices in no triangle: left out (no area to weight them by).
+    pub vertices_left_out: usize,
+    /// The longest edge of a triangle whose interior is not sampled, mm.
+    pub coarse_edge_mm: f64,
+    /// Triangles longer than that, and the samples in their interiors.
+    pub coarse_triangles: usize,
+    pub interior_samples: usize,
+}
+
+impl MeshSampling {
+    /// Every point of the scan: vertex points and interior samples.
+    pub fn points(&self) -> usize {
+        self.vertex_points + self.interior_samples
+    }
+
+    /// With lengths scaled by `k` (units into mm).
+    pub fn scaled(self, k: f64) -> MeshSampling {
+        MeshSampling {
+            area_mm2: self.area_mm2 * k * k,
+            mean_edge_mm: self.mean_edge_mm * k,
+            coarse_edge_mm: self.coarse_edge_mm * k,
+            ..self
+        }
+    }
 }
 
 /// The mean length of the mesh's edges (each triangle's three, shared edges twice).
 pub fn mean_edge_length(mesh: &TriMesh) -> f64 {
     let n = mesh.triangles().len();
-    let sum: f64 = (0..n)
-        .map(|t| {
-            let [a, b, c] = mesh.triangle(t);
-            (b - a).norm() + (c - b).norm() + (a - c).norm()
-        })
-        .sum();
+    let sum: f64 = (0..n).map(|t| edges(mesh, t).iter().sum::<f64>()).sum();
     sum / (3 * n) as f64
 }
 
-/// The number of samples for a mesh (see the module doc).
-pub fn sample_count(mesh: &TriMesh) -> usize {
-    let s = mean_edge_length(mesh);
-    let per_vertex = 3f64.sqrt() / 2.0 * s * s;
-    let n = mesh.total_area() / per_vertex;
-    if n.is_finite() {
-        (n.round() as usize).clamp(MIN_MESH_SAMPLES, MAX_MESH_SAMPLES)
+fn edges(mesh: &TriMesh, t: usize) -> [f64; 3] {
+    let [a, b, c] = mesh.triangle(t);
+    [(b - a).norm(), (c - b).norm(), (a - c).norm()]
+}
+
+fn longest_edge(mesh: &TriMesh, t: usize) -> f64 {
+    edges(mesh, t).into_iter().fold(0.0, f64::max)
+}
+
+/// The default threshold of a coarse triangle: [`COARSE_EDGE_FRACTION`] of the mesh's
+/// bounding-box diagonal.
+pub fn coarse_edge(mesh: &TriMesh) -> f64 {
+    COARSE_EDGE_FRACTION * mesh.bounding_box().diagonal()
+}
+
+/// The split level of a triangle with this longest edge: 1 (not coarse) up to the threshold.
+fn level(longest: f64, threshold: f64) -> usize {
+    if longest > threshold {
+        (longest / threshold).ceil() as usize
     } else {
-        MIN_MESH_SAMPLES
+        1
     }
 }
 
-/// Samples a mesh's surface at [`sample_count`] points (see the module doc).
-pub fn sample_mesh(mesh: &TriMesh) -> (Vec<Point3>, SurfaceSampling) {
-    let n = sample_count(mesh);
-    let points = sample_surface(mesh, n, MESH_SAMPLING_SEED);
-    let info = SurfaceSampling {
-        points: points.len(),
-        mean_edge_mm: mean_edge_length(mesh),
+/// The threshold actually used: `threshold`, grown until the interior samples number at most
+/// `max` (the sum of `m²` over the coarse triangles).
+fn capped_threshold(longest: &[f64], threshold: f64, max: usize) -> f64 {
+    let mut th = threshold;
+    loop {
+        let total: usize = longest
+            .iter()
+            .map(|&l| match level(l, th) {
+                1 => 0,
+                m => m * m,
+            })
+            .sum();
+        if total <= max {
+            return th;
+        }
+        th *= 1.05 * (total as f64 / max as f64).sqrt();
+    }
+}
+
+/// The scan of a mesh (see the module doc): its points and their weights, and what it
+/// became. `unreferenced` counts the file's vertices that no face used (lost before the mesh
+/// was built); they are counted with the left-out vertices.
+pub fn mesh_points(mesh: &TriMesh, unreferenced: usize) -> (Vec<Point3>, PointWeights) {
+    mesh_points_with(mesh, coarse_edge(mesh), unreferenced)
+}
+
+/// [`mesh_points`] with the threshold of a coarse triangle given (mm, before the cap of
+/// [`MAX_INTERIOR_SAMPLES`]).
+pub fn mesh_points_with(
+    mesh: &TriMesh,
+    threshold: f64,
+    unreferenced: usize,
+) -> (Vec<Point3>, PointWeights) {
+    let n_tri = mesh.triangles().len();
+    let longest: Vec<f64> = (0..n_tri).map(|t| longest_edge(mesh, t)).collect();
+    let threshold = capped_threshold(&longest, threshold, MAX_INTERIOR_SAMPLES);
+    let mut share = vec![0.0; mesh.vertices().len()];
+    let mut coarse = Vec::new();
+    for (t, tri) in mesh.triangles().iter().enumerate() {
+        match level(longest[t], threshold) {
+            1 => {
+                let third = mesh.area(t) / 3.0;
+                for &v in tri {
+                    share[v as usize] += third;
+                }
+            }
+            m => coarse.push((t, m)),
+        }
+    }
+    let mut points = Vec::new();
+    let mut raw = Vec::new();
+    let mut sources = Vec::new();
+    let mut in_a_triangle = vec![false; share.len()];
+    for tri in mesh.triangles() {
+        for &v in tri {
+            in_a_triangle[v as usize] = true;
+        }
+    }
+    for (v, (&p, &a)) in mesh.vertices().iter().zip(&share).enumerate() {
+        if a > 0.0 {
+            points.push(p);
+            raw.push(a);
+            sources.push(Source::vertex(v as u32));
+        }
+    }
+    let vertex_points = points.len();
+    for &(t, m) in &coarse {
+        interior_samples(mesh, t, m, &mut points, &mut raw, &mut sources);
+    }
+    let sampling = MeshSampling {
+        vertices: mesh.vertices().len(),
+        triangles: n_tri,
         area_mm2: mesh.total_area(),
+        mean_edge_mm: mean_edge_length(mesh),
+        vertex_points,
+        vertices_left_out: unreferenced + in_a_triangle.iter().filter(|u| !**u).count(),
+        coarse_edge_mm: threshold,
+        coarse_triangles: coarse.len(),
+        interior_samples: points.len() - vertex_points,
     };
-    (points, info)
+    let total: f64 = raw.iter().sum();
+    let scale = points.len() as f64 / total;
+    let weights = PointWeights {
+        weight: raw.iter().map(|a| a * scale).collect(),
+        sources: (sampling.interior_samples > 0).then_some(sources),
+        mesh: Some(sampling),
+    };
+    (points, weights)
 }
 
-/// `n` points on the surface, area-weighted and systematic (see the module doc).
-pub fn sample_surface(mesh: &TriMesh, n: usize, seed: u64) -> Vec<Point3> {
-    let mut cumulative = Vec::with_capacity(mesh.triangles().len());
-    let mut total = 0.0;
-    for t in 0..mesh.triangles().len() {
-        total += mesh.area(t);
-        cumulative.push(total);
+/// The `m²` samples of triangle `t`: the centroids of its split into `m²` equal triangles,
+/// each with `area / m²` and its barycentric coefficients on the corners.
+fn interior_samples(
+    mesh: &TriMesh,
+    t: usize,
+    m: usize,
+    points: &mut Vec<Point3>,
+    raw: &mut Vec<f64>,
+    sources: &mut Vec<Source>,
+) {
+    let [a, b, c] = mesh.triangle(t);
+    let vertices = mesh.triangles()[t];
+    let each = mesh.area(t) / (m * m) as f64;
+    let mf = m as f64;
+    let mut push = |s: f64, u: f64| {
+        let (s, u) = (s / mf, u / mf);
+        let coeffs = [1.0 - s - u, s, u];
+        points.push(Point3::from(
+            a.coords * coeffs[0] + b.coords * coeffs[1] + c.coords * coeffs[2],
+        ));
+        raw.push(each);
+        sources.push(Source { vertices, coeffs });
+    };
+    for i in 0..m {
+        for j in 0..m - i {
+            // the split triangle (i, j), (i + 1, j), (i, j + 1) in steps of 1/m along b − a
+            // and c − a, and the one turned over beside it
+            push(i as f64 + 1.0 / 3.0, j as f64 + 1.0 / 3.0);
+            if i + j + 1 < m {
+                push(i as f64 + 2.0 / 3.0, j as f64 + 2.0 / 3.0);
+            }
+        }
     }
-    let last = cumulative.len() - 1; // a TriMesh has triangles
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut points = Vec::with_capacity(n);
-    for k in 0..n {
-        let at = (k as f64 + rng.random::<f64>()) / n as f64 * total;
-        let t = cumulative.partition_point(|&c| c <= at).min(last);
-        let [a, b, c] = mesh.triangle(t);
-        let (r1, r2): (f64, f64) = (rng.random(), rng.random());
-        let s = r1.sqrt();
-        let p = a.coords * (1.0 - s) + b.coords * (s * (1.0 - r2)) + c.coords * (s * r2);
-        points.push(Point3::from(p));
-    }
-    points
 }
 
 #[cfg(test)]
@@ -102,83 +237,175 @@ mod tests {
     use super::*;
     use crate::geometry::Cuboid;
 
-    /// Two triangles in z = 0 of areas 1 and 3 (the unit square's halves, one stretched).
-    fn two_triangles() -> TriMesh {
-        let v = vec![
-            Point3::new(0.0, 0.0, 0.0),
-            Point3::new(2.0, 0.0, 0.0),
-            Point3::new(0.0, 1.0, 0.0),
-            Point3::new(10.0, 0.0, 0.0),
-            Point3::new(16.0, 0.0, 0.0),
-            Point3::new(10.0, 1.0, 0.0),
-        ];
-        TriMesh::new(v, vec![[0, 1, 2], [3, 4, 5]]).unwrap()
-    }
-
-    #[test]
-    fn samples_follow_the_area_exactly_up_to_one_and_lie_on_the_triangles() {
-        let m = two_triangles();
-        for n in [4, 1000, 4001] {
-            let p = sample_surface(&m, n, 3);
-            assert_eq!(p.len(), n);
-            let first = p.iter().filter(|q| q.x < 5.0).count() as f64;
-            assert!((first - n as f64 / 4.0).abs() <= 1.0, "n {n}: {first}");
-            for q in &p {
-                assert_eq!(q.z, 0.0);
-                let inside = if q.x < 5.0 {
-                    q.x >= 0.0 && q.y >= 0.0 && q.x / 2.0 + q.y <= 1.0 + 1e-12
-                } else {
-                    q.x >= 10.0 && q.y >= 0.0 && (q.x - 10.0) / 6.0 + q.y <= 1.0 + 1e-12
-                };
-                assert!(inside, "{q}");
+    /// The rectangle [0, 2] × [0, 1] in z = 0: the left half a grid of 0.5 mm squares, the
+    /// right half one 1 mm square, each square split along its diagonal from (x, y) to
+    /// (x + h, y + h).
+    fn refined_half() -> TriMesh {
+        let mut soup: Vec<[Point3; 3]> = Vec::new();
+        let mut square = |x: f64, y: f64, h: f64| {
+            let p = |dx: f64, dy: f64| Point3::new(x + dx, y + dy, 0.0);
+            soup.push([p(0.0, 0.0), p(h, 0.0), p(h, h)]);
+            soup.push([p(0.0, 0.0), p(h, h), p(0.0, h)]);
+        };
+        for i in 0..2 {
+            for j in 0..2 {
+                square(0.5 * i as f64, 0.5 * j as f64, 0.5);
             }
         }
+        square(1.0, 0.0, 1.0);
+        TriMesh::from_soup(&soup).unwrap().0
     }
 
-    #[test]
-    fn samples_are_uniform_within_a_triangle() {
-        // the centroid of uniform samples is the triangle's centroid; the share below the
-        // mid-line y = 1/2 of the triangle (0,0),(2,0),(0,1) is 3/4
-        let m = two_triangles();
-        let p: Vec<Point3> = sample_surface(&m, 80_000, 5)
-            .into_iter()
-            .filter(|q| q.x < 5.0)
-            .collect();
-        let n = p.len() as f64;
-        let mean = p
+    /// The area share of each point: its weight times the mean area per point.
+    fn shares(points: &[Point3], w: &PointWeights, area: f64) -> Vec<(Point3, f64)> {
+        let per = area / points.len() as f64;
+        points
             .iter()
-            .fold(nalgebra::Vector3::zeros(), |s, q| s + q.coords)
-            / n;
-        assert!((mean.x - 2.0 / 3.0).abs() < 0.01, "{mean}");
-        assert!((mean.y - 1.0 / 3.0).abs() < 0.005, "{mean}");
-        let below = p.iter().filter(|q| q.y < 0.5).count() as f64 / n;
-        assert!((below - 0.75).abs() < 0.01, "{below}");
+            .zip(&w.weight)
+            .map(|(p, x)| (*p, x * per))
+            .collect()
     }
 
+    fn share_at(s: &[(Point3, f64)], x: f64, y: f64) -> f64 {
+        s.iter()
+            .find(|(p, _)| (p.x - x).abs() < 1e-12 && (p.y - y).abs() < 1e-12)
+            .map(|(_, a)| *a)
+            .unwrap_or_else(|| panic!("no point at ({x}, {y})"))
+    }
+
+    /// Vertex weights by hand: an inner vertex of the fine grid is a corner of six triangles
+    /// of 1/8 mm² (h² = 1/4 mm²); the fine grid's corner (0, 0) of two (1/12); (0.5, 0) of
+    /// three (1/8); the coarse square's corner (2, 0) of one of 1/2 mm² (1/6), (2, 1) of two
+    /// (1/3); the seam vertex (1, 0) of one fine and two coarse triangles (1/24 + 1/3), (1, 1)
+    /// of two fine and one coarse (1/12 + 1/6); the seam's middle (1, 0.5), a corner only of
+    /// fine ones (three: 1/8). The weights sum to the area and average 1; no coarse triangle,
+    /// no sample.
     #[test]
-    fn the_count_follows_the_mesh_density_and_the_points_are_reproducible() {
-        let cube = TriMesh::cuboid(&Cuboid::new([0.0; 3], [10.0; 3]).unwrap());
-        // coarse: 12 triangles → the floor
-        assert_eq!(sample_count(&cube), MIN_MESH_SAMPLES);
-        let fine = cube.refined_uniform(0.1);
-        let s = mean_edge_length(&fine);
-        let want = 600.0 / (3f64.sqrt() / 2.0 * s * s);
-        let got = sample_count(&fine) as f64;
-        assert!(
-            want > MIN_MESH_SAMPLES as f64 && (got - want).abs() <= 1.0,
-            "{got} {want}"
-        );
-        let (a, info) = sample_mesh(&cube);
-        let (b, _) = sample_mesh(&cube);
-        assert_eq!(a, b);
-        assert_eq!(info.points, MIN_MESH_SAMPLES);
-        assert!((info.area_mm2 - 600.0).abs() < 1e-9);
-        for q in &a {
-            let on_face = (0..3).any(|k| q[k].abs() < 1e-9 || (q[k] - 10.0).abs() < 1e-9);
-            assert!(on_face, "{q}");
+    fn vertex_weights_are_a_third_of_each_adjacent_triangle() {
+        let m = refined_half();
+        let (p, w) = mesh_points_with(&m, 10.0, 0);
+        assert_eq!(p.len(), 9 + 2);
+        assert_eq!(w.sources, None);
+        let info = w.mesh.unwrap();
+        assert_eq!((info.vertex_points, info.interior_samples), (11, 0));
+        assert_eq!((info.coarse_triangles, info.vertices_left_out), (0, 0));
+        let mean = w.weight.iter().sum::<f64>() / p.len() as f64;
+        assert!((mean - 1.0).abs() < 1e-15, "{mean}");
+        let s = shares(&p, &w, 2.0);
+        let total: f64 = s.iter().map(|x| x.1).sum();
+        assert!((total - 2.0).abs() < 1e-12, "{total}");
+        let cases = [
+            (0.5, 0.5, 0.25),
+            (0.0, 0.0, 2.0 / 24.0),
+            (0.5, 0.0, 3.0 / 24.0),
+            (2.0, 0.0, 1.0 / 6.0),
+            (2.0, 1.0, 1.0 / 3.0),
+            (1.0, 0.0, 1.0 / 24.0 + 1.0 / 3.0),
+            (1.0, 1.0, 2.0 / 24.0 + 1.0 / 6.0),
+            (1.0, 0.5, 3.0 / 24.0),
+        ];
+        for (x, y, want) in cases {
+            let got = share_at(&s, x, y);
+            assert!((got - want).abs() < 1e-12, "({x}, {y}): {got} vs {want}");
         }
-        // about a sixth on each face (systematic sampling: within a triangle's rounding)
-        let top = a.iter().filter(|q| (q.z - 10.0).abs() < 1e-9).count() as f64;
-        assert!((top - MIN_MESH_SAMPLES as f64 / 6.0).abs() <= 2.0, "{top}");
+    }
+
+    /// With a threshold between the fine triangles' longest edge (0.71 mm) and the coarse
+    /// ones' (1.41 mm), the two coarse triangles are split in 2² = 4 and sampled at the
+    /// centroids (1/8 mm² each); their corners keep only the fine triangles' shares ((2, 0)
+    /// none: it is a measurement through the samples only). Each corner gets a third of each
+    /// coarse triangle's area through the samples' coefficients, which sum to 1.
+    #[test]
+    fn coarse_triangles_are_sampled_at_the_centroids_of_their_split() {
+        let m = refined_half();
+        let (p, w) = mesh_points_with(&m, 1.0, 0);
+        let info = w.mesh.unwrap();
+        assert_eq!((info.coarse_triangles, info.interior_samples), (2, 8));
+        // (1, 0), (1, 1) keep their fine shares; (2, 0), (2, 1) have none
+        assert_eq!(info.vertex_points, 9);
+        assert_eq!(p.len(), 9 + 8);
+        let s = shares(&p, &w, 2.0);
+        assert!((share_at(&s, 1.0, 0.0) - 1.0 / 24.0).abs() < 1e-12);
+        let sources = w.sources.as_ref().unwrap();
+        let mut through = std::collections::HashMap::new();
+        for (k, src) in sources.iter().enumerate().skip(info.vertex_points) {
+            assert!((s[k].1 - 0.125).abs() < 1e-12);
+            assert!((src.coeffs.iter().sum::<f64>() - 1.0).abs() < 1e-15);
+            assert!(src.coeffs.iter().all(|c| *c > 0.0));
+            let at: nalgebra::Vector3<f64> = src
+                .vertices
+                .iter()
+                .zip(src.coeffs)
+                .map(|(v, c)| m.vertices()[*v as usize].coords * c)
+                .sum();
+            assert!((at - p[k].coords).norm() < 1e-12);
+            for (v, c) in src.vertices.iter().zip(src.coeffs) {
+                *through.entry(*v).or_insert(0.0) += c * s[k].1;
+            }
+        }
+        // the corners (2, 0) and (1, 1) are in one coarse triangle, (1, 0) and (2, 1) in two
+        let by_pos = |x: f64, y: f64| {
+            let v = m
+                .vertices()
+                .iter()
+                .position(|q| q.x == x && q.y == y)
+                .unwrap() as u32;
+            through[&v]
+        };
+        assert!((by_pos(2.0, 0.0) - 1.0 / 6.0).abs() < 1e-12);
+        assert!((by_pos(1.0, 0.0) - 1.0 / 3.0).abs() < 1e-12);
+        assert!((by_pos(2.0, 1.0) - 1.0 / 3.0).abs() < 1e-12);
+        assert!((by_pos(1.0, 1.0) - 1.0 / 6.0).abs() < 1e-12);
+        // vertex points are their own source
+        assert_eq!(sources[0], Source::vertex(0));
+    }
+
+    /// A CAD-like cube of 12 triangles: every triangle is coarse at the default threshold
+    /// (1/50 of the diagonal, 0.35 mm for a 10 mm cube); its corners are no points, the
+    /// samples cover the faces by area (a sixth each) and stay off the edges. Vertices in no
+    /// triangle are counted as left out, and the same mesh gives the same points.
+    #[test]
+    fn a_cad_like_mesh_is_sampled_inside_its_triangles() {
+        let cube = TriMesh::cuboid(&Cuboid::new([0.0; 3], [10.0; 3]).unwrap());
+        let (p, w) = mesh_points(&cube, 3);
+        let info = w.mesh.unwrap();
+        let th = 10.0 * 3f64.sqrt() / 50.0;
+        assert!((info.coarse_edge_mm - th).abs() < 1e-12);
+        let m = (10.0 * 2f64.sqrt() / th).ceil() as usize;
+        assert_eq!(info.coarse_triangles, 12);
+        assert_eq!(info.interior_samples, 12 * m * m);
+        assert_eq!((info.vertex_points, info.vertices_left_out), (0, 3));
+        assert!(w.weight.iter().all(|x| (x - 1.0).abs() < 1e-12));
+        let top = p.iter().filter(|q| (q.z - 10.0).abs() < 1e-9).count();
+        assert_eq!(top, 2 * m * m);
+        for q in &p {
+            let off_edge = (0..3)
+                .filter(|k| q[*k].abs() < 1e-9 || (q[*k] - 10.0).abs() < 1e-9)
+                .count();
+            assert_eq!(off_edge, 1, "{q}");
+        }
+        assert_eq!(mesh_points(&cube, 3), (p, w));
+    }
+
+    /// Over the cap, the threshold grows until the samples fit; a vertex only in degenerate
+    /// (dropped) faces is left out.
+    #[test]
+    fn the_samples_are_capped_and_vertices_without_area_left_out() {
+        let longest = vec![10.0; 100];
+        let th = capped_threshold(&longest, 0.1, 10_000);
+        let n: usize = longest.iter().map(|l| level(*l, th).pow(2)).sum();
+        assert!(n <= 10_000 && th > 0.1, "{th} {n}");
+        assert_eq!(capped_threshold(&longest, 20.0, 0), 20.0);
+        let v = vec![
+            Point3::new(0.0, 0.0, 0.0),
+            Point3::new(1.0, 0.0, 0.0),
+            Point3::new(0.0, 1.0, 0.0),
+            Point3::new(5.0, 5.0, 5.0),
+        ];
+        let m = TriMesh::new(v, vec![[0, 1, 2]]).unwrap();
+        let (p, w) = mesh_points_with(&m, 10.0, 0);
+        assert_eq!(p.len(), 3);
+        assert_eq!(w.mesh.unwrap().vertices_left_out, 1);
+        assert_eq!(w.weight, vec![1.0; 3]);
     }
 }

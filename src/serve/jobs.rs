@@ -309,10 +309,14 @@ fn execute(store: &Store, job: &JobRecord, bar: &Counter) -> Result<NewFit, Stri
     for s in &job.scans {
         let path = store.path(&s.file);
         names.push((path.display().to_string(), s.name.clone()));
-        let points = crate::io::read_scan(&path).map_err(|e| fail(&e, &names))?;
+        // a scanned mesh keeps its area weights (E57 scans are merged, as `read_scan` does)
+        let read = crate::io::read_scan_with(&path, &Default::default())
+            .map_err(|e| fail(&e, &names))?
+            .merged_view();
         views.push(View {
             name: s.name.clone(),
-            points,
+            points: read.points,
+            weights: read.weights,
             initial: None,
         });
     }

@@ -20,6 +20,7 @@ use super::{fit_effects, Fit, FitError, FitOptions, LeftOut, View};
 
 use crate::geometry::mesh::TriMesh;
 use crate::geometry::{Cuboid, Point3};
+use crate::io::PointWeights;
 use crate::model::regions::{bodies, Body, ResolvedRegion};
 use crate::progress::Progress;
 use crate::scan::segment::{BodySize, SegmentOptions, Segmentation};
@@ -114,6 +115,7 @@ pub fn fit_bodies(
             .map(|s| View {
                 name: s.name.clone(),
                 points: s.points[b].clone(),
+                weights: s.weights[b].clone(),
                 initial: None,
             })
             .collect();
@@ -173,8 +175,9 @@ fn check_job<'a>(
 /// A view split into the bodies' points, with what was left out.
 struct SplitView {
     name: String,
-    /// Per body, its points (scan frame).
+    /// Per body, its points (scan frame) and their weights.
     points: Vec<Vec<Point3>>,
+    weights: Vec<Option<PointWeights>>,
     segmentation: Segmentation,
     non_finite: usize,
 }
@@ -211,12 +214,14 @@ fn split_view(
     sizes: &[BodySize],
     opts: &SegmentOptions,
 ) -> Result<SplitView, FitError> {
-    let finite: Vec<Point3> = view
-        .points
-        .iter()
-        .filter(|p| p.iter().all(|c| c.is_finite()))
-        .copied()
+    let is_finite: Vec<bool> = (view.points.iter())
+        .map(|p| p.iter().all(|c| c.is_finite()))
         .collect();
+    let finite: Vec<Point3> = (view.points.iter().zip(&is_finite))
+        .filter(|(_, f)| **f)
+        .map(|(p, _)| *p)
+        .collect();
+    let finite_weights = view.weights.as_ref().map(|w| w.select(&is_finite));
     let seg = crate::scan::segment::segment(&finite, sizes, opts).map_err(|source| {
         FitError::Clutter {
             view: view.name.clone(),
@@ -233,9 +238,13 @@ fn split_view(
     let points = (0..sizes.len())
         .map(|b| seg.body_points(&finite, b))
         .collect();
+    let weights = (0..sizes.len())
+        .map(|b| (finite_weights.as_ref()).map(|w| w.select(&seg.body_mask(finite.len(), b))))
+        .collect();
     Ok(SplitView {
         name: view.name.clone(),
         points,
+        weights,
         non_finite: view.points.len() - finite.len(),
         segmentation: seg,
     })

@@ -18,7 +18,7 @@
 use rayon::prelude::*;
 
 use super::condition::ConditionedView;
-use super::engine::Engine;
+use super::engine::{Engine, Points};
 use super::observe::settle;
 use super::start::variable_projection_starts;
 use super::tie::{self, Face, Param, PoseTie, TrialOutcome};
@@ -28,7 +28,7 @@ use crate::fit::registration;
 use crate::fit::registration::candidates::box_symmetries;
 use crate::fit::registration::verify::{pose_distance, upside_down};
 use crate::geometry::distance::MeshDistance;
-use crate::geometry::{Cuboid, Isometry3, Point3, Vector3};
+use crate::geometry::{Cuboid, Isometry3, Vector3};
 use crate::model::effects::EffectInstance;
 
 /// A candidate pose of one view.
@@ -174,10 +174,11 @@ struct Trial {
 fn try_combination(
     start: &Engine,
     poses: Vec<Isometry3>,
-    small_views: &[Vec<Point3>],
+    small: &Points,
 ) -> Result<Trial, FitError> {
     let mut base = Engine {
-        views: small_views.to_vec(),
+        views: small.0.clone(),
+        weights: small.1.clone(),
         poses,
         ..start.clone()
     };
@@ -227,7 +228,7 @@ fn try_combination(
 pub(super) fn choose(
     start: &Engine,
     candidates: &[Vec<Candidate>],
-    small_views: &[Vec<Point3>],
+    small: &Points,
     views: &[ConditionedView],
     rest: &[Option<Face>],
     bbox: &Cuboid,
@@ -241,7 +242,7 @@ pub(super) fn choose(
                 .enumerate()
                 .map(|(v, i)| candidates[v][*i].scan_to_cad)
                 .collect();
-            try_combination(start, poses, small_views)
+            try_combination(start, poses, small)
         })
         .collect::<Result<_, _>>()?;
     for (combo, trial) in combos.iter().zip(&trials) {
@@ -482,6 +483,7 @@ mod tests {
         let v = ConditionedView {
             name: "v".into(),
             points: vec![],
+            weights: None,
             initial: Some(turned),
             left_out: vec![],
             table_normal: None,

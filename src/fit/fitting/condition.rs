@@ -1,13 +1,16 @@
 //! Input conditioning (scan frame, mm): which points of each view the fit uses, and a record
 //! of what it left out and why: points with a non-finite coordinate, then clutter — table
 //! planes, fixtures and other objects, outliers — by [`crate::scan::segment`] against the CAD's
-//! size ([`condition_scene`]). A clean scan passes unchanged.
+//! size ([`condition_scene`]). A clean scan passes unchanged. A view's point weights (a
+//! scanned mesh's) are checked (one finite, non-negative weight per point) and follow the
+//! points they belong to.
 
 use serde::Serialize;
 
 use super::{FitError, View};
 use crate::geometry::mesh::TriMesh;
 use crate::geometry::{Isometry3, Point3, Vector3};
+use crate::io::PointWeights;
 use crate::scan::segment::{BodySize, SegmentOptions};
 
 /// Points of a view the fit left out, and why.
@@ -22,6 +25,8 @@ pub struct LeftOut {
 pub struct ConditionedView {
     pub name: String,
     pub points: Vec<Point3>,
+    /// The weights of `points` (a scanned mesh's), if the view has any.
+    pub weights: Option<PointWeights>,
     /// A user's initial `scan_to_cad`, if given.
     pub initial: Option<Isometry3>,
     pub left_out: Vec<LeftOut>,
@@ -36,11 +41,58 @@ impl ConditionedView {
     pub fn up(&self) -> Vector3 {
         self.table_normal.unwrap_or_else(Vector3::z)
     }
+
+    /// At most `max` of the points, evenly through the list (every `k`-th from the first, as
+    /// [`crate::fit::registration::subsample`] takes them), with their weights.
+    pub fn subsample(&self, max: usize) -> (Vec<Point3>, Option<PointWeights>) {
+        let points = crate::fit::registration::subsample(&self.points, max);
+        let k = self.points.len().div_ceil(max.max(1)).max(1);
+        let weights = match &self.weights {
+            Some(w) if points.len() < self.points.len() => Some(w.step_by(k)),
+            w => w.clone(),
+        };
+        (points, weights)
+    }
 }
 
-/// Conditions every view: non-finite points only (see the module doc).
-pub fn condition(views: &[View]) -> Vec<ConditionedView> {
+/// Conditions every view: non-finite points only (see the module doc); fails on weights
+/// that do not fit the points.
+pub fn condition(views: &[View]) -> Result<Vec<ConditionedView>, FitError> {
     views.iter().map(condition_view).collect()
+}
+
+/// One finite weight ≥ 0 per point, with a positive sum; sources, if any, one per point.
+fn check_weights(view: &View) -> Result<(), FitError> {
+    let Some(w) = &view.weights else {
+        return Ok(());
+    };
+    let fail = |message: String| FitError::Weights {
+        view: view.name.clone(),
+        message,
+    };
+    if w.len() != view.points.len() {
+        return Err(fail(format!(
+            "{} weights for {} points",
+            w.len(),
+            view.points.len()
+        )));
+    }
+    if let Some(bad) = w.weight.iter().find(|x| !(x.is_finite() && **x >= 0.0)) {
+        return Err(fail(format!(
+            "a weight of {bad} (weights are finite and ≥ 0)"
+        )));
+    }
+    if !(w.weight.iter().sum::<f64>() > 0.0) {
+        return Err(fail("the weights sum to zero".into()));
+    }
+    match &w.sources {
+        Some(s) if s.len() != w.len() => Err(fail(format!(
+            "{} point sources for {} points",
+            s.len(),
+            w.len()
+        ))),
+        _ => Ok(()),
+    }
 }
 
 /// Conditions every view and, with `segment`, leaves out the clutter around the part `cad`
@@ -50,7 +102,7 @@ pub fn condition_scene(
     cad: &TriMesh,
     segment: Option<&SegmentOptions>,
 ) -> Result<Vec<ConditionedView>, FitError> {
-    let mut out = condition(views);
+    let mut out = condition(views)?;
     let Some(opts) = segment else {
         return Ok(out);
     };
@@ -65,6 +117,9 @@ pub fn condition_scene(
         if seg.unchanged {
             continue;
         }
+        if let Some(w) = &v.weights {
+            v.weights = Some(w.select(&seg.body_mask(v.points.len(), 0)));
+        }
         v.points = seg.body_points(&v.points, 0);
         v.table_normal = seg.tables.first().map(|t| t.normal);
         v.left_out.extend(seg.left_out.iter().map(|l| LeftOut {
@@ -75,12 +130,14 @@ pub fn condition_scene(
     Ok(out)
 }
 
-fn condition_view(view: &View) -> ConditionedView {
-    let points: Vec<Point3> = view
-        .points
-        .iter()
-        .filter(|p| p.iter().all(|c| c.is_finite()))
-        .copied()
+fn condition_view(view: &View) -> Result<ConditionedView, FitError> {
+    check_weights(view)?;
+    let finite: Vec<bool> = (view.points.iter())
+        .map(|p| p.iter().all(|c| c.is_finite()))
+        .collect();
+    let points: Vec<Point3> = (view.points.iter().zip(&finite))
+        .filter(|(_, f)| **f)
+        .map(|(p, _)| *p)
         .collect();
     let mut left_out = Vec::new();
     let dropped = view.points.len() - points.len();
@@ -90,13 +147,18 @@ fn condition_view(view: &View) -> ConditionedView {
             reason: "a coordinate is not a finite number".into(),
         });
     }
-    ConditionedView {
+    let weights = match &view.weights {
+        Some(w) if points.len() < view.points.len() => Some(w.select(&finite)),
+        w => w.clone(),
+    };
+    Ok(ConditionedView {
         name: view.name.clone(),
         points,
+        weights,
         initial: view.initial,
         left_out,
         table_normal: None,
-    }
+    })
 }
 
 #[cfg(test)]
@@ -107,6 +169,7 @@ mod tests {
         View {
             name: "v.ply".into(),
             points,
+            weights: None,
             initial: Some(Isometry3::translation(1.0, 2.0, 3.0)),
         }
     }
@@ -117,7 +180,7 @@ mod tests {
         let pts: Vec<Point3> = (0..50)
             .map(|i| Point3::new(i as f64, -0.5 * i as f64, 1e3))
             .collect();
-        let c = condition(&[view(pts.clone())]);
+        let c = condition(&[view(pts.clone())]).unwrap();
         assert_eq!(c.len(), 1);
         assert_eq!(c[0].points, pts);
         assert!(c[0].left_out.is_empty());
@@ -132,10 +195,44 @@ mod tests {
         pts[2].x = f64::NAN;
         pts[5].z = f64::INFINITY;
         pts[9].y = f64::NEG_INFINITY;
-        let c = condition(&[view(pts)]);
+        let c = condition(&[view(pts)]).unwrap();
         assert_eq!(c[0].points.len(), 7);
         assert_eq!(c[0].left_out.len(), 1);
         assert_eq!(c[0].left_out[0].count, 3);
         assert!(c[0].left_out[0].reason.contains("finite"));
+    }
+
+    /// Weights follow their points through the conditioning and the subsample; weights that
+    /// do not fit the points are refused with the view's name.
+    #[test]
+    fn weights_follow_their_points_and_bad_ones_are_refused() {
+        let mut pts: Vec<Point3> = (0..10).map(|i| Point3::new(i as f64, 0.0, 0.0)).collect();
+        pts[3].x = f64::NAN;
+        let weighted = |weight: Vec<f64>| View {
+            weights: Some(PointWeights {
+                weight,
+                sources: None,
+                mesh: None,
+            }),
+            ..view(pts.clone())
+        };
+        let w: Vec<f64> = (0..10).map(|i| 0.1 * i as f64 + 0.55).collect();
+        let c = condition(&[weighted(w.clone())]).unwrap();
+        let kept = c[0].weights.as_ref().unwrap();
+        let want: Vec<f64> = (0..10).filter(|i| *i != 3).map(|i| w[i]).collect();
+        assert_eq!(kept.weight, want);
+        let (sub, sub_w) = c[0].subsample(4);
+        assert_eq!(sub.len(), 3);
+        assert_eq!(sub[1], c[0].points[3]);
+        assert_eq!(sub_w.unwrap().weight, vec![want[0], want[3], want[6]]);
+        assert_eq!(c[0].subsample(100).1.unwrap().weight, want);
+        for (bad, says) in [
+            (vec![1.0; 9], "9 weights for 10 points"),
+            (vec![-1.0; 10], "a weight of -1"),
+            (vec![0.0; 10], "sum to zero"),
+        ] {
+            let e = condition(&[weighted(bad)]).unwrap_err().to_string();
+            assert!(e.contains("v.ply") && e.contains(says), "{e}");
+        }
     }
 }

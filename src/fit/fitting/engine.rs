@@ -3,6 +3,11 @@
 //! of the points within a gate ([`Engine::correspondences`]) and the robust cost at the
 //! current state. The stages move this state: [`super::solve`] by outer iterations,
 //! [`super::observe`] by freezing parameters.
+//!
+//! Points may carry weights (a scanned mesh's area weights, mean 1): each correspondence
+//! keeps its point's weight, the robust scale σ̂ is the weighted median of |r| and the robust
+//! cost a weighted mean. Unweighted views weigh 1 everywhere, which leaves every sum as it
+//! was bit for bit (a product with 1 and a sum of ones are exact).
 
 use nalgebra::DVector;
 use rayon::prelude::*;
@@ -12,7 +17,15 @@ use crate::geometry::distance::MeshDistance;
 use crate::geometry::edges;
 use crate::geometry::ffd::DisplacementField;
 use crate::geometry::{Cuboid, Isometry3, Point3, Vector3};
+use crate::io::PointWeights;
 use crate::model::effects::EffectInstance;
+
+/// The points of each view and their weights (the engine's `views` and `weights`).
+pub(super) type Points = (Vec<Vec<Point3>>, Vec<Option<PointWeights>>);
+
+/// What one chunk of points gives: correspondences, their `[|r|, gap, edge distance]`, and
+/// `[gap, weight]` of the points at a sharp edge.
+type Found = (Vec<Corr>, Vec<[f64; 3]>, Vec<[f64; 2]>);
 
 #[derive(Clone)]
 pub(super) struct Engine<'a> {
@@ -23,6 +36,9 @@ pub(super) struct Engine<'a> {
     pub(super) pivot: Point3,
     pub(super) radius: f64,
     pub(super) views: Vec<Vec<Point3>>,
+    /// The weights of each view's points (`None`: all 1), aligned with `views`; missing
+    /// entries are `None`.
+    pub(super) weights: Vec<Option<PointWeights>>,
     pub(super) poses: Vec<Isometry3>,
     pub(super) effects: Vec<EffectInstance>,
     pub(super) free: Vec<Vec<bool>>,
@@ -38,14 +54,18 @@ pub(super) struct CorrSet {
     pub(super) corr: Vec<Corr>,
     pub(super) sigma: f64,
     pub(super) n_points: Vec<usize>,
+    /// Whether any view's points carry weights.
+    pub(super) weighted: bool,
+    /// The total weight of each view's points (its point count when unweighted).
+    pub(super) w_points: Vec<f64>,
     /// Points left out because their foot lies at a sharp edge.
     pub(super) edge_excluded: usize,
     /// |r| of each correspondence at the state it was found at (mm).
     pub(super) abs_r: Vec<f64>,
     gap: Vec<f64>,
     edge: Vec<f64>,
-    /// The gaps of the points left out at a sharp edge.
-    edge_gaps: Vec<f64>,
+    /// The gaps and weights of the points left out at a sharp edge.
+    edge_gaps: Vec<[f64; 2]>,
     pub(super) gate: f64,
     pub(super) margin: f64,
 }
@@ -69,7 +89,7 @@ impl CorrSet {
                 continue;
             }
             if self.edge[i] < margin {
-                self.edge_gaps.push(self.gap[i]);
+                self.edge_gaps.push([self.gap[i], self.corr[i].weight]);
                 continue;
             }
             self.corr[keep] = self.corr[i];
@@ -82,9 +102,9 @@ impl CorrSet {
         self.abs_r.truncate(keep);
         self.gap.truncate(keep);
         self.edge.truncate(keep);
-        self.edge_gaps.retain(|g| *g <= gate);
+        self.edge_gaps.retain(|g| g[0] <= gate);
         self.edge_excluded = self.edge_gaps.len();
-        self.sigma = scale(self.abs_r.clone());
+        self.sigma = self.scale();
         self.gate = gate;
         self.margin = margin;
     }
@@ -92,31 +112,60 @@ impl CorrSet {
     /// The robust cost per point of the state this set was found at, as the set narrowed
     /// to `gate` and `margin` counts it: Huber's `ρ_k(|r|)` summed over the correspondences,
     /// every other point that is not at a sharp edge counted as at the gate, over the points
-    /// not at a sharp edge. Sums run in the points' order (the same for any thread count).
+    /// not at a sharp edge (each point with its weight). Sums run in the points' order (the
+    /// same for any thread count).
     pub(super) fn robust_cost(&self, gate: f64, margin: f64, k: f64) -> f64 {
         debug_assert!(self.covers(gate, margin));
-        let (mut total, mut matched) = (0.0, 0usize);
-        let mut at_edge = self.edge_gaps.iter().filter(|g| **g <= gate).count();
+        let (mut total, mut matched) = (0.0, 0.0);
+        let mut at_edge: f64 = (self.edge_gaps.iter())
+            .filter(|g| g[0] <= gate)
+            .map(|g| g[1])
+            .sum();
         for i in 0..self.corr.len() {
+            let w = self.corr[i].weight;
             if self.gap[i] > gate {
                 continue;
             }
             if self.edge[i] < margin {
-                at_edge += 1;
+                at_edge += w;
                 continue;
             }
-            total += model::huber(self.abs_r[i], k).0;
-            matched += 1;
+            total += w * model::huber(self.abs_r[i], k).0;
+            matched += w;
         }
-        let n = self.n_points.iter().sum::<usize>().saturating_sub(at_edge);
-        let missing = n.saturating_sub(matched) as f64;
-        (total + missing * model::huber(gate, k).0) / n.max(1) as f64
+        let n = (self.w_points.iter().sum::<f64>() - at_edge).max(0.0);
+        let missing = (n - matched).max(0.0);
+        (total + missing * model::huber(gate, k).0) / n.max(1.0)
+    }
+
+    /// The robust residual scale of the set: 1.4826 × the median of |r| (weighted, when the
+    /// points carry weights), at least 0.1 µm.
+    fn scale(&self) -> f64 {
+        let m = if self.weighted {
+            let w: Vec<f64> = self.corr.iter().map(|c| c.weight).collect();
+            weighted_median(&self.abs_r, &w)
+        } else {
+            median(self.abs_r.clone())
+        };
+        (1.4826 * m).max(1e-4)
     }
 }
 
-/// The robust residual scale of residuals `abs_r`: 1.4826 × their median (at least 0.1 µm).
-fn scale(abs_r: Vec<f64>) -> f64 {
-    (1.4826 * median(abs_r)).max(1e-4)
+/// The weighted median of `values`: the smallest value at which the cumulative weight of the
+/// values sorted ascending exceeds half the total. With equal weights it is [`median`]'s
+/// value (the element of rank `n / 2`).
+pub(super) fn weighted_median(values: &[f64], weights: &[f64]) -> f64 {
+    let mut order: Vec<usize> = (0..values.len()).collect();
+    order.sort_by(|a, b| values[*a].total_cmp(&values[*b]).then(a.cmp(b)));
+    let half = 0.5 * weights.iter().sum::<f64>();
+    let mut cumulative = 0.0;
+    for i in order {
+        cumulative += weights[i];
+        if cumulative > half {
+            return values[i];
+        }
+    }
+    f64::NAN
 }
 
 pub(super) fn median(mut v: Vec<f64>) -> f64 {
@@ -144,6 +193,7 @@ impl<'a> Engine<'a> {
             pivot: bbox.center(),
             radius: 0.5 * bbox.diagonal(),
             views: vec![],
+            weights: vec![],
             poses: vec![],
             effects,
             free: vec![],
@@ -187,6 +237,8 @@ impl Engine<'_> {
             corr: Vec::new(),
             sigma: 0.0,
             n_points: Vec::new(),
+            weighted: self.weights.iter().any(Option::is_some),
+            w_points: Vec::new(),
             edge_excluded: 0,
             abs_r: Vec::new(),
             gap: Vec::new(),
@@ -196,44 +248,19 @@ impl Engine<'_> {
             margin,
         };
         for (v, pts) in self.views.iter().enumerate() {
+            let weights = self.view_weights(v);
             set.n_points.push(pts.len());
-            let pose = self.poses[v];
+            set.w_points.push(match weights {
+                Some(w) => w.iter().sum(),
+                None => pts.len() as f64,
+            });
             // per chunk: the correspondences within the gate with their |r|, gap and edge
             // distance, and the gaps of the points at a sharp edge (chunks concatenated in
             // order)
-            type Found = (Vec<Corr>, Vec<[f64; 3]>, Vec<f64>);
             let found: Vec<Found> = pts
                 .par_chunks(model::CHUNK)
-                .map(|chunk| {
-                    let mut cs = Vec::with_capacity(chunk.len());
-                    let mut rs = Vec::with_capacity(chunk.len());
-                    let mut at_edge = Vec::new();
-                    for p in chunk {
-                        let q = pose * p;
-                        let pulled = q - self.displacement(&q);
-                        let c = self.target.closest(&pulled);
-                        let gap = (pulled - c.point).norm();
-                        if gap > gate {
-                            continue;
-                        }
-                        let edge = self.edges.distance(&c.point);
-                        if edge < margin {
-                            at_edge.push(gap);
-                            continue;
-                        }
-                        let (u, ju) = self.field(&c.point);
-                        let normal = model::warped_normal(&c.normal, &ju);
-                        rs.push([normal.dot(&(q - c.point - u)).abs(), gap, edge]);
-                        cs.push(Corr {
-                            view: v as u32,
-                            q,
-                            foot: c.point,
-                            normal,
-                            face_normal: c.normal,
-                        });
-                    }
-                    (cs, rs, at_edge)
-                })
+                .enumerate()
+                .map(|(k, chunk)| self.match_chunk(v, k * model::CHUNK, chunk, gate, margin))
                 .collect();
             let total: usize = found.iter().map(|f| f.0.len()).sum();
             set.corr.reserve(total);
@@ -251,8 +278,63 @@ impl Engine<'_> {
             }
         }
         set.edge_excluded = set.edge_gaps.len();
-        set.sigma = scale(set.abs_r.clone());
+        set.sigma = set.scale();
         set
+    }
+
+    /// The weights of view `v`'s points, if it has any.
+    pub(super) fn view_weights(&self, v: usize) -> Option<&[f64]> {
+        self.weights
+            .get(v)
+            .and_then(|w| w.as_ref())
+            .map(|w| w.weight.as_slice())
+    }
+
+    /// The correspondences of one chunk of view `v`'s points (the first at index `first`),
+    /// with their |r|, gap and edge distance, and the gaps and weights of those at a sharp
+    /// edge.
+    fn match_chunk(
+        &self,
+        v: usize,
+        first: usize,
+        chunk: &[Point3],
+        gate: f64,
+        margin: f64,
+    ) -> Found {
+        let pose = self.poses[v];
+        let weights = self.view_weights(v);
+        let mut cs = Vec::with_capacity(chunk.len());
+        let mut rs = Vec::with_capacity(chunk.len());
+        let mut at_edge = Vec::new();
+        for (i, p) in chunk.iter().enumerate() {
+            let point = first + i;
+            let weight = weights.map_or(1.0, |w| w[point]);
+            let q = pose * p;
+            let pulled = q - self.displacement(&q);
+            let c = self.target.closest(&pulled);
+            let gap = (pulled - c.point).norm();
+            if gap > gate {
+                continue;
+            }
+            let edge = self.edges.distance(&c.point);
+            if edge < margin {
+                at_edge.push([gap, weight]);
+                continue;
+            }
+            let (u, ju) = self.field(&c.point);
+            let normal = model::warped_normal(&c.normal, &ju);
+            rs.push([normal.dot(&(q - c.point - u)).abs(), gap, edge]);
+            cs.push(Corr {
+                view: v as u32,
+                point: point as u32,
+                weight,
+                q,
+                foot: c.point,
+                normal,
+                face_normal: c.normal,
+            });
+        }
+        (cs, rs, at_edge)
     }
 
     pub(super) fn displacement(&self, p: &Point3) -> Vector3 {
@@ -284,18 +366,15 @@ impl Engine<'_> {
                 chunk
                     .iter()
                     .map(|c| {
-                        model::huber(
-                            model::residual_row(
-                                c,
-                                &applied,
-                                &layout,
-                                &self.pivot,
-                                &mut rates,
-                                &mut row,
-                            ),
-                            k,
-                        )
-                        .0
+                        let r = model::residual_row(
+                            c,
+                            &applied,
+                            &layout,
+                            &self.pivot,
+                            &mut rates,
+                            &mut row,
+                        );
+                        c.weight * model::huber(r, k).0
                     })
                     .sum::<f64>()
             })
@@ -303,8 +382,11 @@ impl Engine<'_> {
             .iter()
             .sum();
         // points beyond the gate count as at the gate; points at sharp edges do not count
-        let n: usize = cs.n_points.iter().sum::<usize>() - cs.edge_excluded;
-        let missing = n.saturating_sub(cs.corr.len()) as f64;
+        // (each with its weight)
+        let at_edge: f64 = cs.edge_gaps.iter().map(|g| g[1]).sum();
+        let n = (cs.w_points.iter().sum::<f64>() - at_edge).max(0.0);
+        let matched: f64 = cs.corr.iter().map(|c| c.weight).sum();
+        let missing = (n - matched).max(0.0);
         // the cost of every start and candidate combination: a trace event, the finest detail
         tracing::trace!(
             n,
@@ -319,7 +401,7 @@ impl Engine<'_> {
                 .collect::<Vec<_>>(),
             "cost"
         );
-        (total + missing * (k * gate - 0.5 * k * k)) / n.max(1) as f64
+        (total + missing * (k * gate - 0.5 * k * k)) / n.max(1.0)
     }
 }
 
@@ -454,5 +536,89 @@ mod tests {
             (by_rows - at_05).abs() <= 1e-12 * at_05,
             "{by_rows} vs {at_05}"
         );
+    }
+
+    /// The weighted median by hand, and with equal weights the median's value.
+    #[test]
+    fn weighted_median_by_hand() {
+        let v = [3.0, 1.0, 2.0, 5.0];
+        assert_eq!(super::weighted_median(&v, &[1.0, 1.0, 1.0, 5.0]), 5.0);
+        assert_eq!(super::weighted_median(&v, &[4.0, 1.0, 2.0, 0.5]), 3.0);
+        assert_eq!(
+            super::weighted_median(&v, &[1.0; 4]),
+            super::median(v.to_vec())
+        );
+        let odd = [4.0, 1.0, 3.0];
+        assert_eq!(super::weighted_median(&odd, &[2.0; 3]), 3.0);
+        assert!(super::weighted_median(&[], &[]).is_nan());
+    }
+
+    /// Weights of 1 change nothing, bit for bit; a point split into two points of half its
+    /// weight is the same point to the correspondences' scale and both robust costs; every
+    /// weight doubled changes no mean.
+    #[test]
+    fn weights_split_and_scale_without_changing_the_costs() {
+        use crate::io::PointWeights;
+        let c = bar();
+        let curl = instance("curling", &c, &[25.0, 0.3, 0.2]);
+        let pts: Vec<Point3> =
+            face_points(&c, &[0, 2, 4, 5], 1.0, std::slice::from_ref(&curl), 0.0, 9)
+                .into_iter()
+                .enumerate()
+                .map(|(k, p)| {
+                    p + (p - c.center()).normalize() * (0.6 * ((k * 37 % 101) as f64 / 100.0))
+                })
+                .collect();
+        let weighted = |pts: Vec<Point3>, weight: Vec<f64>| {
+            let mut e = engine(&c, vec![curl.clone()], pts, Isometry3::identity());
+            e.weights = vec![Some(PointWeights {
+                weight,
+                sources: None,
+                mesh: None,
+            })];
+            e
+        };
+        let plain = engine(&c, vec![curl.clone()], pts.clone(), Isometry3::identity());
+        let n = pts.len();
+        let ones = weighted(pts.clone(), vec![1.0; n]);
+        // every third point split in two halves (the copies at the end)
+        let mut split_pts = pts.clone();
+        let mut split_w = vec![1.0; n];
+        for k in (0..n).step_by(3) {
+            split_w[k] = 0.5;
+            split_pts.push(pts[k]);
+            split_w.push(0.5);
+        }
+        let split = weighted(split_pts, split_w);
+        let doubled = weighted(pts.clone(), vec![2.0; n]);
+        let (gate, margin, k) = (0.4, 0.3, 0.03);
+        let base = plain.correspondences_at(gate, margin);
+        let one = ones.correspondences_at(gate, margin);
+        assert_eq!(one.abs_r, base.abs_r);
+        assert_eq!(one.sigma, base.sigma);
+        assert_eq!(
+            one.robust_cost(gate, margin, k),
+            base.robust_cost(gate, margin, k)
+        );
+        assert_eq!(ones.cost(gate), plain.cost(gate));
+        for other in [&split, &doubled] {
+            let cs = other.correspondences_at(gate, margin);
+            assert_eq!(cs.sigma, base.sigma);
+            let (a, b) = (
+                cs.robust_cost(gate, margin, k),
+                base.robust_cost(gate, margin, k),
+            );
+            assert!((a - b).abs() <= 1e-12 * b, "{a} vs {b}");
+            let (a, b) = (other.cost(gate), plain.cost(gate));
+            assert!((a - b).abs() <= 1e-12 * b, "{a} vs {b}");
+        }
+        // the corr keep their point's index and weight
+        let cs = split.correspondences_at(gate, margin);
+        assert!(cs.corr.iter().all(|x| x.weight
+            == if (x.point as usize) < n && x.point % 3 != 0 {
+                1.0
+            } else {
+                0.5
+            }));
     }
 }

@@ -49,15 +49,16 @@ mod trace;
 pub mod uncertainty;
 
 use crate::error::ModelError;
-use crate::fit::registration::{self, RegistrationError};
+use crate::fit::registration::RegistrationError;
 use crate::geometry::distance::MeshDistance;
 use crate::geometry::mesh::TriMesh;
 use crate::geometry::{Isometry3, Point3};
+use crate::io::PointWeights;
 use crate::progress::Progress;
 
 pub use condition::LeftOut;
 pub use lack_of_fit::ModelCheck;
-pub use outcome::{Fit, FittedEffect, ResidualSample, ViewFit, MIN_INLIER_PCT};
+pub use outcome::{Fit, FittedEffect, MeshFit, ResidualSample, ViewFit, MIN_INLIER_PCT};
 pub use solver::Termination;
 pub use spec::{initial_effects, on_bounding_box, start_instances, EffectSpec};
 pub use tie::{Face, PoseTie};
@@ -81,6 +82,8 @@ pub enum FitError {
     Model(#[from] ModelError),
     #[error("CAD mesh: {0}")]
     Mesh(String),
+    #[error("view {view}: point weights: {message}")]
+    Weights { view: String, message: String },
     #[error("no effects to fit: list at least one of curling, trapezoid, blocked_shrinkage, pincushion, shrinkage")]
     NoEffects,
     #[error("effect '{0}' is listed twice")]
@@ -141,6 +144,10 @@ pub enum FitError {
 pub struct View {
     pub name: String,
     pub points: Vec<Point3>,
+    /// The points' weights (a scanned mesh's area weights, [`crate::io::surface`]): the fit is
+    /// weighted least squares with them, and its standard errors count the measurements they
+    /// name. `None`: every point weighs 1 and is a measurement of its own.
+    pub weights: Option<PointWeights>,
     /// A user's initial `scan_to_cad`, if given: no search then.
     pub initial: Option<Isometry3>,
 }
@@ -215,10 +222,9 @@ pub fn fit_effects(
     progress.set_length((2 + opts.max_outer + opts.final_outer) as u64);
     let _fit = tracing::debug_span!("fit", views = views.len(), effects = specs.len()).entered();
     let trace = trace::Trace::start();
-    let subsample = |n: usize, vs: &[condition::ConditionedView]| -> Vec<_> {
-        vs.iter()
-            .map(|v| registration::subsample(&v.points, n))
-            .collect()
+    // at most n points of each view, with their weights
+    let subsample = |n: usize, vs: &[condition::ConditionedView]| -> engine::Points {
+        vs.iter().map(|v| v.subsample(n)).unzip()
     };
 
     // 1. input conditioning
@@ -239,10 +245,11 @@ pub fn fit_effects(
     progress.inc(1);
     trace.stage("candidates compared");
     // 3. start values on the subsample
-    let sub_views = subsample(opts.subsample, &views);
+    let (sub_views, sub_weights) = subsample(opts.subsample, &views);
     let rigid_poses = chosen.rigid_poses;
     let mut base = engine::Engine {
         views: sub_views,
+        weights: sub_weights,
         poses: rigid_poses.clone(),
         ..start_state.clone()
     };
@@ -342,7 +349,9 @@ fn assemble(
     rigid_poses: &[Isometry3],
 ) -> Result<Fit, FitError> {
     let unc = uncertainty::uncertainty(&eng.effects, &settled.layout, &settled.cov);
-    let (view_fits, n_inliers, sum_sq) = outcome::view_fits(eng, views, &settled.view_stats)?;
+    let measured = uncertainty::measurements(eng, &settled.cs);
+    let (view_fits, n_inliers, weight, sum_sq) =
+        outcome::view_fits(eng, views, &settled.view_stats, &measured)?;
     Ok(Fit {
         views: view_fits,
         effects: outcome::fitted_effects(&eng.effects, specs, unc.std_errors, reasons),
@@ -351,7 +360,7 @@ fn assemble(
         termination: last.termination,
         outer_iterations: last.outer_iterations,
         rms_rigid: outcome::rms_rigid(eng, rigid_poses, &settled.cs),
-        rms: outcome::rms(sum_sq, n_inliers),
+        rms: outcome::rms(sum_sq, weight),
         sigma: settled.cs.sigma,
         n_points: views.iter().map(|v| v.points.len()).sum(),
         n_inliers,

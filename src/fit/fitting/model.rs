@@ -13,7 +13,9 @@
 //! with `c` the CAD centre (pivot), so
 //! `∂r/∂ω_v = (q − c) × n_w`, `∂r/∂δ_v = n_w`, `∂r/∂θ_m = −n_w · ∂u/∂θ_m(x̂)`.
 //! The robust cost is Huber's: `ρ(r) = r²/2` for `|r| ≤ k`, `k|r| − k²/2` beyond, with
-//! `k = 1.345 σ̂` and `σ̂` the MAD scale of the residuals at the correspondence step.
+//! `k = 1.345 σ̂` and `σ̂` the MAD scale of the residuals at the correspondence step. A point
+//! of weight `a` (a scanned mesh's area weight; 1 for a point cloud) counts `a ρ(r)`: cost,
+//! gradient and Gauss–Newton Hessian are those of the weighted problem.
 //!
 //! Sums over points run in fixed chunks reduced in chunk order, so the result does not depend
 //! on the number of threads.
@@ -31,6 +33,10 @@ pub(crate) const CHUNK: usize = 4096;
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct Corr {
     pub view: u32,
+    /// The point's index in its view (the engine's points of that view).
+    pub point: u32,
+    /// The point's weight (1 unless the view's points carry weights).
+    pub weight: f64,
     /// The point in the CAD frame at the current pose.
     pub q: Point3,
     /// Foot point on the nominal surface.
@@ -256,7 +262,9 @@ impl LeastSquaresModel for JointModel<'_> {
                     let r =
                         residual_row(c, &applied, self.layout, &self.pivot, &mut rates, &mut row);
                     let (rho, psi, w) = huber(r, self.huber);
-                    cost += rho;
+                    // the point's weight times Huber's (a product with 1 is exact)
+                    let (a, psi, w) = (c.weight, c.weight * psi, c.weight * w);
+                    cost += a * rho;
                     weighted_ss += w * r * r;
                     // the row is in increasing slot order: the upper triangle is the
                     // pairs (a, b ≥ a) of its entries
@@ -361,6 +369,8 @@ mod tests {
                 let q = foot + normal * rng.random_range(-0.3..0.3) + Vector3::new(0.0, 0.0, 0.35);
                 Corr {
                     view: (i % 2) as u32,
+                    point: i as u32,
+                    weight: if i % 5 == 0 { 2.5 } else { 0.75 },
                     q,
                     foot,
                     normal,

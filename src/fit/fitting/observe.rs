@@ -206,11 +206,12 @@ fn support_counts(
     (support, stats)
 }
 
-/// Per view: inliers, sum of squared residuals (mm²) and inliers by nominal face direction
-/// (−X, +X, −Y, +Y, −Z, +Z).
+/// Per view: inliers, their weight, the weighted sum of squared residuals (mm²) and inliers
+/// by nominal face direction (−X, +X, −Y, +Y, −Z, +Z).
 #[derive(Clone, Copy, Debug, Default)]
 pub(super) struct ViewStat {
     pub(super) n: usize,
+    pub(super) weight: f64,
     pub(super) sum_sq: f64,
     pub(super) faces: [usize; 6],
 }
@@ -219,7 +220,8 @@ pub(super) type ViewStats = Vec<ViewStat>;
 impl ViewStat {
     pub(super) fn add(&mut self, c: &Corr, r: f64) {
         self.n += 1;
-        self.sum_sq += r * r;
+        self.weight += c.weight;
+        self.sum_sq += c.weight * r * r;
         let f = c.face_normal;
         let a = (0..3)
             .max_by(|i, j| f[*i].abs().total_cmp(&f[*j].abs()))
@@ -228,6 +230,7 @@ impl ViewStat {
     }
     pub(super) fn merge(&mut self, o: &ViewStat) {
         self.n += o.n;
+        self.weight += o.weight;
         self.sum_sq += o.sum_sq;
         for f in 0..6 {
             self.faces[f] += o.faces[f];

@@ -13,6 +13,7 @@ pub use super::solver::Termination;
 use super::spec::EffectSpec;
 use super::FitError;
 use crate::geometry::{Isometry3, Point3, Vector3};
+use crate::io::surface::MeshSampling;
 use crate::model::effects::EffectInstance;
 
 /// A fitted effect: the instance at the fitted values, and per parameter its standard error
@@ -41,6 +42,18 @@ pub struct ViewFit {
     pub face_coverage: [usize; 6],
     /// Points of the view the fit left out before it began (input conditioning).
     pub left_out: Vec<LeftOut>,
+    /// A scanned mesh's view: what its points were and how many measured vertices the fit's
+    /// inliers hold (what the standard errors count).
+    pub mesh: Option<MeshFit>,
+}
+
+/// A view that was a scanned mesh ([`crate::io::surface`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MeshFit {
+    pub sampling: MeshSampling,
+    /// Measured vertices among the inliers: those that are inlier points and those that
+    /// inlier samples interpolate.
+    pub measurements: usize,
 }
 
 /// A residual of one point, for plots (CAD frame, mm).
@@ -87,23 +100,27 @@ pub struct Fit {
 /// Share of a view's points (%) that must lie on the fitted surface for the fit to count.
 pub const MIN_INLIER_PCT: f64 = 80.0;
 
-/// Per view: [`ViewFit`] from the residual statistics at the final poses, and the inliers and
-/// their sum of squares over all views. A view with fewer than [`MIN_INLIER_PCT`] % of its
-/// points on the fitted surface fails the fit.
+/// Per view: [`ViewFit`] from the residual statistics at the final poses (and, for a scanned
+/// mesh's view, its `measurements` among the inliers), and over all views the inliers, their
+/// weight and their weighted sum of squares. A view with fewer than [`MIN_INLIER_PCT`] % of
+/// its points on the fitted surface fails the fit.
 pub(super) fn view_fits(
     eng: &Engine,
     views: &[ConditionedView],
     stats: &[ViewStat],
-) -> Result<(Vec<ViewFit>, usize, f64), FitError> {
+    measurements: &[usize],
+) -> Result<(Vec<ViewFit>, usize, f64, f64), FitError> {
     let mut views_out = Vec::new();
-    let (mut n_in_total, mut sum_sq) = (0, 0.0);
+    let (mut n_in_total, mut weight, mut sum_sq) = (0, 0.0, 0.0);
     for (v, view) in views.iter().enumerate() {
         let ViewStat {
             n: n_in,
+            weight: w,
             sum_sq: ss,
             faces: cov_faces,
         } = stats[v];
         n_in_total += n_in;
+        weight += w;
         sum_sq += ss;
         let pct = 100.0 * n_in as f64 / view.points.len().max(1) as f64;
         // good fits keep 97–99.5 % of the points (outliers and sharp-edge points aside); a
@@ -117,22 +134,25 @@ pub(super) fn view_fits(
             });
         }
         let up = eng.poses[v].rotation * Vector3::z();
+        let mesh = (view.weights.as_ref())
+            .and_then(|w| w.mesh)
+            .map(|sampling| MeshFit {
+                sampling,
+                measurements: measurements.get(v).copied().unwrap_or(n_in),
+            });
         views_out.push(ViewFit {
             name: view.name.clone(),
             scan_to_cad: eng.poses[v],
             upside_down: up.z < 0.0,
             n_points: view.points.len(),
             n_inliers: n_in,
-            rms: if n_in > 0 {
-                (ss / n_in as f64).sqrt()
-            } else {
-                f64::NAN
-            },
+            rms: rms(ss, w),
             face_coverage: cov_faces,
             left_out: view.left_out.clone(),
+            mesh,
         });
     }
-    Ok((views_out, n_in_total, sum_sq))
+    Ok((views_out, n_in_total, weight, sum_sq))
 }
 
 /// The fitted effects with their standard errors and null reasons.
@@ -181,9 +201,9 @@ pub(super) fn residual_samples(eng: &Engine, cs: &CorrSet, max: usize) -> Vec<Re
 }
 
 /// `sqrt(sum_sq / n)`, NaN without points (mm).
-pub(super) fn rms(sum_sq: f64, n: usize) -> f64 {
-    if n > 0 {
-        (sum_sq / n as f64).sqrt()
+pub(super) fn rms(sum_sq: f64, weight: f64) -> f64 {
+    if weight > 0.0 {
+        (sum_sq / weight).sqrt()
     } else {
         f64::NAN
     }
@@ -208,12 +228,12 @@ pub(super) fn rms_rigid(eng: &Engine, rigid_poses: &[Isometry3], cs: &CorrSet) -
                 .iter()
                 .map(|c| {
                     let q = back[c.view as usize] * c.q;
-                    (q - eng.target.closest(&q).point).norm_squared()
+                    c.weight * (q - eng.target.closest(&q).point).norm_squared()
                 })
                 .sum()
         })
         .collect();
-    rms(sums.iter().sum(), cs.corr.len())
+    rms(sums.iter().sum(), cs.corr.iter().map(|c| c.weight).sum())
 }
 
 #[cfg(test)]
@@ -242,8 +262,8 @@ mod tests {
         let expected = (0.01 * top as f64 / cs.corr.len() as f64).sqrt();
         let got = rms_rigid(&eng, &up, &cs);
         assert!((got - expected).abs() < 1e-9, "{got} vs {expected}");
-        assert!(rms(0.0, 0).is_nan());
-        assert_eq!(rms(8.0, 2), 2.0);
+        assert!(rms(0.0, 0.0).is_nan());
+        assert_eq!(rms(8.0, 2.0), 2.0);
     }
 
     /// A view with fewer than 80 % of its points on the part fails the fit, naming it; the
@@ -257,6 +277,7 @@ mod tests {
         let view = |name: &str, n: usize| ConditionedView {
             name: name.into(),
             points: vec![Point3::origin(); n],
+            weights: None,
             initial: None,
             left_out: vec![LeftOut {
                 count: 3,
@@ -267,16 +288,19 @@ mod tests {
         let views = vec![view("a.ply", 100), view("b.ply", 100)];
         let stat = |n: usize, sum_sq: f64| ViewStat {
             n,
+            weight: n as f64,
             sum_sq,
             faces: [0, 0, 0, 0, 0, n],
         };
-        let (fits, n, ss) = view_fits(&eng, &views, &[stat(90, 0.036), stat(81, 0.81)]).unwrap();
-        assert_eq!((n, ss), (171, 0.036 + 0.81));
+        let (fits, n, w, ss) =
+            view_fits(&eng, &views, &[stat(90, 0.036), stat(81, 0.81)], &[]).unwrap();
+        assert_eq!((n, w, ss), (171, 171.0, 0.036 + 0.81));
+        assert!(fits.iter().all(|f| f.mesh.is_none()));
         assert!((fits[0].rms - 0.02).abs() < 1e-12);
         assert!(!fits[0].upside_down && fits[1].upside_down);
         assert_eq!(fits[1].face_coverage[5], 81);
         assert_eq!(fits[1].left_out[0].count, 3);
-        let e = view_fits(&eng, &views, &[stat(90, 0.036), stat(79, 0.1)]).unwrap_err();
+        let e = view_fits(&eng, &views, &[stat(90, 0.036), stat(79, 0.1)], &[]).unwrap_err();
         assert!(e.to_string().contains("view b.ply: only 79 of 100"), "{e}");
     }
 }

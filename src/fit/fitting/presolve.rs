@@ -32,7 +32,7 @@ pub(super) const POSE_MIMIC_SHARE: f64 = 0.02;
 /// height, depth or strain, frozen, or seen by no more than a handful of points), and the
 /// pose slot that mimics most of it.
 ///
-/// The share is `‖j − P j‖ / ‖j‖` over the points, `j` the parameter's column of the
+/// The share is `‖j − P j‖ / ‖j‖` over the points (each with its weight), `j` the parameter's column of the
 /// Jacobian and `P j` its least-squares fit by the poses' columns (plain least squares at
 /// the present state), without the [`min_support`] points where `j − P j` is largest: a few
 /// outliers near a face the scanner never saw must not make a parameter look determined.
@@ -145,7 +145,8 @@ fn projected_rows(
                         .zip(beta.iter())
                         .map(|(s, b)| b * dense[*s])
                         .sum();
-                    ((dense[*i] - fit).powi(2), dense[*i].powi(2))
+                    let w = p.weight;
+                    (w * (dense[*i] - fit).powi(2), w * dense[*i].powi(2))
                 })
                 .collect()
         })

@@ -249,6 +249,7 @@ pub(super) fn on_every_point(
     final_outer: usize,
 ) -> Result<LastSolve, FitError> {
     eng.views = views.iter().map(|v| v.points.clone()).collect();
+    eng.weights = views.iter().map(|v| v.weights.clone()).collect();
     eng.edge_margin = (5.0 * sigma).clamp(0.05, 0.3);
     let gate = gate_for(sigma);
     let mut last = LastSolve {
@@ -320,6 +321,7 @@ mod tests {
         let cv = vec![super::super::condition::ConditionedView {
             name: "v".into(),
             points: eng.views[0].clone(),
+            weights: None,
             initial: None,
             left_out: vec![],
             table_normal: None,

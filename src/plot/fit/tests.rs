@@ -61,6 +61,7 @@ fn synthetic_fit(inst: EffectInstance, per_face: [usize; 6], seed: u64) -> Fit {
             rms: NOISE,
             face_coverage: per_face,
             left_out: vec![],
+            mesh: None,
         }],
         param_names: inst
             .effect()

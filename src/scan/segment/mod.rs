@@ -163,6 +163,17 @@ impl Segmentation {
             .collect()
     }
 
+    /// Which of the `n` points given to the segmentation are body `b`'s, in their order (all
+    /// of them when it changed nothing): the mask of [`Self::body_points`], for what travels
+    /// with the points (a scanned mesh's weights).
+    pub fn body_mask(&self, n: usize, b: usize) -> Vec<bool> {
+        if self.unchanged {
+            return vec![true; n];
+        }
+        let want = PointClass::Body(b as u16);
+        self.class.iter().map(|c| *c == want).collect()
+    }
+
     /// What was found, for messages: "a table plane (N points), clusters of …".
     pub fn found_text(&self) -> String {
         let n: usize = self
