@@ -51,17 +51,16 @@ pub mod stl;
 mod stl_ascii;
 pub mod surface;
 pub mod units;
+pub mod weights;
 pub mod xyz;
 
 pub use grid::GridSpec;
 pub use ply::write_ply;
-pub use scan::{
-    scan_format, E57Mode, PointWeights, ScanFormat, ScanOptions, ScanRead, ScanSource, ScanView,
-    Source,
-};
+pub use scan::{scan_format, E57Mode, ScanFormat, ScanOptions, ScanRead, ScanSource, ScanView};
 pub use scan_formats::{read_scan, read_scan_with};
 pub use stl::{write_stl, MeshRead};
 pub use units::LengthUnit;
+pub use weights::{PointWeights, Source};
 
 /// Reads the nominal CAD: an STL, binary or ASCII, validated (see [`stl`]), in mm.
 pub fn read_mesh(path: &Path) -> Result<MeshRead, IoError> {

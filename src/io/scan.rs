@@ -11,8 +11,9 @@ use crate::geometry::mesh::TriMesh;
 use crate::geometry::Point3;
 
 use super::grid::{self, GridSpec};
-use super::surface::{self, MeshSampling};
+use super::surface;
 use super::units::LengthUnit;
+use super::weights::{MeshSampling, PointWeights};
 
 /// A scan file format.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -86,76 +87,6 @@ pub struct ScanView {
     pub points: Vec<Point3>,
     /// The points' weights (a scanned mesh's area weights); `None`: each point weighs 1.
     pub weights: Option<PointWeights>,
-}
-
-/// The weights of a scan's points and the measurements each point stands for (a scanned
-/// mesh's, [`super::surface`]). A point cloud has none: every point weighs 1 and is a
-/// measurement of its own.
-#[derive(Clone, Debug, PartialEq)]
-pub struct PointWeights {
-    /// The weight of each point, mean 1 over the points of the scan as read.
-    pub weight: Vec<f64>,
-    /// Per point, the measured vertices it interpolates; `None` when every point is a
-    /// measured vertex itself (no interior samples).
-    pub sources: Option<Vec<Source>>,
-    /// The scanned mesh the weights came from.
-    pub mesh: Option<MeshSampling>,
-}
-
-/// The measured vertices a point interpolates (indices into the mesh's vertices) and its
-/// coefficients on them, which sum to 1: a vertex point is its own source.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Source {
-    pub vertices: [u32; 3],
-    pub coeffs: [f64; 3],
-}
-
-impl Source {
-    /// The source of measured vertex `v` itself.
-    pub fn vertex(v: u32) -> Source {
-        Source {
-            vertices: [v; 3],
-            coeffs: [1.0, 0.0, 0.0],
-        }
-    }
-}
-
-impl PointWeights {
-    pub fn len(&self) -> usize {
-        self.weight.len()
-    }
-    pub fn is_empty(&self) -> bool {
-        self.weight.is_empty()
-    }
-
-    /// The weights of the points `keep` selects (one flag per point), in order; not
-    /// normalised again.
-    pub fn select(&self, keep: &[bool]) -> PointWeights {
-        let pick = |i: usize| keep.get(i).copied().unwrap_or(false);
-        PointWeights {
-            weight: (self.weight.iter().enumerate())
-                .filter(|(i, _)| pick(*i))
-                .map(|(_, w)| *w)
-                .collect(),
-            sources: self.sources.as_ref().map(|s| {
-                (s.iter().enumerate())
-                    .filter(|(i, _)| pick(*i))
-                    .map(|(_, x)| *x)
-                    .collect()
-            }),
-            mesh: self.mesh,
-        }
-    }
-
-    /// Every `k`-th point's weight from the first (the subsample of
-    /// `points.iter().step_by(k)`).
-    pub fn step_by(&self, k: usize) -> PointWeights {
-        PointWeights {
-            weight: self.weight.iter().step_by(k).copied().collect(),
-            sources: (self.sources.as_ref()).map(|s| s.iter().step_by(k).copied().collect()),
-            mesh: self.mesh,
-        }
-    }
 }
 
 /// What the file was, beyond its points.

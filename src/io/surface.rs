@@ -25,7 +25,8 @@
 //! weights, bit for bit, with any thread count. Vertex points come first, in the mesh's
 //! vertex order, then the interior samples triangle by triangle.
 
-use super::scan::{PointWeights, Source};
+pub use super::weights::MeshSampling;
+use super::weights::{PointWeights, Source};
 use crate::geometry::mesh::TriMesh;
 use crate::geometry::Point3;
 
@@ -36,45 +37,6 @@ pub const COARSE_EDGE_FRACTION: f64 = 1.0 / 50.0;
 pub const MAX_INTERIOR_SAMPLES: usize = 2_000_000;
 /// The rule in one line, for the fit file and `warpfit info`.
 pub const METHOD: &str = "the vertices are the measurements, each weighted by a third of the area of each triangle it is a corner of (mean weight 1); a triangle with an edge longer than 1/50 of the mesh's bounding-box diagonal is sampled inside instead (the centroids of its split into m² equal triangles), those samples interpolate its corners and add no measurements";
-
-/// What a scanned mesh became as a scan (lengths in mm once read into mm).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct MeshSampling {
-    /// The mesh's vertices and triangles (after welding and dropping degenerate faces).
-    pub vertices: usize,
-    pub triangles: usize,
-    /// The mesh's area, mm².
-    pub area_mm2: f64,
-    /// The mesh's mean edge length, mm.
-    pub mean_edge_mm: f64,
-    /// Vertices that are points of the scan (those with a share of a triangle that is not
-    /// coarse).
-    pub vertex_points: usize,
-    /// Vertices in no triangle: left out (no area to weight them by).
-    pub vertices_left_out: usize,
-    /// The longest edge of a triangle whose interior is not sampled, mm.
-    pub coarse_edge_mm: f64,
-    /// Triangles longer than that, and the samples in their interiors.
-    pub coarse_triangles: usize,
-    pub interior_samples: usize,
-}
-
-impl MeshSampling {
-    /// Every point of the scan: vertex points and interior samples.
-    pub fn points(&self) -> usize {
-        self.vertex_points + self.interior_samples
-    }
-
-    /// With lengths scaled by `k` (units into mm).
-    pub fn scaled(self, k: f64) -> MeshSampling {
-        MeshSampling {
-            area_mm2: self.area_mm2 * k * k,
-            mean_edge_mm: self.mean_edge_mm * k,
-            coarse_edge_mm: self.coarse_edge_mm * k,
-            ..self
-        }
-    }
-}
 
 /// The mean length of the mesh's edges (each triangle's three, shared edges twice).
 pub fn mean_edge_length(mesh: &TriMesh) -> f64 {

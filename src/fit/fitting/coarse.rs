@@ -17,8 +17,8 @@
 
 use rayon::prelude::*;
 
-use super::condition::ConditionedView;
-use super::engine::{Engine, Points};
+use super::condition::{ConditionedView, Points};
+use super::engine::Engine;
 use super::observe::settle;
 use super::start::variable_projection_starts;
 use super::tie::{self, Face, Param, PoseTie, TrialOutcome};

@@ -55,6 +55,14 @@ impl ConditionedView {
     }
 }
 
+/// The points of each view and their weights (what the engine's `views` and `weights` hold).
+pub type Points = (Vec<Vec<Point3>>, Vec<Option<PointWeights>>);
+
+/// At most `max` points of each view, with their weights ([`ConditionedView::subsample`]).
+pub fn subsample(views: &[ConditionedView], max: usize) -> Points {
+    views.iter().map(|v| v.subsample(max)).unzip()
+}
+
 /// Conditions every view: non-finite points only (see the module doc); fails on weights
 /// that do not fit the points.
 pub fn condition(views: &[View]) -> Result<Vec<ConditionedView>, FitError> {

@@ -20,9 +20,6 @@ use crate::geometry::{Cuboid, Isometry3, Point3, Vector3};
 use crate::io::PointWeights;
 use crate::model::effects::EffectInstance;
 
-/// The points of each view and their weights (the engine's `views` and `weights`).
-pub(super) type Points = (Vec<Vec<Point3>>, Vec<Option<PointWeights>>);
-
 /// What one chunk of points gives: correspondences, their `[|r|, gap, edge distance]`, and
 /// `[gap, weight]` of the points at a sharp edge.
 type Found = (Vec<Corr>, Vec<[f64; 3]>, Vec<[f64; 2]>);

@@ -222,10 +222,6 @@ pub fn fit_effects(
     progress.set_length((2 + opts.max_outer + opts.final_outer) as u64);
     let _fit = tracing::debug_span!("fit", views = views.len(), effects = specs.len()).entered();
     let trace = trace::Trace::start();
-    // at most n points of each view, with their weights
-    let subsample = |n: usize, vs: &[condition::ConditionedView]| -> engine::Points {
-        vs.iter().map(|v| v.subsample(n)).unzip()
-    };
 
     // 1. input conditioning
     let views = condition::condition_scene(views, cad, opts.segment.as_ref())?;
@@ -237,7 +233,7 @@ pub fn fit_effects(
     let chosen = coarse::choose(
         &start_state,
         &candidates,
-        &subsample(opts.subsample / 4, &views),
+        &condition::subsample(&views, opts.subsample / 4),
         &views,
         &opts.rest,
         &bbox,
@@ -245,7 +241,7 @@ pub fn fit_effects(
     progress.inc(1);
     trace.stage("candidates compared");
     // 3. start values on the subsample
-    let (sub_views, sub_weights) = subsample(opts.subsample, &views);
+    let (sub_views, sub_weights) = condition::subsample(&views, opts.subsample);
     let rigid_poses = chosen.rigid_poses;
     let mut base = engine::Engine {
         views: sub_views,
