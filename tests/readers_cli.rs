@@ -145,11 +145,21 @@ fn a_scanned_mesh_registers_and_distances_follow_the_units() {
         "-o",
         s(&out),
     ]);
+    // the box's scanned mesh is the box: the identity, or a half turn that maps the box onto
+    // itself (INTERFACE.md: each of the equivalent registrations of a symmetric part is
+    // right; the mesh's samples are as symmetric as the box)
     let r = registration(&out);
-    let identity = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0];
-    for k in 0..12 {
-        assert!((r[k] - identity[k]).abs() < 1e-6, "entry {k}: {}", r[k]);
+    let signs = [r[0].signum(), r[4].signum(), r[8].signum()];
+    let centre = [47.5, 10.0, 4.0];
+    for i in 0..3 {
+        for j in 0..3 {
+            let want = if i == j { signs[i] } else { 0.0 };
+            assert!((r[3 * i + j] - want).abs() < 1e-6, "rotation {i}{j}: {r:?}");
+        }
+        let t = centre[i] - signs[i] * centre[i];
+        assert!((r[9 + i] - t).abs() < 1e-6, "translation {i}: {r:?}");
     }
+    assert_eq!(signs.iter().product::<f64>(), 1.0, "{r:?}");
     // distance: points 1 mm above the top face, given in metres, against the CAD in mm
     let pts = dir.path().join("p.xyz");
     std::fs::write(&pts, "0.0475 0.010 0.009\n0.010 0.005 0.009\n").unwrap();
