@@ -9,11 +9,13 @@
 //! **Coarse triangles.** A triangle whose longest edge exceeds [`coarse_edge`] (1/50 of the
 //! mesh's bounding-box diagonal: at least 50 samples along the part, which stands for the
 //! effects' scale) is too coarse for the effects: a CAD-like export or a decimated flat
-//! region, whose few vertices sit on the part's edges. Its interior is sampled: split into
-//! `m²` equal triangles (`m = ⌈longest / coarse_edge⌉`), one sample at each one's centroid,
-//! each carrying `area / m²`; the triangle gives its corners no share (the midpoint rule on
-//! the split triangle: exact for linear functions, so the samples carry each corner's third
-//! of the area through their coefficients). Samples carry no information of their own: each
+//! region, whose few vertices sit on the part's edges. Its interior is sampled: split by
+//! bisecting the longest edge until each piece has no edge over the threshold `ℓ` or an area
+//! of at most `ℓ²/8` (a fat triangle of size `L` gives about `(L/ℓ)²` pieces, a sliver pieces
+//! by its area), one sample at each piece's centroid carrying the piece's area; the triangle
+//! gives its corners no share (the
+//! midpoint rule on the pieces: exact for linear functions, so the samples carry each
+//! corner's third of the area through their coefficients). Samples carry no information of their own: each
 //! records the three vertices it interpolates and its barycentric coefficients
 //! ([`Source`]), so that the fit's standard errors count vertices, not samples. More than
 //! [`MAX_INTERIOR_SAMPLES`] in all and the threshold grows until they fit.
@@ -36,7 +38,7 @@ pub const COARSE_EDGE_FRACTION: f64 = 1.0 / 50.0;
 /// Most interior samples a scanned mesh gives.
 pub const MAX_INTERIOR_SAMPLES: usize = 2_000_000;
 /// The rule in one line, for the fit file and `warpfit info`.
-pub const METHOD: &str = "the vertices are the measurements, each weighted by a third of the area of each triangle it is a corner of (mean weight 1); a triangle with an edge longer than 1/50 of the mesh's bounding-box diagonal is sampled inside instead (the centroids of its split into m² equal triangles), those samples interpolate its corners and add no measurements";
+pub const METHOD: &str = "the vertices are the measurements, each weighted by a third of the area of each triangle it is a corner of (mean weight 1); a triangle with an edge longer than 1/50 of the mesh's bounding-box diagonal is sampled inside instead (the centroids of its pieces, split by bisecting the longest edge until none is longer or a piece's area is at most 1/8 of that length squared, each with its piece's area), those samples interpolate its corners and add no measurements";
 
 /// The mean length of the mesh's edges (each triangle's three, shared edges twice).
 pub fn mean_edge_length(mesh: &TriMesh) -> f64 {
@@ -60,31 +62,66 @@ pub fn coarse_edge(mesh: &TriMesh) -> f64 {
     COARSE_EDGE_FRACTION * mesh.bounding_box().diagonal()
 }
 
-/// The split level of a triangle with this longest edge: 1 (not coarse) up to the threshold.
-fn level(longest: f64, threshold: f64) -> usize {
-    if longest > threshold {
-        (longest / threshold).ceil() as usize
-    } else {
-        1
+/// A piece of a coarse triangle: its corners in barycentric coordinates of the triangle.
+type Piece = [[f64; 3]; 3];
+
+/// The pieces of triangle `corners` split by bisecting the longest edge (the first of
+/// ab, bc, ca among equals) until each piece has no edge longer than `threshold` or an area
+/// of at most `threshold²/8` (what a triangle of a grid at half the threshold has), in a
+/// fixed order; `leaf` takes each with its area. A fat triangle of size `L` gives about
+/// `(L/threshold)²` pieces, a sliver by its area (a sliver bridging a depth jump is no
+/// surface: few samples, which the fit's gate leaves out).
+fn bisect(corners: &[Point3; 3], threshold: f64, mut leaf: impl FnMut(&Piece, f64)) {
+    let small = threshold * threshold / 8.0;
+    let at = |b: &[f64; 3]| -> Point3 {
+        Point3::from(corners[0].coords * b[0] + corners[1].coords * b[1] + corners[2].coords * b[2])
+    };
+    let mut stack: Vec<Piece> = vec![[[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]];
+    while let Some(piece) = stack.pop() {
+        let p = piece.map(|b| at(&b));
+        let len = [
+            (p[1] - p[0]).norm(),
+            (p[2] - p[1]).norm(),
+            (p[0] - p[2]).norm(),
+        ];
+        let (k, longest) = (0..3).fold(
+            (0, len[0]),
+            |m, k| if len[k] > m.1 { (k, len[k]) } else { m },
+        );
+        let area = 0.5 * (p[1] - p[0]).cross(&(p[2] - p[0])).norm();
+        if !(longest > threshold && area > small) {
+            leaf(&piece, area);
+            continue;
+        }
+        let (i, j, o) = (k, (k + 1) % 3, (k + 2) % 3);
+        let mid: [f64; 3] = std::array::from_fn(|c| 0.5 * (piece[i][c] + piece[j][c]));
+        // the second half first onto the stack, so that the first is split first
+        stack.push([mid, piece[j], piece[o]]);
+        stack.push([piece[i], mid, piece[o]]);
     }
 }
 
+/// How many pieces [`bisect`] makes of each coarse triangle at `threshold`, summed.
+fn pieces(mesh: &TriMesh, longest: &[f64], threshold: f64) -> usize {
+    let mut n = 0;
+    for (t, l) in longest.iter().enumerate() {
+        if *l > threshold {
+            bisect(&mesh.triangle(t), threshold, |_, _| n += 1);
+        }
+    }
+    n
+}
+
 /// The threshold actually used: `threshold`, grown until the interior samples number at most
-/// `max` (the sum of `m²` over the coarse triangles).
-fn capped_threshold(longest: &[f64], threshold: f64, max: usize) -> f64 {
+/// `max`.
+fn capped_threshold(mesh: &TriMesh, longest: &[f64], threshold: f64, max: usize) -> f64 {
     let mut th = threshold;
     loop {
-        let total: usize = longest
-            .iter()
-            .map(|&l| match level(l, th) {
-                1 => 0,
-                m => m * m,
-            })
-            .sum();
+        let total = pieces(mesh, longest, th);
         if total <= max {
             return th;
         }
-        th *= 1.05 * (total as f64 / max as f64).sqrt();
+        th *= 1.05 * (total as f64 / max.max(1) as f64).sqrt();
     }
 }
 
@@ -104,18 +141,17 @@ pub fn mesh_points_with(
 ) -> (Vec<Point3>, PointWeights) {
     let n_tri = mesh.triangles().len();
     let longest: Vec<f64> = (0..n_tri).map(|t| longest_edge(mesh, t)).collect();
-    let threshold = capped_threshold(&longest, threshold, MAX_INTERIOR_SAMPLES);
+    let threshold = capped_threshold(mesh, &longest, threshold, MAX_INTERIOR_SAMPLES);
     let mut share = vec![0.0; mesh.vertices().len()];
     let mut coarse = Vec::new();
     for (t, tri) in mesh.triangles().iter().enumerate() {
-        match level(longest[t], threshold) {
-            1 => {
-                let third = mesh.area(t) / 3.0;
-                for &v in tri {
-                    share[v as usize] += third;
-                }
-            }
-            m => coarse.push((t, m)),
+        if longest[t] > threshold {
+            coarse.push(t);
+            continue;
+        }
+        let third = mesh.area(t) / 3.0;
+        for &v in tri {
+            share[v as usize] += third;
         }
     }
     let mut points = Vec::new();
@@ -135,8 +171,19 @@ pub fn mesh_points_with(
         }
     }
     let vertex_points = points.len();
-    for &(t, m) in &coarse {
-        interior_samples(mesh, t, m, &mut points, &mut raw, &mut sources);
+    for &t in &coarse {
+        let vertices = mesh.triangles()[t];
+        let corners = mesh.triangle(t);
+        bisect(&corners, threshold, |piece, area| {
+            let coeffs: [f64; 3] =
+                std::array::from_fn(|c| (piece[0][c] + piece[1][c] + piece[2][c]) / 3.0);
+            let at = corners[0].coords * coeffs[0]
+                + corners[1].coords * coeffs[1]
+                + corners[2].coords * coeffs[2];
+            points.push(Point3::from(at));
+            raw.push(area);
+            sources.push(Source { vertices, coeffs });
+        });
     }
     let sampling = MeshSampling {
         vertices: mesh.vertices().len(),
@@ -157,41 +204,6 @@ pub fn mesh_points_with(
         mesh: Some(sampling),
     };
     (points, weights)
-}
-
-/// The `m²` samples of triangle `t`: the centroids of its split into `m²` equal triangles,
-/// each with `area / m²` and its barycentric coefficients on the corners.
-fn interior_samples(
-    mesh: &TriMesh,
-    t: usize,
-    m: usize,
-    points: &mut Vec<Point3>,
-    raw: &mut Vec<f64>,
-    sources: &mut Vec<Source>,
-) {
-    let [a, b, c] = mesh.triangle(t);
-    let vertices = mesh.triangles()[t];
-    let each = mesh.area(t) / (m * m) as f64;
-    let mf = m as f64;
-    let mut push = |s: f64, u: f64| {
-        let (s, u) = (s / mf, u / mf);
-        let coeffs = [1.0 - s - u, s, u];
-        points.push(Point3::from(
-            a.coords * coeffs[0] + b.coords * coeffs[1] + c.coords * coeffs[2],
-        ));
-        raw.push(each);
-        sources.push(Source { vertices, coeffs });
-    };
-    for i in 0..m {
-        for j in 0..m - i {
-            // the split triangle (i, j), (i + 1, j), (i, j + 1) in steps of 1/m along b − a
-            // and c − a, and the one turned over beside it
-            push(i as f64 + 1.0 / 3.0, j as f64 + 1.0 / 3.0);
-            if i + j + 1 < m {
-                push(i as f64 + 2.0 / 3.0, j as f64 + 2.0 / 3.0);
-            }
-        }
-    }
 }
 
 #[cfg(test)]
@@ -273,25 +285,29 @@ mod tests {
     }
 
     /// With a threshold between the fine triangles' longest edge (0.71 mm) and the coarse
-    /// ones' (1.41 mm), the two coarse triangles are split in 2² = 4 and sampled at the
-    /// centroids (1/8 mm² each); their corners keep only the fine triangles' shares ((2, 0)
-    /// none: it is a measurement through the samples only). Each corner gets a third of each
-    /// coarse triangle's area through the samples' coefficients, which sum to 1.
+    /// ones' (1.41 mm), each coarse triangle is bisected once along its hypotenuse (halves
+    /// with edges 0.71, 0.71 and 1 mm) and sampled at the halves' centroids (1/4 mm² each);
+    /// their corners keep only the fine triangles' shares ((2, 0) none: it is a measurement
+    /// through the samples only). Each corner gets a third of each coarse triangle's area
+    /// through the samples' coefficients, which sum to 1.
     #[test]
-    fn coarse_triangles_are_sampled_at_the_centroids_of_their_split() {
+    fn coarse_triangles_are_sampled_at_the_centroids_of_their_pieces() {
         let m = refined_half();
         let (p, w) = mesh_points_with(&m, 1.0, 0);
         let info = w.mesh.unwrap();
-        assert_eq!((info.coarse_triangles, info.interior_samples), (2, 8));
+        assert_eq!((info.coarse_triangles, info.interior_samples), (2, 4));
         // (1, 0), (1, 1) keep their fine shares; (2, 0), (2, 1) have none
         assert_eq!(info.vertex_points, 9);
-        assert_eq!(p.len(), 9 + 8);
+        assert_eq!(p.len(), 9 + 4);
         let s = shares(&p, &w, 2.0);
         assert!((share_at(&s, 1.0, 0.0) - 1.0 / 24.0).abs() < 1e-12);
+        // the first coarse triangle (1, 0), (2, 0), (2, 1) halved at (1.5, 0.5)
+        assert!((share_at(&s, 1.5, 0.5 / 3.0) - 0.25).abs() < 1e-12);
+        assert!((share_at(&s, 5.5 / 3.0, 0.5) - 0.25).abs() < 1e-12);
         let sources = w.sources.as_ref().unwrap();
         let mut through = std::collections::HashMap::new();
         for (k, src) in sources.iter().enumerate().skip(info.vertex_points) {
-            assert!((s[k].1 - 0.125).abs() < 1e-12);
+            assert!((s[k].1 - 0.25).abs() < 1e-12);
             assert!((src.coeffs.iter().sum::<f64>() - 1.0).abs() < 1e-15);
             assert!(src.coeffs.iter().all(|c| *c > 0.0));
             let at: nalgebra::Vector3<f64> = src
@@ -323,9 +339,12 @@ mod tests {
     }
 
     /// A CAD-like cube of 12 triangles: every triangle is coarse at the default threshold
-    /// (1/50 of the diagonal, 0.35 mm for a 10 mm cube); its corners are no points, the
-    /// samples cover the faces by area (a sixth each) and stay off the edges. Vertices in no
-    /// triangle are counted as left out, and the same mesh gives the same points.
+    /// (1/50 of the diagonal, 0.35 mm for a 10 mm cube). Bisecting a right isosceles
+    /// triangle gives two of them with the hypotenuse shorter by √2, so each face triangle
+    /// (hypotenuse 14.1 mm) becomes `2^k` equal pieces, `k` the first with `14.1/√2^k ≤ 0.35`
+    /// (11). Its corners are no points, the samples cover the faces by area (a sixth each)
+    /// and stay off the edges. Vertices in no triangle are counted as left out, and the same
+    /// mesh gives the same points.
     #[test]
     fn a_cad_like_mesh_is_sampled_inside_its_triangles() {
         let cube = TriMesh::cuboid(&Cuboid::new([0.0; 3], [10.0; 3]).unwrap());
@@ -333,13 +352,14 @@ mod tests {
         let info = w.mesh.unwrap();
         let th = 10.0 * 3f64.sqrt() / 50.0;
         assert!((info.coarse_edge_mm - th).abs() < 1e-12);
-        let m = (10.0 * 2f64.sqrt() / th).ceil() as usize;
+        let k = (2.0 * (10.0 * 2f64.sqrt() / th).log2()).ceil() as u32;
+        assert_eq!(k, 11);
         assert_eq!(info.coarse_triangles, 12);
-        assert_eq!(info.interior_samples, 12 * m * m);
+        assert_eq!(info.interior_samples, 12 << k);
         assert_eq!((info.vertex_points, info.vertices_left_out), (0, 3));
         assert!(w.weight.iter().all(|x| (x - 1.0).abs() < 1e-12));
         let top = p.iter().filter(|q| (q.z - 10.0).abs() < 1e-9).count();
-        assert_eq!(top, 2 * m * m);
+        assert_eq!(top, 2 << k);
         for q in &p {
             let off_edge = (0..3)
                 .filter(|k| q[*k].abs() < 1e-9 || (q[*k] - 10.0).abs() < 1e-9)
@@ -349,15 +369,58 @@ mod tests {
         assert_eq!(mesh_points(&cube, 3), (p, w));
     }
 
+    /// A sliver 10 mm long and 0.1 mm wide (0.5 mm²) is cut by its area, not its length: at a
+    /// 1 mm threshold into pieces of at most 1/8 mm² (4 here; equal triangles of 1 mm would
+    /// take 100), the areas summing to the sliver's. A fat triangle is cut until no edge
+    /// exceeds the threshold.
+    #[test]
+    fn a_sliver_is_cut_along_its_length() {
+        let corners = [
+            Point3::new(0.0, 0.0, 0.0),
+            Point3::new(10.0, 0.0, 0.0),
+            Point3::new(3.0, 0.1, 0.0),
+        ];
+        let at = |b: &[f64; 3]| {
+            corners[0].coords * b[0] + corners[1].coords * b[1] + corners[2].coords * b[2]
+        };
+        let (mut n, mut area, mut longest) = (0, 0.0, 0.0f64);
+        bisect(&corners, 1.0, |piece, a| {
+            n += 1;
+            area += a;
+            for k in 0..3 {
+                longest = longest.max((at(&piece[k]) - at(&piece[(k + 1) % 3])).norm());
+            }
+        });
+        assert_eq!(n, 4);
+        assert!((area - 0.5).abs() < 1e-12, "{area}");
+        assert!(longest > 1.0, "{longest}");
+        let fat = [
+            Point3::new(0.0, 0.0, 0.0),
+            Point3::new(4.0, 0.0, 0.0),
+            Point3::new(2.0, 3.0, 0.0),
+        ];
+        let (mut n, mut longest) = (0, 0.0f64);
+        bisect(&fat, 1.0, |piece, _| {
+            n += 1;
+            let p =
+                piece.map(|b| fat[0].coords * b[0] + fat[1].coords * b[1] + fat[2].coords * b[2]);
+            for k in 0..3 {
+                longest = longest.max((p[k] - p[(k + 1) % 3]).norm());
+            }
+        });
+        assert!(longest <= 1.0 && n >= 6 && n <= 64, "{n} {longest}");
+    }
+
     /// Over the cap, the threshold grows until the samples fit; a vertex only in degenerate
     /// (dropped) faces is left out.
     #[test]
     fn the_samples_are_capped_and_vertices_without_area_left_out() {
-        let longest = vec![10.0; 100];
-        let th = capped_threshold(&longest, 0.1, 10_000);
-        let n: usize = longest.iter().map(|l| level(*l, th).pow(2)).sum();
-        assert!(n <= 10_000 && th > 0.1, "{th} {n}");
-        assert_eq!(capped_threshold(&longest, 20.0, 0), 20.0);
+        let cube = TriMesh::cuboid(&Cuboid::new([0.0; 3], [10.0; 3]).unwrap());
+        let longest: Vec<f64> = (0..12).map(|t| longest_edge(&cube, t)).collect();
+        let th = capped_threshold(&cube, &longest, 0.1, 1000);
+        let n = pieces(&cube, &longest, th);
+        assert!(n <= 1000 && n > 100 && th > 0.1, "{th} {n}");
+        assert_eq!(capped_threshold(&cube, &longest, 20.0, 0), 20.0);
         let v = vec![
             Point3::new(0.0, 0.0, 0.0),
             Point3::new(1.0, 0.0, 0.0),
