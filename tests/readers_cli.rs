@@ -254,7 +254,16 @@ fn odd_but_readable_files_warn_on_stderr() {
     );
     let info: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(info["triangles"], 288);
-    assert!(info["scan_sampling"]["points"].as_u64().unwrap() >= 20_000);
+    // as a scan, a CAD-like mesh (every triangle longer than 1/50 of the diagonal) is its
+    // interior samples
+    let sampling = &info["scan_sampling"];
+    assert_eq!(sampling["coarse_triangles"], 288);
+    assert_eq!(sampling["vertex_points"], 0);
+    assert!(
+        sampling["interior_samples"].as_u64().unwrap() > 10_000,
+        "{sampling}"
+    );
+    assert_eq!(sampling["points"], sampling["interior_samples"]);
 }
 
 /// `fit --e57 views`: the two views of the slab sample, written as the two scans of one E57

@@ -33,7 +33,8 @@ use super::scan::{
 use super::units::LengthUnit;
 
 /// Reads a scan with default options (the format's unit, E57 clouds merged, no grid) as
-/// one list of points in mm.
+/// one list of points in mm. A scanned mesh's points come without their area weights: to fit
+/// one, keep them with `read_scan_with(path, &Default::default())?.merged_view()`.
 pub fn read_scan(path: &Path) -> Result<Vec<Point3>, IoError> {
     Ok(read_scan_with(path, &ScanOptions::default())?.merged_points())
 }
