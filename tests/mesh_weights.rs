@@ -40,7 +40,7 @@ fn bar_mesh(spacing: [f64; 2], truth: &Recipe, noise: f64, seed: u64) -> TriMesh
     for face in 0..6 {
         let (axis, positive) = (face / 2, face % 2 == 1);
         let (a, b) = ((axis + 1) % 3, (axis + 2) % 3);
-        for half in 0..2 {
+        for (half, &h) in spacing.iter().enumerate() {
             let (mut lo, mut hi) = (bar.min, bar.max);
             if axis == 0 {
                 // an end face lies in one half
@@ -51,7 +51,6 @@ fn bar_mesh(spacing: [f64; 2], truth: &Recipe, noise: f64, seed: u64) -> TriMesh
                 lo[0] = if half == 0 { 0.0 } else { mid };
                 hi[0] = if half == 0 { mid } else { 95.0 };
             }
-            let h = spacing[half];
             let na = ((hi[a] - lo[a]) / h).ceil() as usize;
             let nb = ((hi[b] - lo[b]) / h).ceil() as usize;
             let first = vertices.len() as u32;

@@ -89,7 +89,9 @@ fn bisect(corners: &[Point3; 3], threshold: f64, mut leaf: impl FnMut(&Piece, f6
             |m, k| if len[k] > m.1 { (k, len[k]) } else { m },
         );
         let area = 0.5 * (p[1] - p[0]).cross(&(p[2] - p[0])).norm();
-        if !(longest > threshold && area > small) {
+        // a NaN length or area (none in a valid mesh) ends the split too
+        let splits = longest > threshold && area > small;
+        if !splits {
             leaf(&piece, area);
             continue;
         }
@@ -399,16 +401,19 @@ mod tests {
             Point3::new(4.0, 0.0, 0.0),
             Point3::new(2.0, 3.0, 0.0),
         ];
-        let (mut n, mut longest) = (0, 0.0f64);
-        bisect(&fat, 1.0, |piece, _| {
+        let (mut n, mut longest, mut area) = (0, 0.0f64, 0.0);
+        bisect(&fat, 1.0, |piece, a| {
             n += 1;
+            area += a;
             let p =
                 piece.map(|b| fat[0].coords * b[0] + fat[1].coords * b[1] + fat[2].coords * b[2]);
             for k in 0..3 {
                 longest = longest.max((p[k] - p[(k + 1) % 3]).norm());
             }
         });
-        assert!(longest <= 1.0 && n >= 6 && n <= 64, "{n} {longest}");
+        // at least the area over that of the largest piece with edges of 1 mm (√3/4 mm²)
+        assert!(longest <= 1.0 && (14..=64).contains(&n), "{n} {longest}");
+        assert!((area - 6.0).abs() < 1e-12, "{area}");
     }
 
     /// Over the cap, the threshold grows until the samples fit; a vertex only in degenerate

@@ -90,7 +90,8 @@ fn check_weights(view: &View) -> Result<(), FitError> {
             "a weight of {bad} (weights are finite and ≥ 0)"
         )));
     }
-    if !(w.weight.iter().sum::<f64>() > 0.0) {
+    // finite and ≥ 0 by now: the sum is a number
+    if w.weight.iter().sum::<f64>() <= 0.0 {
         return Err(fail("the weights sum to zero".into()));
     }
     match &w.sources {
