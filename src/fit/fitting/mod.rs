@@ -49,15 +49,16 @@ mod trace;
 pub mod uncertainty;
 
 use crate::error::ModelError;
-use crate::fit::registration::{self, RegistrationError};
+use crate::fit::registration::RegistrationError;
 use crate::geometry::distance::MeshDistance;
 use crate::geometry::mesh::TriMesh;
 use crate::geometry::{Isometry3, Point3};
+use crate::io::PointWeights;
 use crate::progress::Progress;
 
 pub use condition::LeftOut;
 pub use lack_of_fit::ModelCheck;
-pub use outcome::{Fit, FittedEffect, ResidualSample, ViewFit, MIN_INLIER_PCT};
+pub use outcome::{Fit, FittedEffect, MeshFit, ResidualSample, ViewFit, MIN_INLIER_PCT};
 pub use solver::Termination;
 pub use spec::{initial_effects, on_bounding_box, start_instances, EffectSpec};
 pub use tie::{Face, PoseTie};
@@ -81,6 +82,8 @@ pub enum FitError {
     Model(#[from] ModelError),
     #[error("CAD mesh: {0}")]
     Mesh(String),
+    #[error("view {view}: point weights: {message}")]
+    Weights { view: String, message: String },
     #[error("no effects to fit: list at least one of curling, trapezoid, blocked_shrinkage, pincushion, shrinkage")]
     NoEffects,
     #[error("effect '{0}' is listed twice")]
@@ -141,6 +144,10 @@ pub enum FitError {
 pub struct View {
     pub name: String,
     pub points: Vec<Point3>,
+    /// The points' weights (a scanned mesh's area weights, [`crate::io::surface`]): the fit is
+    /// weighted least squares with them, and its standard errors count the measurements they
+    /// name. `None`: every point weighs 1 and is a measurement of its own.
+    pub weights: Option<PointWeights>,
     /// A user's initial `scan_to_cad`, if given: no search then.
     pub initial: Option<Isometry3>,
 }
@@ -215,11 +222,6 @@ pub fn fit_effects(
     progress.set_length((2 + opts.max_outer + opts.final_outer) as u64);
     let _fit = tracing::debug_span!("fit", views = views.len(), effects = specs.len()).entered();
     let trace = trace::Trace::start();
-    let subsample = |n: usize, vs: &[condition::ConditionedView]| -> Vec<_> {
-        vs.iter()
-            .map(|v| registration::subsample(&v.points, n))
-            .collect()
-    };
 
     // 1. input conditioning
     let views = condition::condition_scene(views, cad, opts.segment.as_ref())?;
@@ -231,7 +233,7 @@ pub fn fit_effects(
     let chosen = coarse::choose(
         &start_state,
         &candidates,
-        &subsample(opts.subsample / 4, &views),
+        &condition::subsample(&views, opts.subsample / 4),
         &views,
         &opts.rest,
         &bbox,
@@ -242,7 +244,7 @@ pub fn fit_effects(
     let rigid_poses = chosen.rigid_poses;
     let (mut eng, sigma, frozen_sub) = on_the_subsample(
         &start_state,
-        subsample(opts.subsample, &views),
+        condition::subsample(&views, opts.subsample),
         &rigid_poses,
         opts,
     )?;
@@ -315,12 +317,13 @@ pub fn fit_effects(
 /// determine frozen. Returns the engine, the noise it settled at and the frozen reasons.
 fn on_the_subsample<'a>(
     start_state: &engine::Engine<'a>,
-    sub_views: Vec<Vec<Point3>>,
+    (sub_views, sub_weights): condition::Points,
     rigid_poses: &[Isometry3],
     opts: &FitOptions,
 ) -> Result<(engine::Engine<'a>, f64, observe::Reasons), FitError> {
     let mut base = engine::Engine {
         views: sub_views,
+        weights: sub_weights,
         poses: rigid_poses.to_vec(),
         ..start_state.clone()
     };
@@ -359,7 +362,9 @@ fn assemble(
     rigid_poses: &[Isometry3],
 ) -> Result<Fit, FitError> {
     let unc = uncertainty::uncertainty(&eng.effects, &settled.layout, &settled.cov);
-    let (view_fits, n_inliers, sum_sq) = outcome::view_fits(eng, views, &settled.view_stats)?;
+    let measured = uncertainty::measurements(eng, &settled.cs);
+    let (view_fits, n_inliers, weight, sum_sq) =
+        outcome::view_fits(eng, views, &settled.view_stats, &measured)?;
     Ok(Fit {
         views: view_fits,
         effects: outcome::fitted_effects(&eng.effects, specs, unc.std_errors, reasons),
@@ -368,7 +373,7 @@ fn assemble(
         termination: last.termination,
         outer_iterations: last.outer_iterations,
         rms_rigid: outcome::rms_rigid(eng, rigid_poses, &settled.cs),
-        rms: outcome::rms(sum_sq, n_inliers),
+        rms: outcome::rms(sum_sq, weight),
         sigma: settled.cs.sigma,
         n_points: views.iter().map(|v| v.points.len()).sum(),
         n_inliers,
