@@ -1,7 +1,8 @@
 //! Scanned-mesh output of the simulators (`warpfit::scan::scan_mesh`): a simulated scan written as
 //! its triangulated range image (STL, PLY with faces), read back as a scan (its vertices,
 //! area-weighted: `warpfit::io::read_scan_with`) and fitted, within the tolerances of issue 3
-//! that the point scan meets (`common::check_params`, corner error ≤ 0.02 mm).
+//! that the point scan meets (`common::check_params`, corner error ≤ 0.02 mm), and through
+//! `warpfit simulate --mesh` and `warpfit fit`, whose fit file says what the mesh became.
 //! Planted truth: the recipe and the simulator's `scan_to_cad`.
 
 mod common;
@@ -198,4 +199,88 @@ fn a_scene_as_a_scanned_mesh_keeps_the_objects_apart_from_the_table() {
     );
     let tallest = (0..n).map(|t| span(t).1 - span(t).0).fold(0.0, f64::max);
     assert!(tallest < 4.0, "a triangle {tallest:.2} mm tall");
+}
+
+/// `warpfit simulate --mesh` then `warpfit fit`: the fit file says what the scanned mesh
+/// became (`input.mesh`, INTERFACE.md) and fits the sample's curl within issue 3's
+/// tolerances: the vertices weighted by area, the samples inside the triangles stretched up
+/// the walls (their reason given), every point a vertex or a sample, and the standard errors
+/// counting the measured vertices among the inliers, no more than the mesh has.
+#[test]
+fn the_fit_file_of_a_scanned_mesh_says_what_its_points_were() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = |p: &std::path::Path| p.to_str().unwrap().to_string();
+    let (cad, scan, out) = (
+        dir.path().join("bar.stl"),
+        dir.path().join("bar-mesh.ply"),
+        dir.path().join("fit.json"),
+    );
+    let truth = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scans/bar-curl.truth.json");
+    common::ok(&["part", "tensile-bar", "-o", &s(&cad)]);
+    common::ok(&[
+        "simulate",
+        "--cad",
+        &s(&cad),
+        "--recipe",
+        &s(&truth),
+        "--mesh",
+        "--spacing",
+        "1",
+        "--seed",
+        "3",
+        "--turn-deg",
+        "20",
+        "-o",
+        &s(&scan),
+    ]);
+    let summary = common::ok(&[
+        "fit",
+        "--cad",
+        &s(&cad),
+        "--scan",
+        &s(&scan),
+        "--effects",
+        "curling",
+        "-o",
+        &s(&out),
+        "--no-plots",
+    ]);
+    assert!(summary.contains("a scanned mesh:"), "{summary}");
+    let f: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+    let input = &f["input"];
+    let m = &input["mesh"][0];
+    let n = |k: &str| m[k].as_u64().unwrap_or_else(|| panic!("{k}: {m}"));
+    assert_eq!(m["scan"], s(&scan));
+    assert_eq!(m["weighting"], "area");
+    assert_eq!(n("vertices_left_out"), 0);
+    assert_eq!(
+        n("vertex_points") + n("interior_samples"),
+        input["points"].as_u64().unwrap()
+    );
+    assert!(
+        n("vertex_points") > 100_000 && n("vertex_points") <= n("vertices"),
+        "{m}"
+    );
+    assert!(
+        n("interior_samples") > 0 && n("coarse_triangles") > 0,
+        "{m}"
+    );
+    assert!(
+        m["interior_why"]
+            .as_str()
+            .unwrap()
+            .contains("too coarse for the effects"),
+        "{m}"
+    );
+    assert!(
+        n("measurements") <= n("vertices") && n("measurements") > n("vertices") * 9 / 10,
+        "{m}"
+    );
+    let fitted = warpfit::model::fitfile::FitFile::read(&out).unwrap();
+    let p = &fitted.effects[0].params;
+    let se = &fitted.effects[0].std_error;
+    for (k, t, tol) in [("d", 27.5019, 0.3), ("h2", 0.2439, 0.005)] {
+        let (v, e) = (p[k].unwrap(), se[k].unwrap());
+        assert!((v - t).abs() <= tol && e > 0.0 && e < tol, "{k}: {v} ± {e}");
+    }
 }
