@@ -152,14 +152,20 @@ impl CorrSet {
 /// values sorted ascending exceeds half the total. With equal weights it is [`median`]'s
 /// value (the element of rank `n / 2`).
 pub(super) fn weighted_median(values: &[f64], weights: &[f64]) -> f64 {
-    let mut order: Vec<usize> = (0..values.len()).collect();
-    order.sort_by(|a, b| values[*a].total_cmp(&values[*b]).then(a.cmp(b)));
+    // equal values may come in any order: the value where the cumulative weight passes half
+    // is the same
+    let mut pairs: Vec<(f64, f64)> = values
+        .iter()
+        .copied()
+        .zip(weights.iter().copied())
+        .collect();
+    pairs.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
     let half = 0.5 * weights.iter().sum::<f64>();
     let mut cumulative = 0.0;
-    for i in order {
-        cumulative += weights[i];
+    for (v, w) in pairs {
+        cumulative += w;
         if cumulative > half {
-            return values[i];
+            return v;
         }
     }
     f64::NAN

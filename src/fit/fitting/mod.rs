@@ -27,6 +27,12 @@
 //!
 //! What to fit is a list of [`EffectSpec`]s (an effect on a cuboid of the CAD frame); [`fit`]
 //! takes effect names and places each on the CAD's bounding box.
+//!
+//! A view's points may carry weights ([`View::weights`]: a scanned mesh's vertices weighted
+//! by area). The fit is then weighted least squares in every stage that solves or measures
+//! (scale, cost, normal equations, RMS, observability), and the covariance the sandwich that
+//! counts the measured vertices ([`uncertainty`]); the model check and the nets see the points
+//! unweighted.
 
 pub mod bodies;
 pub mod coarse;
