@@ -99,6 +99,7 @@ fn fit_scene(
     let views = vec![View {
         name: "scene.ply".into(),
         points: s.points.clone(),
+        weights: None,
         initial,
     }];
     let f = fit(

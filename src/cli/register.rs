@@ -76,7 +76,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         )
         .map_err(|source| ConditionError {
             scan: scan.clone(),
-            source,
+            source: Box::new(source),
         })?;
         if let Some(t) = &seg.touching {
             tracing::warn!("{}", t.note);

@@ -1,7 +1,7 @@
 //! Reading and writing files: meshes (STL), scans (PLY, PCD, E57, XYZ text, height grids,
-//! scanned meshes as STL, PLY or OBJ), and the atomic write that every output goes
-//! through. Every reader validates; errors name the file and where. Lengths are scaled into
-//! mm as they are read ([`units::LengthUnit`]).
+//! scanned meshes as STL, PLY or OBJ, whose vertices are the measurements, area-weighted),
+//! and the atomic write that every output goes through. Every reader validates; errors name
+//! the file and where. Lengths are scaled into mm as they are read ([`units::LengthUnit`]).
 
 use std::io::Write;
 use std::path::Path;
@@ -51,6 +51,7 @@ pub mod stl;
 mod stl_ascii;
 pub mod surface;
 pub mod units;
+pub mod weights;
 pub mod xyz;
 
 pub use grid::GridSpec;
@@ -59,6 +60,7 @@ pub use scan::{scan_format, E57Mode, ScanFormat, ScanOptions, ScanRead, ScanSour
 pub use scan_formats::{read_scan, read_scan_with};
 pub use stl::{write_stl, MeshRead};
 pub use units::LengthUnit;
+pub use weights::{PointWeights, Source};
 
 /// Reads the nominal CAD: an STL, binary or ASCII, validated (see [`stl`]), in mm.
 pub fn read_mesh(path: &Path) -> Result<MeshRead, IoError> {

@@ -28,6 +28,12 @@
 //!
 //! What to fit is a list of [`EffectSpec`]s (an effect on a cuboid of the CAD frame); [`fit`]
 //! takes effect names and places each on the CAD's bounding box.
+//!
+//! A view's points may carry weights ([`View::weights`]: a scanned mesh's vertices weighted
+//! by area). The fit is then weighted least squares in every stage that solves or measures
+//! (scale, cost, normal equations, RMS, observability), and the covariance the sandwich that
+//! counts the measured vertices ([`uncertainty`]); the model check and the nets see the points
+//! unweighted.
 
 pub mod bodies;
 pub mod carve;
@@ -52,15 +58,16 @@ mod trace;
 pub mod uncertainty;
 
 use crate::error::ModelError;
-use crate::fit::registration::{self, RegistrationError};
+use crate::fit::registration::RegistrationError;
 use crate::geometry::distance::MeshDistance;
 use crate::geometry::mesh::TriMesh;
 use crate::geometry::{Isometry3, Point3};
+use crate::io::PointWeights;
 use crate::progress::Progress;
 
 pub use condition::LeftOut;
 pub use lack_of_fit::ModelCheck;
-pub use outcome::{Fit, FittedEffect, ResidualSample, ViewFit, MIN_INLIER_PCT};
+pub use outcome::{Fit, FittedEffect, MeshFit, ResidualSample, ViewFit, MIN_INLIER_PCT};
 pub use solver::Termination;
 pub use spec::{initial_effects, on_bounding_box, start_instances, EffectSpec};
 pub use tie::{Face, PoseTie};
@@ -72,7 +79,7 @@ pub enum FitError {
     Clutter {
         view: String,
         #[source]
-        source: crate::scan::segment::SegmentError,
+        source: Box<crate::scan::segment::SegmentError>,
     },
     #[error("view {view}: {source}")]
     Registration {
@@ -84,6 +91,8 @@ pub enum FitError {
     Model(#[from] ModelError),
     #[error("CAD mesh: {0}")]
     Mesh(String),
+    #[error("view {view}: point weights: {message}")]
+    Weights { view: String, message: String },
     #[error("no effects to fit: list at least one of curling, trapezoid, blocked_shrinkage, pincushion, shrinkage")]
     NoEffects,
     #[error("effect '{0}' is listed twice")]
@@ -144,6 +153,10 @@ pub enum FitError {
 pub struct View {
     pub name: String,
     pub points: Vec<Point3>,
+    /// The points' weights (a scanned mesh's area weights, [`crate::io::surface`]): the fit is
+    /// weighted least squares with them, and its standard errors count the measurements they
+    /// name. `None`: every point weighs 1 and is a measurement of its own.
+    pub weights: Option<PointWeights>,
     /// A user's initial `scan_to_cad`, if given: no search then.
     pub initial: Option<Isometry3>,
 }
@@ -218,11 +231,6 @@ pub fn fit_effects(
     progress.set_length((2 + opts.max_outer + opts.final_outer) as u64);
     let _fit = tracing::debug_span!("fit", views = views.len(), effects = specs.len()).entered();
     let trace = trace::Trace::start();
-    let subsample = |n: usize, vs: &[condition::ConditionedView]| -> Vec<_> {
-        vs.iter()
-            .map(|v| registration::subsample(&v.points, n))
-            .collect()
-    };
 
     // 1. input conditioning
     let views = condition::condition_scene(views, cad, &target, opts.segment.as_ref())?;
@@ -234,32 +242,21 @@ pub fn fit_effects(
     let chosen = coarse::choose(
         &start_state,
         &candidates,
-        &subsample(opts.subsample / 4, &views),
+        &condition::subsample(&views, opts.subsample / 4),
         &views,
         &opts.rest,
         &bbox,
     )?;
     progress.inc(1);
     trace.stage("candidates compared");
-    // 3. start values on the subsample
-    let sub_views = subsample(opts.subsample, &views);
+    // 3.–5. start values and the joint solve on the subsample
     let rigid_poses = chosen.rigid_poses;
-    let mut base = engine::Engine {
-        views: sub_views,
-        poses: rigid_poses.clone(),
-        ..start_state.clone()
-    };
-    base.free = base.all(true);
-    // 5. (first part) what the poses mimic over the points seen is frozen before the solve
-    let mimicked = presolve::freeze_pose_mimics(&mut base, 2.0)?;
-    let mut eng = start::multi_start(&base, opts.starts)?;
-    // 4. the joint solve on the subsample, what it cannot determine frozen (5.)
-    let sigma = solve::converge(&mut eng, opts.max_outer)?;
-    presolve::retie(&mut eng, &mimicked, solve::gate_for(sigma))?;
-    let frozen_sub = observe::merge_reasons(
-        mimicked,
-        observe::settle(&mut eng, 2, solve::gate_for(sigma), None)?.reasons,
-    );
+    let (mut eng, sigma, frozen_sub) = on_the_subsample(
+        &start_state,
+        condition::subsample(&views, opts.subsample),
+        &rigid_poses,
+        opts,
+    )?;
     progress.inc(opts.max_outer as u64);
     trace.stage("subsample fitted");
     // 4. on every point; parameters frozen on the subsample stay frozen
@@ -324,6 +321,35 @@ pub fn fit_effects(
     Ok(fit)
 }
 
+/// Stages 3 to 5 on the subsample: the start values from the chosen poses, what the poses
+/// mimic over the points seen frozen before the solve, the joint solve, and what it cannot
+/// determine frozen. Returns the engine, the noise it settled at and the frozen reasons.
+fn on_the_subsample<'a>(
+    start_state: &engine::Engine<'a>,
+    (sub_views, sub_weights): condition::Points,
+    rigid_poses: &[Isometry3],
+    opts: &FitOptions,
+) -> Result<(engine::Engine<'a>, f64, observe::Reasons), FitError> {
+    let mut base = engine::Engine {
+        views: sub_views,
+        weights: sub_weights,
+        poses: rigid_poses.to_vec(),
+        ..start_state.clone()
+    };
+    base.free = base.all(true);
+    // 5. (first part) what the poses mimic over the points seen is frozen before the solve
+    let mimicked = presolve::freeze_pose_mimics(&mut base, 2.0)?;
+    let mut eng = start::multi_start(&base, opts.starts)?;
+    // 4. the joint solve on the subsample, what it cannot determine frozen (5.)
+    let sigma = solve::converge(&mut eng, opts.max_outer)?;
+    presolve::retie(&mut eng, &mimicked, solve::gate_for(sigma))?;
+    let frozen_sub = observe::merge_reasons(
+        mimicked,
+        observe::settle(&mut eng, 2, solve::gate_for(sigma), None)?.reasons,
+    );
+    Ok((eng, sigma, frozen_sub))
+}
+
 /// A `--rest` face the fitted views saw is refused ([`tie::check_rest_unseen`]).
 fn check_rest(fit: &Fit, rest: &[Option<Face>]) -> Result<(), FitError> {
     let seen: Vec<tie::ViewCoverage> = fit
@@ -345,7 +371,9 @@ fn assemble(
     rigid_poses: &[Isometry3],
 ) -> Result<Fit, FitError> {
     let unc = uncertainty::uncertainty(&eng.effects, &settled.layout, &settled.cov);
-    let (view_fits, n_inliers, sum_sq) = outcome::view_fits(eng, views, &settled.view_stats)?;
+    let measured = uncertainty::measurements(eng, &settled.cs);
+    let (view_fits, n_inliers, weight, sum_sq) =
+        outcome::view_fits(eng, views, &settled.view_stats, &measured)?;
     Ok(Fit {
         views: view_fits,
         effects: outcome::fitted_effects(&eng.effects, specs, unc.std_errors, reasons),
@@ -354,7 +382,7 @@ fn assemble(
         termination: last.termination,
         outer_iterations: last.outer_iterations,
         rms_rigid: outcome::rms_rigid(eng, rigid_poses, &settled.cs),
-        rms: outcome::rms(sum_sq, n_inliers),
+        rms: outcome::rms(sum_sq, weight),
         sigma: settled.cs.sigma,
         n_points: views.iter().map(|v| v.points.len()).sum(),
         n_inliers,

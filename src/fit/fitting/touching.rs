@@ -331,7 +331,7 @@ fn units(seg: &Segmentation, search: &Search) -> Vec<Unit> {
         for &i in &search.objects {
             pts[search.cluster_of[i]].push(search.points[i]);
         }
-        pts.iter().map(|p| Cuboid::bounding(p)).collect()
+        pts.iter().map(Cuboid::bounding).collect()
     };
     let near = |a: usize, b: usize| match (&boxes[a], &boxes[b]) {
         (Some(x), Some(y)) => (0..3)

@@ -62,6 +62,7 @@ fn synthetic_fit(inst: EffectInstance, per_face: [usize; 6], seed: u64) -> Fit {
             face_coverage: per_face,
             left_out: vec![],
             touching: None,
+            mesh: None,
         }],
         param_names: inst
             .effect()

@@ -14,7 +14,7 @@ use crate::geometry::Point3;
 pub struct ConditionError {
     pub scan: String,
     #[source]
-    pub source: SegmentError,
+    pub source: Box<SegmentError>,
 }
 
 /// One conditioned view: what was left out, and the part's points when some were.
@@ -48,7 +48,7 @@ pub fn condition_view(
     let seg =
         segment(points, &[BodySize::of_mesh(cad)], opts).map_err(|source| ConditionError {
             scan: scan.to_string(),
-            source,
+            source: Box::new(source),
         })?;
     Ok(ConditionedView::of(scan, points, seg))
 }
