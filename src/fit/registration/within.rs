@@ -8,7 +8,11 @@
 //! share of the **CAD's surface** they explain ([`SurfaceShare`]: the area-weighted samples
 //! of the CAD with a cluster point within [`EXPLAIN_DISTANCE`] at the pose), not by how much
 //! of the cluster lies on the part: the fixture's points lie on no pose of the part, and the
-//! pose that puts the part where it lies explains the most of it.
+//! pose that puts the part where it lies explains the most of it. The ICP at gates of 2 and
+//! 1 mm settles a thin-walled part a wall's thickness off as readily (the frame's top on the
+//! inner face of its own wall explains 39 % of its surface where the right pose explains
+//! 42 %), so the best few poses restart 2 mm off along each CAD axis ([`shifted_starts`]),
+//! and the caller checks what faces the scanner ([`SurfaceShare::facing_up_share`]).
 
 use nalgebra::UnitQuaternion;
 use rayon::prelude::*;
