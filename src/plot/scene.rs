@@ -37,42 +37,7 @@ pub fn write_scene_plot(
     seg: &Segmentation,
     title: &str,
 ) -> Result<(), PlotError> {
-    let up = seg
-        .tables
-        .first()
-        .map(|t| t.normal)
-        .unwrap_or_else(Vector3::z);
-    // the scan's X laid into the table plane, so the picture keeps the scanner's axes
-    let x_in_plane = Vector3::x() - up * up.x;
-    let u = if x_in_plane.norm() > 0.1 {
-        x_in_plane.normalize()
-    } else {
-        Vector3::y() - up * up.y
-    }
-    .normalize();
-    let v = up.cross(&u);
-    let step = points.len().div_ceil(MAX_DRAWN).max(1);
-    let drawn: Vec<([f64; 3], usize, RGBColor)> = points
-        .iter()
-        .enumerate()
-        .step_by(step)
-        .map(|(i, p)| {
-            let (col, k) = colour(seg.class.get(i));
-            (
-                [u.dot(&p.coords), v.dot(&p.coords), up.dot(&p.coords)],
-                k,
-                col,
-            )
-        })
-        .collect();
-    let mut counts = [0usize; 5];
-    if seg.class.is_empty() {
-        counts[0] = points.len();
-    } else {
-        for c in &seg.class {
-            counts[colour(Some(c)).1] += 1;
-        }
-    }
+    let (drawn, counts) = project(points, seg);
     let range = |k: usize| {
         let (lo, hi) = drawn
             .iter()
@@ -155,4 +120,49 @@ pub fn write_scene_plot(
         panel(&side, "from the side", (0, 2), (ru, rw), false)?;
         Ok(())
     })
+}
+
+/// A drawn point: its coordinates along the picture's axes (the scan's X laid into the
+/// table, across, up), its class index and colour.
+type Drawn = ([f64; 3], usize, RGBColor);
+
+/// At most [`MAX_DRAWN`] of `points` in the picture's axes, and the points of each class.
+fn project(points: &[Point3], seg: &Segmentation) -> (Vec<Drawn>, [usize; 5]) {
+    let up = seg
+        .tables
+        .first()
+        .map(|t| t.normal)
+        .unwrap_or_else(Vector3::z);
+    // the scan's X laid into the table plane, so the picture keeps the scanner's axes
+    let x_in_plane = Vector3::x() - up * up.x;
+    let u = if x_in_plane.norm() > 0.1 {
+        x_in_plane.normalize()
+    } else {
+        Vector3::y() - up * up.y
+    }
+    .normalize();
+    let v = up.cross(&u);
+    let step = points.len().div_ceil(MAX_DRAWN).max(1);
+    let drawn: Vec<Drawn> = points
+        .iter()
+        .enumerate()
+        .step_by(step)
+        .map(|(i, p)| {
+            let (col, k) = colour(seg.class.get(i));
+            (
+                [u.dot(&p.coords), v.dot(&p.coords), up.dot(&p.coords)],
+                k,
+                col,
+            )
+        })
+        .collect();
+    let mut counts = [0usize; 5];
+    if seg.class.is_empty() {
+        counts[0] = points.len();
+    } else {
+        for c in &seg.class {
+            counts[colour(Some(c)).1] += 1;
+        }
+    }
+    (drawn, counts)
 }
