@@ -27,6 +27,10 @@ use crate::geometry::{Point3, Vector3};
 /// Queries per parallel task in [`MeshDistance::closest_batch`].
 const QUERY_CHUNK: usize = 1024;
 
+/// Relative and absolute widening (mm) of a hint's distance in [`MeshDistance::closest_near`]:
+/// far above the rounding of a distance (10⁻¹⁴ mm at 100 mm); it only loosens the bound.
+const HINT_MARGIN: f64 = 1e-9;
+
 /// No oppositely oriented partner across this edge (an open or non-manifold edge).
 const NO_NEIGHBOUR: u32 = u32::MAX;
 
@@ -156,6 +160,26 @@ impl MeshDistance {
 
     /// The closest point of the surface to `p` (mesh frame, mm), with the signed distance.
     pub fn closest(&self, p: &Point3) -> Closest {
+        self.closest_from(p, None)
+    }
+
+    /// [`MeshDistance::closest`] of `p`, the search bounded by the distance to triangle
+    /// `hint` (the closest triangle of a nearby query, e.g. the same point one ICP iteration
+    /// earlier): the same closest point, triangle and sign bit for bit, found visiting fewer
+    /// nodes. An index out of range is no hint.
+    ///
+    /// Why the same: the hierarchy is searched depth first, nearer child first (an order that
+    /// does not depend on the bound), and a triangle replaces the best only when strictly
+    /// nearer, so the answer is the first triangle at the least distance in that order. A
+    /// bound above the least distance only prunes boxes farther than the bound, whose
+    /// triangles are farther too; both searches make the same decisions about every box and
+    /// triangle nearer than that. The hint's distance is widened by [`HINT_MARGIN`], so that
+    /// rounding (a box's distance against its triangle's, 10⁻¹⁴ mm) cannot tell them apart.
+    pub fn closest_near(&self, p: &Point3, hint: u32) -> Closest {
+        self.closest_from(p, Some(hint))
+    }
+
+    fn closest_from(&self, p: &Point3, hint: Option<u32>) -> Closest {
         if !(p.x.is_finite() && p.y.is_finite() && p.z.is_finite()) {
             return Closest {
                 point: *p,
@@ -164,9 +188,24 @@ impl MeshDistance {
                 signed_distance: f64::NAN,
             };
         }
-        let (proj, (tri, location)) = self
-            .mesh
-            .project_local_point_and_get_location(to_glam(p), false);
+        let g = to_glam(p);
+        let bounded = hint
+            .filter(|&t| (t as usize) < self.triangle_count())
+            .and_then(|t| {
+                let (proj, _) = self
+                    .mesh
+                    .triangle(t)
+                    .project_local_point_and_get_location(g, false);
+                let bound = (proj.point - g).length();
+                self.mesh
+                    .project_local_point_and_get_location_with_max_dist(
+                        g,
+                        false,
+                        bound + HINT_MARGIN * (1.0 + bound),
+                    )
+            });
+        let (proj, (tri, location)) =
+            bounded.unwrap_or_else(|| self.mesh.project_local_point_and_get_location(g, false));
         let q = from_glam(proj.point);
         let t = tri as usize;
         let face = self.face_normals[t];
@@ -207,6 +246,17 @@ impl MeshDistance {
         pts.par_iter()
             .with_min_len(QUERY_CHUNK)
             .map(|p| self.closest(p))
+            .collect()
+    }
+
+    /// [`MeshDistance::closest_near`] of every point with its hint, in parallel; the same
+    /// as [`MeshDistance::closest_batch`] bit for bit. Panics if the lengths differ.
+    pub fn closest_batch_near(&self, pts: &[Point3], hints: &[u32]) -> Vec<Closest> {
+        assert_eq!(pts.len(), hints.len(), "one hint per point");
+        pts.par_iter()
+            .zip(hints)
+            .with_min_len(QUERY_CHUNK)
+            .map(|(p, &h)| self.closest_near(p, h))
             .collect()
     }
 
@@ -536,6 +586,42 @@ mod tests {
             .closest(&Point3::new(f64::NAN, 0.0, 0.0))
             .signed_distance
             .is_nan());
+    }
+
+    /// The hinted search against the unbounded one, bit for bit: on a box (axis-aligned
+    /// edges on the triangles' own boxes, ties between the faces at every edge and corner)
+    /// and the displaced box, points near and far, hints that are the answer, a neighbour,
+    /// any triangle, or out of range.
+    #[test]
+    fn hinted_queries_equal_unbounded_ones_bit_for_bit() {
+        let c = Cuboid::new([0.0, 0.0, 0.0], [95.0, 20.0, 8.0]).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(43);
+        for mesh in [box_mesh(&c).refined_uniform(4.0), displaced_box(43)] {
+            let md = MeshDistance::new(&mesh).unwrap();
+            let bbox = mesh.bounding_box();
+            let n_tri = mesh.triangles().len() as u32;
+            let pts: Vec<Point3> = (0..6000)
+                .map(|i| match i % 3 {
+                    0 => near_surface_point(&mut rng, &mesh),
+                    1 => random_point(&mut rng, &bbox, 1.0),
+                    _ => random_point(&mut rng, &bbox, 30.0),
+                })
+                .collect();
+            let exact = md.closest_batch(&pts);
+            let hints: Vec<u32> = exact
+                .iter()
+                .map(|e| match rng.random_range(0..4) {
+                    0 => e.triangle,
+                    1 => md.neighbours[e.triangle as usize][rng.random_range(0..3)],
+                    2 => rng.random_range(0..n_tri),
+                    _ => n_tri + 7,
+                })
+                .collect();
+            let hinted = md.closest_batch_near(&pts, &hints);
+            for (i, (h, e)) in hinted.iter().zip(&exact).enumerate() {
+                assert_eq!(h, e, "point {i} {}, hint {}", pts[i], hints[i]);
+            }
+        }
     }
 
     #[test]

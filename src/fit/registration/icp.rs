@@ -10,7 +10,7 @@
 use nalgebra::{Matrix6, Translation3, UnitQuaternion, Vector6};
 use rayon::prelude::*;
 
-use crate::geometry::distance::MeshDistance;
+use crate::geometry::distance::{Closest, MeshDistance};
 use crate::geometry::{Cuboid, Isometry3, Point3, Vector3};
 
 /// The surface point an ICP step pairs a query point with (surface frame, mm).
@@ -21,26 +21,53 @@ pub struct SurfaceMatch {
     pub normal: Vector3,
     /// Distance of the query point from the surface, mm (what the gates compare).
     pub dist: f64,
+    /// The mesh triangle the point lies on ([`NO_TRIANGLE`] on a sampled surface): where
+    /// [`Surface::matches_near`] starts the next search.
+    pub triangle: u32,
 }
+
+/// [`SurfaceMatch::triangle`] of a surface that has no triangles.
+pub const NO_TRIANGLE: u32 = u32::MAX;
 
 /// What an ICP registers against: the exact mesh ([`MeshDistance`]) or a sampled stand-in
 /// ([`super::sample::SampledSurface`], a k-d tree: the cheap one for coarse hypotheses).
 pub trait Surface: Sync {
     /// The match of every query point, in order.
     fn matches(&self, points: &[Point3]) -> Vec<SurfaceMatch>;
+
+    /// [`Surface::matches`] of points that moved a little since `previous` were found for
+    /// them (one per point, in order): the same matches, perhaps found faster.
+    fn matches_near(&self, points: &[Point3], previous: &[SurfaceMatch]) -> Vec<SurfaceMatch> {
+        let _ = previous;
+        self.matches(points)
+    }
+}
+
+fn surface_matches(closest: &[Closest], points: &[Point3]) -> Vec<SurfaceMatch> {
+    closest
+        .iter()
+        .zip(points)
+        .map(|(c, p)| SurfaceMatch {
+            point: c.point,
+            normal: c.normal,
+            dist: (p - c.point).norm(),
+            triangle: c.triangle,
+        })
+        .collect()
 }
 
 impl Surface for MeshDistance {
     fn matches(&self, points: &[Point3]) -> Vec<SurfaceMatch> {
-        self.closest_batch(points)
-            .iter()
-            .zip(points)
-            .map(|(c, p)| SurfaceMatch {
-                point: c.point,
-                normal: c.normal,
-                dist: (p - c.point).norm(),
-            })
-            .collect()
+        surface_matches(&self.closest_batch(points), points)
+    }
+
+    /// The previous triangles bound each search ([`MeshDistance::closest_near`]).
+    fn matches_near(&self, points: &[Point3], previous: &[SurfaceMatch]) -> Vec<SurfaceMatch> {
+        if previous.len() != points.len() {
+            return self.matches(points);
+        }
+        let hints: Vec<u32> = previous.iter().map(|m| m.triangle).collect();
+        surface_matches(&self.closest_batch_near(points, &hints), points)
     }
 }
 
@@ -106,11 +133,13 @@ pub fn icp_point_to_plane<S: Surface + ?Sized>(
             .unwrap_or(1.0);
         0.5 * bb
     };
+    // each iteration's matches start the next one's searches (the same matches, faster)
+    let mut previous: Vec<SurfaceMatch> = Vec::new();
     for it in 0..opts.max_iterations {
         iterations = it + 1;
         let q: Vec<Point3> = points.par_iter().map(|p| pose * p).collect();
         let centre = mean_point(&q);
-        let corr = target.matches(&q);
+        let corr = target.matches_near(&q, &previous);
         let mut abs_r: Vec<f64> = corr
             .iter()
             .zip(&q)
@@ -147,6 +176,7 @@ pub fn icp_point_to_plane<S: Surface + ?Sized>(
                 (a, b)
             })
             .collect();
+        previous = corr;
         let (mut a, mut b) = (Matrix6::zeros(), Vector6::zeros());
         for (pa, pb) in partial {
             a += pa;
@@ -167,7 +197,7 @@ pub fn icp_point_to_plane<S: Surface + ?Sized>(
         }
     }
     let q: Vec<Point3> = points.par_iter().map(|p| pose * p).collect();
-    let corr = target.matches(&q);
+    let corr = target.matches_near(&q, &previous);
     let (mut n_in, mut sum_sq, mut trimmed) = (0usize, 0.0, 0.0);
     for c in &corr {
         let d = c.dist;

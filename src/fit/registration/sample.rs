@@ -26,7 +26,7 @@ use rand_chacha::ChaCha8Rng;
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use rayon::prelude::*;
 
-use super::icp::{Surface, SurfaceMatch};
+use super::icp::{Surface, SurfaceMatch, NO_TRIANGLE};
 use crate::geometry::distance::MeshDistance;
 use crate::geometry::{Point3, Vector3};
 
@@ -79,6 +79,7 @@ impl Surface for SampledSurface {
                     point: p - n * normal_part,
                     normal: n,
                     dist: (normal_part * normal_part + beyond * beyond).sqrt(),
+                    triangle: NO_TRIANGLE,
                 }
             })
             .collect()
