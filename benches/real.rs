@@ -13,9 +13,9 @@
 //! - `bun4`: PCL's 361-point subsample of the 45° view (truth: `bun.conf`'s bun045 line).
 //!
 //! Not here: `pcd/pcl_bunny.pcd` is `bun0` again (the same 397 points to 10⁻⁸ m), the E57
-//! bunnies are points of the reconstruction itself (within 1 µm of it: not a scan of it),
-//! and the other range scans (bun000–bun315, chin, ear, top) and the structured-light
-//! Pawn are not in the project's data.
+//! bunnies are points of the reconstruction itself (90 % within 1 µm of it: not a scan),
+//! and the other range scans of the bunny and its structured-light Pawn are not in
+//! the project's data.
 //!
 //! Both sides read the same files: the reconstruction as an STL and each scan as a PLY of
 //! points, mm. Per run and scan, in turn:
