@@ -1,5 +1,5 @@
 //! Lack of fit and the `freeform` effect on planted fields outside the effects' family
-//! (issue 13): a twist about the long axis, an antisymmetric S-bend and a saddle, each
+//! (issue 13): a twist about the long axis and a saddle, each
 //! of 0.1–0.2 mm on top of a curl on the 95 mm tensile bar, a held-out sideways bow, and a
 //! pure-curl control.
 //! Simulated scans (warpfit's own simulator, seeded), fitted with `curling,freeform`:
@@ -110,11 +110,11 @@ fn twist_is_flagged_fitted_and_compensated() {
     check("twist", twist, 1301, true);
 }
 
-#[test]
-#[ignore = "known open failure (issue 13): flagged (z 2.1e5) and the whole model explains the scan (no structure after the net), but h2 0.2107 (alone 0.1988) and compensated only to 45.9 % RMS, 21.3 % max: truth minus the fitted model is 0.037 mm RMS on the top and bottom, which the two views' relative pose and the curl's two skin heights describe as well as the S-bend does"]
-fn s_bend_is_flagged_fitted_and_compensated() {
-    check("s-bend", s_bend, 1302, true);
-}
+// The S-bend seen in these two views (seed 1302) is what two views cannot tell (issue 21):
+// its antisymmetric part trades with the views' relative pose and the curl, the fit marks the
+// net's traded part and leaves d, h1, h2 null with the reason, and compensate refuses the
+// net: tests/two_views.rs (s_bend_in_two_views_is_marked_and_not_compensated_with_its_net).
+// Scanned all round it is not marked and compensates to 0.8 % RMS (same file).
 
 #[test]
 #[ignore = "known open failure (issue 13): flagged (z 4.0e4); its -A xi^2 part is the curl at d = L/2, so the effects take it (d 20.68, h1 0.226, h2 0.062) and the planted curl cannot be met; compensated to 55.8 % RMS, 15.6 % max (before the net's bound: 18 mm of control displacement, 45 times the uncompensated print)"]

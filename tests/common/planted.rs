@@ -10,7 +10,7 @@ use warpfit::fit::lack_of_fit::noise::face_of;
 use warpfit::geometry::distance::MeshDistance;
 use warpfit::geometry::ffd::DisplacementField;
 use warpfit::geometry::mesh::TriMesh;
-use warpfit::geometry::{Matrix3, Point3, Vector3};
+use warpfit::geometry::{Isometry3, Matrix3, Point3, Vector3};
 use warpfit::model::effects::{effect_by_name, EffectInstance};
 use warpfit::model::recipe::Recipe;
 use warpfit::scan::simulate::{simulate_scan, ScanOptions, TablePose};
@@ -96,28 +96,56 @@ pub fn curl(cad: &TriMesh) -> Recipe {
 /// Two views, as printed and upside down (so that the down skin is seen too), turned on
 /// the table.
 pub fn fit_planted(cad: &TriMesh, truth: &Planted, seed: u64) -> Fit {
-    let views: Vec<View> = [(35.0, false), (-70.0, true)]
+    let views: Vec<(String, Vec<Point3>)> = [(35.0, false), (-70.0, true)]
         .iter()
         .enumerate()
         .map(|(i, (turn, down))| {
-            let opts = ScanOptions {
-                seed: seed + 100 * i as u64,
-                spacing: 0.4,
-                max_edge: 1.0,
-                pose: Some(TablePose {
-                    turn_deg: *turn,
-                    tilt_deg: [0.8, -0.5],
-                    offset: Vector3::new(120.0, -35.0, 4.0),
-                    upside_down: *down,
-                }),
-                ..ScanOptions::default()
-            };
-            View {
-                name: format!("seed{seed}.view{i}"),
-                points: simulate_scan(cad, truth, &opts).unwrap().points,
-                weights: None,
-                initial: None,
-            }
+            let pts = table_scan(cad, truth, table(*turn, *down), seed + 100 * i as u64).0;
+            (format!("seed{seed}.view{i}"), pts)
+        })
+        .collect();
+    fit_clouds(cad, views)
+}
+
+/// The pose on the table of [`fit_planted`]'s views: turned by `turn` degrees, slightly
+/// tilted, upside down or not.
+pub fn table(turn: f64, upside_down: bool) -> TablePose {
+    TablePose {
+        turn_deg: turn,
+        tilt_deg: [0.8, -0.5],
+        offset: Vector3::new(120.0, -35.0, 4.0),
+        upside_down,
+    }
+}
+
+/// A simulated scan of the planted part in `pose` (profiles 0.4 mm apart), and its true
+/// `scan_to_cad`.
+pub fn table_scan(
+    cad: &TriMesh,
+    truth: &Planted,
+    pose: TablePose,
+    seed: u64,
+) -> (Vec<Point3>, Isometry3) {
+    let opts = ScanOptions {
+        seed,
+        spacing: 0.4,
+        max_edge: 1.0,
+        pose: Some(pose),
+        ..ScanOptions::default()
+    };
+    let s = simulate_scan(cad, truth, &opts).unwrap();
+    (s.points, s.scan_to_cad)
+}
+
+/// `curling,freeform` fitted to the named clouds, one view each.
+pub fn fit_clouds(cad: &TriMesh, clouds: Vec<(String, Vec<Point3>)>) -> Fit {
+    let views: Vec<View> = clouds
+        .into_iter()
+        .map(|(name, points)| View {
+            name,
+            points,
+            weights: None,
+            initial: None,
         })
         .collect();
     fit(
@@ -204,3 +232,46 @@ pub fn by_face(pts: &[Point3], nominal: &MeshDistance) -> String {
         .join(", ")
 }
 
+/// The closed loop of a compensation: the part compensated by `fitted` (`invert`) and printed
+/// through the truth, against the uncompensated print; RMS and max after the best rigid
+/// alignment to the nominal.
+pub struct ClosedLoop {
+    pub rms0: f64,
+    pub max0: f64,
+    pub rms1: f64,
+    pub max1: f64,
+    /// The figures and where the deviations lie, per face.
+    pub report: String,
+}
+
+pub fn closed_loop(cad: &TriMesh, truth: &Planted, fitted: &Recipe) -> ClosedLoop {
+    use warpfit::produce::compensation::{compensate, CompensateOptions};
+    let comp = compensate(cad, fitted, &CompensateOptions::default()).unwrap();
+    let nominal = MeshDistance::new(cad).unwrap();
+    let printed = comp.mesh.map_vertices(|p| truth.map(p)).unwrap();
+    let uncompensated = cad
+        .refined_uniform(1.0)
+        .map_vertices(|p| truth.map(p))
+        .unwrap();
+    let ((rms0, max0), _) = deviation(&samples(&uncompensated), &nominal);
+    let ((rms1, max1), _) = deviation(&samples(&printed), &nominal);
+    let fine = samples(&cad.refined_uniform(1.0));
+    let first: Vec<Point3> = fine
+        .iter()
+        .map(|x| x + truth.displacement(x) - fitted.displacement(x))
+        .collect();
+    let report = format!(
+        "closed loop (aligned): uncompensated rms {rms0:.4} max {max0:.4}; compensated rms {rms1:.5} ({:.1} %) max {max1:.5} ({:.1} %)\n  per face (aligned): compensated {}; truth − fitted model {}",
+        100.0 * rms1 / rms0,
+        100.0 * max1 / max0,
+        by_face(&samples(&printed), &nominal),
+        by_face(&first, &nominal)
+    );
+    ClosedLoop {
+        rms0,
+        max0,
+        rms1,
+        max1,
+        report,
+    }
+}

@@ -29,8 +29,12 @@
 use super::condition::ConditionedView;
 use super::engine::Engine;
 use super::lack_of_fit::assess_engine;
+use super::observe::Reasons;
 use super::solve::{self, LastSolve};
 use super::FitError;
+use crate::fit::freeform::trade::{
+    column_shares, trade_advice, trade_faces, trade_holds, Trade, PARAM_TRADE_SHARE,
+};
 use crate::fit::freeform::{fit_freeform, FreeformFit, Surface};
 use crate::fit::lack_of_fit::AfterRecord;
 use crate::geometry::Cuboid;
@@ -227,4 +231,70 @@ fn largest_move(effects: &[EffectInstance], before: &[Vec<f64>]) -> f64 {
                 .map(|((x, y), spec)| (x - y).abs() / tolerance(spec.kind))
         })
         .fold(0.0, f64::max)
+}
+
+/// The effect parameters that trade with the net's traded directions (module doc of
+/// [`crate::fit::freeform::trade`]): with the net holding something there, those whose column the
+/// views' poses, the other free parameters and the traded directions leave less than
+/// [`PARAM_TRADE_SHARE`] unexplained while the poses and the other parameters alone leave
+/// more; their reasons (per effect of the engine and parameter), and the sentence of the mark.
+pub(super) fn trade_reasons(
+    eng: &Engine,
+    trade: &Trade,
+    sigma: f64,
+    names: &[String],
+) -> (Reasons, String) {
+    let mut reasons: Reasons = eng
+        .effects
+        .iter()
+        .map(|e| vec![None; e.params().len()])
+        .collect();
+    let p = trade.gram.nrows() - trade.traded;
+    let mut cols: Vec<usize> = (0..6 * trade.views).collect();
+    let mut index = Vec::new();
+    let mut col = 6 * trade.views;
+    for (e, inst) in eng.effects.iter().enumerate().filter(|(_, i)| !i.is_net()) {
+        for m in 0..inst.params().len() {
+            if eng.free[e].get(m).copied().unwrap_or(false) {
+                cols.push(col);
+                index.push((e, m, cols.len() - 1));
+            }
+            col += 1;
+        }
+    }
+    let without = column_shares(&trade.gram, &cols);
+    cols.extend(p..trade.gram.nrows());
+    let with = column_shares(&trade.gram, &cols);
+    let views = names.join(", ");
+    let faces = trade_faces(trade).join(", ");
+    let mark = format!(
+        "the {} views ({views}) are posed freely, and over the points they saw their relative pose and the effects mimic {} of the net's directions (on {faces}) to within {:.1} % (RMS); the net holds {:.4} mm RMS in them: how much of it is the part's the scan cannot tell; {}",
+        trade.views,
+        trade.traded,
+        100.0 * trade.shares.first().copied().unwrap_or(0.0),
+        trade.net_rms_mm,
+        trade_advice(trade)
+    );
+    if !trade_holds(trade, sigma) {
+        return (reasons, mark);
+    }
+    for (e, m, k) in index {
+        let spec = eng.effects[e].effect().params()[m];
+        tracing::debug!(
+            param = %format!("{}.{}", eng.effects[e].effect().name(), spec.name),
+            without = without[k],
+            with = with[k],
+            "trade with the views' relative pose"
+        );
+        if with[k] < PARAM_TRADE_SHARE && without[k] >= PARAM_TRADE_SHARE {
+            reasons[e][m] = Some(format!(
+                "{}.{} is not determined by the scan: {mark} (with those directions free, the share of its effect nothing else explains falls from {:.1} % to {:.2} %)",
+                eng.effects[e].effect().name(),
+                spec.name,
+                100.0 * without[k],
+                100.0 * with[k],
+            ));
+        }
+    }
+    (reasons, mark)
 }

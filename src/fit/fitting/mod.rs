@@ -294,7 +294,18 @@ pub fn fit_effects(
     let settled = observe::settle(&mut eng, 1, nets.last.gate, nets.last.current.take())?;
     let mut first = reasons;
     first.resize(eng.effects.len(), vec![]);
-    let reasons = observe::merge_reasons(first, settled.reasons.clone());
+    let mut reasons = observe::merge_reasons(first, settled.reasons.clone());
+    // what two views cannot tell (crate::fit::freeform::trade)
+    if let Some(trade) = nets.nets.first_mut().and_then(|n| n.trade.as_mut()) {
+        let names: Vec<String> = views.iter().map(|v| v.name.clone()).collect();
+        let (traded, mark) = freeform::trade_reasons(&eng, trade, settled.cs.sigma, &names);
+        trade.holds = crate::fit::freeform::trade::trade_holds(trade, settled.cs.sigma);
+        if trade.holds {
+            tracing::warn!("{mark}");
+        }
+        trade.sentence = mark;
+        reasons = observe::merge_reasons(reasons, traded);
+    }
     nets.last.outer_iterations += last.outer_iterations;
     // the nets follow the parametric effects in the engine, in the order of their specs
     let all_specs: Vec<EffectSpec> = specs.iter().chain(&net_specs).cloned().collect();

@@ -23,6 +23,7 @@
 pub mod gcv;
 pub mod normal_equations;
 pub mod penalty;
+pub mod trade;
 
 use nalgebra::{DMatrix, DVector};
 
@@ -53,6 +54,8 @@ pub struct FreeformFit {
     pub rms_after: f64,
     /// Largest control-point displacement, mm.
     pub max_displacement: f64,
+    /// With two or more views: the net's directions their separate poses mimic ([`trade`]).
+    pub trade: Option<trade::Trade>,
 }
 
 /// Why the net could not be fitted.
@@ -153,6 +156,18 @@ pub fn fit_freeform(
     let max_displacement = displacements.iter().map(|d| d.norm()).fold(0.0, f64::max);
     let ffd = Ffd::new(*region, net.bases().clone(), displacements)?;
     let instance = EffectInstance::with_net(&Freeform, *region, Frame::Cad, DEFAULT_MARGIN, ffd)?;
+    let trade = (n_views > 1).then(|| {
+        trade::assess(&trade::Input {
+            net,
+            weights: &weights,
+            ne: &ne,
+            z: &z,
+            nuisance: &nuisance,
+            surface,
+            seen: &seen,
+            coefficients: &sol.coefficients,
+        })
+    });
     let w = ne.weight.max(1e-300);
     Ok(FreeformFit {
         instance,
@@ -163,6 +178,7 @@ pub fn fit_freeform(
         rms_before: (ne.rr / w).sqrt(),
         rms_after: (sol.rss.max(0.0) / w).sqrt(),
         max_displacement,
+        trade,
     })
 }
 
@@ -179,7 +195,7 @@ impl FreeformFit {
     pub fn record(&self) -> serde_json::Value {
         let net = self.instance.ffd();
         let b = net.bases();
-        serde_json::json!({
+        let mut rec = serde_json::json!({
             "method": "cubic B-spline net on the part's cuboid, fitted to the effects' residual with every effect parameter's and each view's 6 rigid directions projected out, in rounds with a refit of the effects on every point (the net in place) until no effect parameter moves by a tenth of its tolerance; smoothness penalty on second differences of the control displacements, weight by generalised cross-validation (GCV)",
             "criterion": "GCV",
             "orders": [b[0].order(), b[1].order(), b[2].order()],
@@ -195,7 +211,11 @@ impl FreeformFit {
             "rms_before_mm": self.rms_before,
             "rms_after_mm": self.rms_after,
             "max_displacement_mm": self.max_displacement,
-        })
+        });
+        if let Some(t) = &self.trade {
+            rec["views_trade"] = t.record();
+        }
+        rec
     }
 
     /// The terminal summary's line.

@@ -79,6 +79,13 @@ pub enum CompensationError {
         effect: String,
         message: String,
     },
+    /// The fit's views traded with its net (the fit file's `freeform.views_trade`,
+    /// `determined: false`): the net's share of the warpage is not known.
+    #[error("{path}: {reason}; compensating with its net would apply a split the scan cannot decide: fit a scan as advised, or compensate with --drop freeform (the parameters the fit left null stay uncompensated)")]
+    ViewsTrade {
+        path: std::path::PathBuf,
+        reason: String,
+    },
     #[error("predicting the compensated print: {0}")]
     Distance(#[from] crate::geometry::distance::DistanceError),
     #[error("{0}")]

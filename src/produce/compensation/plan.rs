@@ -83,6 +83,7 @@ pub fn plan(fits: &[(PathBuf, FitFile)], opts: &PlanOptions) -> Result<Plan, Com
         uncompensated: Vec::new(),
     };
     for (path, fit) in fits {
+        check_views_trade(path, fit, opts)?;
         for (index, record) in fit.effects.iter().enumerate() {
             let fit_error = |message: String| CompensationError::Fit {
                 path: path.clone(),
@@ -233,4 +234,34 @@ pub fn read_fits(
         .iter()
         .map(|p| Ok((p.as_ref().to_path_buf(), FitFile::read(p.as_ref())?)))
         .collect()
+}
+
+/// A fit whose views traded with its net (`freeform.views_trade.determined: false`,
+/// INTERFACE.md) is not compensated with that net: refused unless `--drop freeform`. Fit
+/// files without the record (one view, no net, or older) pass.
+fn check_views_trade(
+    path: &Path,
+    fit: &FitFile,
+    opts: &PlanOptions,
+) -> Result<(), CompensationError> {
+    let Some(trade) = fit.extra.get("freeform").and_then(|f| f.get("views_trade")) else {
+        return Ok(());
+    };
+    let undetermined = trade.get("determined") == Some(&serde_json::Value::Bool(false));
+    if !undetermined
+        || opts
+            .drop
+            .iter()
+            .any(|d| d == crate::model::effects::FREEFORM)
+    {
+        return Ok(());
+    }
+    Err(CompensationError::ViewsTrade {
+        path: path.to_path_buf(),
+        reason: trade
+            .get("reason")
+            .and_then(|r| r.as_str())
+            .unwrap_or("its views traded with its net")
+            .to_string(),
+    })
 }
