@@ -1,7 +1,44 @@
 //! What two views cannot tell (issue 21): the net's directions that the views' separate rigid
 //! motions, with the effects, mimic over the points seen (CAD frame, mm).
 //!
-//! DOC: filled in below once the figures are measured.
+//! A part scanned top and bottom in two free poses shows each skin to one view only. A field
+//! that turns one skin against the other (an S-bend's antisymmetric part) is then described
+//! as well by the views' relative pose and the curl's two skin heights as by the net, and the
+//! split the fit makes between them is not the data's. **The check**, after the net, with two
+//! or more views: in the space the net is fitted in (after its constraint, `Z`), the
+//! generalised symmetric eigenproblem `M' v = μ M v`, with `M` the net's design over the
+//! points (as the net's fit weights them) profiled off *one* rigid motion of the whole part
+//! and every effect parameter, and `M'` profiled off *every view's own* rigid motion and every
+//! effect parameter. `√μ` is the share of a direction's prediction that the views' separate
+//! motions leave unexplained beyond what one motion and the effects already explain; below
+//! [`TRADE_SHARE`] the direction is *traded*. With one view `M' = M` (no check is made); with
+//! views whose seen surfaces link the skins (one of them all round) no direction is traded.
+//!
+//! **Figures** (`tests/two_views.rs`, the curled tensile bar; smallest shares, ascending):
+//! two table views, upright and upside down, S-bend (seed 1302) and pure curl (seed 1304):
+//! several directions from 0.0002 to about 0.05, the next at 0.07–0.13 (the earlier
+//! design-relative measure gave 0.0018 … 0.042 then 0.12, and 0.0026 … 0.035 then 0.13); an
+//! all-round view with an upright one (seed 1306): none below the threshold. The threshold
+//! 0.07 lies between. The test prints every case's shares.
+//!
+//! **What is marked.** The trade is a property of the coverage: every fit of two free views
+//! of the bar, top and bottom, has it, and the fit file says so (`freeform.views_trade`, with
+//! where the traded directions lie, per face, and the face sets that, seen by every view,
+//! would remove it: each candidate face's nominal samples added to each view's design at the
+//! views' mean density and the shares recomputed). Whether a parameter is `null` depends on
+//! what the net holds there: the traded directions are *weakly* told (shares of 0.02–5 %),
+//! not untold, so the net's fitted component in them ([`Trade::net_rms_mm`]) is the data's
+//! evidence of a field there. Where it is at the noise floor ([`trade_holds`]: the pure curl,
+//! 4·10⁻⁶ mm), the data say there is nothing to split, the effects determined without those
+//! directions stand, and nothing is nulled. Where it is not (the S-bend, 0.03 mm), the split
+//! of that field between the net, the views' relative pose and the effects is the fit's, not
+//! the scan's: each effect parameter whose column the poses, the other free parameters and
+//! the traded directions leave less than [`PARAM_TRADE_SHARE`] unexplained (the gram of
+//! [`Trade::gram`], [`column_shares`]), while the poses and the other parameters alone leave
+//! more, is `null` with the reason (the curl's d, h1 and h2 on the S-bend: from 67–81 % to
+//! 0.3–3.8 %). The compensation refuses such a net (`freeform.views_trade.determined:
+//! false`) unless it is dropped (`--drop freeform`; the null parameters then stay
+//! uncompensated, as every null does).
 
 use nalgebra::{DMatrix, DVector};
 
