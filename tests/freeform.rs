@@ -112,7 +112,7 @@ fn twist_is_flagged_fitted_and_compensated() {
 
 // The S-bend seen in these two views (seed 1302) is what two views cannot tell (issue 21):
 // its antisymmetric part trades with the views' relative pose and the curl, the fit marks the
-// net's traded part and leaves d, h1, h2 null with the reason, and compensate refuses the
+// net's traded part and leaves h2 null with the reason, and compensate refuses the
 // net: tests/two_views.rs (s_bend_in_two_views_is_marked_and_not_compensated_with_its_net).
 // Scanned all round it is not marked and compensates to 0.8 % RMS (same file).
 

@@ -70,10 +70,9 @@ fn all_round(cad: &TriMesh, t: &Planted, seed: u64) -> Vec<Point3> {
     pts
 }
 
-/// Measured (seed 1302): 8 directions below the threshold (smallest shares 0.0018 … 0.042,
-/// the next 0.12), the net holds 0.027 mm RMS in them (0.032 mm on −Z and +Z); d, h1 and
-/// h2 (0.2107 for 0.2) trade with them and are null; no face set seen by both views removes
-/// the trade.
+/// Measured (seed 1302): 2 directions below the threshold (smallest share 0.012, on −Z and
+/// +Z), the net holds 0.029 mm RMS in them; h2 (0.2107 for 0.2) trades with them and is
+/// null; the top or the bottom seen by both views would remove the trade.
 #[test]
 fn s_bend_in_two_views_is_marked_and_not_compensated_with_its_net() {
     let seed = 1302;
@@ -121,8 +120,8 @@ fn s_bend_in_two_views_is_marked_and_not_compensated_with_its_net() {
     );
 }
 
-/// Measured (seed 1304): 6 directions below the threshold (smallest shares 0.0026 … 0.035,
-/// the next 0.13), the net holds 4·10⁻⁶ mm RMS in them: nothing is null, d 25.007, h1
+/// Measured (seed 1304): 2 directions below the threshold (shares 0.0144, 0.0159, the next
+/// 0.127), the net holds under 10⁻⁵ mm RMS in them: nothing is null, d 25.007, h1
 /// 0.29992, h2 0.19998; compensated to 0.1 % RMS and max of the uncompensated print.
 #[test]
 fn pure_curl_in_two_views_is_marked_but_determined() {

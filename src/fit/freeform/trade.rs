@@ -14,12 +14,11 @@
 //! [`TRADE_SHARE`] the direction is *traded*. With one view `M' = M` (no check is made); with
 //! views whose seen surfaces link the skins (one of them all round) no direction is traded.
 //!
-//! **Figures** (`tests/two_views.rs`, the curled tensile bar; smallest shares, ascending):
-//! two table views, upright and upside down, S-bend (seed 1302) and pure curl (seed 1304):
-//! several directions from 0.0002 to about 0.05, the next at 0.07–0.13 (the earlier
-//! design-relative measure gave 0.0018 … 0.042 then 0.12, and 0.0026 … 0.035 then 0.13); an
-//! all-round view with an upright one (seed 1306): none below the threshold. The threshold
-//! 0.07 lies between. The test prints every case's shares.
+//! **Figures** (`tests/two_views.rs`, the curled tensile bar, `--nocapture` prints them):
+//! two table views, upright and upside down: the S-bend (seed 1302) has 2 directions below
+//! the threshold (smallest 0.012, on −Z and +Z), the pure curl (seed 1304) 2 (0.0144, 0.0159;
+//! the next 0.127); an all-round view with an upright one (seed 1306): smallest 0.819. The
+//! threshold 0.07 lies between 0.016 and 0.127.
 //!
 //! **What is marked.** The trade is a property of the coverage: every fit of two free views
 //! of the bar, top and bottom, has it, and the fit file says so (`freeform.views_trade`, with
@@ -35,8 +34,7 @@
 //! the scan's: each effect parameter whose column the poses, the other free parameters and
 //! the traded directions leave less than [`PARAM_TRADE_SHARE`] unexplained (the gram of
 //! [`Trade::gram`], [`column_shares`]), while the poses and the other parameters alone leave
-//! more, is `null` with the reason (the curl's d, h1 and h2 on the S-bend: from 67–81 % to
-//! 0.3–3.8 %). The compensation refuses such a net (`freeform.views_trade.determined:
+//! more, is `null` with the reason (the curl's h2 on the S-bend, 0.2107 for 0.2). The compensation refuses such a net (`freeform.views_trade.determined:
 //! false`) unless it is dropped (`--drop freeform`; the null parameters then stay
 //! uncompensated, as every null does).
 
