@@ -28,7 +28,7 @@
 //! what the net holds there: the traded directions are *weakly* told (shares of 0.02–5 %),
 //! not untold, so the net's fitted component in them ([`Trade::net_rms_mm`]) is the data's
 //! evidence of a field there. Where it is at the noise floor ([`trade_holds`]: the pure curl,
-//! 4·10⁻⁶ mm), the data say there is nothing to split, the effects determined without those
+//! under 10⁻⁵ mm), the data say there is nothing to split, the effects determined without those
 //! directions stand, and nothing is nulled. Where it is not (the S-bend, 0.03 mm), the split
 //! of that field between the net, the views' relative pose and the effects is the fit's, not
 //! the scan's: each effect parameter whose column the poses, the other free parameters and
