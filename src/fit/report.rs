@@ -157,7 +157,8 @@ fn input_record(fit: &Fit) -> Option<serde_json::Value> {
     let meshes: Vec<serde_json::Value> = (fit.views.iter())
         .filter_map(|v| v.mesh.as_ref().map(|m| mesh_record(&v.name, m)))
         .collect();
-    if meshes.is_empty() && fit.views.iter().all(|v| v.left_out.is_empty()) {
+    let quiet = |v: &crate::fit::fitting::ViewFit| v.left_out.is_empty() && v.touching.is_none();
+    if meshes.is_empty() && fit.views.iter().all(quiet) {
         return None;
     }
     let left_out: Vec<serde_json::Value> = fit
@@ -178,6 +179,18 @@ fn input_record(fit: &Fit) -> Option<serde_json::Value> {
     let mut input = serde_json::json!({"points": fit.n_points + lost, "kept": fit.n_points, "left_out": left_out});
     if !meshes.is_empty() {
         input["mesh"] = serde_json::json!(meshes);
+    }
+    // a part cut out of a cluster it shared with what touched it: how
+    let touching: Vec<serde_json::Value> = (fit.views.iter())
+        .filter_map(|v| {
+            let mut t = serde_json::to_value(v.touching.as_ref()?).ok()?;
+            t.as_object_mut()?
+                .insert("scan".into(), serde_json::json!(v.name));
+            Some(t)
+        })
+        .collect();
+    if !touching.is_empty() {
+        input["touching"] = serde_json::json!(touching);
     }
     Some(input)
 }

@@ -225,7 +225,7 @@ fn split_view(
     let seg = crate::scan::segment::segment(&finite, sizes, opts).map_err(|source| {
         FitError::Clutter {
             view: view.name.clone(),
-            source,
+            source: Box::new(source),
         }
     })?;
     if seg.unchanged {

@@ -42,6 +42,8 @@ pub struct ViewFit {
     pub face_coverage: [usize; 6],
     /// Points of the view the fit left out before it began (input conditioning).
     pub left_out: Vec<LeftOut>,
+    /// How the part was cut out of a cluster it shared with what touched it, if it was.
+    pub touching: Option<crate::scan::segment::TouchingRecord>,
     /// A scanned mesh's view: what its points were and how many measured vertices the fit's
     /// inliers hold (what the standard errors count).
     pub mesh: Option<MeshFit>,
@@ -149,6 +151,7 @@ pub(super) fn view_fits(
             rms: rms(ss, w),
             face_coverage: cov_faces,
             left_out: view.left_out.clone(),
+            touching: view.touching.clone(),
             mesh,
         });
     }
@@ -284,6 +287,7 @@ mod tests {
                 reason: "test".into(),
             }],
             table_normal: None,
+            touching: None,
         };
         let views = vec![view("a.ply", 100), view("b.ply", 100)];
         let stat = |n: usize, sum_sq: f64| ViewStat {
