@@ -118,6 +118,18 @@ fn s_bend_in_two_views_is_marked_and_not_compensated_with_its_net() {
             .any(|u| u.param.as_deref() == Some("h2")),
         "{what}"
     );
+    // the picture (GUIDE.md's, docs/two-views.s-bend.png): the net's traded part turns the
+    // top skin against the bottom one — where it is, the two skins move apart
+    let net = fit.check.freeform.as_ref().unwrap();
+    let png = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("s-bend.views_trade.png");
+    let title = "seed1302.view0, seed1302.view1: what the views cannot tell";
+    warpfit::plot::trade::write_trade_plot(net, trade, title, &png).expect(&what);
+    let bytes = std::fs::read(&png).expect(&what);
+    assert!(
+        bytes.starts_with(b"\x89PNG") && bytes.len() > 10_000,
+        "{what}"
+    );
+    eprintln!("wrote {}", png.display());
 }
 
 /// Measured (seed 1304): 2 directions below the threshold (shares 0.0144, 0.0159, the next

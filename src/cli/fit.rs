@@ -207,6 +207,17 @@ fn write_plots(
             warpfit::plot::tie::write_tie_plot(tie, &title, &path)?;
             written.push(path);
         }
+        // two views that trade with the net: what the net holds where they cannot tell
+        let net = b.fit.check.freeform.as_ref();
+        if let Some((net, trade)) = net.and_then(|n| Some((n, n.trade.as_ref()?))) {
+            if trade.traded > 0 && trade.holds {
+                let path = dir.join(format!("{name}.views_trade.png"));
+                let scans: Vec<&str> = b.fit.views.iter().map(|v| v.name.as_str()).collect();
+                let title = format!("{}: what the views cannot tell", scans.join(", "));
+                warpfit::plot::trade::write_trade_plot(net, trade, &title, &path)?;
+                written.push(path);
+            }
+        }
     }
     let sizes: Vec<BodySize> = job
         .bodies

@@ -9,6 +9,7 @@ pub mod regions;
 pub mod regression;
 pub mod scene;
 pub mod tie;
+pub mod trade;
 
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;

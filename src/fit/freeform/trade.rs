@@ -97,6 +97,9 @@ pub struct Trade {
     pub sentence: String,
     /// The net's coefficient vectors of the traded directions (columns).
     pub basis: DMatrix<f64>,
+    /// The fitted net's part in the traded directions, as net coefficients (3 per control
+    /// point, x y z): the field the fit split between the net and the views' poses.
+    pub fitted: DVector<f64>,
     /// Gram matrix (weighted, over the points) of the nuisance columns (6 per view, then every
     /// effect parameter) followed by the traded directions.
     pub gram: DMatrix<f64>,
@@ -191,6 +194,7 @@ pub(super) fn assess(inp: &Input) -> Trade {
         sentence: String::new(),
         gram: gram(inp.ne, &basis),
         basis,
+        fitted,
     }
 }
 
