@@ -196,10 +196,10 @@ fn best_extent_candidates(
     out
 }
 
-/// The hypotheses of the global search: RANSAC on the descriptors' matches (its best few by
-/// how many scan samples land within 1.5 voxels of a reference sample) and the principal-axis
-/// alignments.
-fn hypotheses(scan_pts: &[Point3], reference: &Reference) -> Search {
+/// The scan's and the reference's samples for the features, at one voxel size (mm, also
+/// returned): about a 45th of the smaller of the two sizes, grown until neither holds more
+/// than [`MAX_SCAN_SAMPLES`] or [`MAX_REFERENCE_SAMPLES`].
+fn common_samples(scan_pts: &[Point3], reference: &Reference) -> (Vec<Point3>, Vec<Point3>, f64) {
     let mut voxel = (reference.size.min(scale::robust_size(scan_pts)) / 45.0)
         .max(reference.size / 150.0)
         .max(1e-6);
@@ -213,6 +213,14 @@ fn hypotheses(scan_pts: &[Point3], reference: &Reference) -> Search {
     } else {
         scan_s
     };
+    (scan_s, ref_s, voxel)
+}
+
+/// The hypotheses of the global search: RANSAC on the descriptors' matches (its best few by
+/// how many scan samples land within 1.5 voxels of a reference sample) and the principal-axis
+/// alignments.
+fn hypotheses(scan_pts: &[Point3], reference: &Reference) -> Search {
+    let (scan_s, ref_s, voxel) = common_samples(scan_pts, reference);
     let mut out: Vec<(Isometry3, Origin)> = candidates::axis_candidates(&scan_s, &ref_s)
         .into_iter()
         .map(|p| (p, Origin::PrincipalAxes))

@@ -21,9 +21,8 @@ use super::features::Neighbourhoods;
 use super::ransac::RansacOptions;
 use super::verify::Origin;
 use super::{
-    candidates, correspond, describe, downsample_to, ransac, sample, subsample, template, verify,
-    Reference, RegistrationError, FINAL_POINTS, FIT_DISTANCE, MAX_REFERENCE_SAMPLES,
-    MAX_SCAN_SAMPLES, MIN_POINTS, VERIFY_POINTS,
+    candidates, correspond, describe, ransac, sample, subsample, template, verify, Reference,
+    RegistrationError, FINAL_POINTS, FIT_DISTANCE, MIN_POINTS, VERIFY_POINTS,
 };
 use crate::geometry::distance::MeshDistance;
 use crate::geometry::{Cuboid, Isometry3, Point3, Vector3};
@@ -177,18 +176,7 @@ fn rotations(
     points: &[Point3],
     reference: &Reference,
 ) -> (Vec<UnitQuaternion<f64>>, usize, Vec<Isometry3>) {
-    let mut voxel = (reference.size.min(super::scale::robust_size(points)) / 45.0)
-        .max(reference.size / 150.0)
-        .max(1e-6);
-    let scan_s = downsample_to(points, &mut voxel, MAX_SCAN_SAMPLES);
-    let scan_voxel = voxel;
-    let ref_raw = sample::sample_surface(reference.target, voxel, 2_000_000);
-    let ref_s = downsample_to(&ref_raw, &mut voxel, MAX_REFERENCE_SAMPLES);
-    let scan_s = if voxel > scan_voxel {
-        sample::voxel_downsample(points, voxel)
-    } else {
-        scan_s
-    };
+    let (scan_s, ref_s, voxel) = super::common_samples(points, reference);
     let scan_d = describe(scan_s, voxel);
     let ref_d = describe(ref_s, voxel);
     // the dominant normals first (the CAD's its faces' own): exact for box-like parts and
