@@ -12,12 +12,14 @@
 //! * with its local normal (PCA of the points within [`NORMAL_RADIUS_MM`], on cells of
 //!   [`NORMAL_VOXEL_MM`]) within 30° of the surface's: a fixture's face that meets a wall of
 //!   the part is square to it. Near a sharp edge of the CAD ([`EDGE_ZONE_MM`]) the local
-//!   normal mixes two faces and is not asked; where too few points make a plane, the
-//!   distance alone decides, within [`EXPLAIN_DISTANCE`].
+//!   normal mixes two faces and is not asked; where too few points make a plane, or they
+//!   lie along one line ([`PLANE_SPREAD`]: a coarse scan sees a part's end face as a few laser
+//!   lines, whose normal points anywhere about them), the distance alone decides, within
+//!   [`EXPLAIN_DISTANCE`].
 
 use rayon::prelude::*;
 
-use crate::fit::registration::features::{normals, Neighbourhoods};
+use crate::fit::registration::features::{planar_normals, Neighbourhoods};
 use crate::fit::registration::within::EXPLAIN_DISTANCE;
 use crate::geometry::distance::MeshDistance;
 use crate::geometry::edges::SharpEdges;
@@ -37,6 +39,10 @@ pub const NORMAL_VOXEL_MM: f64 = 0.5;
 /// A point whose closest point on the CAD lies this close to a sharp edge lies off a face's
 /// rim (or on the edge), mm.
 const OFF_RIM_MM: f64 = 0.01;
+/// A neighbourhood is a plane whose normal is asked when its second spread (eigenvalue of
+/// its covariance) reaches this share of its first: a laser line across a face (a coarse
+/// scan's end face is a few lines) has none, and its distance alone decides.
+pub const PLANE_SPREAD: f64 = 0.05;
 /// Within this distance of a sharp edge of the CAD the normal is not asked, mm.
 pub const EDGE_ZONE_MM: f64 = 1.5;
 
@@ -65,7 +71,7 @@ pub fn on_part(
         pts[k].iter().all(|c| c.is_finite())
     });
     let nb = Neighbourhoods::new(grid.centroids.clone());
-    let cell_normals = normals(&nb, NORMAL_RADIUS_MM);
+    let cell_normals = planar_normals(&nb, NORMAL_RADIUS_MM, PLANE_SPREAD);
     let moved: Vec<Point3> = pts.iter().map(|p| scan_to_cad * p).collect();
     let closest = target.closest_batch(&moved);
     let verdict: Vec<bool> = (0..pts.len())

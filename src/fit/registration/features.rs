@@ -81,33 +81,49 @@ impl Neighbourhoods {
 pub fn normals(nb: &Neighbourhoods, radius: f64) -> Vec<Vector3> {
     nb.points()
         .par_iter()
-        .map(|p| {
-            let idx = nb.within(p, radius);
-            if idx.len() < 5 {
-                return Vector3::zeros();
-            }
-            let pts = nb.points();
-            let mut c = Vector3::zeros();
-            for &i in &idx {
-                c += pts[i].coords;
-            }
-            c /= idx.len() as f64;
-            let mut cov = Matrix3::zeros();
-            for &i in &idx {
-                let d = pts[i].coords - c;
-                cov += d * d.transpose();
-            }
-            let eig = SymmetricEigen::new(cov);
-            let k = eig.eigenvalues.imin();
-            let n: Vector3 = eig.eigenvectors.column(k).into_owned();
-            let norm = n.norm();
-            if norm.is_finite() && norm > 0.0 {
-                n / norm
-            } else {
-                Vector3::zeros()
-            }
+        .map(|p| local_plane(nb, p, radius).map_or_else(Vector3::zeros, |(n, _)| n))
+        .collect()
+}
+
+/// Like [`normals`], but zero where the neighbourhood is no plane: where its points spread
+/// along one line (the middle eigenvalue of their covariance under `min_spread` times the
+/// largest) — a laser line across a face, whose smallest eigenvector points anywhere about it.
+pub fn planar_normals(nb: &Neighbourhoods, radius: f64, min_spread: f64) -> Vec<Vector3> {
+    nb.points()
+        .par_iter()
+        .map(|p| match local_plane(nb, p, radius) {
+            Some((n, [_, mid, top])) if mid >= min_spread * top => n,
+            _ => Vector3::zeros(),
         })
         .collect()
+}
+
+/// The unit normal of the points of `nb` within `radius` of `p` (their covariance's
+/// smallest eigenvector) and the covariance's eigenvalues, ascending; None for fewer than
+/// five points or no finite normal.
+fn local_plane(nb: &Neighbourhoods, p: &Point3, radius: f64) -> Option<(Vector3, [f64; 3])> {
+    let idx = nb.within(p, radius);
+    if idx.len() < 5 {
+        return None;
+    }
+    let pts = nb.points();
+    let mut c = Vector3::zeros();
+    for &i in &idx {
+        c += pts[i].coords;
+    }
+    c /= idx.len() as f64;
+    let mut cov = Matrix3::zeros();
+    for &i in &idx {
+        let d = pts[i].coords - c;
+        cov += d * d.transpose();
+    }
+    let eig = SymmetricEigen::new(cov);
+    let k = eig.eigenvalues.imin();
+    let n: Vector3 = eig.eigenvectors.column(k).into_owned();
+    let norm = n.norm();
+    let mut ev = [eig.eigenvalues[0], eig.eigenvalues[1], eig.eigenvalues[2]];
+    ev.sort_by(f64::total_cmp);
+    (norm.is_finite() && norm > 0.0).then(|| (n / norm, ev))
 }
 
 fn bin(x: f64) -> usize {
@@ -221,6 +237,45 @@ mod tests {
                 .fold(f64::INFINITY, f64::min);
             assert_eq!(nb.nearest_dist_sq(q), best);
         }
+    }
+
+    /// A tilted plate of points: every normal is the plate's (to 1e-9) from both functions;
+    /// a line of points along a tilted direction: `normals` gives some unit vector square to
+    /// it, `planar_normals` none; a strip two points (0.1 mm) wide is a line too (its spreads
+    /// 1 : 0.007 in the middle, 1 : 0.025 at its ends).
+    #[test]
+    fn planar_normals_are_the_plane_s_and_none_on_a_line() {
+        let rot = UnitQuaternion::from_euler_angles(0.3, -0.2, 0.7);
+        let n_true = rot * Vector3::z();
+        let plate: Vec<Point3> = (0..21)
+            .flat_map(|i| (0..21).map(move |j| (i, j)))
+            .map(|(i, j)| rot * Point3::new(0.25 * i as f64, 0.25 * j as f64, 0.0))
+            .collect();
+        let nb = Neighbourhoods::new(plate);
+        for (a, b) in normals(&nb, 1.0).iter().zip(planar_normals(&nb, 1.0, 0.05)) {
+            assert!((a.dot(&n_true).abs() - 1.0).abs() < 1e-9, "{a}");
+            assert_eq!(*a, b);
+        }
+        let dir = rot * Vector3::x();
+        let line: Vec<Point3> = (0..60)
+            .map(|i| Point3::origin() + dir * (0.1 * i as f64))
+            .collect();
+        let nb = Neighbourhoods::new(line);
+        for (a, b) in normals(&nb, 1.0).iter().zip(planar_normals(&nb, 1.0, 0.05)) {
+            assert!(
+                (a.norm() - 1.0).abs() < 1e-9 && a.dot(&dir).abs() < 1e-6,
+                "{a}"
+            );
+            assert_eq!(b, Vector3::zeros());
+        }
+        let strip: Vec<Point3> = (0..60)
+            .flat_map(|i| (0..2).map(move |j| (i, j)))
+            .map(|(i, j)| rot * Point3::new(0.1 * i as f64, 0.1 * j as f64, 0.0))
+            .collect();
+        let nb = Neighbourhoods::new(strip);
+        assert!(planar_normals(&nb, 1.0, 0.05)
+            .iter()
+            .all(|n| *n == Vector3::zeros()));
     }
 
     #[test]
