@@ -83,7 +83,9 @@ struct Search<'a> {
 impl Search<'_> {
     /// The share of the CAD's surface that the points `which` explain at `pose`.
     fn share(&self, which: impl Iterator<Item = usize>, pose: &Isometry3) -> f64 {
-        self.shares(which, pose).0
+        let pts: Vec<Point3> = which.map(|i| self.points[i]).collect();
+        let cloud = share_cloud(&pts, self.cad.diagonal() / 100.0);
+        self.surface.share(&cloud, pose, EXPLAIN_DISTANCE)
     }
 
     /// The shares of the CAD's surface, and of its surface facing the scanner, that the
@@ -91,10 +93,7 @@ impl Search<'_> {
     fn shares(&self, which: impl Iterator<Item = usize>, pose: &Isometry3) -> (f64, Option<f64>) {
         let pts: Vec<Point3> = which.map(|i| self.points[i]).collect();
         let cloud = share_cloud(&pts, self.cad.diagonal() / 100.0);
-        let up =
-            self.surface
-                .facing_up_share((&cloud, EXPLAIN_DISTANCE), pose, &self.up, self.target);
-        (self.surface.share(&cloud, pose, EXPLAIN_DISTANCE), up)
+        (self.surface).shares((&cloud, EXPLAIN_DISTANCE), pose, &self.up, self.target)
     }
 
     /// The two copies' cuts made exclusive: a point either holds goes to the copy whose

@@ -196,6 +196,18 @@ fn best_extent_candidates(
     out
 }
 
+/// RANSAC on the feature matches at samples `voxel` mm apart, as both searches run it.
+fn feature_ransac(voxel: f64) -> RansacOptions {
+    RansacOptions {
+        iterations: 10_000,
+        inlier_distance: 1.5 * voxel,
+        edge_tolerance: 0.1,
+        min_edge: 3.0 * voxel,
+        keep: 24,
+        seed: 0x0005_ca17,
+    }
+}
+
 /// The scan's and the reference's samples for the features, at one voxel size (mm, also
 /// returned): about a 45th of the smaller of the two sizes, grown until neither holds more
 /// than [`MAX_SCAN_SAMPLES`] or [`MAX_REFERENCE_SAMPLES`].
@@ -241,15 +253,12 @@ fn hypotheses(scan_pts: &[Point3], reference: &Reference) -> Search {
         mutual = corr.iter().filter(|c| c.mutual).count(),
         "feature matches"
     );
-    let opts = RansacOptions {
-        iterations: 10_000,
-        inlier_distance: 1.5 * voxel,
-        edge_tolerance: 0.1,
-        min_edge: 3.0 * voxel,
-        keep: 24,
-        seed: 0x0005_ca17,
-    };
-    let hyps = ransac::ransac(scan_d.nb.points(), ref_d.nb.points(), &corr, &opts);
+    let hyps = ransac::ransac(
+        scan_d.nb.points(),
+        ref_d.nb.points(),
+        &corr,
+        &feature_ransac(voxel),
+    );
     let mut scored: Vec<(usize, Isometry3)> = hyps
         .iter()
         .map(|h| {

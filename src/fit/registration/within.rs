@@ -18,7 +18,6 @@ use nalgebra::UnitQuaternion;
 use rayon::prelude::*;
 
 use super::features::Neighbourhoods;
-use super::ransac::RansacOptions;
 use super::verify::Origin;
 use super::{
     candidates, correspond, describe, ransac, sample, subsample, template, verify, Reference,
@@ -46,6 +45,8 @@ pub struct Explained {
 pub struct SurfaceShare {
     samples: Vec<Point3>,
     normals: Vec<Vector3>,
+    /// The diagonal of the mesh's box (mm): how far up a cover is looked for.
+    diagonal: f64,
 }
 
 /// A sample faces the scanner when its outward normal lies within 45° of up (its cosine).
@@ -60,7 +61,11 @@ impl SurfaceShare {
             .iter()
             .map(|c| c.normal)
             .collect();
-        SurfaceShare { samples, normals }
+        SurfaceShare {
+            samples,
+            normals,
+            diagonal: target_diagonal(target),
+        }
     }
 
     pub fn len(&self) -> usize {
@@ -88,15 +93,21 @@ impl SurfaceShare {
 
     /// The share of the samples that [`SurfaceShare::explained`] holds; 0 without samples.
     pub fn share(&self, cloud: &Neighbourhoods, scan_to_cad: &Isometry3, reach: f64) -> f64 {
-        if self.samples.is_empty() {
-            return 0.0;
-        }
-        let hit = self
-            .explained(cloud, scan_to_cad, reach)
-            .iter()
-            .filter(|&&e| e)
-            .count();
-        hit as f64 / self.samples.len() as f64
+        fraction(&self.explained(cloud, scan_to_cad, reach))
+    }
+
+    /// [`SurfaceShare::share`] and [`SurfaceShare::facing_up_share`] at once, the samples
+    /// explained found once for both.
+    pub fn shares(
+        &self,
+        (cloud, reach): (&Neighbourhoods, f64),
+        scan_to_cad: &Isometry3,
+        up: &Vector3,
+        target: &MeshDistance,
+    ) -> (f64, Option<f64>) {
+        let explained = self.explained(cloud, scan_to_cad, reach);
+        let up = self.facing_up_among(&explained, (cloud, reach), scan_to_cad, up, target);
+        (fraction(&explained), up)
     }
 
     /// Of the samples a scanner looking down along −`up` (scan frame) must have seen at
@@ -112,11 +123,23 @@ impl SurfaceShare {
         up: &Vector3,
         target: &MeshDistance,
     ) -> Option<f64> {
+        let explained = self.explained(cloud, scan_to_cad, reach);
+        self.facing_up_among(&explained, (cloud, reach), scan_to_cad, up, target)
+    }
+
+    /// [`SurfaceShare::facing_up_share`] with the samples `explained` already found.
+    fn facing_up_among(
+        &self,
+        explained: &[bool],
+        (cloud, reach): (&Neighbourhoods, f64),
+        scan_to_cad: &Isometry3,
+        up: &Vector3,
+        target: &MeshDistance,
+    ) -> Option<f64> {
         let up_scan = up.try_normalize(1e-12)?;
         let up_cad = scan_to_cad.rotation * up_scan;
         let to_scan = scan_to_cad.inverse();
-        let height = target_diagonal(target);
-        let explained = self.explained(cloud, scan_to_cad, reach);
+        let height = self.diagonal;
         let (seen, facing) = (0..self.samples.len())
             .into_par_iter()
             .filter(|&k| self.normals[k].dot(&up_cad) >= FACING_UP_COS)
@@ -145,6 +168,14 @@ impl SurfaceShare {
 /// mm; nearer points above it are the part's own surface, not a cover (a wrong pose puts the
 /// part's top a wall's thickness under the scanned top).
 pub const HIDDEN_ABOVE_MM: f64 = 3.0;
+
+/// The share of `explained` that is true; 0 when empty.
+fn fraction(explained: &[bool]) -> f64 {
+    if explained.is_empty() {
+        return 0.0;
+    }
+    explained.iter().filter(|&&e| e).count() as f64 / explained.len() as f64
+}
 
 /// The diagonal of the mesh's box, mm.
 fn target_diagonal(target: &MeshDistance) -> f64 {
@@ -191,14 +222,7 @@ fn rotations(
     let mut rots = candidates::normal_frame_rotations(&scan_d.normals, &exact);
     let n_frame = rots.len();
     let corr = correspond::match_features(&scan_d.desc, &ref_d.desc);
-    let opts = RansacOptions {
-        iterations: 10_000,
-        inlier_distance: 1.5 * voxel,
-        edge_tolerance: 0.1,
-        min_edge: 3.0 * voxel,
-        keep: 24,
-        seed: 0x0005_ca17,
-    };
+    let opts = super::feature_ransac(voxel);
     let whole: Vec<Isometry3> = ransac::ransac(scan_d.nb.points(), ref_d.nb.points(), &corr, &opts)
         .iter()
         .map(|h| h.scan_to_cad)
