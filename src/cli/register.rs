@@ -3,7 +3,10 @@
 //! solved by RANSAC, principal-axis candidates, each verified by the robust ICP; see
 //! `registration`) followed by its robust point-to-plane ICP
 //! (`registration::icp_point_to_plane`, Huber weights): to convergence on a subsample of
-//! [`FINISH_SUBSAMPLE`] points, then a few iterations on every point. This is the
+//! [`FINISH_SUBSAMPLE`] points, then a few iterations on every point (none when the
+//! subsample is every point). Converged means a step moves the part by less than 10⁻⁵ mm or
+//! by less than [`PRECISION_SHARE`] of the pose's precision σ/√n: against a scanned,
+//! tessellated reference the steps wander at that level for ever. This is the
 //! registration a plain ICP gives, biased by the warpage; `warpfit fit` does better by
 //! fitting pose and warpage together. The CAD may be an open mesh (a scanned master part).
 //!
@@ -15,8 +18,11 @@ use std::path::PathBuf;
 
 use serde_json::json;
 use warpfit::fit::fitting::touching::segment_view;
-use warpfit::fit::registration::{coarse_register, icp_point_to_plane, subsample, IcpOptions};
+use warpfit::fit::registration::{
+    coarse_register, icp_point_to_plane, subsample, IcpOptions, IcpResult,
+};
 use warpfit::geometry::distance::MeshDistance;
+use warpfit::geometry::{Isometry3, Point3};
 use warpfit::model::fitfile::{FitFile, Registration, ViewRecord};
 use warpfit::scan::segment::condition::{ConditionError, ConditionedView};
 use warpfit::scan::segment::SegmentOptions;
@@ -25,6 +31,9 @@ use warpfit::scan::segment::SegmentOptions;
 pub const FINISH_SUBSAMPLE: usize = 50_000;
 /// ICP iterations on every point after the subsample stage converged.
 pub const FINISH_ITERATIONS: usize = 4;
+/// Both ICP stages stop once a step moves the part by less than this share of the pose's
+/// precision σ/√n (`IcpOptions::precision_share`).
+pub const PRECISION_SHARE: f64 = 0.5;
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -47,6 +56,37 @@ pub struct Args {
     /// Keep every point: no search for the table, fixtures and other objects.
     #[arg(long)]
     keep_clutter: bool,
+}
+
+/// The final ICP from the coarse pose: to convergence on a subsample, then a few iterations
+/// on every point (each full pass costs a closest-point query per point; none when the
+/// subsample is every point). Returns the subsample's run and the final one.
+fn finish(
+    points: &[Point3],
+    target: &MeshDistance,
+    coarse: &Isometry3,
+    max_distance: f64,
+) -> (IcpResult, IcpResult) {
+    let opts = IcpOptions {
+        max_correspondence_distance: max_distance,
+        precision_share: PRECISION_SHARE,
+        ..IcpOptions::default()
+    };
+    let sub = subsample(points, FINISH_SUBSAMPLE);
+    let on_sub = icp_point_to_plane(&sub, target, coarse, &opts);
+    if sub.len() == points.len() {
+        let none = IcpResult {
+            iterations: 0,
+            ..on_sub
+        };
+        return (on_sub, none);
+    }
+    let last = IcpOptions {
+        max_iterations: FINISH_ITERATIONS,
+        ..opts
+    };
+    let icp = icp_point_to_plane(points, target, &on_sub.scan_to_cad, &last);
+    (on_sub, icp)
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
@@ -92,19 +132,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let coarse = ranked
         .first()
         .ok_or_else(|| anyhow::anyhow!("{}: no registration candidate", args.scan.display()))?;
-    let opts = IcpOptions {
-        max_correspondence_distance: args.max_distance,
-        ..IcpOptions::default()
-    };
-    // converge on a subsample, finish on every point (each full pass costs a closest-point
-    // query per point)
-    let sub = subsample(&points, FINISH_SUBSAMPLE);
-    let on_sub = icp_point_to_plane(&sub, &target, &coarse.icp.scan_to_cad, &opts);
-    let finish = IcpOptions {
-        max_iterations: FINISH_ITERATIONS,
-        ..opts
-    };
-    let icp = icp_point_to_plane(&points, &target, &on_sub.scan_to_cad, &finish);
+    let (on_sub, icp) = finish(&points, &target, &coarse.icp.scan_to_cad, args.max_distance);
     let iterations = on_sub.iterations + icp.iterations;
     let registration = Registration::from_isometry(&icp.scan_to_cad);
     let mut file = FitFile::new(vec![]);
@@ -125,7 +153,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         (
             "icp",
             json!({
-                "method": format!("robust point-to-plane ICP (Huber weights, k = 1.345 MAD scale): to convergence on {FINISH_SUBSAMPLE} points, then at most {FINISH_ITERATIONS} iterations on every point"),
+                "method": format!("robust point-to-plane ICP (Huber weights, k = 1.345 MAD scale): to convergence (a step under 1e-5 mm or under {PRECISION_SHARE} of the pose's precision sigma/sqrt(n)) on {FINISH_SUBSAMPLE} points, then at most {FINISH_ITERATIONS} iterations on every point"),
                 "max_correspondence_distance": args.max_distance,
                 "fitness": icp.fitness,
                 "inlier_rmse": icp.inlier_rmse,

@@ -85,6 +85,13 @@ pub struct IcpOptions {
     pub max_iterations: usize,
     /// Stop when an iteration moves every point of the part by less than this (mm).
     pub motion_tolerance: f64,
+    /// Stop, too, when an iteration moves every point by less than this share of the
+    /// pose's own precision, `σ/√n` (σ the robust residual scale, n the matched points; 0 =
+    /// off). On a scanned reference (a tessellated, noisy surface) the closest points hop
+    /// between triangles and the steps never fall below [`Self::motion_tolerance`]: they
+    /// wander at the level of the noise's precision, a step that changes nothing the data
+    /// can tell.
+    pub precision_share: f64,
     /// Huber threshold in units of the robust residual scale (0 = plain least squares).
     pub huber_k: f64,
 }
@@ -95,6 +102,7 @@ impl Default for IcpOptions {
             max_correspondence_distance: 3.0,
             max_iterations: 40,
             motion_tolerance: 1e-5,
+            precision_share: 0.0,
             huber_k: 1.345,
         }
     }
@@ -191,7 +199,8 @@ pub fn icp_point_to_plane<S: Surface + ?Sized>(
         let omega = Vector3::new(x[0], x[1], x[2]);
         let delta = Vector3::new(x[3], x[4], x[5]);
         pose = increment(&centre, &omega, &delta) * pose;
-        if omega.norm() * radius + delta.norm() < opts.motion_tolerance {
+        let precision = opts.precision_share * sigma / (abs_r.len() as f64).sqrt();
+        if omega.norm() * radius + delta.norm() < opts.motion_tolerance.max(precision) {
             converged = true;
             break;
         }
@@ -246,4 +255,100 @@ pub fn subsample(points: &[Point3], max: usize) -> Vec<Point3> {
     }
     let k = points.len().div_ceil(max);
     points.iter().step_by(k).copied().collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fit::registration::verify::pose_distance;
+    use crate::geometry::mesh::TriMesh;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+    use rand_distr::{Distribution, Normal};
+
+    const AXES: [f64; 3] = [40.0, 25.0, 15.0];
+
+    /// The ellipsoid `AXES` at latitude θ, longitude φ, and its outward normal.
+    fn on_ellipsoid(theta: f64, phi: f64) -> (Point3, Vector3) {
+        let u = Vector3::new(
+            theta.cos() * phi.cos(),
+            theta.cos() * phi.sin(),
+            theta.sin(),
+        );
+        let p = Point3::new(AXES[0] * u.x, AXES[1] * u.y, AXES[2] * u.z);
+        let n = Vector3::new(u.x / AXES[0], u.y / AXES[1], u.z / AXES[2]).normalize();
+        (p, n)
+    }
+
+    /// A coarse latitude–longitude tessellation of the ellipsoid's upper half, open at the pole: a reference
+    /// whose facets lie up to a few tenths of a millimetre inside the true surface.
+    fn ellipsoid_mesh(rings: usize, sectors: usize) -> TriMesh {
+        let mut v = Vec::new();
+        for i in 0..=rings {
+            let theta = std::f64::consts::FRAC_PI_2 * i as f64 / (rings + 1) as f64;
+            for j in 0..sectors {
+                let phi = std::f64::consts::TAU * j as f64 / sectors as f64;
+                v.push(on_ellipsoid(theta, phi).0);
+            }
+        }
+        let mut t = Vec::new();
+        let id = |i: usize, j: usize| (i * sectors + j % sectors) as u32;
+        for i in 0..rings {
+            for j in 0..sectors {
+                t.push([id(i, j), id(i, j + 1), id(i + 1, j + 1)]);
+                t.push([id(i, j), id(i + 1, j + 1), id(i + 1, j)]);
+            }
+        }
+        TriMesh::new(v, t).unwrap()
+    }
+
+    /// On a tessellated reference the plain loop never meets its 10⁻⁵ mm tolerance (the
+    /// closest points hop between facets); stopping at half the pose's precision σ/√n ends
+    /// it after ten steps, on a pose within that precision of the forty-step one (measured
+    /// 1.1e-4 against 3.5e-4 mm); both sit 0.04 mm off the truth, the facets' bias, which no
+    /// further step removes.
+    #[test]
+    fn the_precision_stop_ends_the_wander_on_a_tessellated_reference() {
+        const SEED: u64 = 7;
+        const SIGMA: f64 = 0.05;
+        let mut rng = ChaCha8Rng::seed_from_u64(SEED);
+        let noise = Normal::new(0.0, SIGMA).unwrap();
+        let mesh = ellipsoid_mesh(16, 48);
+        let target = MeshDistance::new(&mesh).unwrap();
+        let truth = Isometry3::from_parts(
+            Translation3::new(3.0, -2.0, 1.0),
+            UnitQuaternion::from_scaled_axis(Vector3::new(0.2, -0.1, 0.3)),
+        );
+        // a partial view: the upper cap, seen from above, in the scanner frame
+        let points: Vec<Point3> = (0..20_000)
+            .map(|_| {
+                let theta = rng.random_range(0.35..1.4);
+                let phi = rng.random_range(0.0..std::f64::consts::TAU);
+                let (p, n) = on_ellipsoid(theta, phi);
+                truth.inverse() * (p + n * noise.sample(&mut rng))
+            })
+            .collect();
+        let init = Isometry3::from_parts(
+            Translation3::new(0.3, 0.2, -0.2),
+            UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 0.008, 0.0)),
+        ) * truth;
+        let plain = icp_point_to_plane(&points, &target, &init, &IcpOptions::default());
+        let opts = IcpOptions {
+            precision_share: 0.5,
+            ..IcpOptions::default()
+        };
+        let early = icp_point_to_plane(&points, &target, &init, &opts);
+        let precision = SIGMA / (points.len() as f64).sqrt();
+        let b = mesh.bounding_box();
+        let apart = pose_distance(&early.scan_to_cad, &plain.scan_to_cad, &b);
+        let off = pose_distance(&early.scan_to_cad, &truth, &b);
+        eprintln!(
+            "seed {SEED}: plain {} iterations (converged {}), early {} (converged {}); apart {apart:.2e} mm, off the truth {off:.2e} mm, precision {precision:.2e} mm",
+            plain.iterations, plain.converged, early.iterations, early.converged
+        );
+        assert!(!plain.converged && plain.iterations == 40);
+        assert!(early.converged && early.iterations < 15);
+        assert!(apart < precision, "{apart} mm apart");
+        assert!(off < 0.1, "{off} mm off the truth");
+    }
 }
