@@ -3,7 +3,9 @@
 //!
 //! Writes the pre-deformed STL, refined to the chordal tolerance, and beside it
 //! `OUT.report.json` (recipe, triangle counts, what was left uncompensated, the predicted
-//! deviation before and after) and `OUT.deviation.png` (the predicted deviation along X).
+//! deviation before and after) and `OUT.deviation.png` (the predicted deviation along X);
+//! with `--preview PREVIEW.ply` also the compensated mesh as a PLY whose vertices carry
+//! `scalar_predisplacement` ([`warpfit::plot::cloud::write_preview`]).
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -53,6 +55,10 @@ pub struct Args {
     /// Fail rather than write more triangles than this.
     #[arg(long, default_value_t = DEFAULT_MAX_TRIANGLES)]
     max_triangles: usize,
+    /// Also write the compensated mesh as a binary PLY with, per vertex, the nominal normal
+    /// and scalar_predisplacement (mm along it, + outward) and colours (INTERFACE.md).
+    #[arg(long, value_name = "PREVIEW.ply")]
+    preview: Option<PathBuf>,
 }
 
 fn parse_method(s: &str) -> Result<Method, String> {
@@ -70,6 +76,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         return Err(CompensationError::Tolerance(args.tolerance).into());
     }
     let factors = factor_options(&args.factors)?;
+    if let Some(path) = &args.preview {
+        super::require_output_folder(path, "--preview")?;
+    }
     let read = warpfit::io::read_mesh(&args.cad)?;
     super::require_closed_cad(&args.cad, &read.mesh, "compensation and its prediction")?;
     let fits = read_fits(&args.fits)?;
@@ -129,6 +138,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     );
     let text = serde_json::to_string_pretty(&report)?;
     write_outputs(&args, &comp, &pred, &text, &outputs)?;
+    if let Some(path) = &args.preview {
+        if let Err(e) = warpfit::plot::cloud::write_preview(path, &comp) {
+            for p in [&args.output, &outputs.report, &outputs.plot] {
+                let _ = std::fs::remove_file(p);
+            }
+            return Err(e.into());
+        }
+    }
 
     print_refinement(&args, &comp, compensate_s)?;
     print_plan(&plan)?;

@@ -1,6 +1,7 @@
 //! `warpfit fit --cad CAD.stl --scan SCAN [--scan SCAN2 …] --effects LIST|--regions FILE -o FIT.json`
 //! (INTERFACE.md): registers the views and fits the effects jointly; writes the fit file,
-//! a summary on the terminal and plots.
+//! a summary on the terminal and plots, and with `--deviations` the deviation cloud (a PLY
+//! of the fit's points with scalar fields, [`warpfit::plot::cloud`]).
 
 use std::path::{Path, PathBuf};
 
@@ -65,6 +66,15 @@ pub struct Args {
     /// Keep every point: no search for the table, fixtures and other objects.
     #[arg(long)]
     keep_clutter: bool,
+    /// Write the deviation cloud: the fit's points (CAD frame, mm) as a binary PLY with
+    /// normals, scalar_deviation, scalar_residual, scalar_inlier, scalar_view and colours
+    /// (INTERFACE.md "The deviation cloud"; CloudCompare loads the scalar fields).
+    #[arg(long, value_name = "DEV.ply")]
+    deviations: Option<PathBuf>,
+    /// At most N points in the deviation cloud, an even stride over the points (default:
+    /// every point).
+    #[arg(long, value_name = "N", requires = "deviations", value_parser = super::parse_at_least_one)]
+    deviations_max: Option<usize>,
 }
 
 fn parse_face(text: &str) -> Result<fitting::Face, String> {
@@ -92,6 +102,9 @@ fn progress(quiet: bool) -> Bar {
 
 /// `quiet` (the global `-q`): no progress bar and no summary either.
 pub fn run(args: Args, quiet: bool) -> anyhow::Result<()> {
+    if let Some(path) = &args.deviations {
+        super::require_output_folder(path, "--deviations")?;
+    }
     let cad = args.cad_input.read(&args.cad)?.mesh;
     super::require_closed_cad(&args.cad, &cad, "the effects")?;
     let init = match &args.init {
@@ -145,6 +158,7 @@ pub fn run(args: Args, quiet: bool) -> anyhow::Result<()> {
     let opts = FitOptions {
         segment: (!args.keep_clutter).then(SegmentOptions::default),
         rest: args.rest.iter().map(|f| Some(*f)).collect(),
+        cloud: args.deviations.as_ref().map(|_| cloud_max(&args)),
         ..FitOptions::default()
     };
     // a regions file places effects on regions, and a CAD of several bodies is a build job
@@ -165,10 +179,25 @@ pub fn run(args: Args, quiet: bool) -> anyhow::Result<()> {
     if !args.no_plots {
         write_plots(&args, &job, &views, opts.segment.as_ref())?;
     }
+    if let Some(path) = &args.deviations {
+        // every body's points (one CAD frame), thinned again where the bodies' sum is over
+        let points: Vec<_> = job
+            .bodies
+            .iter()
+            .flat_map(|b| b.fit.cloud.iter().copied())
+            .collect();
+        let n = warpfit::plot::cloud::write_deviation_cloud(path, &points, cloud_max(&args))?;
+        tracing::info!(file = %path.display(), points = n, "deviation cloud: {} ({n} points)", path.display());
+    }
     if !quiet {
         out!("{}", job.summary(&args.output));
     }
     Ok(())
+}
+
+/// The most points of the deviation cloud.
+fn cloud_max(args: &Args) -> usize {
+    args.deviations_max.unwrap_or(usize::MAX)
 }
 
 /// The plots of each body's fit (named after the body when the CAD has several) and of each

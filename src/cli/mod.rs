@@ -39,3 +39,28 @@ pub fn require_closed_cad(
         mesh.open_edge_count()
     )
 }
+
+/// An output the command writes at its end (after a fit, say) must have a folder to go
+/// into: checked before the work, so that a typo does not cost the run. The one-line error
+/// names the file and the option.
+pub fn require_output_folder(path: &std::path::Path, option: &str) -> anyhow::Result<()> {
+    match path.parent() {
+        Some(dir) if !dir.as_os_str().is_empty() && !dir.is_dir() => anyhow::bail!(
+            "{}: {option}: the folder {} does not exist",
+            path.display(),
+            dir.display()
+        ),
+        _ => Ok(()),
+    }
+}
+
+/// A count of points to keep that is at least 1 (`--deviations-max`).
+pub fn parse_at_least_one(text: &str) -> Result<usize, String> {
+    match text.trim().parse::<usize>() {
+        Ok(0) => {
+            Err("0 keeps no point: give at least 1 (leave the option out for every point)".into())
+        }
+        Ok(n) => Ok(n),
+        Err(e) => Err(format!("'{text}' is not a count of points: {e}")),
+    }
+}

@@ -109,16 +109,7 @@ impl MeshDistance {
                 }
             }
         }
-        let mut vertex_normals = vec![Vector3::zeros(); n_vert];
-        for (t, tri) in mesh.triangles().iter().enumerate() {
-            let corners = mesh.triangle(t);
-            for c in 0..3 {
-                let p = corners[c];
-                let e1 = corners[(c + 1) % 3] - p;
-                let e2 = corners[(c + 2) % 3] - p;
-                vertex_normals[tri[c] as usize] += face_normals[t] * e1.angle(&e2);
-            }
-        }
+        let mut vertex_normals = mesh.angle_weighted_normals(&face_normals);
         for (n, open) in vertex_normals.iter_mut().zip(&on_open_edge) {
             if *open {
                 *n = Vector3::zeros();

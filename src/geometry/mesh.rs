@@ -170,6 +170,31 @@ impl TriMesh {
         let [a, b, c] = self.triangle(t);
         (b - a).cross(&(c - a)).normalize()
     }
+    /// Per vertex, the sum of its triangles' unit normals weighted by their angle at it
+    /// (Bærentzen & Aanæs's pseudo-normal, not normalised; [`super::distance`] signs by it).
+    pub fn angle_weighted_normals(&self, face_normals: &[Vector3]) -> Vec<Vector3> {
+        let mut normals = vec![Vector3::zeros(); self.vertices.len()];
+        for (t, tri) in self.triangles.iter().enumerate() {
+            let corners = self.triangle(t);
+            for c in 0..3 {
+                let p = corners[c];
+                let e1 = corners[(c + 1) % 3] - p;
+                let e2 = corners[(c + 2) % 3] - p;
+                normals[tri[c] as usize] += face_normals[t] * e1.angle(&e2);
+            }
+        }
+        normals
+    }
+    /// Unit normal of each vertex: the angle-weighted pseudo-normal normalised (on a face,
+    /// the face's normal; on an edge of a box, the bisector). Zero where it vanishes.
+    pub fn vertex_normals(&self) -> Vec<Vector3> {
+        let faces: Vec<Vector3> = (0..self.triangles.len()).map(|t| self.normal(t)).collect();
+        let mut normals = self.angle_weighted_normals(&faces);
+        for n in &mut normals {
+            *n = n.try_normalize(1e-12).unwrap_or_else(Vector3::zeros);
+        }
+        normals
+    }
     pub fn area(&self, t: usize) -> f64 {
         triangle_area(&self.vertices, &self.triangles[t])
     }

@@ -9,8 +9,13 @@
 //! the vertices and the faces (if any) are in.
 //! The file is read element by element so that an error can say which vertex (0-based) and,
 //! for ASCII, which line (1-based) is wrong, and how many vertices a truncated file holds.
+//!
+//! Writing: points ([`write_ply`]), a mesh ([`write_ply_mesh`]), and vertices with named
+//! per-vertex properties ([`write_ply_fields`]: `float` or `uchar` columns, optional faces),
+//! what the coloured deviation clouds (`warpfit fit --deviations`) are made of. Binary little-endian:
+//! the header through `ply-rs-bw`'s writer, the rows as their bytes in column order.
 
-use std::io::{BufRead, BufReader};
+use std::io::{BufRead, BufReader, Write};
 use std::path::Path;
 
 use ply_rs_bw::parser::{Parser, Reader};
@@ -529,6 +534,113 @@ pub fn write_ply_mesh(path: &Path, mesh: &crate::geometry::mesh::TriMesh) -> Res
     })
 }
 
+/// One property of every vertex of [`write_ply_fields`], one value per vertex, written as a
+/// PLY `float` or `uchar`.
+#[derive(Clone, Debug, PartialEq)]
+pub enum PlyColumn {
+    Float(String, Vec<f32>),
+    UChar(String, Vec<u8>),
+}
+
+impl PlyColumn {
+    fn name(&self) -> &str {
+        match self {
+            PlyColumn::Float(n, _) | PlyColumn::UChar(n, _) => n,
+        }
+    }
+    fn len(&self) -> usize {
+        match self {
+            PlyColumn::Float(_, v) => v.len(),
+            PlyColumn::UChar(_, v) => v.len(),
+        }
+    }
+    fn scalar_type(&self) -> ScalarType {
+        match self {
+            PlyColumn::Float(..) => ScalarType::Float,
+            PlyColumn::UChar(..) => ScalarType::UChar,
+        }
+    }
+}
+
+/// Writes a binary little-endian PLY whose `vertex` element has the `columns` as its
+/// properties, in their order (x, y, z first for the viewers; the caller names them), and,
+/// with `triangles`, a `face` element of `list uchar uint vertex_indices`; each comment a
+/// `comment` line. Through [`super::write_atomic_with`]: a failure leaves no file behind.
+/// Columns of unequal length, or a triangle that names no vertex, are an error (nothing
+/// is written).
+pub fn write_ply_fields(
+    path: &Path,
+    comments: &[String],
+    columns: &[PlyColumn],
+    triangles: Option<&[[u32; 3]]>,
+) -> Result<(), IoError> {
+    let n = columns.first().map_or(0, PlyColumn::len);
+    if let Some(c) = columns.iter().find(|c| c.len() != n) {
+        return Err(IoError::format(
+            path,
+            format!(
+                "PLY property '{}' has {} values for {n} vertices",
+                c.name(),
+                c.len()
+            ),
+        ));
+    }
+    let faces = triangles.unwrap_or_default();
+    if let Some(t) = faces.iter().find(|t| t.iter().any(|&i| i as usize >= n)) {
+        return Err(IoError::format(
+            path,
+            format!("PLY face {t:?} names a vertex beyond the {n} vertices"),
+        ));
+    }
+    let mut header = Header::new();
+    header.encoding = Encoding::BinaryLittleEndian;
+    header.comments = comments.to_vec();
+    let mut vdef = ElementDef::new("vertex".to_string());
+    for c in columns {
+        vdef.properties.insert(
+            c.name().to_string(),
+            PropertyDef::new(c.name().to_string(), PropertyType::Scalar(c.scalar_type())),
+        );
+    }
+    vdef.count = n;
+    header.elements.insert("vertex".to_string(), vdef);
+    let mut fdef = ElementDef::new("face".to_string());
+    if triangles.is_some() {
+        fdef.properties.insert(
+            "vertex_indices".to_string(),
+            PropertyDef::new(
+                "vertex_indices".to_string(),
+                PropertyType::List(ScalarType::UChar, ScalarType::UInt),
+            ),
+        );
+        fdef.count = faces.len();
+        header.elements.insert("face".to_string(), fdef.clone());
+    }
+    super::write_atomic_with(path, |w| {
+        Writer::<PlyVertex>::new().write_header(w, &header)?;
+        // the vertices row by row, each property's value in the column order
+        let mut row = Vec::with_capacity(4 * columns.len());
+        for i in 0..n {
+            row.clear();
+            for c in columns {
+                match c {
+                    PlyColumn::Float(_, v) => row.extend_from_slice(&v[i].to_le_bytes()),
+                    PlyColumn::UChar(_, v) => row.push(v[i]),
+                }
+            }
+            w.write_all(&row)?;
+        }
+        if triangles.is_some() {
+            let faces: Vec<PlyTriangle> = faces
+                .iter()
+                .map(|&indices| PlyTriangle { indices })
+                .collect();
+            Writer::<PlyTriangle>::new().write_payload_of_element(w, &faces, &fdef, &header)?;
+        }
+        Ok(())
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -676,6 +788,43 @@ mod tests {
         assert!(e.starts_with("PLY header") && !e.contains('\n'), "{e}");
         let e = read(header("ascii", props, 0).as_bytes()).unwrap_err();
         assert!(e.contains("no points"), "{e}");
+    }
+
+    #[test]
+    fn fields_are_written_in_order_and_read_back_by_the_reader() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("f.ply");
+        let cols = vec![
+            PlyColumn::Float("x".into(), vec![1.5, 4.0, 0.0]),
+            PlyColumn::Float("y".into(), vec![2.0, 5.0, 1.0]),
+            PlyColumn::Float("z".into(), vec![3.0, 6.0, 0.0]),
+            PlyColumn::Float("scalar_a".into(), vec![-0.25, 0.5, 0.0]),
+            PlyColumn::UChar("red".into(), vec![7, 8, 9]),
+        ];
+        write_ply_fields(&path, &["c".into()], &cols, Some(&[[0, 1, 2]])).unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        let text = String::from_utf8_lossy(&bytes);
+        let head = "ply\nformat binary_little_endian 1.0\ncomment c\nelement vertex 3\n\
+                    property float x\nproperty float y\nproperty float z\n\
+                    property float scalar_a\nproperty uchar red\nelement face 1\n\
+                    property list uchar uint vertex_indices\nend_header\n";
+        assert!(text.starts_with(head), "{text}");
+        // 3 vertices of 4 floats and a byte, one face of a count and 3 indices
+        assert_eq!(bytes.len(), head.len() + 3 * 17 + 13);
+        let body = &bytes[head.len()..];
+        assert_eq!(&body[12..16], &(-0.25f32).to_le_bytes());
+        assert_eq!(body[16], 7);
+        let back = read_ply_mesh(&path).unwrap();
+        assert_eq!(back.vertices[1], Point3::new(4.0, 5.0, 6.0));
+        assert_eq!(back.triangles, vec![[0, 1, 2]]);
+        // unequal columns and a face beyond the vertices write nothing
+        let bad = dir.path().join("bad.ply");
+        let short = [cols[0].clone(), PlyColumn::UChar("red".into(), vec![1])];
+        let e = write_ply_fields(&bad, &[], &short, None).unwrap_err();
+        assert!(e.to_string().contains("'red' has 1 values for 3"), "{e}");
+        let e = write_ply_fields(&bad, &[], &cols, Some(&[[0, 1, 3]])).unwrap_err();
+        assert!(e.to_string().contains("beyond the 3 vertices"), "{e}");
+        assert!(!bad.exists());
     }
 
     #[test]

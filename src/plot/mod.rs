@@ -1,7 +1,11 @@
 //! Plots: PNG through plotters' bitmap backend, text through `ab_glyph` with the embedded
 //! DejaVu Sans (no system fonts needed). Every plot is written atomically: drawn into a
-//! temporary file next to the target, then renamed.
+//! temporary file next to the target, then renamed. Beside the PNGs, the coloured PLY files
+//! a 3D viewer opens ([`cloud`]: the deviation cloud of a fit, the compensation preview), in
+//! the colours of the plots ([`colour`]).
 
+pub mod cloud;
+pub mod colour;
 pub mod compensation;
 pub mod fit;
 pub mod lack_of_fit;

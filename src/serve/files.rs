@@ -1,4 +1,5 @@
-//! The files of a fit: `fit.json` (as `warpfit fit` wrote it), the plots, and the
+//! The files of a fit: `fit.json` (as `warpfit fit` wrote it), the plots, the deviation
+//! cloud `deviations.ply` (as `warpfit fit --deviations` writes it, every point), and the
 //! compensated STL (`warpfit compensate` of the fit, behind the token).
 //!
 //! Cost bounds of the compensated STL: `tolerance` at least [`MIN_TOLERANCE`] mm, the
@@ -114,7 +115,8 @@ impl Compensation {
     }
 }
 
-/// `GET /api/fits/{id}/{fit.json, deviation.png, profile.png, histogram.png, compensated.stl}`.
+/// `GET /api/fits/{id}/{fit.json, deviation.png, profile.png, histogram.png, deviations.ply,
+/// compensated.stl}`.
 pub async fn get_fit_file(
     State(s): State<Shared>,
     UrlPath((id, file)): UrlPath<(String, String)>,
@@ -122,11 +124,12 @@ pub async fn get_fit_file(
 ) -> Result<Response, ApiError> {
     let kind = file.strip_suffix(".png");
     let known = file == "fit.json"
+        || file == "deviations.ply"
         || file == "compensated.stl"
         || kind.is_some_and(|k| PLOT_KINDS.contains(&k));
     if !known {
         return Err(ApiError::not_found(format!(
-            "no file '{}' (fit.json, deviation.png, profile.png, histogram.png, compensated.stl)",
+            "no file '{}' (fit.json, deviation.png, profile.png, histogram.png, deviations.ply, compensated.stl)",
             clip(&file)
         )));
     }
@@ -149,6 +152,14 @@ pub async fn get_fit_file(
             .await
             .map_err(|e| ApiError::internal(format!("{rel}: {e}")))?;
         return Ok(file_response(bytes, "application/json", name));
+    }
+    if file == "deviations.ply" {
+        let path = super::jobs::deviations_path(&store, &job.id);
+        // fits done before the service wrote clouds have none
+        let bytes = tokio::fs::read(&path)
+            .await
+            .map_err(|_| ApiError::not_found(format!("fit {} has no deviation cloud", job.id)))?;
+        return Ok(file_response(bytes, "application/octet-stream", name));
     }
     if let Some(kind) = kind {
         let path = super::jobs::plot_path(&store, &job.id, kind);

@@ -69,6 +69,10 @@ pub fn job_view(s: &AppState, job: JobRecord, fit: Option<FitFile>) -> JobView {
             links.insert(k.clone(), format!("/api/fits/{}/{k}.png", job.id));
         }
         links.insert(
+            "deviations".into(),
+            format!("/api/fits/{}/deviations.ply", job.id),
+        );
+        links.insert(
             "compensated".into(),
             format!("/api/fits/{}/compensated.stl", job.id),
         );

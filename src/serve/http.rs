@@ -8,6 +8,7 @@
 //! | `GET /api/fits[?part=&material=&since=&status=&limit=&offset=]` | a page of the list (default 100), newest first, without `fit`; `X-Total-Count` | [`super::fits`] |
 //! | `DELETE /api/fits/{id}` (token) | `204`; `409` while it runs | [`super::fits`] |
 //! | `GET /api/fits/{id}/fit.json`, `…/{deviation,profile,histogram}.png` | the fit file as `warpfit fit` writes it, its plots | [`super::files`] |
+//! | `GET /api/fits/{id}/deviations.ply` | the deviation cloud of every point the fit used, as `warpfit fit --deviations` writes it; `404` unknown | [`super::files`] |
 //! | `GET /api/fits/{id}/compensated.stl[?method=&tolerance=&factor=]` (token) | `warpfit compensate` of the fit, cached | [`super::files`] |
 //! | `GET /api/study.csv`; `GET /api/model`, `GET /api/table` / `POST /api/table` (token) | the stored fits with process factors as a study; `warpfit regress` and `table` of it, cached per change of the stored fits | [`super::study`] |
 //! | `POST /api/recipes` (token; multipart: `cad` STL file, `factors`, optional `regions` JSON or `auto`, optional `scale`) | `200 {"id", "recipe", "regions", "extrapolated", "warnings", "recipe_url", "compensated_url"}`: `warpfit recipe` on the stored fits' model, then `warpfit compensate` of it | [`super::recipes`] |

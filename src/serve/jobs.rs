@@ -1,7 +1,8 @@
 //! The fit workers: a bounded pool of threads (default one per core) takes jobs from the
 //! store's queue ([`crate::serve::store::Index::claim`]: the oldest queued job, or one whose
 //! process died) and runs exactly what `warpfit fit` runs (read the CAD and the scans,
-//! [`crate::fit::fitting::fit`], [`crate::fit::report::fit_file`], the plots). A job is held under a
+//! [`crate::fit::fitting::fit`], [`crate::fit::report::fit_file`], the plots, and the deviation
+//! cloud of every point beside the fit file, [`deviations_path`]). A job is held under a
 //! lease that a renewer thread extends while the fit runs; the end is recorded only while
 //! the lease is held. The fit's progress goes to a [`Counter`], which gives the poll its
 //! progress `pos / len`. A panic inside a fit fails that job, never the server.
@@ -322,6 +323,7 @@ fn execute(store: &Store, job: &JobRecord, bar: &Counter) -> Result<NewFit, Stri
     }
     let opts = FitOptions {
         rest: job.rest.iter().map(|f| fitting::Face::parse(f)).collect(),
+        cloud: Some(usize::MAX),
         ..FitOptions::default()
     };
     let fit = fitting::fit(&cad, &views, &job.effects, &opts, bar).map_err(|e| fail(&e, &names))?;
@@ -330,6 +332,12 @@ fn execute(store: &Store, job: &JobRecord, bar: &Counter) -> Result<NewFit, Stri
     let fit_rel = format!("store/fits/{}.json", job.id);
     file.write(&store.path(&fit_rel))
         .map_err(|e| fail(&e, &names))?;
+    crate::plot::cloud::write_deviation_cloud(
+        &deviations_path(store, &job.id),
+        &fit.cloud,
+        usize::MAX,
+    )
+    .map_err(|e| fail(&e, &names))?;
     let plots_dir = store.folder("plots");
     let written = crate::plot::fit::write_fit_plots(&fit, &cad, &plots_dir, &job.id)
         .map_err(|e| fail(&e, &names))?;
@@ -361,6 +369,12 @@ fn execute(store: &Store, job: &JobRecord, bar: &Counter) -> Result<NewFit, Stri
         plots,
         summary,
     })
+}
+
+/// Path of the stored deviation cloud of fit `id`, beside its fit file (`id` checked by the
+/// caller).
+pub fn deviations_path(store: &Store, id: &str) -> std::path::PathBuf {
+    store.folder("fits").join(format!("{id}.deviations.ply"))
 }
 
 /// Path of a stored plot of fit `id` (`id` checked by the caller).

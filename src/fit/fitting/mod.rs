@@ -24,7 +24,8 @@
 //!    effects leave, in rounds with the effects ([`crate::fit::freeform`]); observability
 //!    (5) then runs again with the net in place.
 //! 8. [`uncertainty`] — covariance, standard errors and correlation.
-//! 9. [`outcome`] — the [`Fit`]: views, effects, figures, residual samples.
+//! 9. [`outcome`] — the [`Fit`]: views, effects, figures, residual samples; and, when
+//!    [`FitOptions::cloud`] asks, every point's deviation and residual ([`cloud`]).
 //!
 //! What to fit is a list of [`EffectSpec`]s (an effect on a cuboid of the CAD frame); [`fit`]
 //! takes effect names and places each on the CAD's bounding box.
@@ -37,6 +38,7 @@
 
 pub mod bodies;
 pub mod carve;
+pub mod cloud;
 pub mod coarse;
 pub mod condition;
 mod engine;
@@ -65,6 +67,7 @@ use crate::geometry::{Isometry3, Point3};
 use crate::io::PointWeights;
 use crate::progress::Progress;
 
+pub use cloud::CloudPoint;
 pub use condition::LeftOut;
 pub use lack_of_fit::ModelCheck;
 pub use outcome::{Fit, FittedEffect, MeshFit, ResidualSample, ViewFit, MIN_INLIER_PCT};
@@ -180,6 +183,9 @@ pub struct FitOptions {
     /// it down are compared (down: against the table's normal the segmentation found, else
     /// the scanner's −Z). Views beyond the list, and `None`, are free.
     pub rest: Vec<Option<Face>>,
+    /// Keep the fit's points with their deviation and residual ([`Fit::cloud`]): at most
+    /// this many, an even stride over the views' points in order. `None`: not kept.
+    pub cloud: Option<usize>,
 }
 
 impl Default for FitOptions {
@@ -192,6 +198,7 @@ impl Default for FitOptions {
             starts: 3,
             segment: Some(crate::scan::segment::SegmentOptions::default()),
             rest: Vec::new(),
+            cloud: None,
         }
     }
 }
@@ -273,7 +280,9 @@ pub fn fit_effects(
     trace.stage("lack of fit assessed");
     if net_specs.is_empty() {
         // 8.–9. uncertainty and the outcome
+        let points = opts.cloud.map(|max| cloud::cloud(&eng, &settled.cs, max));
         let mut fit = assemble(&eng, &views, &specs, settled, reasons, &last, &rigid_poses)?;
+        fit.cloud = points.unwrap_or_default();
         fit.check = check;
         fit.tie = chosen.tie;
         check_rest(&fit, &opts.rest)?;
@@ -312,6 +321,7 @@ pub fn fit_effects(
     nets.last.outer_iterations += last.outer_iterations;
     // the nets follow the parametric effects in the engine, in the order of their specs
     let all_specs: Vec<EffectSpec> = specs.iter().chain(&net_specs).cloned().collect();
+    let points = opts.cloud.map(|max| cloud::cloud(&eng, &settled.cs, max));
     let mut fit = assemble(
         &eng,
         &views,
@@ -321,6 +331,7 @@ pub fn fit_effects(
         &nets.last,
         &rigid_poses,
     )?;
+    fit.cloud = points.unwrap_or_default();
     fit.check = check;
     if let Some(a) = fit.check.assessment.as_mut() {
         a.lack_of_fit.after_freeform = nets.after;
@@ -398,6 +409,7 @@ fn assemble(
         n_points: views.iter().map(|v| v.points.len()).sum(),
         n_inliers,
         samples: outcome::residual_samples(eng, &settled.cs, 200_000),
+        cloud: Vec::new(),
         check: ModelCheck::default(),
         tie: None,
     })

@@ -92,6 +92,9 @@ pub struct Fit {
     pub n_inliers: usize,
     /// A subsample of residuals for plots.
     pub samples: Vec<ResidualSample>,
+    /// Every point of the fit (or an even stride of them) with its deviation and residual,
+    /// when [`super::FitOptions::cloud`] asked for it; else empty.
+    pub cloud: Vec<super::cloud::CloudPoint>,
     /// The model check: lack of fit, and the `freeform` net when asked for.
     pub check: super::lack_of_fit::ModelCheck,
     /// The poses that explained the scan equally well and how the fit chose among them

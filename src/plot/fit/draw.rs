@@ -10,6 +10,7 @@ use super::reduce::{DeviationMap, FaceProfile, Grid, Histogram, Profiles, View};
 use crate::fit::fitting::Fit;
 use crate::geometry::{axis_name, Cuboid};
 use crate::model::effects::{Frame, ParamKind};
+pub(super) use crate::plot::colour::diverging;
 use crate::plot::{tick_label, FONT};
 
 pub(super) type Area<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
@@ -23,36 +24,6 @@ pub(super) const MODEL: RGBColor = RGBColor(214, 39, 40);
 pub(super) const MODEL2: RGBColor = RGBColor(148, 103, 189);
 
 // ---------------------------------------------------------------- colour scale and text
-
-/// ColorBrewer RdBu, from −1 (dark blue) through white-ish 0 to +1 (dark red).
-pub(super) const RDBU: [(u8, u8, u8); 11] = [
-    (5, 48, 97),
-    (33, 102, 172),
-    (67, 147, 195),
-    (146, 197, 222),
-    (209, 229, 240),
-    (247, 247, 247),
-    (253, 219, 199),
-    (244, 165, 130),
-    (214, 96, 77),
-    (178, 24, 43),
-    (103, 0, 31),
-];
-
-/// The colour of `value` on the diverging scale clipped at ±`clip`.
-pub(super) fn diverging(value: f64, clip: f64) -> RGBColor {
-    let t = if clip > 0.0 && value.is_finite() {
-        (value / clip).clamp(-1.0, 1.0)
-    } else {
-        0.0
-    };
-    let x = (t + 1.0) * 0.5 * (RDBU.len() - 1) as f64;
-    let i = (x.floor() as usize).min(RDBU.len() - 2);
-    let f = x - i as f64;
-    let (a, b) = (RDBU[i], RDBU[i + 1]);
-    let mix = |p: u8, q: u8| (p as f64 + f * (q as f64 - p as f64)).round() as u8;
-    RGBColor(mix(a.0, b.0), mix(a.1, b.1), mix(a.2, b.2))
-}
 
 /// A round step (1, 2 or 5 × 10ᵏ) giving about `n` intervals over `span`.
 pub(super) fn nice_step(span: f64, n: f64) -> f64 {

@@ -235,12 +235,7 @@ impl<'a> DeviationMap<'a> {
         if before.is_empty() {
             before = samples.iter().map(|s| s.deviation.abs()).collect();
         }
-        let p99 = quantile(&sorted(before), 0.99);
-        let clip = if p99.is_finite() && p99 > 1e-4 {
-            p99
-        } else {
-            1e-2
-        };
+        let clip = crate::plot::colour::clip(before);
         DeviationMap {
             samples: samples.to_vec(),
             bbox: *bbox,

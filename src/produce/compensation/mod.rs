@@ -281,6 +281,22 @@ pub struct Compensated {
     pub stats: RefineStats,
 }
 
+impl Compensated {
+    /// Per output vertex, the unit normal of the refined nominal mesh at its material point
+    /// ([`TriMesh::vertex_normals`]) and the pre-deformation along it,
+    /// `(y − x)·n` (mm, + outward): how far compensation moved the surface there.
+    pub fn predisplacement(&self) -> Vec<(crate::geometry::Vector3, f64)> {
+        let normals = self.nominal.vertex_normals();
+        self.mesh
+            .vertices()
+            .iter()
+            .zip(self.nominal.vertices())
+            .zip(normals)
+            .map(|((y, x), n)| (n, (y - x).dot(&n)))
+            .collect()
+    }
+}
+
 /// Compensates `cad` with `recipe` (whose factors are the compensation factors) and refines
 /// to `opts.tolerance`.
 pub fn compensate(
