@@ -174,4 +174,5 @@ pub fn ok(args: &[&str]) -> String {
     String::from_utf8_lossy(&res.stdout).into_owned()
 }
 pub mod planted;
+pub mod ply;
 pub mod slivers;
