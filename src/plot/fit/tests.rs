@@ -86,6 +86,7 @@ fn synthetic_fit(inst: EffectInstance, per_face: [usize; 6], seed: u64) -> Fit {
         n_points: n,
         n_inliers: n,
         samples,
+        cloud: Vec::new(),
         check: Default::default(),
         tie: None,
     }
