@@ -45,24 +45,7 @@ fn a_posted_scan_fits_to_the_last_digit_as_warpfit_fit() {
     assert_eq!(done["status"], "done", "{done}");
     assert_eq!(done["progress"], 1.0);
 
-    cli_ok(
-        dir,
-        &[
-            "fit",
-            "--cad",
-            "bar.stl",
-            "--scan",
-            "scan.xyz",
-            "--effects",
-            "curling",
-            "--factors",
-            FACTORS,
-            "-o",
-            "cli.json",
-            "-q",
-            "--no-plots",
-        ],
-    );
+    cli_fit_bar(dir, &[]);
     let cli_bytes = read(dir, "cli.json");
     let served = server.get(&format!("/api/fits/{id}/fit.json"));
     assert_eq!(served.status, 200);

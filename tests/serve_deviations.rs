@@ -43,26 +43,7 @@ fn a_done_fit_serves_its_deviation_cloud() {
     assert_eq!(inliers, n_inliers);
 
     // what the command line writes on the same files
-    cli_ok(
-        dir,
-        &[
-            "fit",
-            "--cad",
-            "bar.stl",
-            "--scan",
-            "scan.xyz",
-            "--effects",
-            "curling",
-            "--factors",
-            FACTORS,
-            "-o",
-            "cli.json",
-            "-q",
-            "--no-plots",
-            "--deviations",
-            "cli.ply",
-        ],
-    );
+    cli_fit_bar(dir, &["--deviations", "cli.ply"]);
     assert!(
         r.body == read(dir, "cli.ply"),
         "the service's deviation cloud differs from warpfit fit --deviations'"

@@ -389,6 +389,28 @@ pub fn bar_fields(dir: &Path) -> Vec<Field> {
     ]
 }
 
+/// `warpfit fit` of [`bar_fields`]' files with their effects and factors into `cli.json`
+/// (no plots), `extra` options appended: what the service runs on the posted bar.
+pub fn cli_fit_bar(dir: &Path, extra: &[&str]) -> std::process::Output {
+    let mut args = vec![
+        "fit",
+        "--cad",
+        "bar.stl",
+        "--scan",
+        "scan.xyz",
+        "--effects",
+        "curling",
+        "--factors",
+        FACTORS,
+        "-o",
+        "cli.json",
+        "-q",
+        "--no-plots",
+    ];
+    args.extend_from_slice(extra);
+    cli_ok(dir, &args)
+}
+
 pub fn cli(dir: &Path, args: &[&str]) -> std::process::Output {
     Command::new(BIN)
         .current_dir(dir)
