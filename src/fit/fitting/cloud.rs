@@ -73,7 +73,7 @@ pub(super) fn cloud(eng: &Engine, cs: &CorrSet, max: usize) -> Vec<CloudPoint> {
                 chunk
                     .iter()
                     .enumerate()
-                    .filter(|(i, _)| (offset + first + i) % step == 0)
+                    .filter(|(i, _)| (offset + first + i).is_multiple_of(step))
                     .map(|(i, p)| point(eng, v, p, inlier[v][first + i]))
                     .collect()
             })
