@@ -306,18 +306,8 @@ pub fn fit_effects(
     let settled = observe::settle(&mut eng, 1, nets.last.gate, nets.last.current.take())?;
     let mut first = reasons;
     first.resize(eng.effects.len(), vec![]);
-    let mut reasons = observe::merge_reasons(first, settled.reasons.clone());
-    // what two views cannot tell (crate::fit::freeform::trade)
-    if let Some(trade) = nets.nets.first_mut().and_then(|n| n.trade.as_mut()) {
-        let names: Vec<String> = views.iter().map(|v| v.name.clone()).collect();
-        let (traded, mark) = freeform::trade_reasons(&eng, trade, settled.cs.sigma, &names);
-        trade.holds = crate::fit::freeform::trade::trade_holds(trade, settled.cs.sigma);
-        if trade.holds {
-            tracing::warn!("{mark}");
-        }
-        trade.sentence = mark;
-        reasons = observe::merge_reasons(reasons, traded);
-    }
+    let reasons = observe::merge_reasons(first, settled.reasons.clone());
+    let reasons = mark_trade(&eng, &mut nets, settled.cs.sigma, &views, reasons);
     nets.last.outer_iterations += last.outer_iterations;
     // the nets follow the parametric effects in the engine, in the order of their specs
     let all_specs: Vec<EffectSpec> = specs.iter().chain(&net_specs).cloned().collect();
@@ -341,6 +331,28 @@ pub fn fit_effects(
     fit.tie = chosen.tie;
     check_rest(&fit, &opts.rest)?;
     Ok(fit)
+}
+
+/// What two views cannot tell (`crate::fit::freeform::trade`): the net's trade, if any, gets
+/// its sentence and whether it holds, and its reasons join `reasons`.
+fn mark_trade(
+    eng: &engine::Engine,
+    nets: &mut freeform::NetStage,
+    sigma: f64,
+    views: &[condition::ConditionedView],
+    reasons: Vec<Vec<Option<String>>>,
+) -> Vec<Vec<Option<String>>> {
+    let Some(trade) = nets.nets.first_mut().and_then(|n| n.trade.as_mut()) else {
+        return reasons;
+    };
+    let names: Vec<String> = views.iter().map(|v| v.name.clone()).collect();
+    let (traded, mark) = freeform::trade_reasons(eng, trade, sigma, &names);
+    trade.holds = crate::fit::freeform::trade::trade_holds(trade, sigma);
+    if trade.holds {
+        tracing::warn!("{mark}");
+    }
+    trade.sentence = mark;
+    observe::merge_reasons(reasons, traded)
 }
 
 /// Stages 3 to 5 on the subsample: the start values from the chosen poses, what the poses
