@@ -2,7 +2,7 @@
 //! DejaVu Sans (no system fonts needed). Every plot is written atomically: drawn into a
 //! temporary file next to the target, then renamed. Beside the PNGs, the coloured PLY files
 //! a 3D viewer opens ([`cloud`]: the deviation cloud of a fit, the compensation preview), in
-//! the colours of the plots ([`colour`]).
+//! the colours of the plots ([`colour`]), and the scene of the page's 3D view ([`view`]).
 
 pub mod cloud;
 pub mod colour;
@@ -14,6 +14,7 @@ pub mod regression;
 pub mod scene;
 pub mod tie;
 pub mod trade;
+pub mod view;
 
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;

@@ -1,6 +1,6 @@
 //! The files of a fit: `fit.json` (as `warpfit fit` wrote it), the plots, the deviation
-//! cloud `deviations.ply` (as `warpfit fit --deviations` writes it, every point), and the
-//! compensated STL (`warpfit compensate` of the fit, behind the token).
+//! cloud `deviations.ply` (as `warpfit fit --deviations` writes it, every point), the scene
+//! of the page's 3D view `view.bin` ([`crate::plot::view`]), and the compensated STL (`warpfit compensate` of the fit, behind the token).
 //!
 //! Cost bounds of the compensated STL: `tolerance` at least [`MIN_TOLERANCE`] mm, the
 //! refinement within the server's triangle budget (`--max-triangles`), each `factor` from 0
@@ -116,7 +116,7 @@ impl Compensation {
 }
 
 /// `GET /api/fits/{id}/{fit.json, deviation.png, profile.png, histogram.png, deviations.ply,
-/// compensated.stl}`.
+/// view.bin, compensated.stl}`.
 pub async fn get_fit_file(
     State(s): State<Shared>,
     UrlPath((id, file)): UrlPath<(String, String)>,
@@ -125,11 +125,12 @@ pub async fn get_fit_file(
     let kind = file.strip_suffix(".png");
     let known = file == "fit.json"
         || file == "deviations.ply"
+        || file == "view.bin"
         || file == "compensated.stl"
         || kind.is_some_and(|k| PLOT_KINDS.contains(&k));
     if !known {
         return Err(ApiError::not_found(format!(
-            "no file '{}' (fit.json, deviation.png, profile.png, histogram.png, deviations.ply, compensated.stl)",
+            "no file '{}' (fit.json, deviation.png, profile.png, histogram.png, deviations.ply, view.bin, compensated.stl)",
             clip(&file)
         )));
     }
@@ -159,6 +160,14 @@ pub async fn get_fit_file(
         let bytes = tokio::fs::read(&path)
             .await
             .map_err(|_| ApiError::not_found(format!("fit {} has no deviation cloud", job.id)))?;
+        return Ok(file_response(bytes, "application/octet-stream", name));
+    }
+    if file == "view.bin" {
+        let path = super::jobs::view_path(&store, &job.id);
+        // fits done before the service wrote scenes have none
+        let bytes = tokio::fs::read(&path)
+            .await
+            .map_err(|_| ApiError::not_found(format!("fit {} has no 3D view", job.id)))?;
         return Ok(file_response(bytes, "application/octet-stream", name));
     }
     if let Some(kind) = kind {

@@ -72,6 +72,7 @@ pub fn job_view(s: &AppState, job: JobRecord, fit: Option<FitFile>) -> JobView {
             "deviations".into(),
             format!("/api/fits/{}/deviations.ply", job.id),
         );
+        links.insert("view".into(), format!("/api/fits/{}/view.bin", job.id));
         links.insert(
             "compensated".into(),
             format!("/api/fits/{}/compensated.stl", job.id),

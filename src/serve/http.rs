@@ -9,10 +9,12 @@
 //! | `DELETE /api/fits/{id}` (token) | `204`; `409` while it runs | [`super::fits`] |
 //! | `GET /api/fits/{id}/fit.json`, `…/{deviation,profile,histogram}.png` | the fit file as `warpfit fit` writes it, its plots | [`super::files`] |
 //! | `GET /api/fits/{id}/deviations.ply` | the deviation cloud of every point the fit used, as `warpfit fit --deviations` writes it; `404` unknown | [`super::files`] |
+//! | `GET /api/fits/{id}/view.bin` | the scene of the fit page's 3D view (`plot::view`: at most 300,000 points, the nominal CAD, the fitted part, the regions); `404` unknown | [`super::files`] |
 //! | `GET /api/fits/{id}/compensated.stl[?method=&tolerance=&factor=]` (token) | `warpfit compensate` of the fit, cached | [`super::files`] |
 //! | `GET /api/study.csv`; `GET /api/model`, `GET /api/table` / `POST /api/table` (token) | the stored fits with process factors as a study; `warpfit regress` and `table` of it, cached per change of the stored fits | [`super::study`] |
 //! | `POST /api/recipes` (token; multipart: `cad` STL file, `factors`, optional `regions` JSON or `auto`, optional `scale`) | `200 {"id", "recipe", "regions", "extrapolated", "warnings", "recipe_url", "compensated_url"}`: `warpfit recipe` on the stored fits' model, then `warpfit compensate` of it | [`super::recipes`] |
 //! | `GET /api/recipes/{id}/{recipe.json,compensated.stl}` (token) | the recipe as `warpfit recipe` writes it, the compensated STL; `404` unknown or evicted | [`super::recipes`] |
+//! | `GET /static/view.js` | the fit page's 3D view (three.js), embedded | [`super::viewer`] |
 //! | `GET /healthz` | `200 {"status": "ok", …}` while the store answers, else `503` | [`super::ops`] |
 //! | `GET /login`, `POST /login`, `POST /logout` | the page's login with the token (a cookie) | [`super::auth`] |
 //!
@@ -30,7 +32,7 @@ use axum::routing::{get, post};
 use axum::Router;
 
 use super::state::{ApiError, Shared};
-use super::{auth, files, fits, ops, recipes, study, upload, web};
+use super::{auth, files, fits, ops, recipes, study, upload, viewer, web};
 
 /// The router with every route of the API and the web page.
 pub fn router(state: Shared) -> Router {
@@ -40,6 +42,7 @@ pub fn router(state: Shared) -> Router {
         .route("/fits", post(web::post_fit_form))
         .route("/fits/{id}", get(web::fit_page))
         .route("/study", get(web::study_page))
+        .route("/static/view.js", get(viewer::script))
         .route("/login", get(auth::login_page).post(auth::login))
         .route("/logout", post(auth::logout))
         .route("/healthz", get(ops::healthz))

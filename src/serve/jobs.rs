@@ -338,6 +338,18 @@ fn execute(store: &Store, job: &JobRecord, bar: &Counter) -> Result<NewFit, Stri
         usize::MAX,
     )
     .map_err(|e| fail(&e, &names))?;
+    let view = crate::plot::view::ViewFit {
+        file: &file,
+        views: fit.views.iter().map(|v| v.name.clone()).collect(),
+    };
+    crate::plot::view::write_view(
+        &view_path(store, &job.id),
+        &fit.cloud,
+        crate::plot::view::MAX_VIEW_POINTS,
+        &cad,
+        &view,
+    )
+    .map_err(|e| fail(&e, &names))?;
     let plots_dir = store.folder("plots");
     let written = crate::plot::fit::write_fit_plots(&fit, &cad, &plots_dir, &job.id)
         .map_err(|e| fail(&e, &names))?;
@@ -375,6 +387,12 @@ fn execute(store: &Store, job: &JobRecord, bar: &Counter) -> Result<NewFit, Stri
 /// caller).
 pub fn deviations_path(store: &Store, id: &str) -> std::path::PathBuf {
     store.folder("fits").join(format!("{id}.deviations.ply"))
+}
+
+/// Path of the stored scene of fit `id`'s 3D view, beside its fit file (`id` checked by the
+/// caller).
+pub fn view_path(store: &Store, id: &str) -> std::path::PathBuf {
+    store.folder("fits").join(format!("{id}.view.bin"))
 }
 
 /// Path of a stored plot of fit `id` (`id` checked by the caller).

@@ -27,6 +27,7 @@ pub mod state;
 pub mod store;
 pub mod study;
 pub mod upload;
+pub mod viewer;
 pub mod web;
 
 use std::net::SocketAddr;

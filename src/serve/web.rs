@@ -1,4 +1,5 @@
-//! The web page: plain server-rendered HTML, no script.
+//! The web page: plain server-rendered HTML; the one script is the fit page's 3D view
+//! (`/static/view.js`, [`super::viewer`]).
 //!
 //! - `/` — the list of fits (date, part, status, effects, parameters ± standard errors, RMS
 //!   in mm), filterable by part, material and date, a page at a time (`limit`, `offset`),
@@ -272,6 +273,10 @@ pub async fn fit_page(State(s): State<Shared>, UrlPath(id): UrlPath<String>) -> 
         body.push_str(&format!(
             "<p><a href=\"/api/fits/{id}/fit.json\">fit file</a> · <a href=\"/api/fits/{id}/compensated.stl\">compensated STL</a> · <a href=\"/api/fits/{id}\">JSON</a></p>\n",
             id = esc(&job.id)
+        ));
+        body.push_str(&format!(
+            "<h2>3D view</h2><div class=\"view3d\" id=\"view3d\" data-scene=\"/api/fits/{}/view.bin\">loading the 3D view…</div><script src=\"/static/view.js\"></script>\n",
+            esc(&job.id)
         ));
         let captions = [
             (

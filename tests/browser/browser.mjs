@@ -2,11 +2,13 @@
 // playwright-core), on a server started with a token: the upload form asks for the login;
 // log in with the token (an HttpOnly, SameSite=Strict cookie), post a scan through the
 // page's form, follow the fit's page until it is done, check that its plots loaded
-// (naturalWidth > 0), find it in the list and open the study page. Screenshots go to
-// OUT_DIR. Exits non-zero on failure.
+// (naturalWidth > 0) and its 3D view works (view3d.mjs), find it in the list and open the
+// study page. WebGL runs on SwiftShader; every request that would leave the server is blocked
+// and fails the test. Screenshots go to OUT_DIR. Exits non-zero on failure.
 //
 // usage: node browser.mjs URL CAD.stl SCAN.xyz OUT_DIR TOKEN
 import { chromium } from 'playwright-core';
+import { checkView } from './view3d.mjs';
 import { mkdtempSync, rmSync } from 'node:fs';
 import { tmpdir } from 'node:os';
 import { join } from 'node:path';
@@ -26,7 +28,8 @@ const context = await chromium.launchPersistentContext(profile, {
   executablePath: '/usr/bin/chromium',
   headless: true,
   args: [
-    '--headless', '--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run',
+    '--headless', '--no-sandbox', '--use-angle=swiftshader', '--enable-unsafe-swiftshader',
+    '--disable-quic', '--no-first-run',
     '--disable-background-networking', '--disable-component-update', '--disable-sync',
   ],
 });
@@ -35,6 +38,17 @@ try {
   const page = context.pages()[0] ?? (await context.newPage());
   const errors = [];
   page.on('pageerror', (e) => errors.push(String(e)));
+  // console errors from the fit page on (the login's 401 above logs one on purpose)
+  let consoleErrors = null;
+  page.on('console', (m) => { if (consoleErrors && m.type() === 'error') consoleErrors.push(m.text()); });
+  const origin = new URL(url).origin;
+  const leaked = [];
+  await context.route('**/*', (route) => {
+    const u = new URL(route.request().url());
+    if (u.origin === origin || u.protocol === 'data:' || u.protocol === 'blob:') return route.continue();
+    leaked.push(u.href);
+    return route.abort();
+  });
 
   // without the login the page offers the login, not the upload form
   const first = await page.goto(`${url}/`);
@@ -85,6 +99,9 @@ try {
     check(p.complete && p.width > 0 && p.height > 0, `plot ${p.id} did not load (naturalWidth ${p.width})`);
   }
   await page.screenshot({ path: join(outDir, 'fit.png'), fullPage: true });
+  consoleErrors = [];
+  await checkView(page, { url, id, outDir, name: 'fit-page' });
+  check(consoleErrors.length === 0, `console errors on the fit page: ${consoleErrors.join('; ')}`);
 
   const list = await page.goto(`${url}/`);
   check(list && list.status() === 200, `GET / answered ${list && list.status()}`);
@@ -98,6 +115,7 @@ try {
   check(study && study.status() === 200, `GET /study answered ${study && study.status()}`);
   await page.screenshot({ path: join(outDir, 'study.png'), fullPage: true });
   check(errors.length === 0, `page errors: ${errors.join('; ')}`);
+  check(leaked.length === 0, `requests that left the server: ${leaked.join(', ')}`);
   console.log(`browser test passed; screenshots in ${outDir}`);
 } catch (e) {
   console.error(`browser test FAILED: ${e.message}`);

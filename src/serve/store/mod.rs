@@ -7,7 +7,7 @@
 //! |---|---|---|
 //! | `store/cads` | `ID.stl` (the uploaded CAD, or the reference part as `warpfit part` writes it) | before the job row |
 //! | `store/scans` | `ID.N.EXT` (view N as uploaded, byte for byte) | before the job row |
-//! | `store/fits` | `ID.json` (the fit file, as `warpfit fit` writes it), `ID.deviations.ply` (its deviation cloud) | before the fit row |
+//! | `store/fits` | `ID.json` (the fit file, as `warpfit fit` writes it), `ID.deviations.ply` (its deviation cloud), `ID.view.bin` (the scene of its 3D view) | before the fit row |
 //! | `store/plots` | `ID.{deviation,profile,histogram}.png` | before the fit row |
 //! | `store/compensated` | `ID.KEY.stl` (compensations by parameter set, a cache within a size budget) | on request |
 //!
