@@ -1,5 +1,5 @@
-//! The HTML every page of the service shares: escaping and the page around a body (the
-//! style sheet and the navigation line). Below the pages ([`super::web`], [`super::auth`]).
+//! The HTML every page of the service shares: escaping and the page around a body (the link to
+//! the style sheet [`super::secure`] serves, and the navigation line). Below the pages ([`super::web`], [`super::auth`]).
 
 use axum::response::Html;
 
@@ -19,15 +19,10 @@ pub fn esc(s: &str) -> String {
     out
 }
 
-const STYLE: &str = "body{font-family:sans-serif;margin:1.5em;color:#222}table{border-collapse:collapse;margin:.5em 0}\
-td,th{border:1px solid #ccc;padding:.25em .5em;text-align:left;vertical-align:top}th{background:#f3f3f3}\
-td.num{text-align:right;font-variant-numeric:tabular-nums}.failed{color:#b00}.done{color:#070}\
-img{max-width:100%;border:1px solid #ddd;margin:.3em 0}form{margin:.5em 0}code{background:#f6f6f6}";
-
 /// A whole page around `body`.
 pub fn page(title: &str, body: &str) -> Html<String> {
     Html(format!(
-        "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>{}</title><style>{STYLE}</style></head>\n<body>\n<p><a href=\"/\">fits</a> · <a href=\"/study\">study table</a> · <a href=\"/login\">log in</a></p>\n{body}\n</body></html>\n",
+        "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>{}</title><link rel=\"stylesheet\" href=\"/static/style.css\"></head>\n<body>\n<p><a href=\"/\">fits</a> · <a href=\"/study\">study table</a> · <a href=\"/login\">log in</a></p>\n{body}\n</body></html>\n",
         esc(title)
     ))
 }

@@ -14,11 +14,12 @@
 //! | `GET /api/recipes/{id}/{recipe.json,compensated.stl}` (token) | the recipe as `warpfit recipe` writes it, the compensated STL; `404` unknown or evicted | [`super::recipes`] |
 //! | `GET /healthz` | `200 {"status": "ok", …}` while the store answers, else `503` | [`super::ops`] |
 //! | `GET /login`, `POST /login`, `POST /logout` | the page's login with the token (a cookie) | [`super::auth`] |
+//! | `GET /static/style.css` | the pages' style sheet | [`super::secure`] |
 //!
 //! Errors are `{"error": MESSAGE}` (and `"field"` when one query parameter or form field is
 //! at fault), one line, with the message the CLI gives for the same input (file paths of the
 //! store replaced by the uploaded names). Every request is logged on standard error: method,
-//! path, status, time.
+//! path, status, time. Every answer carries the security headers of [`super::secure`].
 
 use std::time::Instant;
 
@@ -29,7 +30,7 @@ use axum::routing::{get, post};
 use axum::Router;
 
 use super::state::{ApiError, Shared};
-use super::{auth, files, fits, ops, recipes, study, upload, web};
+use super::{auth, files, fits, ops, recipes, secure, study, upload, web};
 
 /// The router with every route of the API and the web page.
 pub fn router(state: Shared) -> Router {
@@ -39,6 +40,7 @@ pub fn router(state: Shared) -> Router {
         .route("/fits", post(web::post_fit_form))
         .route("/fits/{id}", get(web::fit_page))
         .route("/study", get(web::study_page))
+        .route("/static/style.css", get(secure::style))
         .route("/login", get(auth::login_page).post(auth::login))
         .route("/logout", post(auth::logout))
         .route("/healthz", get(ops::healthz))
@@ -56,6 +58,7 @@ pub fn router(state: Shared) -> Router {
         .fallback(|| async { ApiError::not_found("no such page") })
         .layer(DefaultBodyLimit::max(limit))
         .layer(middleware::from_fn_with_state(state.clone(), auth::guard))
+        .layer(middleware::from_fn(secure::headers))
         .layer(middleware::from_fn(log_request))
         .with_state(state)
 }

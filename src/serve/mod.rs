@@ -23,6 +23,7 @@ pub mod jobs;
 pub mod ops;
 pub mod query;
 pub mod recipes;
+pub mod secure;
 pub mod state;
 pub mod store;
 pub mod study;
