@@ -10,6 +10,10 @@
 
 mod service;
 
+use std::io::{Read, Write};
+use std::net::TcpStream;
+use std::time::{Duration, Instant};
+
 use service::*;
 
 #[test]
@@ -52,5 +56,136 @@ fn every_answer_carries_the_security_headers_and_the_page_no_inline_style() {
             "{what}"
         );
         assert_eq!(r.header("referrer-policy"), Some("no-referrer"), "{what}");
+    }
+}
+
+/// Reads until the server closes the connection (or the read times out); what came.
+fn read_until_closed(s: &mut TcpStream) -> Vec<u8> {
+    let mut got = Vec::new();
+    let mut buf = [0u8; 4096];
+    loop {
+        match s.read(&mut buf) {
+            Ok(0) | Err(_) => return got,
+            Ok(n) => got.extend_from_slice(&buf[..n]),
+        }
+    }
+}
+
+#[test]
+fn half_a_header_is_dropped_within_the_timeout_and_an_oversized_one_gets_431() {
+    let data = tempfile::tempdir().unwrap();
+    let server = Server::start(data.path(), &[]);
+    let mut slow = TcpStream::connect(&server.addr).unwrap();
+    slow.set_read_timeout(Some(Duration::from_secs(60)))
+        .unwrap();
+    slow.write_all(b"GET / HTTP/1.1\r\nHost: x\r\n").unwrap();
+    let start = Instant::now();
+    // others are served meanwhile
+    let t = std::thread::spawn({
+        let addr = server.addr.clone();
+        move || {
+            for _ in 0..5 {
+                let r = http(&addr, "GET", "/healthz", &[], &[], false);
+                assert_eq!(r.status, 200, "{}", r.text());
+                std::thread::sleep(Duration::from_millis(500));
+            }
+        }
+    });
+    let got = read_until_closed(&mut slow);
+    let waited = start.elapsed();
+    t.join().unwrap();
+    assert!(
+        waited < Duration::from_secs(30),
+        "half a header was held for {waited:?}"
+    );
+    assert!(
+        waited >= Duration::from_secs(5),
+        "closed after {waited:?}, before the timeout: {:?}",
+        String::from_utf8_lossy(&got)
+    );
+    eprintln!("half a header: closed after {:.1} s", waited.as_secs_f64());
+
+    let mut big = TcpStream::connect(&server.addr).unwrap();
+    big.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+    let start = Instant::now();
+    let _ = big.write_all(
+        format!(
+            "GET / HTTP/1.1\r\nHost: x\r\nX-Big: {}\r\n\r\n",
+            "a".repeat(200_000)
+        )
+        .as_bytes(),
+    );
+    let got = read_until_closed(&mut big);
+    let head = String::from_utf8_lossy(&got);
+    assert!(
+        got.is_empty() || head.starts_with("HTTP/1.1 431"),
+        "an oversized header got {head:?}"
+    );
+    assert!(
+        start.elapsed() < Duration::from_secs(15),
+        "{:?}",
+        start.elapsed()
+    );
+    server.assert_up();
+}
+
+fn post_with_token(addr: &str, token: &str) -> Resp {
+    http(
+        addr,
+        "DELETE",
+        "/api/fits/0123456789abcdef0123456789abcdef",
+        &[("Authorization", format!("Bearer {token}"))],
+        &[],
+        false,
+    )
+}
+
+#[test]
+fn forty_wrong_tokens_from_one_address_are_throttled_and_another_address_is_not() {
+    let data = tempfile::tempdir().unwrap();
+    // on every address, IPv4 and IPv6: 127.0.0.1 and ::1 are two clients
+    let server = Server::start_with(
+        data.path(),
+        &["--token", TOKEN, "--addr", "[::]:0"],
+        &[],
+        None,
+    );
+    let port = server.addr.rsplit(':').next().unwrap().to_string();
+    let v4 = format!("127.0.0.1:{port}");
+    let mut statuses = Vec::new();
+    let mut retry = None;
+    for i in 0..40 {
+        let r = post_with_token(&v4, &format!("wrong-{i}"));
+        if r.status == 429 {
+            retry = retry.or(r.header("retry-after").map(str::to_string));
+            assert!(r.error().contains("too many wrong tokens"), "{}", r.text());
+        }
+        statuses.push(r.status);
+    }
+    assert!(statuses[..10].iter().all(|&s| s == 401), "{statuses:?}");
+    assert!(statuses[10..].iter().all(|&s| s == 429), "{statuses:?}");
+    let secs: u64 = retry.expect("Retry-After").parse().unwrap();
+    assert!((1..=60).contains(&secs), "Retry-After {secs}");
+    // the right token too, during the lockout; reading stays open
+    assert_eq!(post_with_token(&v4, TOKEN).status, 429);
+    assert_eq!(http(&v4, "GET", "/api/fits", &[], &[], false).status, 200);
+    // the login form too
+    let login = http(
+        &v4,
+        "POST",
+        "/login",
+        &[("Content-Type", "application/x-www-form-urlencoded".into())],
+        format!("token={TOKEN}").as_bytes(),
+        false,
+    );
+    assert_eq!(login.status, 429, "{}", login.text());
+    match TcpStream::connect(format!("[::1]:{port}")) {
+        Ok(_) => {
+            let v6 = format!("[::1]:{port}");
+            assert_eq!(post_with_token(&v6, "wrong").status, 401);
+            // the right token: 404, the made-up fit does not exist
+            assert_eq!(post_with_token(&v6, TOKEN).status, 404);
+        }
+        Err(e) => eprintln!("skipped the second address: no IPv6 loopback ({e})"),
     }
 }

@@ -4,10 +4,14 @@
 //! `Authorization: Bearer TOKEN`, or from the web page's login as a cookie: `HttpOnly` (no
 //! script can read it), `SameSite=Strict` (no other site's page can send it), and a request
 //! that writes with the cookie must come from the service's own pages (`Origin`, when the
-//! browser sends it, names this host).
+//! browser sends it, names this host). Wrong tokens are counted per client address
+//! ([`super::throttle`]): a locked-out address gets `429` with `Retry-After` for everything
+//! that shows or needs the token, the login included.
 
-use axum::body::Bytes;
-use axum::extract::{Request, State};
+use std::net::{IpAddr, SocketAddr};
+use std::time::{Duration, Instant};
+
+use axum::extract::{ConnectInfo, Request, State};
 use axum::http::{header, HeaderMap, HeaderValue, Method, StatusCode};
 use axum::middleware::Next;
 use axum::response::{IntoResponse, Redirect, Response};
@@ -20,14 +24,15 @@ pub const COOKIE: &str = "warpfit_token";
 /// How long the login lasts, seconds (30 days).
 const COOKIE_MAX_AGE: u64 = 30 * 86_400;
 
-/// Compares every byte, whatever the first difference.
+/// Compares in a time that depends on the token's length only: every byte of the token is
+/// compared, whatever the first difference and whatever the length of `given`.
 pub fn token_matches(given: &str, token: &str) -> bool {
-    given.len() == token.len()
-        && given
-            .bytes()
-            .zip(token.bytes())
-            .fold(0u8, |acc, (a, b)| acc | (a ^ b))
-            == 0
+    let (g, t) = (given.as_bytes(), token.as_bytes());
+    let mut diff = u8::from(g.len() != t.len());
+    for (i, b) in t.iter().enumerate() {
+        diff |= std::hint::black_box(g.get(i).copied().unwrap_or(!b) ^ b);
+    }
+    diff == 0
 }
 
 fn hex(s: &str) -> String {
@@ -110,14 +115,72 @@ fn same_origin(headers: &HeaderMap) -> bool {
     !host.is_empty() && origin_host == host
 }
 
-/// The middleware: 401 for a request that needs the token and lacks it (JSON for the API, a
-/// page with the login for the pages), 403 for a write with the cookie from another origin.
+/// The client's address (set by [`super::listen`]).
+fn client(req: &Request) -> Option<IpAddr> {
+    req.extensions()
+        .get::<ConnectInfo<SocketAddr>>()
+        .map(|c| c.0.ip().to_canonical())
+}
+
+/// Whether the headers offer a token at all (a wrong one counts against the address).
+fn offers(headers: &HeaderMap) -> bool {
+    headers.contains_key(header::AUTHORIZATION)
+        || headers
+            .get_all(header::COOKIE)
+            .iter()
+            .filter_map(|v| v.to_str().ok())
+            .flat_map(|v| v.split(';'))
+            .any(|c| c.trim().starts_with(&format!("{COOKIE}=")))
+}
+
+/// `429` with `Retry-After` for a locked-out address (a page for the pages).
+fn locked_out(path: &str, wait: Duration) -> Response {
+    let secs = wait.as_secs() + u64::from(wait.subsec_nanos() > 0);
+    let msg = format!("too many wrong tokens from this address: try again in {secs} s");
+    let mut r = if path.starts_with("/api/") {
+        ApiError::new(StatusCode::TOO_MANY_REQUESTS, msg).into_response()
+    } else {
+        let body = format!("<h1>Log in</h1><p class=\"failed\">{}</p>", esc(&msg));
+        (
+            StatusCode::TOO_MANY_REQUESTS,
+            page("warpfit: log in", &body),
+        )
+            .into_response()
+    };
+    r.headers_mut()
+        .insert(header::RETRY_AFTER, HeaderValue::from(secs));
+    r
+}
+
+/// Counts a wrong token from the request's address, and says so when it starts a lockout.
+fn count_wrong(s: &Shared, ip: Option<IpAddr>) {
+    let Some(ip) = ip else { return };
+    if let Some(d) = s.throttle.failed(ip, Instant::now()) {
+        tracing::warn!(
+            "{ip}: too many wrong tokens; what needs the token answers 429 for {} s",
+            d.as_secs()
+        );
+    }
+}
+
+/// The middleware: 429 for an address locked out by wrong tokens, 401 for a request that
+/// needs the token and lacks it (JSON for the API, a page with the login for the pages), 403
+/// for a write with the cookie from another origin.
 pub async fn guard(State(s): State<Shared>, req: Request, next: Next) -> Response {
     let Some(token) = &s.token else {
         return next.run(req).await;
     };
     let path = req.uri().path().to_string();
-    if !needs_token(req.method(), &path) {
+    let login = path == "/login" && *req.method() == Method::POST;
+    if !login && !needs_token(req.method(), &path) {
+        return next.run(req).await;
+    }
+    let ip = client(&req);
+    if let Some(wait) = ip.and_then(|ip| s.throttle.locked(ip, Instant::now())) {
+        return locked_out(&path, wait);
+    }
+    if login {
+        // the login counts its own wrong tokens
         return next.run(req).await;
     }
     match shown(req.headers(), token) {
@@ -130,24 +193,32 @@ pub async fn guard(State(s): State<Shared>, req: Request, next: Next) -> Respons
             "a request that writes with the login cookie must come from this server's own pages",
         )
         .into_response(),
-        Shown::No if !path.starts_with("/api/") => {
-            let body = format!(
-                "<h1>Log in</h1><p>This needs the server's token.</p>{}",
-                login_form(&path)
-            );
-            (StatusCode::UNAUTHORIZED, page("warpfit: log in", &body)).into_response()
-        }
         Shown::No => {
-            let mut r = ApiError::new(
-                StatusCode::UNAUTHORIZED,
-                "this server needs 'Authorization: Bearer TOKEN' (the token it was started with) for requests that write or compute",
-            )
-            .into_response();
-            r.headers_mut()
-                .insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
-            r
+            if offers(req.headers()) {
+                count_wrong(&s, ip);
+            }
+            unauthorised(&path)
         }
     }
+}
+
+/// The 401 of a request that needs the token.
+fn unauthorised(path: &str) -> Response {
+    if !path.starts_with("/api/") {
+        let body = format!(
+            "<h1>Log in</h1><p>This needs the server's token.</p>{}",
+            login_form(path)
+        );
+        return (StatusCode::UNAUTHORIZED, page("warpfit: log in", &body)).into_response();
+    }
+    let mut r = ApiError::new(
+        StatusCode::UNAUTHORIZED,
+        "this server needs 'Authorization: Bearer TOKEN' (the token it was started with) for requests that write or compute",
+    )
+    .into_response();
+    r.headers_mut()
+        .insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
+    r
 }
 
 /// A local path to go back to after the login (anything else: `/`).
@@ -178,7 +249,11 @@ pub async fn login_page(State(s): State<Shared>) -> Response {
 }
 
 /// `POST /login` (form `token`, `next`): the cookie and back to `next`, or 401.
-pub async fn login(State(s): State<Shared>, body: Bytes) -> Response {
+pub async fn login(State(s): State<Shared>, req: Request) -> Response {
+    let ip = client(&req);
+    let body = axum::body::to_bytes(req.into_body(), 64 * 1024)
+        .await
+        .unwrap_or_default();
     let fields: Vec<(String, String)> = serde_urlencoded::from_bytes(&body).unwrap_or_default();
     let get = |k: &str| {
         fields
@@ -192,6 +267,7 @@ pub async fn login(State(s): State<Shared>, body: Bytes) -> Response {
         return Redirect::to(local_next(&next)).into_response();
     };
     if !token_matches(given.trim(), token) {
+        count_wrong(&s, ip);
         let body = format!(
             "<h1>Log in</h1><p class=\"failed\">That is not the server's token.</p>{}",
             login_form(&next)
@@ -227,6 +303,9 @@ mod tests {
     fn the_token_is_compared_in_full_and_read_from_header_or_cookie() {
         assert!(token_matches("abc", "abc"));
         assert!(!token_matches("abd", "abc") && !token_matches("ab", "abc"));
+        assert!(!token_matches("abcd", "abc") && !token_matches("", "abc"));
+        // a given byte equal to the complement of the token's cannot pass for a missing one
+        assert!(!token_matches("a", "a\u{0}") && token_matches("", ""));
         let t = "s3cret; token=x";
         assert_eq!(unhex(&hex(t)).as_deref(), Some(t));
         assert_eq!(unhex("zz"), None);

@@ -1,7 +1,7 @@
 //! `warpfit serve`: the fitting service of INTERFACE.md ("The service"), for a plant and
 //! beyond one machine.
 //!
-//! One process: an axum HTTP server ([`http`] and the resources [`fits`], [`upload`],
+//! One process: an axum HTTP server ([`listen`]: the connections, [`http`] and the resources [`fits`], [`upload`],
 //! [`files`], [`study`], [`auth`], [`ops`], the pages [`web`]) in front of a pool of fit
 //! workers ([`jobs`]) over a store ([`store`]: an index, SQLite by default or PostgreSQL for
 //! several processes, and the files under `--data`). A posted scan is fitted by exactly the
@@ -20,6 +20,7 @@ pub mod fits;
 pub mod html;
 pub mod http;
 pub mod jobs;
+pub mod listen;
 pub mod ops;
 pub mod query;
 pub mod recipes;
@@ -27,6 +28,7 @@ pub mod secure;
 pub mod state;
 pub mod store;
 pub mod study;
+pub mod throttle;
 pub mod upload;
 pub mod web;
 
@@ -117,6 +119,7 @@ pub fn run(config: Config) -> Result<(), ServeError> {
         store: store.clone(),
         jobs: jobs.clone(),
         token: config.token.clone(),
+        throttle: throttle::Throttle::default(),
         budget: state::Budget {
             max_upload: config.max_upload_bytes,
             max_triangles: config.max_triangles,
@@ -214,14 +217,14 @@ async fn serve(
         stop_jobs.halt();
         let _ = tx.send(true);
     };
-    let server = axum::serve(listener, http::router(state)).with_graceful_shutdown(on_signal);
+    let server = listen::serve(listener, http::router(state), on_signal);
     let grace = config.grace;
     let deadline = async move {
         let _ = rx.wait_for(|s| *s).await;
         tokio::time::sleep(grace).await;
     };
     tokio::select! {
-        r = server => r.map_err(ServeError::Serve)?,
+        _ = server => {},
         _ = deadline => tracing::warn!("requests still in flight at the end of the grace time"),
     }
     Ok(())

@@ -1,4 +1,5 @@
-//! What every handler of the service shares: the state (store, job queue, token, budget),
+//! What every handler of the service shares: the state (store, job queue, token, the
+//! throttling of wrong tokens, budget),
 //! the error answer (`{"error": MESSAGE, "field"?}`), blocking work off the async threads,
 //! and the clipping of texts for messages. Below the handlers; the router
 //! ([`super::http`]) is above them.
@@ -11,6 +12,7 @@ use axum::Json;
 
 use super::jobs::Jobs;
 use super::store::Store;
+use super::throttle::Throttle;
 use crate::error::one_line;
 
 /// Limits on what a request may make the service compute.
@@ -29,6 +31,8 @@ pub struct AppState {
     pub store: Arc<Store>,
     pub jobs: Jobs,
     pub token: Option<String>,
+    /// Wrong tokens per client address.
+    pub throttle: Throttle,
     pub budget: Budget,
 }
 

@@ -36,7 +36,12 @@ impl Server {
         log: Option<&Path>,
     ) -> Server {
         let mut cmd = Command::new(BIN);
-        cmd.args(["serve", "--addr", "127.0.0.1:0", "--data"])
+        cmd.arg("serve");
+        // a free loopback port unless the test names the address
+        if !extra.contains(&"--addr") {
+            cmd.args(["--addr", "127.0.0.1:0"]);
+        }
+        cmd.arg("--data")
             .arg(data)
             .args(extra)
             .env_remove("WARPFIT_TOKEN")
