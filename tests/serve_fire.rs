@@ -94,12 +94,13 @@ fn half_a_header_is_dropped_within_the_timeout_and_an_oversized_one_gets_431() {
     let got = read_until_closed(&mut slow);
     let waited = start.elapsed();
     t.join().unwrap();
+    // the header read timeout is 10 s; a loaded machine may add some
     assert!(
-        waited < Duration::from_secs(30),
+        waited < Duration::from_secs(20),
         "half a header was held for {waited:?}"
     );
     assert!(
-        waited >= Duration::from_secs(5),
+        waited >= Duration::from_secs(9),
         "closed after {waited:?}, before the timeout: {:?}",
         String::from_utf8_lossy(&got)
     );
@@ -188,4 +189,183 @@ fn forty_wrong_tokens_from_one_address_are_throttled_and_another_address_is_not(
         }
         Err(e) => eprintln!("skipped the second address: no IPv6 loopback ({e})"),
     }
+}
+
+/// A tmpfs of `size` at a new folder, unmounted when dropped; `None` (and why) when this
+/// process may not mount.
+struct SmallDisk {
+    dir: tempfile::TempDir,
+}
+
+impl SmallDisk {
+    fn mount(size: &str) -> Result<SmallDisk, String> {
+        let uid = std::process::Command::new("id")
+            .arg("-u")
+            .output()
+            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+            .unwrap_or_default();
+        if uid != "0" {
+            return Err(format!("not root (id -u: {uid:?})"));
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let out = std::process::Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"])
+            .arg(dir.path())
+            .output()
+            .map_err(|e| format!("mount: {e}"))?;
+        if !out.status.success() {
+            return Err(format!(
+                "mount -t tmpfs failed: {}",
+                String::from_utf8_lossy(&out.stderr).trim()
+            ));
+        }
+        Ok(SmallDisk { dir })
+    }
+}
+
+impl Drop for SmallDisk {
+    fn drop(&mut self) {
+        let _ = std::process::Command::new("umount")
+            .arg("-l")
+            .arg(self.dir.path())
+            .status();
+    }
+}
+
+/// Every file under `dir` with its size.
+fn files_under(dir: &std::path::Path, out: &mut Vec<(String, u64)>) {
+    for e in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+        let p = e.path();
+        if p.is_dir() {
+            files_under(&p, out);
+        } else {
+            let len = e.metadata().map(|m| m.len()).unwrap_or(0);
+            out.push((p.display().to_string(), len));
+        }
+    }
+}
+
+#[test]
+fn an_upload_onto_a_full_disk_answers_507_naming_no_path_and_leaves_nothing() {
+    let disk = match SmallDisk::mount("3m") {
+        Ok(d) => d,
+        Err(why) => {
+            eprintln!("skipped the full-disk test: {why}");
+            return;
+        }
+    };
+    let data = disk.dir.path().join("data");
+    let server = Server::start(&data, &[]);
+    let w = work();
+    let big: Vec<u8> = b"1.0 2.0 3.0\n".repeat(5 * 1024 * 1024 / 12);
+    let (ct, body) = multipart(&[
+        Field::File("cad", "bar.stl".into(), read(w.path(), "bar.stl")),
+        Field::File("scan", "big.xyz".into(), big),
+        Field::Text("effects", "curling".into()),
+    ]);
+    let chunks: Vec<&[u8]> = body.chunks(64 * 1024).collect();
+    let r = http_chunked(&server.addr, "/api/fits", &[("Content-Type", ct)], &chunks);
+    assert_eq!(r.status, 507, "{}", r.text());
+    let v: serde_json::Value = serde_json::from_slice(&r.body).expect("a JSON error");
+    let msg = v["error"].as_str().unwrap();
+    assert!(
+        msg.starts_with("no space left on the server's data disk"),
+        "{msg}"
+    );
+    let text = r.text();
+    assert!(
+        !text.contains('/') && !text.contains("os error") && !text.contains('\n'),
+        "the answer names a path or the OS error: {text}"
+    );
+    // nothing half-written stays: no file of the upload, no temporary file
+    let mut left = Vec::new();
+    files_under(&data.join("store"), &mut left);
+    assert!(
+        left.iter().all(|(_, len)| *len == 0) || left.is_empty(),
+        "left after the failed upload: {left:?}"
+    );
+    let rows = server.json("/api/fits");
+    assert_eq!(rows.as_array().map(Vec::len), Some(0), "{rows}");
+    // the room is back: a small fit is stored and done
+    let id = accepted(&server.post_fit(&bar_fields(w.path()), None));
+    let done = server.wait(&id, Duration::from_secs(120));
+    assert_eq!(done["status"], "done", "{done}");
+}
+
+/// The routes of the router in src/serve/http.rs: `(path, method)` of every `.route(…)`.
+fn router_routes() -> std::collections::BTreeSet<(String, String)> {
+    let src = std::fs::read_to_string(repo().join("src/serve/http.rs")).unwrap();
+    let mut out = std::collections::BTreeSet::new();
+    for (i, _) in src.match_indices(".route(") {
+        // the call up to its closing parenthesis
+        let rest = &src[i + ".route(".len()..];
+        let mut depth = 1;
+        let end = rest
+            .char_indices()
+            .find(|&(_, c)| {
+                depth += match c {
+                    '(' => 1,
+                    ')' => -1,
+                    _ => 0,
+                };
+                depth == 0
+            })
+            .map(|(j, _)| j)
+            .expect("a closed .route(");
+        let call = &rest[..end];
+        let path = call.split('"').nth(1).expect("a path literal").to_string();
+        for m in ["get", "post", "delete", "put", "patch"] {
+            let used = call.match_indices(&format!("{m}(")).any(|(k, _)| {
+                k == 0
+                    || !call.as_bytes()[k - 1].is_ascii_alphanumeric()
+                        && call.as_bytes()[k - 1] != b'_'
+                        && call.as_bytes()[k - 1] != b':'
+            });
+            if used {
+                out.insert((path.clone(), m.to_string()));
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn the_openapi_document_names_every_route_of_the_router_and_no_other() {
+    let routes = router_routes();
+    assert!(routes.len() > 15, "{routes:?}");
+    let file = std::fs::read_to_string(repo().join("src/serve/openapi.json")).unwrap();
+    let doc: serde_json::Value = serde_json::from_str(&file).expect("the document is JSON");
+    assert!(doc["openapi"].as_str().is_some_and(|v| v.starts_with("3.")));
+    let mut documented = std::collections::BTreeSet::new();
+    for (path, ops) in doc["paths"].as_object().unwrap() {
+        for (method, op) in ops.as_object().unwrap() {
+            documented.insert((path.clone(), method.clone()));
+            let responses = op["responses"].as_object().expect("responses");
+            assert!(!responses.is_empty(), "{method} {path}: no responses");
+        }
+    }
+    let missing: Vec<_> = routes.difference(&documented).collect();
+    let extra: Vec<_> = documented.difference(&routes).collect();
+    assert!(
+        missing.is_empty() && extra.is_empty(),
+        "not in the document: {missing:?}; not in the router: {extra:?}"
+    );
+    // every answer with the token names the schemes, and errors are the one error shape
+    let schemes = &doc["components"]["securitySchemes"];
+    assert_eq!(schemes["bearer"]["scheme"], "bearer");
+    assert_eq!(schemes["cookie"]["name"], "warpfit_token");
+    let error = &doc["components"]["schemas"]["Error"];
+    assert_eq!(error["required"], serde_json::json!(["error"]));
+    assert_eq!(error["properties"]["field"]["type"], "string");
+
+    // served as it is in the repository
+    let data = tempfile::tempdir().unwrap();
+    let server = Server::start(data.path(), &[]);
+    let served = server.get("/api/openapi.json");
+    assert_eq!(served.status, 200);
+    assert_eq!(served.header("content-type"), Some("application/json"));
+    assert!(
+        served.text() == file,
+        "the served document differs from the file"
+    );
 }

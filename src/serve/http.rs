@@ -12,6 +12,7 @@
 //! | `GET /api/study.csv`; `GET /api/model`, `GET /api/table` / `POST /api/table` (token) | the stored fits with process factors as a study; `warpfit regress` and `table` of it, cached per change of the stored fits | [`super::study`] |
 //! | `POST /api/recipes` (token; multipart: `cad` STL file, `factors`, optional `regions` JSON or `auto`, optional `scale`) | `200 {"id", "recipe", "regions", "extrapolated", "warnings", "recipe_url", "compensated_url"}`: `warpfit recipe` on the stored fits' model, then `warpfit compensate` of it | [`super::recipes`] |
 //! | `GET /api/recipes/{id}/{recipe.json,compensated.stl}` (token) | the recipe as `warpfit recipe` writes it, the compensated STL; `404` unknown or evicted | [`super::recipes`] |
+//! | `GET /api/openapi.json` | the OpenAPI 3 document of every route here | [`super::openapi`] |
 //! | `GET /healthz` | `200 {"status": "ok", …}` while the store answers, else `503` | [`super::ops`] |
 //! | `GET /login`, `POST /login`, `POST /logout` | the page's login with the token (a cookie) | [`super::auth`] |
 //! | `GET /static/style.css` | the pages' style sheet | [`super::secure`] |
@@ -30,7 +31,7 @@ use axum::routing::{get, post};
 use axum::Router;
 
 use super::state::{ApiError, Shared};
-use super::{auth, files, fits, ops, recipes, secure, study, upload, web};
+use super::{auth, files, fits, openapi, ops, recipes, secure, study, upload, web};
 
 /// The router with every route of the API and the web page.
 pub fn router(state: Shared) -> Router {
@@ -44,6 +45,7 @@ pub fn router(state: Shared) -> Router {
         .route("/login", get(auth::login_page).post(auth::login))
         .route("/logout", post(auth::logout))
         .route("/healthz", get(ops::healthz))
+        .route("/api/openapi.json", get(openapi::document))
         .route("/api/fits", get(fits::list_fits).post(upload::post_fit))
         .route(
             "/api/fits/{id}",

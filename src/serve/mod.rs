@@ -21,6 +21,7 @@ pub mod html;
 pub mod http;
 pub mod jobs;
 pub mod listen;
+pub mod openapi;
 pub mod ops;
 pub mod query;
 pub mod recipes;

@@ -1,6 +1,7 @@
 //! What every handler of the service shares: the state (store, job queue, token, the
 //! throttling of wrong tokens, budget),
-//! the error answer (`{"error": MESSAGE, "field"?}`), blocking work off the async threads,
+//! the error answer (`{"error": MESSAGE, "field"?}`; a failure of the server's own is
+//! logged and answered with a line naming none of its paths, `507` for a full disk), blocking work off the async threads,
 //! and the clipping of texts for messages. Below the handlers; the router
 //! ([`super::http`]) is above them.
 
@@ -68,9 +69,50 @@ impl ApiError {
     pub fn not_found(msg: impl Into<String>) -> Self {
         ApiError::new(StatusCode::NOT_FOUND, msg)
     }
-    pub fn internal(msg: impl std::fmt::Display) -> Self {
-        ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, msg.to_string())
+    /// A failure on the server's side: the detail goes to the log (standard error), the
+    /// client gets one line that names no path of the server and no OS error text — `507`
+    /// when the detail is a full disk or quota, else `500`.
+    pub fn internal(detail: impl std::fmt::Display) -> Self {
+        let detail = detail.to_string();
+        tracing::error!("{detail}");
+        if storage_full_text(&detail) {
+            ApiError::new(StatusCode::INSUFFICIENT_STORAGE, STORAGE_FULL)
+        } else {
+            ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, INTERNAL)
+        }
     }
+    /// An I/O failure while doing `what` (logged with the detail), as [`ApiError::internal`].
+    pub fn io(what: &str, e: &std::io::Error) -> Self {
+        if storage_full(e) {
+            tracing::error!("{what}: {e}");
+            return ApiError::new(StatusCode::INSUFFICIENT_STORAGE, STORAGE_FULL);
+        }
+        ApiError::internal(format!("{what}: {e}"))
+    }
+}
+
+/// The answer's line for a full data disk.
+pub const STORAGE_FULL: &str =
+    "no space left on the server's data disk: nothing was stored; try again when there is room";
+/// The answer's line for any other failure on the server's side.
+pub const INTERNAL: &str = "internal error on the server (the detail is in the server's log)";
+
+/// `ENOSPC` or `EDQUOT`.
+fn storage_full(e: &std::io::Error) -> bool {
+    e.kind() == std::io::ErrorKind::StorageFull
+        || e.kind() == std::io::ErrorKind::QuotaExceeded
+        || (cfg!(target_os = "linux") && matches!(e.raw_os_error(), Some(28 | 122)))
+}
+
+/// The same in an error's text, when the I/O error came wrapped (the store's, SQLite's).
+fn storage_full_text(detail: &str) -> bool {
+    [
+        "(os error 28)",
+        "(os error 122)",
+        "database or disk is full",
+    ]
+    .iter()
+    .any(|t| detail.contains(t))
 }
 
 impl IntoResponse for ApiError {

@@ -120,7 +120,7 @@ async fn read_upload(s: &AppState, req: Request) -> Result<Upload, ApiError> {
                     .prefix(".upload-")
                     .suffix(&format!(".{ext}"))
                     .tempfile_in(&tmp_dir)
-                    .map_err(|e| ApiError::internal(format!("{}: {e}", tmp_dir.display())))?;
+                    .map_err(|e| ApiError::io(&format!("{}", tmp_dir.display()), &e))?;
                 let mut bytes = 0u64;
                 while let Some(chunk) = field.chunk().await.map_err(|e| multipart_error(e, max))? {
                     bytes += chunk.len() as u64;
@@ -129,10 +129,10 @@ async fn read_upload(s: &AppState, req: Request) -> Result<Upload, ApiError> {
                         return Err(too_large(max));
                     }
                     tmp.write_all(&chunk)
-                        .map_err(|e| ApiError::internal(format!("storing {given}: {e}")))?;
+                        .map_err(|e| ApiError::io(&format!("storing {given}"), &e))?;
                 }
                 tmp.flush()
-                    .map_err(|e| ApiError::internal(format!("storing {given}: {e}")))?;
+                    .map_err(|e| ApiError::io(&format!("storing {given}"), &e))?;
                 if unnamed && bytes == 0 {
                     continue;
                 }
@@ -366,7 +366,7 @@ fn accept(store: &Store, up: Upload) -> Result<NewJob, ApiError> {
 
 /// Syncs an uploaded temporary file and renames it into place (rw-r--r--).
 fn persist(tmp: tempfile::NamedTempFile, to: &Path) -> Result<(), ApiError> {
-    let err = |e: std::io::Error| ApiError::internal(format!("{}: {e}", to.display()));
+    let err = |e: std::io::Error| ApiError::io(&to.display().to_string(), &e);
     tmp.as_file().sync_all().map_err(err)?;
     crate::io::make_readable(tmp.as_file()).map_err(err)?;
     tmp.persist(to).map_err(|e| err(e.error))?;
