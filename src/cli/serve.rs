@@ -8,6 +8,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::Context;
+use warpfit::serve::throttle::MAX_FAILURES;
 use warpfit::serve::{
     Config, DEFAULT_ADDR, DEFAULT_COMPENSATED_CACHE_MB, DEFAULT_GRACE_SECS, DEFAULT_LEASE_SECS,
     DEFAULT_MAX_QUEUE, DEFAULT_MAX_TRIANGLES, DEFAULT_MAX_UPLOAD_MB,
@@ -58,6 +59,10 @@ pub struct Args {
     /// Disk kept for compensated STLs by parameter set, MB (the oldest go first).
     #[arg(long, default_value_t = DEFAULT_COMPENSATED_CACHE_MB)]
     compensated_cache_mb: u64,
+    /// Wrong tokens from one address within 60 s before that address gets 429 for 60 s
+    /// (0: never; behind a reverse proxy every client has the proxy's address).
+    #[arg(long, default_value_t = MAX_FAILURES)]
+    max_wrong_tokens: u32,
 }
 
 /// The token from --token, --token-file or WARPFIT_TOKEN, in that order.
@@ -116,6 +121,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         retention,
         max_triangles: args.max_triangles.max(1),
         compensated_cache_bytes: args.compensated_cache_mb.saturating_mul(1024 * 1024),
+        max_wrong_tokens: args.max_wrong_tokens,
     };
     warpfit::serve::run(config)?;
     Ok(())

@@ -71,6 +71,8 @@ pub struct Config {
     pub max_triangles: usize,
     /// Most bytes of cached compensated STLs.
     pub compensated_cache_bytes: u64,
+    /// Wrong tokens from one address within a minute before it is locked out (0: never).
+    pub max_wrong_tokens: u32,
 }
 
 /// Errors that stop the service from starting.
@@ -120,7 +122,7 @@ pub fn run(config: Config) -> Result<(), ServeError> {
         store: store.clone(),
         jobs: jobs.clone(),
         token: config.token.clone(),
-        throttle: throttle::Throttle::default(),
+        throttle: throttle::Throttle::new(config.max_wrong_tokens),
         budget: state::Budget {
             max_upload: config.max_upload_bytes,
             max_triangles: config.max_triangles,

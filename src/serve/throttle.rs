@@ -1,7 +1,8 @@
-//! The throttling of wrong tokens (issue 23): after [`MAX_FAILURES`] wrong tokens from one
-//! address within [`WINDOW`], that address is locked out for [`LOCKOUT`] — every request
-//! from it that shows a token or needs one answers `429` with `Retry-After`, the right token
-//! too (else the lockout would not slow a guesser: the right guess would still pass). Other
+//! The throttling of wrong tokens (issue 23): after [`MAX_FAILURES`] (by default;
+//! `warpfit serve --max-wrong-tokens`, 0: never) wrong tokens from one address within
+//! [`WINDOW`], that address is locked out for [`LOCKOUT`] — every request from it that shows
+//! a token or needs one answers `429` with `Retry-After`, the right token too (else the
+//! lockout would not slow a guesser: the right guess would still pass). Other
 //! addresses are not affected, and reading what needs no token stays open to the locked
 //! address. The table holds at most [`MAX_ADDRESSES`] addresses; entries whose window and
 //! lockout are over are dropped, and when it is full the longest quiet one goes.
@@ -37,12 +38,28 @@ impl Entry {
 }
 
 /// Wrong tokens per address.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub struct Throttle {
+    /// Wrong tokens within [`WINDOW`] before the lockout; 0: never locked out.
+    limit: u32,
     table: Mutex<HashMap<IpAddr, Entry>>,
 }
 
+impl Default for Throttle {
+    fn default() -> Self {
+        Throttle::new(MAX_FAILURES)
+    }
+}
+
 impl Throttle {
+    /// Locks out after `limit` wrong tokens (`warpfit serve --max-wrong-tokens`; 0: never).
+    pub fn new(limit: u32) -> Self {
+        Throttle {
+            limit,
+            table: Mutex::new(HashMap::new()),
+        }
+    }
+
     /// How long `addr` is still locked out, if it is.
     pub fn locked(&self, addr: IpAddr, now: Instant) -> Option<Duration> {
         let table = self.table.lock().unwrap_or_else(|p| p.into_inner());
@@ -52,6 +69,9 @@ impl Throttle {
 
     /// Counts a wrong token from `addr`; the lockout's length when this one starts it.
     pub fn failed(&self, addr: IpAddr, now: Instant) -> Option<Duration> {
+        if self.limit == 0 {
+            return None;
+        }
         let mut table = self.table.lock().unwrap_or_else(|p| p.into_inner());
         if !table.contains_key(&addr) && table.len() >= MAX_ADDRESSES {
             table.retain(|_, e| !e.expired(now));
@@ -78,7 +98,7 @@ impl Throttle {
         }
         e.failures += 1;
         e.last = now;
-        if e.failures >= MAX_FAILURES && e.locked_until.is_none_or(|t| now >= t) {
+        if e.failures >= self.limit && e.locked_until.is_none_or(|t| now >= t) {
             e.locked_until = Some(now + LOCKOUT);
             // the next window starts with the lockout's end
             e.since = now + LOCKOUT;
@@ -128,6 +148,18 @@ mod tests {
             let at = t0 + WINDOW / (MAX_FAILURES - 2) * i;
             assert_eq!(t.failed(c, at), None, "failure {i}");
         }
+    }
+
+    #[test]
+    fn a_limit_of_zero_never_locks_out() {
+        let t = Throttle::new(0);
+        let a = IpAddr::V4(Ipv4Addr::LOCALHOST);
+        let t0 = Instant::now();
+        for _ in 0..100 {
+            assert_eq!(t.failed(a, t0), None);
+        }
+        assert_eq!(t.locked(a, t0), None);
+        assert!(t.is_empty());
     }
 
     #[test]
