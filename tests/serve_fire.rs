@@ -4,7 +4,8 @@
 //!   framing, nosniff, no referrer), and the pages' style sheet is a file of its own;
 //! - a client that sends half a header and waits is dropped within the header read timeout
 //!   while other clients are served; oversized headers get 431;
-//! - wrong tokens from one address are throttled (429 with `Retry-After`);
+//! - wrong tokens from one address are throttled (429 with `Retry-After`), after as many as
+//!   `--max-wrong-tokens` sets (0: never);
 //! - an upload onto a full disk answers 507 naming no path of the server;
 //! - the OpenAPI document at `/api/openapi.json` names every route of the router.
 
@@ -188,6 +189,38 @@ fn forty_wrong_tokens_from_one_address_are_throttled_and_another_address_is_not(
             assert_eq!(post_with_token(&v6, TOKEN).status, 404);
         }
         Err(e) => eprintln!("skipped the second address: no IPv6 loopback ({e})"),
+    }
+}
+
+#[test]
+fn max_wrong_tokens_sets_the_lockout_and_zero_never_locks_out() {
+    for (limit, expect_401) in [("3", 3), ("0", 30)] {
+        let data = tempfile::tempdir().unwrap();
+        let server = Server::start_with(
+            data.path(),
+            &["--token", TOKEN, "--max-wrong-tokens", limit],
+            &[],
+            None,
+        );
+        let statuses: Vec<u16> = (0..30)
+            .map(|i| post_with_token(&server.addr, &format!("wrong-{i}")).status)
+            .collect();
+        assert!(
+            statuses[..expect_401].iter().all(|&s| s == 401),
+            "--max-wrong-tokens {limit}: {statuses:?}"
+        );
+        assert!(
+            statuses[expect_401..].iter().all(|&s| s == 429),
+            "--max-wrong-tokens {limit}: {statuses:?}"
+        );
+        // the right token: 429 while locked out, else 404 (the made-up fit does not exist)
+        let right = post_with_token(&server.addr, TOKEN).status;
+        assert_eq!(
+            right,
+            if limit == "0" { 404 } else { 429 },
+            "--max-wrong-tokens {limit}"
+        );
+        server.assert_up();
     }
 }
 
