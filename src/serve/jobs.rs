@@ -170,14 +170,24 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
 
 fn worker(inner: &Inner) {
     let mut seen = *lock(&inner.wake.0);
-    while !inner.stop.load(Ordering::SeqCst) {
-        match inner
+    loop {
+        // the claim and its entry among the running fits under one lock, the stop checked
+        // under it too: else a SIGTERM between the two would find no running fit, give
+        // nothing back to the queue and leave a claimed job behind
+        let mut running = lock(&inner.running);
+        if inner.stop.load(Ordering::SeqCst) {
+            break;
+        }
+        let claimed = inner
             .store
             .index()
-            .claim(&inner.owner, inner.config.lease.as_millis() as i64)
-        {
+            .claim(&inner.owner, inner.config.lease.as_millis() as i64);
+        if let Ok(Some(claim)) = &claimed {
+            running.insert(claim.id.clone());
+        }
+        drop(running);
+        match claimed {
             Ok(Some(claim)) => {
-                lock(&inner.running).insert(claim.id.clone());
                 run_one(inner, &claim);
                 lock(&inner.running).remove(&claim.id);
                 inner.idle.notify_all();
