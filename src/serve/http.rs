@@ -14,14 +14,16 @@
 //! | `GET /api/study.csv`; `GET /api/model`, `GET /api/table` / `POST /api/table` (token) | the stored fits with process factors as a study; `warpfit regress` and `table` of it, cached per change of the stored fits | [`super::study`] |
 //! | `POST /api/recipes` (token; multipart: `cad` STL file, `factors`, optional `regions` JSON or `auto`, optional `scale`) | `200 {"id", "recipe", "regions", "extrapolated", "warnings", "recipe_url", "compensated_url"}`: `warpfit recipe` on the stored fits' model, then `warpfit compensate` of it | [`super::recipes`] |
 //! | `GET /api/recipes/{id}/{recipe.json,compensated.stl}` (token) | the recipe as `warpfit recipe` writes it, the compensated STL; `404` unknown or evicted | [`super::recipes`] |
+//! | `GET /api/openapi.json` | the OpenAPI 3 document of every route here | [`super::openapi`] |
 //! | `GET /static/view.js` | the fit page's 3D view (three.js), embedded | [`super::viewer`] |
 //! | `GET /healthz` | `200 {"status": "ok", …}` while the store answers, else `503` | [`super::ops`] |
 //! | `GET /login`, `POST /login`, `POST /logout` | the page's login with the token (a cookie) | [`super::auth`] |
+//! | `GET /static/style.css` | the pages' style sheet | [`super::secure`] |
 //!
 //! Errors are `{"error": MESSAGE}` (and `"field"` when one query parameter or form field is
 //! at fault), one line, with the message the CLI gives for the same input (file paths of the
 //! store replaced by the uploaded names). Every request is logged on standard error: method,
-//! path, status, time.
+//! path, status, time. Every answer carries the security headers of [`super::secure`].
 
 use std::time::Instant;
 
@@ -32,7 +34,7 @@ use axum::routing::{get, post};
 use axum::Router;
 
 use super::state::{ApiError, Shared};
-use super::{auth, files, fits, ops, recipes, study, upload, viewer, web};
+use super::{auth, files, fits, openapi, ops, recipes, secure, study, upload, viewer, web};
 
 /// The router with every route of the API and the web page.
 pub fn router(state: Shared) -> Router {
@@ -42,10 +44,12 @@ pub fn router(state: Shared) -> Router {
         .route("/fits", post(web::post_fit_form))
         .route("/fits/{id}", get(web::fit_page))
         .route("/study", get(web::study_page))
+        .route("/static/style.css", get(secure::style))
         .route("/static/view.js", get(viewer::script))
         .route("/login", get(auth::login_page).post(auth::login))
         .route("/logout", post(auth::logout))
         .route("/healthz", get(ops::healthz))
+        .route("/api/openapi.json", get(openapi::document))
         .route("/api/fits", get(fits::list_fits).post(upload::post_fit))
         .route(
             "/api/fits/{id}",
@@ -60,6 +64,7 @@ pub fn router(state: Shared) -> Router {
         .fallback(|| async { ApiError::not_found("no such page") })
         .layer(DefaultBodyLimit::max(limit))
         .layer(middleware::from_fn_with_state(state.clone(), auth::guard))
+        .layer(middleware::from_fn(secure::headers))
         .layer(middleware::from_fn(log_request))
         .with_state(state)
 }

@@ -1,7 +1,7 @@
 //! `warpfit serve`: the fitting service of INTERFACE.md ("The service"), for a plant and
 //! beyond one machine.
 //!
-//! One process: an axum HTTP server ([`http`] and the resources [`fits`], [`upload`],
+//! One process: an axum HTTP server ([`listen`]: the connections, [`http`] and the resources [`fits`], [`upload`],
 //! [`files`], [`study`], [`auth`], [`ops`], the pages [`web`]) in front of a pool of fit
 //! workers ([`jobs`]) over a store ([`store`]: an index, SQLite by default or PostgreSQL for
 //! several processes, and the files under `--data`). A posted scan is fitted by exactly the
@@ -20,12 +20,16 @@ pub mod fits;
 pub mod html;
 pub mod http;
 pub mod jobs;
+pub mod listen;
+pub mod openapi;
 pub mod ops;
 pub mod query;
 pub mod recipes;
+pub mod secure;
 pub mod state;
 pub mod store;
 pub mod study;
+pub mod throttle;
 pub mod upload;
 pub mod viewer;
 pub mod web;
@@ -68,6 +72,8 @@ pub struct Config {
     pub max_triangles: usize,
     /// Most bytes of cached compensated STLs.
     pub compensated_cache_bytes: u64,
+    /// Wrong tokens from one address within a minute before it is locked out (0: never).
+    pub max_wrong_tokens: u32,
 }
 
 /// Errors that stop the service from starting.
@@ -117,6 +123,7 @@ pub fn run(config: Config) -> Result<(), ServeError> {
         store: store.clone(),
         jobs: jobs.clone(),
         token: config.token.clone(),
+        throttle: throttle::Throttle::new(config.max_wrong_tokens),
         budget: state::Budget {
             max_upload: config.max_upload_bytes,
             max_triangles: config.max_triangles,
@@ -214,14 +221,14 @@ async fn serve(
         stop_jobs.halt();
         let _ = tx.send(true);
     };
-    let server = axum::serve(listener, http::router(state)).with_graceful_shutdown(on_signal);
+    let server = listen::serve(listener, http::router(state), on_signal);
     let grace = config.grace;
     let deadline = async move {
         let _ = rx.wait_for(|s| *s).await;
         tokio::time::sleep(grace).await;
     };
     tokio::select! {
-        r = server => r.map_err(ServeError::Serve)?,
+        _ = server => {},
         _ = deadline => tracing::warn!("requests still in flight at the end of the grace time"),
     }
     Ok(())
