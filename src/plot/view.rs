@@ -1,7 +1,7 @@
 //! The 3D view's scene (`GET /api/fits/ID/view.bin`, INTERFACE.md "The 3D view's scene"): the
 //! fit's points with their deviation, residual and view, the nominal CAD and the fitted,
 //! warped part as triangle meshes, and the effect regions, in one compact binary file the
-//! page's viewer (`src/serve/static/view.js`, three.js) reads into typed arrays without
+//! page's viewer (`web/src/view.js`, bundled into `web/dist/view.js`) reads into typed arrays without
 //! parsing numbers. CAD frame, mm.
 //!
 //! Layout (little-endian): the four bytes `WFV1`; a `u32` length L; L bytes of a JSON header

@@ -7,7 +7,7 @@ use axum::http::header;
 use axum::response::{IntoResponse, Response};
 
 /// The bundled viewer.
-pub const VIEW_JS: &str = include_str!("static/view.js");
+pub const VIEW_JS: &str = include_str!("../../web/dist/view.js");
 
 /// `GET /static/view.js`.
 pub async fn script() -> Response {

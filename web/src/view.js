@@ -1,5 +1,5 @@
 // The 3D view of a fit (issue 22, item 3), bundled with three.js by web/build into
-// src/serve/static/view.js (one classic script, no module loading, so that it also runs
+// web/dist/view.js (one classic script, no module loading, so that it also runs
 // inline in a report opened from file://).
 //
 // Every element `<div class="view3d" data-scene="URL">` (or with `data-scene-inline="ID"`,
