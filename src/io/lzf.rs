@@ -5,8 +5,20 @@
 //! is known in advance: the stream must fill it exactly, and a stream that would write past
 //! it or reach before its start is an error, never a panic.
 
-/// Decompresses `input` into exactly `expected` bytes.
+/// The most one input byte can become: a match of 7 + 255 + 2 = 264 bytes from 3 bytes.
+const MOST_PER_BYTE: usize = 88;
+
+/// Decompresses `input` into exactly `expected` bytes. An `expected` that `input` could not
+/// reach even as matches only is an error before anything is allocated: the size comes
+/// from the file's header, and a few bytes must not reserve gigabytes.
 pub(crate) fn decompress(input: &[u8], expected: usize) -> Result<Vec<u8>, String> {
+    let most = input.len().saturating_mul(MOST_PER_BYTE);
+    if expected > most {
+        return Err(format!(
+            "LZF: {} compressed bytes decompress to at most {most} bytes, the header says {expected}",
+            input.len()
+        ));
+    }
     let mut out: Vec<u8> = Vec::with_capacity(expected);
     let mut i = 0usize;
     while i < input.len() {
@@ -137,6 +149,23 @@ mod tests {
     fn a_known_stream_decodes() {
         // "aaaaa": literal 'a', then a match of 4 from 1 byte back
         assert_eq!(decompress(&[0, b'a', 2 << 5, 0], 5).unwrap(), b"aaaaa");
+    }
+
+    #[test]
+    fn the_densest_stream_decodes_and_a_size_beyond_it_is_refused_before_allocating() {
+        // one literal, then matches of the longest length (264 bytes from 3)
+        let mut c = vec![0, b'z'];
+        for _ in 0..100 {
+            c.extend([0xe0, 255, 0]);
+        }
+        let n = 1 + 100 * 264;
+        assert_eq!(decompress(&c, n).unwrap(), vec![b'z'; n]);
+        // a few bytes that claim 4 GiB: refused by size, not by the allocator
+        let e = decompress(&[0, b'a'], u32::MAX as usize).unwrap_err();
+        assert!(
+            e.contains("2 compressed bytes decompress to at most 176 bytes"),
+            "{e}"
+        );
     }
 
     #[test]
