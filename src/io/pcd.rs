@@ -371,7 +371,8 @@ struct Record {
 fn ascii_records(body: &[u8], h: &Header, lay: &Layout) -> Result<Vec<Record>, String> {
     let text =
         std::str::from_utf8(body).map_err(|_| "ascii PCD: the data are not text".to_string())?;
-    let mut out = Vec::with_capacity(h.points.min(1 << 22));
+    // the header's count is not trusted for the allocation: a record takes 2 bytes or more
+    let mut out = Vec::with_capacity(h.points.min(1 << 22).min(body.len() / 2 + 1));
     let mut lines = text
         .lines()
         .enumerate()

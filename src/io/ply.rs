@@ -360,8 +360,9 @@ fn read_vertices<R: BufRead>(
     size: u64,
 ) -> Result<Vec<Point3>, String> {
     let parser = Parser::<PlyVertex>::new();
-    // the header's count is not trusted for the allocation
-    let mut points = Vec::with_capacity(def.count.min(1 << 20));
+    // the header's count is not trusted for the allocation: a vertex takes 3 bytes or more
+    let most = usize::try_from(size / 3).unwrap_or(usize::MAX);
+    let mut points = Vec::with_capacity(def.count.min(1 << 20).min(most));
     let mut text = String::new();
     for i in 0..def.count {
         let line = first_line + i;
