@@ -307,6 +307,11 @@ fn read_elements<E: PropertyAccess, R: BufRead>(
     line: &mut usize,
     size: u64,
 ) -> Result<Vec<E>, String> {
+    if def.properties.is_empty() && header.encoding != Encoding::Ascii {
+        // a binary element of no properties takes no bytes: there is nothing to read, and
+        // a count of 10¹² would loop that often on nothing
+        return Ok(vec![]);
+    }
     let parser = Parser::<E>::new();
     let mut text = String::new();
     let mut out = Vec::new();
