@@ -312,6 +312,11 @@ fn read_elements<E: PropertyAccess, R: BufRead>(
     line: &mut usize,
     size: u64,
 ) -> Result<Vec<E>, String> {
+    if def.properties.is_empty() && header.encoding != Encoding::Ascii {
+        // a binary element of no properties takes no bytes: there is nothing to read, and
+        // a count of 10¹² would loop that often on nothing
+        return Ok(vec![]);
+    }
     let parser = Parser::<E>::new();
     let mut text = String::new();
     let mut out = Vec::new();
@@ -365,8 +370,9 @@ fn read_vertices<R: BufRead>(
     size: u64,
 ) -> Result<Vec<Point3>, String> {
     let parser = Parser::<PlyVertex>::new();
-    // the header's count is not trusted for the allocation
-    let mut points = Vec::with_capacity(def.count.min(1 << 20));
+    // the header's count is not trusted for the allocation: a vertex takes 3 bytes or more
+    let most = usize::try_from(size / 3).unwrap_or(usize::MAX);
+    let mut points = Vec::with_capacity(def.count.min(1 << 20).min(most));
     let mut text = String::new();
     for i in 0..def.count {
         let line = first_line + i;
