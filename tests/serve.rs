@@ -213,7 +213,11 @@ fn check_store(data: &Path) -> Vec<(String, String)> {
     let fit_ids: Vec<&String> = fits.iter().map(|f| &f.0).collect();
     assert_eq!(done, fit_ids, "done jobs and fit rows differ");
     let store = data.join("store");
-    let mut expect_fits: Vec<String> = fits.iter().map(|(id, _)| format!("{id}.json")).collect();
+    // beside each fit file its deviation cloud and the scene of its 3D view
+    let mut expect_fits: Vec<String> = fits
+        .iter()
+        .flat_map(|(id, _)| ["json", "deviations.ply", "view.bin"].map(|ext| format!("{id}.{ext}")))
+        .collect();
     expect_fits.sort();
     assert_eq!(
         count_files(&store.join("fits")),
