@@ -40,9 +40,9 @@ pub const MAX_VIEW_TRIANGLES: usize = 200_000;
 
 /// One array of the scene.
 enum Column {
-    F32(&'static str, Vec<f32>),
-    U32(&'static str, Vec<u32>),
-    U8(&'static str, Vec<u8>),
+    F32(String, Vec<f32>),
+    U32(String, Vec<u32>),
+    U8(String, Vec<u8>),
 }
 
 impl Column {
@@ -142,39 +142,31 @@ fn point_columns(kept: &[&CloudPoint]) -> Vec<Column> {
         .collect();
     let float = |f: fn(&CloudPoint) -> f64| kept.iter().map(|p| f(p) as f32).collect();
     vec![
-        Column::F32("points.position", position),
-        Column::F32("points.deviation", float(|p| p.deviation)),
-        Column::F32("points.residual", float(|p| p.residual)),
+        Column::F32("points.position".into(), position),
+        Column::F32("points.deviation".into(), float(|p| p.deviation)),
+        Column::F32("points.residual".into(), float(|p| p.residual)),
         Column::U8(
-            "points.view",
+            "points.view".into(),
             kept.iter().map(|p| p.view.min(255) as u8).collect(),
         ),
         Column::U8(
-            "points.inlier",
+            "points.inlier".into(),
             kept.iter().map(|p| u8::from(p.inlier)).collect(),
         ),
     ]
 }
 
 /// Appends `mesh`'s positions and indices as `NAME.position`, `NAME.index`; its header entry.
-fn mesh_columns(
-    name: &'static str,
-    mesh: &TriMesh,
-    columns: &mut Vec<Column>,
-) -> serde_json::Value {
-    let (position, index): (&'static str, &'static str) = match name {
-        "nominal" => ("nominal.position", "nominal.index"),
-        _ => ("fitted.position", "fitted.index"),
-    };
+fn mesh_columns(name: &str, mesh: &TriMesh, columns: &mut Vec<Column>) -> serde_json::Value {
     columns.push(Column::F32(
-        position,
+        format!("{name}.position"),
         mesh.vertices()
             .iter()
             .flat_map(|p| [p.x as f32, p.y as f32, p.z as f32])
             .collect(),
     ));
     columns.push(Column::U32(
-        index,
+        format!("{name}.index"),
         mesh.triangles().iter().flatten().copied().collect(),
     ));
     json!({"name": name, "vertices": mesh.vertices().len(), "triangles": mesh.triangles().len()})

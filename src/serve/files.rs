@@ -154,28 +154,30 @@ pub async fn get_fit_file(
             .map_err(|e| ApiError::internal(format!("{rel}: {e}")))?;
         return Ok(file_response(bytes, "application/json", name));
     }
-    if file == "deviations.ply" {
-        let path = super::jobs::deviations_path(&store, &job.id);
-        // fits done before the service wrote clouds have none
+    // files the worker wrote beside the fit; fits done before it wrote one have none
+    let stored = match (file.as_str(), kind) {
+        ("deviations.ply", _) => Some((
+            super::jobs::deviations_path(&store, &job.id),
+            "application/octet-stream",
+            "deviation cloud".to_string(),
+        )),
+        ("view.bin", _) => Some((
+            super::jobs::view_path(&store, &job.id),
+            "application/octet-stream",
+            "3D view".to_string(),
+        )),
+        (_, Some(kind)) => Some((
+            super::jobs::plot_path(&store, &job.id, kind),
+            "image/png",
+            format!("{kind} plot"),
+        )),
+        _ => None,
+    };
+    if let Some((path, content_type, what)) = stored {
         let bytes = tokio::fs::read(&path)
             .await
-            .map_err(|_| ApiError::not_found(format!("fit {} has no deviation cloud", job.id)))?;
-        return Ok(file_response(bytes, "application/octet-stream", name));
-    }
-    if file == "view.bin" {
-        let path = super::jobs::view_path(&store, &job.id);
-        // fits done before the service wrote scenes have none
-        let bytes = tokio::fs::read(&path)
-            .await
-            .map_err(|_| ApiError::not_found(format!("fit {} has no 3D view", job.id)))?;
-        return Ok(file_response(bytes, "application/octet-stream", name));
-    }
-    if let Some(kind) = kind {
-        let path = super::jobs::plot_path(&store, &job.id, kind);
-        let bytes = tokio::fs::read(&path)
-            .await
-            .map_err(|_| ApiError::not_found(format!("fit {} has no {kind} plot", job.id)))?;
-        return Ok(file_response(bytes, "image/png", name));
+            .map_err(|_| ApiError::not_found(format!("fit {} has no {what}", job.id)))?;
+        return Ok(file_response(bytes, content_type, name));
     }
     let options = options.ok_or_else(|| ApiError::internal("no compensation options"))?;
     let budget = s.budget.clone();
